@@ -1,0 +1,78 @@
+"""jaxsus: differentiable quarter-car active-suspension simulation on Bekker soil.
+
+Importing jaxsus turns on float64 in JAX (`jax_enable_x64`): the physics is
+checked in float64. float32 is still available: pass float32 roads (or
+`dtype=jnp.float32` where offered) and the simulation runs in float32.
+Set the environment variable JAXSUS_NO_X64=1 to leave JAX's setting alone.
+"""
+
+import os as _os
+
+import jax as _jax
+
+if _os.environ.get("JAXSUS_NO_X64", "") != "1":
+    _jax.config.update("jax_enable_x64", True)
+
+from ._validate import JaxsusError as JaxsusError
+from ._params import G as G, Tire as Tire, Vehicle as Vehicle
+from ._soil import (
+    AbstractTerrain as AbstractTerrain,
+    DEFAULT_SOIL as DEFAULT_SOIL,
+    Rigid as Rigid,
+    Soil as Soil,
+    get_soil as get_soil,
+    load_soil as load_soil,
+    sinkage as sinkage,
+    soil_description as soil_description,
+    soil_names as soil_names,
+    soil_stiffness as soil_stiffness,
+    wheel_coefficient as wheel_coefficient,
+)
+from ._contact import (
+    contact as contact,
+    rigid_contact as rigid_contact,
+    soft_contact as soft_contact,
+    static_sinkage as static_sinkage,
+    static_soil_stiffness as static_soil_stiffness,
+    unit_delay_contact as unit_delay_contact,
+)
+from ._road import (
+    GAINS as GAINS,
+    ISO_CLASSES as ISO_CLASSES,
+    Road as Road,
+    generate_roads as generate_roads,
+    iso_road as iso_road,
+    load_roads as load_roads,
+    n_steps_for as n_steps_for,
+    save_roads as save_roads,
+)
+from .controllers import (
+    AbstractController as AbstractController,
+    CONTROLLERS as CONTROLLERS,
+    Deviation as Deviation,
+    LQR as LQR,
+    LQRDesign as LQRDesign,
+    PAPER_WEIGHTS as PAPER_WEIGHTS,
+    Passive as Passive,
+    Skyhook as Skyhook,
+    VIC as VIC,
+    lqr_design as lqr_design,
+    rigid_state_space as rigid_state_space,
+)
+from ._riccati import RiccatiError as RiccatiError, solve_care as solve_care
+from ._metrics import METRIC_NAMES as METRIC_NAMES, METRIC_UNITS as METRIC_UNITS
+from ._metrics import Metrics as Metrics
+from ._model import (
+    CONTACT_MODES as CONTACT_MODES,
+    Model as Model,
+    Observation as Observation,
+    State as State,
+    init_state as init_state,
+    step as step,
+)
+from ._simulate import SimResult as SimResult, simulate as simulate
+
+# Soil identification (Bevameter plate tests); the module defines its own __all__.
+from ._identify import *  # noqa: F401,F403
+
+__version__ = "0.1.0"

@@ -1,0 +1,108 @@
+"""`jaxsus compare`: passive, LQR and VIC on the default scenario, rigid and soft.
+
+A thin layer over `simulate`: builds the models, runs the batch, tabulates
+absolute and relative metrics beside the paper's (MODEL.md section 8), and
+draws the time histories.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import jax
+import numpy as np
+
+from ._metrics import METRIC_NAMES, METRIC_UNITS
+from ._model import Model
+from ._paper import PAPER_MEAN_POWER_W, PAPER_PEAK_SUSP_DEFL_BOUND_M, PAPER_RELATIVE_TO_PASSIVE
+from ._params import Vehicle
+from ._road import generate_roads, iso_road, n_steps_for
+from ._simulate import simulate
+from ._soil import DEFAULT_SOIL, Rigid, get_soil
+from .controllers import LQR, VIC, Passive
+
+CONTROLLER_ORDER = ("passive", "lqr", "vic")
+
+
+def run_compare(*, n_roads: int = 16, duration: float = 10.0, dt: float = 1e-3, seed: int = 0,
+                road_class: str = "C", speed: float = 20.0, soil=None, vehicle=None, vic=None,
+                progress=True) -> dict:
+    """Run the comparison. Returns a dict of per-road metrics, trajectories of road 0, and t.
+
+    Keys: `metrics[terrain][controller]` -> dict of arrays `(n_roads,)`;
+    `traj[terrain][controller]` -> `Observation` of road 0; `t` (s); `config`.
+    """
+    vehicle = Vehicle() if vehicle is None else vehicle
+    soil = get_soil(DEFAULT_SOIL) if soil is None else soil
+    vic = VIC() if vic is None else vic
+    n_steps = n_steps_for(duration, dt)
+    roads = generate_roads(seed, iso_road(road_class, speed), n_roads, n_steps, dt)
+    controllers = {"passive": Passive(), "lqr": LQR.design(vehicle), "vic": vic}
+    out = {"metrics": {}, "traj": {}, "config": dict(
+        n_roads=n_roads, duration_s=duration, dt_s=dt, seed=seed, road_class=road_class,
+        speed_m_s=speed, soil=soil.name, lqr_K=np.asarray(controllers["lqr"].K).tolist(),
+        k_t=float(vehicle.tire.k_t), W_s=float(vehicle.static_load))}
+    jobs = [(t, c) for t in ("rigid", "soft") for c in CONTROLLER_ORDER]
+    for i, (terr, name) in enumerate(jobs, 1):
+        if progress:
+            print(f"[{i}/{len(jobs)}] {terr:5s} {name:7s} {n_roads} roads x {duration:g} s",
+                  file=sys.stderr, flush=True)
+        model = Model(vehicle=vehicle, terrain=Rigid() if terr == "rigid" else soil,
+                      controller=controllers[name], dt=dt)
+        res = simulate(model, roads, trajectory=True)
+        out["metrics"].setdefault(terr, {})[name] = res.metrics.as_dict()
+        out["traj"].setdefault(terr, {})[name] = jax.tree.map(lambda a: np.asarray(a[0]),
+                                                             res.trajectory)
+        out["t"] = np.asarray(res.t)
+    return out
+
+
+def compare_table(result: dict) -> str:
+    """Plain-text tables: absolute metrics (mean +- sd over roads) and ratios to passive."""
+    lines = []
+    n = result["config"]["n_roads"]
+    for terr in ("rigid", "soft"):
+        m = result["metrics"][terr]
+        lines.append(f"\n{terr.upper()} ground: mean over {n} roads (+- standard deviation)")
+        lines.append(f"{'metric':<16}{'unit':<7}" + "".join(f"{c:>22}" for c in CONTROLLER_ORDER))
+        for k in METRIC_NAMES:
+            row = f"{k:<16}{METRIC_UNITS[k]:<7}"
+            for c in CONTROLLER_ORDER:
+                v = m[c][k]
+                row += f"{np.mean(v):>13.4g} +-{np.std(v):<7.2g}"
+            lines.append(row)
+    soft = result["metrics"]["soft"]
+    lines.append("\nSOFT ground relative to passive on the same roads (mean of per-road ratios)"
+                 " beside the paper (MODEL.md section 8)")
+    lines.append(f"{'metric':<16}{'LQR ours':>10}{'LQR paper':>11}{'VIC ours':>10}{'VIC paper':>11}")
+    for k in ("rms_body_acc", "rms_susp_defl", "peak_susp_defl", "rms_tire_defl"):
+        row = f"{k:<16}"
+        for c in ("lqr", "vic"):
+            ratio = np.mean(soft[c][k] / soft["passive"][k])
+            paper = PAPER_RELATIVE_TO_PASSIVE.get(k, {}).get(c)
+            row += f"{100 * ratio:>9.1f}%" + (f"{100 * paper:>10.1f}%" if paper else f"{'-':>11}")
+        lines.append(row)
+    lines.append(f"{'mean_abs_power':<16}"
+                 + "".join(f"{np.mean(soft[c]['mean_abs_power']):>8.1f} W{PAPER_MEAN_POWER_W[c]:>9.1f} W"
+                           for c in ("lqr", "vic")))
+    peak = max(np.max(soft[c]["peak_susp_defl"]) for c in CONTROLLER_ORDER)
+    lines.append(f"largest peak suspension deflection on soft ground: {1e3 * peak:.1f} mm "
+                 f"(paper: all within +-{1e3 * PAPER_PEAK_SUSP_DEFL_BOUND_M:.0f} mm)")
+    lines.append("The paper's vehicle, soil and VIC parameters (its Tables 1, 3, 4) are missing: "
+                 "ours are MODEL.md's defaults, untuned, so the numbers are not expected to match.")
+    return "\n".join(lines)
+
+
+def compare_json(result: dict) -> dict:
+    """JSON-ready summary (SI units)."""
+    out = {"config": result["config"], "metrics": {}, "relative_to_passive": {}}
+    for terr, by_c in result["metrics"].items():
+        out["metrics"][terr] = {c: {k: np.asarray(v).tolist() for k, v in d.items()}
+                                for c, d in by_c.items()}
+        out["relative_to_passive"][terr] = {
+            c: {k: float(np.mean(d[k] / by_c["passive"][k])) for k in d
+                if np.all(by_c["passive"][k] > 0)}
+            for c, d in by_c.items() if c != "passive"}
+    out["paper"] = {"relative_to_passive_soft": PAPER_RELATIVE_TO_PASSIVE,
+                    "mean_power_W": PAPER_MEAN_POWER_W}
+    return out

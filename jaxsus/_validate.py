@@ -1,0 +1,75 @@
+"""Construction-time checks shared by every parameter pytree.
+
+Checks run only on concrete values: inside `jit`/`vmap`/`grad` the leaves are
+tracers and equinox rebuilds modules without calling `__init__`, so a check
+that needs a number simply does not run there (run-time problems are reported
+by the simulator instead).
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import numpy as np
+
+
+class JaxsusError(ValueError):
+    """A bad parameter or input. Subclasses `ValueError` so callers may catch either."""
+
+
+def is_concrete(x) -> bool:
+    return not isinstance(x, jax.core.Tracer)
+
+
+def _as_float(name: str, value) -> float | None:
+    if not is_concrete(value):
+        return None
+    arr = np.asarray(value)
+    if arr.shape != ():
+        # Batched parameter sets (vmap over vehicles, say) are checked elementwise.
+        if not np.all(np.isfinite(arr)):
+            raise JaxsusError(f"{name} must be finite, got {value!r}")
+        return None
+    v = float(arr)
+    if not math.isfinite(v):
+        raise JaxsusError(f"{name} must be a finite number, got {v!r}")
+    return v
+
+
+def check_range(name: str, value, lo: float = -math.inf, hi: float = math.inf,
+                *, lo_open: bool = True, hi_open: bool = True, unit: str = "") -> None:
+    """Raise `JaxsusError` unless lo < value < hi (bounds open or closed as asked)."""
+    if is_concrete(value) and np.asarray(value).shape != ():
+        arr = np.asarray(value)
+        for v in arr.ravel():
+            check_range(name, float(v), lo, hi, lo_open=lo_open, hi_open=hi_open, unit=unit)
+        return
+    v = _as_float(name, value)
+    if v is None:
+        return
+    ok_lo = v > lo if lo_open else v >= lo
+    ok_hi = v < hi if hi_open else v <= hi
+    if not (ok_lo and ok_hi):
+        lb = "(" if lo_open else "["
+        rb = ")" if hi_open else "]"
+        u = f" {unit}" if unit else ""
+        raise JaxsusError(
+            f"{name} must be in {lb}{_fmt(lo)}, {_fmt(hi)}{rb}{u}, got {v:g}{u}"
+        )
+
+
+def check_positive(name: str, value, unit: str = "") -> None:
+    check_range(name, value, 0.0, math.inf, unit=unit)
+
+
+def check_nonnegative(name: str, value, unit: str = "") -> None:
+    check_range(name, value, 0.0, math.inf, lo_open=False, unit=unit)
+
+
+def _fmt(x: float) -> str:
+    if x == math.inf:
+        return "inf"
+    if x == -math.inf:
+        return "-inf"
+    return f"{x:g}"

@@ -1,0 +1,14 @@
+"""Passive suspension: no actuator force."""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from ._base import AbstractController
+
+
+class Passive(AbstractController):
+    """F = 0."""
+
+    def force(self, vehicle, x, memory):
+        return jnp.zeros_like(x.z_s)

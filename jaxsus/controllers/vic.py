@@ -1,0 +1,164 @@
+"""Variable impedance control (paper sec. 4, MODEL.md section 4).
+
+Environmental force F_e = k_s (z_s - z_u) + c_s (v_s - v_u), position error
+x_e = z_s - z_s0. The target impedance M_d x_e'' + C_d x_e' + K_d x_e = -F_e,
+with the plant m_s z_s'' = F - F_e, gives
+
+    F = (1 - m_s / M_d) F_e - (m_s / M_d) (C_d v_s + K_d x_e),
+
+where, with d = |z_s - z_u| and a = |a_s| of the previous period,
+
+    K_d = K_base + alpha d
+    M_d = M_base + beta a - gamma (d - delta_ref)
+    C_d = C_base - lambda (d - delta_ref) + epsilon (a - a_ref)
+
+each clipped to its admissible range.
+"""
+
+from __future__ import annotations
+
+import json
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float
+
+from .._validate import JaxsusError, check_nonnegative, check_positive, is_concrete
+from ._base import AbstractController, Deviation
+
+# JSON keys (MODEL.md) -> field names ("lambda" is a Python keyword).
+_KEYS = {"M_base": "M_base", "C_base": "C_base", "K_base": "K_base", "alpha": "alpha",
+         "beta": "beta", "gamma": "gamma", "lambda": "lambda_", "epsilon": "epsilon",
+         "delta_ref": "delta_ref", "a_ref": "a_ref", "M_range": "M_range",
+         "C_range": "C_range", "K_range": "K_range"}
+_UNITS = {"M_base": "kg", "C_base": "N s/m", "K_base": "N/m", "alpha": "N/m^2",
+          "beta": "kg s^2/m", "gamma": "kg/m", "lambda": "N s/m^2", "epsilon": "kg s",
+          "delta_ref": "m", "a_ref": "m/s^2", "M_range": "kg", "C_range": "N s/m",
+          "K_range": "N/m"}
+
+
+def _range(x):
+    return jnp.asarray(x)
+
+
+class VIC(AbstractController):
+    """Variable impedance controller. Defaults are MODEL.md's initial untuned values.
+
+    **Fields (SI):** `M_base` kg, `C_base` N s/m, `K_base` N/m, `alpha` N/m^2,
+    `beta` kg s^2/m, `gamma` kg/m, `lambda_` N s/m^2, `epsilon` kg s,
+    `delta_ref` m, `a_ref` m/s^2, and the admissible ranges `M_range` (kg, lo > 0),
+    `C_range` (N s/m), `K_range` (N/m), each `[lo, hi]` with lo <= hi.
+    """
+
+    M_base: Float[Array, ""] = eqx.field(converter=jnp.asarray, default=900.0)
+    C_base: Float[Array, ""] = eqx.field(converter=jnp.asarray, default=2500.0)
+    K_base: Float[Array, ""] = eqx.field(converter=jnp.asarray, default=3000.0)
+    alpha: Float[Array, ""] = eqx.field(converter=jnp.asarray, default=1e5)
+    beta: Float[Array, ""] = eqx.field(converter=jnp.asarray, default=60.0)
+    gamma: Float[Array, ""] = eqx.field(converter=jnp.asarray, default=2e4)
+    lambda_: Float[Array, ""] = eqx.field(converter=jnp.asarray, default=1e5)
+    epsilon: Float[Array, ""] = eqx.field(converter=jnp.asarray, default=300.0)
+    delta_ref: Float[Array, ""] = eqx.field(converter=jnp.asarray, default=0.005)
+    a_ref: Float[Array, ""] = eqx.field(converter=jnp.asarray, default=2.5)
+    M_range: Float[Array, "2"] = eqx.field(converter=_range, default=(420.0, 3000.0))
+    C_range: Float[Array, "2"] = eqx.field(converter=_range, default=(0.0, 8000.0))
+    K_range: Float[Array, "2"] = eqx.field(converter=_range, default=(0.0, 30000.0))
+
+    def __check_init__(self):
+        for key, field in _KEYS.items():
+            v = getattr(self, field)
+            if key.endswith("_range"):
+                _check_range_pair(key, v, _UNITS[key], positive=(key == "M_range"))
+            elif key in ("M_base",):
+                check_positive(f"vic.{key}", v, _UNITS[key])
+            elif key in ("delta_ref", "a_ref", "C_base", "K_base"):
+                check_nonnegative(f"vic.{key}", v, _UNITS[key])
+            else:
+                _check_finite(f"vic.{key}", v)
+
+    def impedance(self, d, a):
+        """(M_d kg, C_d N s/m, K_d N/m) for deflection magnitude d (m), |a_s| a (m/s^2)."""
+        K_d = self.K_base + self.alpha * d
+        M_d = self.M_base + self.beta * a - self.gamma * (d - self.delta_ref)
+        C_d = self.C_base - self.lambda_ * (d - self.delta_ref) + self.epsilon * (a - self.a_ref)
+        M_d = jnp.clip(M_d, self.M_range[0], self.M_range[1])
+        C_d = jnp.clip(C_d, self.C_range[0], self.C_range[1])
+        K_d = jnp.clip(K_d, self.K_range[0], self.K_range[1])
+        return M_d, C_d, K_d
+
+    def force(self, vehicle, x: Deviation, memory):
+        defl = x.z_s - x.z_u
+        F_e = vehicle.k_s * defl + vehicle.c_s * (x.v_s - x.v_u)
+        M_d, C_d, K_d = self.impedance(jnp.abs(defl), memory)
+        ratio = vehicle.m_s / M_d
+        return (1.0 - ratio) * F_e - ratio * (C_d * x.v_s + K_d * x.z_s)
+
+    def init_memory(self, dtype):
+        return jnp.zeros((), dtype)  # |a_s| before the first period
+
+    def update_memory(self, memory, body_acc):
+        return jnp.abs(body_acc)
+
+    # --- parameter files -------------------------------------------------
+    def to_dict(self) -> dict:
+        """The JSON layout of MODEL.md (keys M_base ... K_range, SI units)."""
+        out = {}
+        for key, field in _KEYS.items():
+            v = np.asarray(getattr(self, field))
+            out[key] = v.tolist()
+        return out
+
+    @classmethod
+    def from_dict(cls, d: dict, *, source: str = "VIC parameters") -> "VIC":
+        if not isinstance(d, dict):
+            raise JaxsusError(f"{source}: expected a JSON object with keys {', '.join(_KEYS)}")
+        unknown = sorted(set(d) - set(_KEYS))
+        if unknown:
+            raise JaxsusError(f"{source}: unknown key(s) {', '.join(unknown)}; "
+                              f"valid keys: {', '.join(_KEYS)}")
+        kwargs = {}
+        for key, val in d.items():
+            try:
+                arr = np.asarray(val, dtype=float)
+            except (TypeError, ValueError):
+                raise JaxsusError(f"{source}: {key} must be a number"
+                                  + (" pair [lo, hi]" if key.endswith("_range") else "")) from None
+            want = (2,) if key.endswith("_range") else ()
+            if arr.shape != want:
+                raise JaxsusError(f"{source}: {key} must be "
+                                  + ("[lo, hi]" if want else "a single number")
+                                  + f" ({_UNITS[key]}), got {val!r}")
+            kwargs[_KEYS[key]] = arr
+        return cls(**kwargs)
+
+    @classmethod
+    def from_json(cls, path: str) -> "VIC":
+        try:
+            with open(path) as fh:
+                d = json.load(fh)
+        except FileNotFoundError:
+            raise JaxsusError(f"VIC parameter file not found: {path}") from None
+        except (json.JSONDecodeError, UnicodeDecodeError) as e:
+            raise JaxsusError(f"VIC parameter file {path} is not valid JSON: {e}") from None
+        return cls.from_dict(d, source=path)
+
+
+def _check_finite(name, v):
+    if is_concrete(v) and not np.all(np.isfinite(np.asarray(v))):
+        raise JaxsusError(f"{name} must be finite, got {v}")
+
+
+def _check_range_pair(key, v, unit, positive):
+    if not is_concrete(v):
+        return
+    arr = np.asarray(v, dtype=float)
+    if arr.shape[-1:] != (2,):
+        raise JaxsusError(f"vic.{key} must be [lo, hi] ({unit}), got {arr.tolist()}")
+    lo, hi = arr[..., 0], arr[..., 1]
+    if not (np.all(np.isfinite(arr)) and np.all(lo <= hi)):
+        raise JaxsusError(f"vic.{key} must be finite with lo <= hi ({unit}), got {arr.tolist()}")
+    if positive and not np.all(lo > 0):
+        raise JaxsusError(f"vic.{key} lower bound must be > 0 {unit} (M_d divides), "
+                          f"got {arr.tolist()}")
+
