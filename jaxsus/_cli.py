@@ -63,6 +63,8 @@ def _build_controller(name, vehicle, args):
 def _cmd_simulate(args) -> int:
     import jaxsus as js
 
+    if args.vic_params and args.controller != "vic":
+        raise JaxsusError("--vic-params only applies to --controller vic")
     roads = js.load_roads(args.road)
     vehicle = js.Vehicle()
     terrain = js.Rigid() if args.terrain == "rigid" else js.load_soil(args.soil)

@@ -46,17 +46,19 @@ def _newton_root(q, k_t, C, m, z_guess):
 
     def cond(carry):
         _, _, _, dz, it = carry
-        return (jnp.abs(dz) > tol) & (it < MAX_NEWTON_ITERS)
+        return jnp.any(jnp.abs(dz) > tol) & (it < MAX_NEWTON_ITERS)
 
     def body(carry):
-        z, lo, hi, _, it = carry
+        z, lo, hi, dz, it = carry
+        active = jnp.abs(dz) > tol  # converged entries of an array call stay put
         r, slope = r_and_slope(z)
         lo = jnp.where(r < 0, z, lo)
         hi = jnp.where(r >= 0, z, hi)
         z_new = z - r / slope
         # Leave the bracket -> bisect; guarantees convergence for any n.
-        z_new = jnp.where((z_new > lo) & (z_new < hi), z_new, 0.5 * (lo + hi))
-        return z_new, lo, hi, z_new - z, it + 1
+        z_new = jnp.where((z_new >= lo) & (z_new <= hi), z_new, 0.5 * (lo + hi))
+        z_new = jnp.where(active, z_new, z)
+        return z_new, lo, hi, jnp.where(active, z_new - z, 0.0), it + 1
 
     z0 = jnp.clip(z_guess, 0.0, q)
     z0 = jnp.where((z0 > 0) & (z0 < q), z0, q)  # from the right: monotone for n >= 0.5

@@ -64,8 +64,8 @@ class Metrics(eqx.Module):
         n = n_periods
         # sqrt has an infinite slope at 0 (a flat road): guard it so grads stay finite.
         def rms(x):
-            pos = x > 0
-            return jnp.where(pos, jnp.sqrt(jnp.where(pos, x, 1.0) / n), 0.0)
+            zero = x == 0  # NaN/inf must pass through, not be masked to 0
+            return jnp.where(zero, 0.0, jnp.sqrt(jnp.where(zero, 1.0, x) / n))
 
         return cls(rms(s.acc2), rms(s.defl2), s.defl_max, rms(s.tire2), s.p_abs / n, s.p_pos / n)
 

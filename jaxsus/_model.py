@@ -11,6 +11,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
@@ -22,6 +23,15 @@ from ._validate import JaxsusError, check_positive
 from .controllers import AbstractController, Deviation, Passive
 
 CONTACT_MODES = ("exact", "unit_delay")
+
+
+def _as_int(x):
+    try:
+        if int(x) == x:
+            return int(x)
+    except (TypeError, ValueError):
+        pass
+    raise JaxsusError(f"substeps must be an integer >= 1, got {x!r}")
 
 
 class Model(eqx.Module):
@@ -41,7 +51,7 @@ class Model(eqx.Module):
     terrain: AbstractTerrain = Rigid()
     controller: AbstractController = Passive()
     dt: Float[Array, ""] = eqx.field(converter=jnp.asarray, default=1e-3)
-    substeps: int = eqx.field(static=True, default=1)
+    substeps: int = eqx.field(static=True, default=1, converter=_as_int)
     contact: str = eqx.field(static=True, default="exact")
 
     def __check_init__(self):
@@ -129,13 +139,17 @@ def _rk4(model: Model, y, F, z_r, z0_mem):
         return jnp.stack([y[1], a_s, y[3], a_u])
 
     h = model.dt / model.substeps
-    for _ in range(model.substeps):
+
+    def rk4(_, y):
         k1 = f(y)
         k2 = f(y + 0.5 * h * k1)
         k3 = f(y + 0.5 * h * k2)
         k4 = f(y + h * k3)
-        y = y + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-    return y
+        return y + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+    if model.substeps == 1:
+        return rk4(0, y)
+    return jax.lax.fori_loop(0, model.substeps, rk4, y)  # a loop, not an unrolled graph
 
 
 def step(model: Model, state: State, z_r, weight=1.0) -> tuple[State, Observation]:

@@ -73,6 +73,7 @@ def lqr_design(vehicle: Vehicle = Vehicle(), q1=PAPER_WEIGHTS[0], q2=PAPER_WEIGH
     q1, q2, q3 = (jnp.asarray(q, dtype=A.dtype) for q in (q1, q2, q3))
     z = jnp.zeros_like(q2)
     Q = q1 * C.T @ C + jnp.diag(jnp.stack([q2, z, q3, z]))
+    Q = 0.5 * (Q + Q.T)  # exactly symmetric (solvers check it bitwise)
     R = q1 * D.T @ D
     N = q1 * C.T @ D
     S = solve_care(A, B, Q, R, N)
