@@ -70,7 +70,12 @@ from ._model import (
     init_state as init_state,
     step as step,
 )
-from ._simulate import SimResult as SimResult, simulate as simulate
+from ._simulate import (
+    SimResult as SimResult,
+    road_mesh as road_mesh,
+    simulate as simulate,
+    use_host_devices as use_host_devices,
+)
 
 # Soil identification (Bevameter plate tests); the module defines its own __all__.
 from ._identify import *  # noqa: F401,F403

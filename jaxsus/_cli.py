@@ -246,6 +246,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    # Split the CPU into one XLA device per core before JAX starts, so batches shard
+    # across all cores (a no-op on GPUs, or when XLA_FLAGS already sets a count).
+    from ._simulate import use_host_devices
+
+    use_host_devices()
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

@@ -27,6 +27,7 @@ from ._params import Tire, Vehicle
 from ._soil import Rigid, Soil, sinkage, soil_stiffness, wheel_coefficient
 
 MAX_NEWTON_ITERS = 60  # bisection fallback halves the bracket: 60 covers float64
+NEWTON_UNROLLED = 2
 
 
 def _tiny(x):
@@ -34,37 +35,47 @@ def _tiny(x):
 
 
 def _newton_root(q, k_t, C, m, z_guess):
-    """Root of C z^m + k_t z - k_t q on (0, q), for q > 0 (elementwise-scalar)."""
+    """Root of r(z) = C z^m + k_t z - k_t q on (0, q), for q > 0 (elementwise).
+
+    Returns `(z, dz/dq)`; the slope is taken at the last Newton iterate (a
+    predictor for the next solve, not used for gradients).
+    """
     eps = jnp.finfo(jnp.result_type(q)).eps
     tol = 8.0 * eps * q
     tiny = _tiny(q)
 
-    def r_and_slope(z):
+    def update(carry):
+        z, lo, hi, err, _, it = carry
+        active = err > tol  # converged entries of an array call stay put
         zs = jnp.maximum(z, tiny)
         zm = zs**m
-        return C * zm + k_t * (z - q), C * m * zm / zs + k_t
-
-    def cond(carry):
-        _, _, _, dz, it = carry
-        return jnp.any(jnp.abs(dz) > tol) & (it < MAX_NEWTON_ITERS)
-
-    def body(carry):
-        z, lo, hi, dz, it = carry
-        active = jnp.abs(dz) > tol  # converged entries of an array call stay put
-        r, slope = r_and_slope(z)
+        r = C * zm + k_t * (z - q)
+        slope = C * m * zm / zs + k_t
         lo = jnp.where(r < 0, z, lo)
         hi = jnp.where(r >= 0, z, hi)
-        z_new = z - r / slope
+        dz = -r / slope
+        z_new = z + dz
+        inside = (z_new >= lo) & (z_new <= hi)
         # Leave the bracket -> bisect; guarantees convergence for any n.
-        z_new = jnp.where((z_new >= lo) & (z_new <= hi), z_new, 0.5 * (lo + hi))
-        z_new = jnp.where(active, z_new, z)
-        return z_new, lo, hi, jnp.where(active, z_new - z, 0.0), it + 1
+        z_new = jnp.where(inside, z_new, 0.5 * (lo + hi))
+        # Error left after this step: Newton's quadratic term |r''| dz^2 / (2 r'),
+        # or the bracket after a bisection.
+        curv = jnp.abs(C * m * (m - 1.0) * zm / (zs * zs)) / (2.0 * slope)
+        err_new = jnp.where(inside, curv * dz * dz, hi - lo)
+        return (jnp.where(active, z_new, z), lo, hi, jnp.where(active, err_new, 0.0),
+                k_t / slope, it + 1)
 
     z0 = jnp.clip(z_guess, 0.0, q)
     z0 = jnp.where((z0 > 0) & (z0 < q), z0, q)  # from the right: monotone for n >= 0.5
-    init = (z0, jnp.zeros_like(q), q, jnp.full_like(q, jnp.inf), 0)
-    z, *_ = jax.lax.while_loop(cond, body, init)
-    return z
+    inf = jnp.full_like(q, jnp.inf)
+    carry = (z0, jnp.zeros_like(q), q, inf, jnp.ones_like(q), 0)
+    # From a predicted warm start Newton is at machine precision in about two
+    # steps: take them unrolled, then let a loop finish any straggler.
+    for _ in range(NEWTON_UNROLLED):
+        carry = update(carry)
+    carry = jax.lax.while_loop(
+        lambda c: jnp.any(c[3] > tol) & (c[5] < MAX_NEWTON_ITERS), update, carry)
+    return carry[0], carry[4]
 
 
 @jax.custom_jvp
@@ -76,30 +87,35 @@ def _sinkage_root(q, k_t, C, m, z_guess):
 def _sinkage_root_jvp(primals, tangents):
     q, k_t, C, m, z_guess = primals
     dq, dk_t, dC, dm, _ = tangents
-    z = _sinkage_root(q, k_t, C, m, z_guess)
+    z, dzdq = _sinkage_root(q, k_t, C, m, z_guess)
     zs = jnp.maximum(z, _tiny(z))
     zm = zs**m
     slope = C * m * zm / zs + k_t
     dr = -k_t * dq + (z - q) * dk_t + zm * dC + C * zm * jnp.log(zs) * dm
-    return z, -dr / slope
+    return (z, dzdq), (-dr / slope, jnp.zeros_like(dzdq))
 
 
-def soft_contact(q, tire: Tire, soil: Soil, z_guess=None):
+def soft_contact(q, tire: Tire, soil: Soil, z_guess=None, *, with_slope: bool = False):
     """Exact tire force and sinkage on soft soil.
 
     **Arguments:** `q` tire compression against the undisturbed surface, m;
-    `z_guess` optional warm start for the sinkage, m (any value is safe).
+    `z_guess` optional warm start for the sinkage, m (any value is safe; it
+    changes the iteration count, not the answer); `with_slope` also return
+    dz_0/dq (dimensionless, not differentiated), the predictor the step uses.
 
-    **Returns:** `(W, z_0)`: tire force, N (>= 0) and sinkage, m (>= 0).
+    **Returns:** `(W, z_0)`: tire force, N (>= 0) and sinkage, m (>= 0)
+    (and dz_0/dq when `with_slope`).
     """
     q = jnp.asarray(q)
     C, m = wheel_coefficient(soil, tire.width, tire.diameter)
     pos = q > 0
     q_safe = jnp.where(pos, q, 1.0)
-    guess = q_safe if z_guess is None else jnp.where(pos, z_guess, q_safe)
-    z = _sinkage_root(q_safe, tire.k_t, C, m, guess)
+    guess = q_safe if z_guess is None else jnp.where(pos, jax.lax.stop_gradient(z_guess), q_safe)
+    z, dzdq = _sinkage_root(q_safe, tire.k_t, C, m, guess)
     z0 = jnp.where(pos, z, 0.0)
     W = jnp.where(pos, tire.k_t * (q_safe - z), 0.0)
+    if with_slope:
+        return W, z0, jax.lax.stop_gradient(jnp.where(pos, dzdq, 0.0))
     return W, z0
 
 

@@ -15,7 +15,13 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from ._contact import contact, static_sinkage, unit_delay_contact, warn_if_unit_delay_diverges
+from ._contact import (
+    rigid_contact,
+    soft_contact,
+    static_sinkage,
+    unit_delay_contact,
+    warn_if_unit_delay_diverges,
+)
 from ._metrics import Sums
 from ._params import Vehicle
 from ._soil import AbstractTerrain, Rigid
@@ -47,9 +53,10 @@ class Model(eqx.Module):
       or "unit_delay" (the paper's ECU shortcut; warns when it diverges).
     """
 
-    vehicle: Vehicle = Vehicle()
-    terrain: AbstractTerrain = Rigid()
-    controller: AbstractController = Passive()
+    # default_factory: no arrays at import time (that would start JAX's backend too early)
+    vehicle: Vehicle = eqx.field(default_factory=Vehicle)
+    terrain: AbstractTerrain = eqx.field(default_factory=Rigid)
+    controller: AbstractController = eqx.field(default_factory=Passive)
     dt: Float[Array, ""] = eqx.field(converter=jnp.asarray, default=1e-3)
     substeps: int = eqx.field(static=True, default=1, converter=_as_int)
     contact: str = eqx.field(static=True, default="exact")
@@ -74,7 +81,9 @@ class State(NamedTuple):
 
     y: Float[Array, "4"]  # z_s, v_s, z_u, v_u
     memory: object  # controller memory
-    z0: Float[Array, ""]  # last sinkage: warm start (exact) or the delayed value (unit_delay)
+    z0: Float[Array, ""]  # last sinkage: predictor base (exact) or the delayed value (unit_delay)
+    q0: Float[Array, ""]  # tire compression at which z0 was solved, m (exact mode)
+    dzdq: Float[Array, ""]  # dz0/dq there: the predictor's slope (exact mode)
     z_s0: Float[Array, ""]  # static equilibrium of body and wheel, m
     z_r0: Float[Array, ""]  # road elevation at k = 0, m
     sums: Sums
@@ -109,8 +118,9 @@ def init_state(model: Model, z_r0) -> State:
     z_static = static_sinkage(model.vehicle, model.terrain).astype(dtype)
     z_s0 = z_r0 - z_static
     y = jnp.stack([z_s0, jnp.zeros_like(z_s0), z_s0, jnp.zeros_like(z_s0)])
-    return State(y=y, memory=model.controller.init_memory(dtype), z0=z_static, z_s0=z_s0,
-                 z_r0=z_r0, sums=Sums.zeros(dtype))
+    q_static = model.vehicle.static_tire_deflection.astype(dtype) + z_static
+    return State(y=y, memory=model.controller.init_memory(dtype), z0=z_static, q0=q_static,
+                 dzdq=jnp.zeros_like(z_static), z_s0=z_s0, z_r0=z_r0, sums=Sums.zeros(dtype))
 
 
 def _tire_compression(vehicle: Vehicle, z_u, z_r):
@@ -125,30 +135,40 @@ def _accelerations(vehicle: Vehicle, y, F, W):
     return a_s, a_u
 
 
-def _contact_at(model: Model, z_u, z_r, z0_mem):
+def _contact_at(model: Model, z_u, z_r, state: State, with_slope: bool = False):
+    """Tire force and sinkage at wheel position z_u; exact mode warm-starts the solve
+    from the tangent predictor z0 + dz0/dq (q - q0) of the last period-start solution."""
     q = _tire_compression(model.vehicle, z_u, z_r)
-    if model.contact == "exact":
-        return contact(q, model.vehicle.tire, model.terrain, z_guess=z0_mem)
-    return unit_delay_contact(q, model.vehicle.tire, model.terrain, z0_mem)
+    tire, terrain = model.vehicle.tire, model.terrain
+    if model.contact == "unit_delay":
+        W, z0 = unit_delay_contact(q, tire, terrain, state.z0)
+        return (W, z0, q, jnp.zeros_like(q)) if with_slope else (W, z0)
+    if isinstance(terrain, Rigid):
+        W, z0 = rigid_contact(q, tire)
+        return (W, z0, q, jnp.zeros_like(q)) if with_slope else (W, z0)
+    guess = state.z0 + state.dzdq * (q - state.q0)
+    out = soft_contact(q, tire, terrain, z_guess=guess, with_slope=with_slope)
+    return (*out[:2], q, out[2]) if with_slope else out
 
 
-def _rk4(model: Model, y, F, z_r, z0_mem):
-    def f(y):
-        W, _ = _contact_at(model, y[2], z_r, z0_mem)
+def _rk4(model: Model, y, F, z_r, state: State, W_start):
+    def f(y, W=None):
+        if W is None:
+            W, _ = _contact_at(model, y[2], z_r, state)
         a_s, a_u = _accelerations(model.vehicle, y, F, W)
         return jnp.stack([y[1], a_s, y[3], a_u])
 
     h = model.dt / model.substeps
 
-    def rk4(_, y):
-        k1 = f(y)
+    def rk4(i, y, W0=None):
+        k1 = f(y, W0)
         k2 = f(y + 0.5 * h * k1)
         k3 = f(y + 0.5 * h * k2)
         k4 = f(y + h * k3)
         return y + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
     if model.substeps == 1:
-        return rk4(0, y)
+        return rk4(0, y, W_start)  # the first stage is the period start: reuse its contact
     return jax.lax.fori_loop(0, model.substeps, rk4, y)  # a loop, not an unrolled graph
 
 
@@ -162,17 +182,21 @@ def step(model: Model, state: State, z_r, weight=1.0) -> tuple[State, Observatio
     dev = Deviation(z_s=y[0] - state.z_s0, v_s=y[1], z_u=y[2] - state.z_s0, v_u=y[3],
                     z_r=z_r - state.z_r0)
     F = model.controller.force(veh, dev, state.memory)
-    W, z0 = _contact_at(model, y[2], z_r, state.z0)
+    W, z0, q0, dzdq = _contact_at(model, y[2], z_r, state, with_slope=True)
     a_s, _ = _accelerations(veh, y, F, W)
     obs = Observation(z_s=y[0], v_s=y[1], z_u=y[2], v_u=y[3], z_r=z_r, sinkage=z0, W=W, F=F,
                       a_s=a_s)
     sums = state.sums.add(a_s, obs.susp_defl, (W - veh.static_load) / veh.tire.k_t, obs.power,
                           weight)
-    # exact: z0 is only a warm start, and the period-start root is the best one we have.
-    # unit_delay: the stages use the previous period's sinkage; z0 is remembered for the next.
-    y_next = _rk4(model, y, F, z_r, z0 if model.contact == "exact" else state.z0)
+    if model.contact == "exact":
+        # The stages predict their sinkage from this period-start solution.
+        stage_state = state._replace(z0=z0, q0=q0, dzdq=dzdq)
+    else:
+        # unit_delay: the stages use the previous period's sinkage; z0 is kept for the next.
+        stage_state = state
+    y_next = _rk4(model, y, F, z_r, stage_state, W)
     new = State(y=y_next, memory=model.controller.update_memory(state.memory, a_s), z0=z0,
-                z_s0=state.z_s0, z_r0=state.z_r0, sums=sums)
+                q0=q0, dzdq=dzdq, z_s0=state.z_s0, z_r0=state.z_r0, sums=sums)
     return new, obs
 
 

@@ -53,7 +53,7 @@ class Vehicle(eqx.Module):
     m_u: Float[Array, ""] = eqx.field(converter=jnp.asarray, default=55.0)
     k_s: Float[Array, ""] = eqx.field(converter=jnp.asarray, default=40e3)
     c_s: Float[Array, ""] = eqx.field(converter=jnp.asarray, default=2.5e3)
-    tire: Tire = Tire()
+    tire: Tire = eqx.field(default_factory=Tire)
 
     def __check_init__(self):
         check_positive("vehicle.m_s", self.m_s, "kg")

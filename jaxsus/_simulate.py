@@ -12,11 +12,14 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 from jaxtyping import Array, Float
 
 from ._metrics import Metrics
 from ._model import Model, Observation, init_state, step
-from ._validate import JaxsusError, is_concrete
+from ._validate import JaxsusError
+
+ROAD_AXIS = "roads"
 
 
 class SimResult(eqx.Module):
@@ -34,7 +37,21 @@ class SimResult(eqx.Module):
 
 
 def _cast(model: Model, dtype) -> Model:
-    return jax.tree.map(lambda x: x.astype(dtype) if eqx.is_inexact_array(x) else x, model)
+    """Every parameter leaf as an array of the run's dtype.
+
+    Plain Python numbers (e.g. put in by `eqx.tree_at`) would otherwise be
+    static to `filter_jit`, recompiling for every new value.
+    """
+
+    def cast(x):
+        if isinstance(x, (bool, np.bool_)):
+            return x
+        if isinstance(x, (float, int, np.number)) or eqx.is_inexact_array(x) or (
+                isinstance(x, (np.ndarray, jax.Array)) and jnp.issubdtype(x.dtype, jnp.integer)):
+            return jnp.asarray(x).astype(dtype)
+        return x
+
+    return jax.tree.map(cast, model)
 
 
 def _scan_one(model: Model, z_r, trajectory: bool, segment: int | None):
@@ -68,23 +85,76 @@ def _scan_one(model: Model, z_r, trajectory: bool, segment: int | None):
     return metrics, obs
 
 
+def _check_roads(roads):
+    return eqx.error_if(roads, ~jnp.all(jnp.isfinite(roads)), "jaxsus.simulate: roads contain "
+                        "NaN or inf")
+
+
+NONFINITE_MESSAGE = ("jaxsus.simulate: non-finite metrics (the run diverged: check dt, gains "
+                     "and ranges)")
+
+
+def _check_finite(metrics):
+    return eqx.error_if(metrics, ~metrics.all_finite(), NONFINITE_MESSAGE)
+
+
 @eqx.filter_jit
 def _simulate(model, roads, trajectory, segment, throw):
     fn = lambda r: _scan_one(model, r, trajectory, segment)  # noqa: E731
+    if throw:
+        roads = _check_roads(roads)
     if roads.ndim == 1:
         metrics, obs = fn(roads)
     else:
         metrics, obs = jax.vmap(fn)(roads)
-    if throw:
-        metrics = eqx.error_if(
-            metrics, ~metrics.all_finite(),
-            "jaxsus.simulate: non-finite metrics (the run diverged: check dt, gains and ranges)",
-        )
-    return metrics, obs
+    return (_check_finite(metrics) if throw else metrics), obs
+
+
+@eqx.filter_jit
+def _simulate_sharded(model, roads, trajectory, segment, mesh):
+    """The same vmapped scan, one block of roads per device (shard_map over the batch).
+
+    No `eqx.error_if` in here: a host callback that raises on one device would
+    leave the others waiting in a collective. `simulate` checks on the host.
+    """
+    n = roads.shape[0]
+    n_dev = mesh.devices.size
+    pad = (-n) % n_dev
+    if pad:  # repeat the last road: padded lanes are real roads, then dropped
+        roads = jnp.concatenate([roads, jnp.repeat(roads[-1:], pad, axis=0)])
+
+    def block(model, r):
+        return jax.vmap(lambda x: _scan_one(model, x, trajectory, segment))(r)
+
+    spec = P(ROAD_AXIS)
+    metrics, obs = jax.shard_map(block, mesh=mesh, in_specs=(P(), spec), out_specs=spec,
+                                 check_vma=False)(
+        model, jax.lax.with_sharding_constraint(roads, NamedSharding(mesh, spec)))
+    return jax.tree.map(lambda a: a[:n], (metrics, obs))
+
+
+def _is_false(flag) -> bool:
+    """True if `flag` is a concrete False; under an outer jit/grad it is abstract: False."""
+    try:
+        return not bool(flag)
+    except jax.errors.ConcretizationTypeError:
+        return False
+
+
+def road_mesh(devices=None) -> Mesh:
+    """A 1-D device mesh over which `simulate` shards the road batch (axis name "roads").
+
+    Default: every device of this process (`jax.local_devices()`); with
+    `jax.distributed.initialize()` pass `jax.devices()` for every host's devices.
+    """
+    devs = jax.local_devices() if devices is None else list(devices)
+    if not devs:
+        raise JaxsusError("devices must name at least one device")
+    return Mesh(np.array(devs), (ROAD_AXIS,))
 
 
 def simulate(model: Model, roads, *, trajectory: bool = False, remat_segment: int | None = None,
-             throw: bool = True) -> SimResult:
+             throw: bool = True, devices="auto") -> SimResult:
     """Simulate one road `(n_steps,)` or a batch `(n_roads, n_steps)` of road elevations, m.
 
     One road sample per control period `model.dt`. The computation runs in the
@@ -95,23 +165,73 @@ def simulate(model: Model, roads, *, trajectory: bool = False, remat_segment: in
     - `remat_segment`: checkpoint every this many periods, bounding reverse-mode
       memory (gradients recompute each segment once). None: no checkpointing.
     - `throw`: raise if any metric is non-finite (a diverged run) instead of returning NaN.
+      (On the sharded path the check runs on the host after the call, so inside
+      an outer `jit` it is skipped there; use `metrics.all_finite()`.)
+    - `devices`: where a batch runs. "auto" (default): sharded over all local
+      devices when there are several (GPUs, or CPU devices made with
+      `jaxsus.use_host_devices()`), else on the default device; None: never
+      shard; or a list of devices. Results do not depend on the choice.
 
     jit-compiled; differentiate with `jax.grad`, batch models with `jax.vmap`.
     """
-    roads = jnp.asarray(roads)
+    if not isinstance(roads, jax.Array):
+        roads = np.asarray(roads)
     if not jnp.issubdtype(roads.dtype, jnp.floating):
         roads = roads.astype(jnp.result_type(float))
+    if isinstance(roads, np.ndarray) and not np.all(np.isfinite(roads)):
+        raise JaxsusError("roads contain NaN or inf")  # cheap host-side check
+    roads = jnp.asarray(roads)
     if roads.ndim not in (1, 2):
         raise JaxsusError(f"roads must have shape (n_steps,) or (n_roads, n_steps), "
                           f"got {roads.shape}")
     if roads.shape[-1] < 1:
         raise JaxsusError("roads must hold at least one sample per road")
-    if is_concrete(roads) and not bool(np.all(np.isfinite(np.asarray(roads)))):
-        raise JaxsusError("roads contain NaN or inf")
     if remat_segment is not None and int(remat_segment) < 1:
         raise JaxsusError(f"remat_segment must be >= 1 or None, got {remat_segment}")
     model = _cast(model, roads.dtype)
-    metrics, obs = _simulate(model, roads, bool(trajectory),
-                             None if remat_segment is None else int(remat_segment), bool(throw))
+    seg = None if remat_segment is None else int(remat_segment)
+    mesh = None
+    if roads.ndim == 2 and devices is not None:
+        devs = jax.local_devices() if isinstance(devices, str) and devices == "auto" else devices
+        if isinstance(devices, str) and devices != "auto":
+            raise JaxsusError(f'devices must be "auto", None or a list of devices, got {devices!r}')
+        if len(devs) > 1:
+            mesh = road_mesh(devs)
+    if mesh is None:
+        metrics, obs = _simulate(model, roads, bool(trajectory), seg, bool(throw))
+    else:
+        if throw and _is_false(jnp.all(jnp.isfinite(roads))):
+            raise JaxsusError("roads contain NaN or inf")
+        metrics, obs = _simulate_sharded(model, roads, bool(trajectory), seg, mesh)
+        if throw and _is_false(metrics.all_finite()):
+            raise JaxsusError(NONFINITE_MESSAGE)
     t = model.dt * jnp.arange(roads.shape[-1], dtype=roads.dtype)
     return SimResult(metrics=metrics, trajectory=obs, t=t)
+
+
+def use_host_devices(n: int | None = None) -> int:
+    """Split the CPU into `n` XLA devices (default: all cores) so batches shard across cores.
+
+    Must run before JAX first touches a device (before any computation);
+    afterwards it changes nothing and returns the current device count. The
+    CLI does this by default. Equivalent to setting
+    `XLA_FLAGS=--xla_force_host_platform_device_count=n` before starting Python.
+    """
+    import os
+
+    n = (os.cpu_count() or 1) if n is None else int(n)
+    if n < 1:
+        raise JaxsusError(f"n must be >= 1, got {n}")
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_force_host_platform_device_count" not in flags and not _backend_started():
+        os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={n}".strip()
+    return n if not _backend_started() else jax.local_device_count()
+
+
+def _backend_started() -> bool:
+    try:
+        from jax._src import xla_bridge
+
+        return bool(xla_bridge.backends_are_initialized())
+    except Exception:  # private API moved: assume started, change nothing
+        return True

@@ -4,6 +4,9 @@ import pytest
 import jaxsus  # noqa: F401  (turns on float64)
 
 jax.config.update("jax_enable_x64", True)
+# Two CPU devices for the whole suite, as the CLI sets up: batches take the sharded
+# path (test_sharding.py compares it with the unsharded one).
+jaxsus.use_host_devices(2)
 
 
 @pytest.fixture(scope="session")

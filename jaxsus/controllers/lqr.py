@@ -60,12 +60,13 @@ class LQRDesign(eqx.Module):
         return np.linalg.eigvals(np.asarray(self.A - self.B @ self.K[None, :]))
 
 
-def lqr_design(vehicle: Vehicle = Vehicle(), q1=PAPER_WEIGHTS[0], q2=PAPER_WEIGHTS[1],
+def lqr_design(vehicle: Vehicle | None = None, q1=PAPER_WEIGHTS[0], q2=PAPER_WEIGHTS[1],
                q3=PAPER_WEIGHTS[2]) -> LQRDesign:
     """Solve the paper's LQR on the rigid model; differentiable in weights and vehicle.
 
     Raises `RiccatiError` (a `JaxsusError`) when the weights admit no stabilising gain.
     """
+    vehicle = Vehicle() if vehicle is None else vehicle
     for name, q in (("q1", q1), ("q2", q2), ("q3", q3)):
         if is_concrete(q) and not np.isfinite(np.asarray(q, dtype=float)).all():
             raise JaxsusError(f"LQR weight {name} must be finite, got {q}")
@@ -95,7 +96,7 @@ class LQR(AbstractController):
             raise JaxsusError(f"LQR.K must have 4 entries, got shape {np.shape(self.K)}")
 
     @classmethod
-    def design(cls, vehicle: Vehicle = Vehicle(), q1=PAPER_WEIGHTS[0], q2=PAPER_WEIGHTS[1],
+    def design(cls, vehicle: Vehicle | None = None, q1=PAPER_WEIGHTS[0], q2=PAPER_WEIGHTS[1],
                q3=PAPER_WEIGHTS[2]) -> "LQR":
         return cls(K=lqr_design(vehicle, q1, q2, q3).K)
 

@@ -1,0 +1,71 @@
+"""The road batch sharded over devices gives the unsharded results; no recompiles."""
+
+import logging
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxsus
+
+
+def test_suite_runs_on_two_devices():
+    assert jax.local_device_count() == 2  # conftest: jaxsus.use_host_devices(2)
+
+
+@pytest.mark.parametrize("n_roads", [4, 5])  # 5: padded to a multiple of the device count
+def test_sharded_equals_unsharded(soil, n_roads):
+    roads = jaxsus.generate_roads(2, jaxsus.iso_road("D", 15.0), n_roads, 800, 1e-3)
+    model = jaxsus.Model(terrain=soil, controller=jaxsus.VIC())
+    a = jaxsus.simulate(model, roads, trajectory=True, devices="auto")
+    b = jaxsus.simulate(model, roads, trajectory=True, devices=None)
+    for k in jaxsus.METRIC_NAMES:
+        np.testing.assert_allclose(np.asarray(getattr(a.metrics, k)),
+                                   np.asarray(getattr(b.metrics, k)), rtol=1e-13, atol=0)
+    np.testing.assert_allclose(np.asarray(a.trajectory.a_s), np.asarray(b.trajectory.a_s),
+                               rtol=1e-13, atol=1e-15)
+    assert a.metrics.rms_body_acc.shape == (n_roads,)
+
+
+def test_sharded_gradient_equals_unsharded(soil):
+    roads = jaxsus.generate_roads(4, jaxsus.iso_road("C"), 4, 400, 1e-3)
+    model = jaxsus.Model(terrain=soil, controller=jaxsus.VIC())
+
+    def loss(c, devices):
+        m = eqx.tree_at(lambda m: m.controller.C_base, model, c)
+        return jnp.mean(jaxsus.simulate(m, roads, devices=devices, remat_segment=100)
+                        .metrics.rms_body_acc)
+
+    g_sharded = jax.grad(loss)(2500.0, "auto")
+    g_single = jax.grad(loss)(2500.0, None)
+    assert float(g_sharded) == pytest.approx(float(g_single), rel=1e-12)
+
+
+def test_diverged_sharded_run_raises():
+    model = jaxsus.Model(controller=jaxsus.LQR(K=[0.0, -3e5, 0.0, 0.0]))
+    roads = jaxsus.generate_roads(0, jaxsus.iso_road("C"), 2, 20000, 1e-3)
+    with pytest.raises(jaxsus.JaxsusError, match="non-finite metrics"):
+        jaxsus.simulate(model, roads, devices="auto")
+
+
+def _count_compiles(caplog, fn):
+    caplog.clear()
+    with jax.log_compiles(True), caplog.at_level(logging.WARNING):
+        jax.block_until_ready(fn())
+    return sum("Compiling" in r.getMessage() for r in caplog.records)
+
+
+@pytest.mark.parametrize("devices", ["auto", None])
+def test_second_call_does_not_recompile(caplog, soil, devices):
+    road = jaxsus.iso_road("C")
+    model = jaxsus.Model(terrain=soil, controller=jaxsus.VIC())
+    first = jaxsus.generate_roads(0, road, 4, 300, 1e-3)
+    other = jaxsus.generate_roads(1, road, 4, 300, 1e-3)
+    assert _count_compiles(caplog, lambda: jaxsus.simulate(model, first, devices=devices)
+                           .metrics) > 0
+    # New roads of the same shape and new gain values: same compiled program.
+    model2 = eqx.tree_at(lambda m: (m.controller.C_base, m.vehicle.k_s), model, (3000.0, 35e3))
+    assert _count_compiles(caplog, lambda: jaxsus.simulate(model2, other, devices=devices)
+                           .metrics) == 0
