@@ -203,6 +203,11 @@ def simulate(model: Model, roads, *, trajectory: bool = False, remat_segment: in
         if throw and _is_false(jnp.all(jnp.isfinite(roads))):
             raise JaxsusError("roads contain NaN or inf")
         metrics, obs = _simulate_sharded(model, roads, bool(trajectory), seg, mesh)
+        if any(d.process_index != jax.process_index() for d in mesh.devices.flat):
+            # Multi-host mesh: every process passed the same roads; give each the whole answer.
+            from jax.experimental import multihost_utils
+
+            metrics, obs = multihost_utils.process_allgather((metrics, obs), tiled=True)
         if throw and _is_false(metrics.all_finite()):
             raise JaxsusError(NONFINITE_MESSAGE)
     t = model.dt * jnp.arange(roads.shape[-1], dtype=roads.dtype)
