@@ -11,7 +11,6 @@ m = (2n + 1) / 2. The contact solver works with that inverse form.
 
 from __future__ import annotations
 
-import json
 import os
 
 import equinox as eqx
@@ -19,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from ._validate import JaxsusError, check_nonnegative, check_range, is_concrete
+from ._validate import JaxsusError, check_nonnegative, check_range, is_concrete, read_json
 
 
 class AbstractTerrain(eqx.Module):
@@ -154,13 +153,7 @@ def load_soil(spec: str) -> Soil:
     if spec in _TABLE:
         return get_soil(spec)
     if spec.endswith(".json") or os.path.exists(spec):
-        try:
-            with open(spec) as fh:
-                d = json.load(fh)
-        except FileNotFoundError:
-            raise JaxsusError(f"soil file not found: {spec}") from None
-        except (json.JSONDecodeError, UnicodeDecodeError) as e:
-            raise JaxsusError(f"soil file {spec} is not valid JSON: {e}") from None
+        d = read_json(spec, "soil file")
         if "soil" in d and isinstance(d["soil"], dict):
             d = d["soil"]
         missing = [k for k in ("n", "k_c", "k_phi") if k not in d]

@@ -8,6 +8,7 @@ by the simulator instead).
 
 from __future__ import annotations
 
+import json
 import math
 
 import jax
@@ -73,3 +74,17 @@ def _fmt(x: float) -> str:
     if x == -math.inf:
         return "-inf"
     return f"{x:g}"
+
+
+def read_json(path: str, what: str) -> dict:
+    """A JSON object from `path`; `JaxsusError` naming `what` if missing or malformed."""
+    try:
+        with open(path) as fh:
+            d = json.load(fh)
+    except FileNotFoundError:
+        raise JaxsusError(f"{what} not found: {path}") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise JaxsusError(f"{what} {path} is not valid JSON: {e}") from None
+    if not isinstance(d, dict):
+        raise JaxsusError(f"{what} {path} must hold a JSON object")
+    return d

@@ -17,14 +17,12 @@ each clipped to its admissible range.
 
 from __future__ import annotations
 
-import json
-
 import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from .._validate import JaxsusError, check_nonnegative, check_positive, is_concrete
+from .._validate import JaxsusError, check_nonnegative, check_positive, is_concrete, read_json
 from ._base import AbstractController, Deviation
 
 # JSON keys (MODEL.md) -> field names ("lambda" is a Python keyword).
@@ -134,14 +132,7 @@ class VIC(AbstractController):
 
     @classmethod
     def from_json(cls, path: str) -> "VIC":
-        try:
-            with open(path) as fh:
-                d = json.load(fh)
-        except FileNotFoundError:
-            raise JaxsusError(f"VIC parameter file not found: {path}") from None
-        except (json.JSONDecodeError, UnicodeDecodeError) as e:
-            raise JaxsusError(f"VIC parameter file {path} is not valid JSON: {e}") from None
-        return cls.from_dict(d, source=path)
+        return cls.from_dict(read_json(path, "VIC parameter file"), source=path)
 
 
 def _check_finite(name, v):
