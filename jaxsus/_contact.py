@@ -21,6 +21,7 @@ import warnings
 
 import jax
 import jax.numpy as jnp
+from jax.custom_derivatives import SymbolicZero
 from jaxtyping import Array, Float
 
 from ._params import Tire, Vehicle
@@ -83,16 +84,29 @@ def _sinkage_root(q, k_t, C, m, z_guess):
     return _newton_root(q, k_t, C, m, z_guess)
 
 
-@_sinkage_root.defjvp
 def _sinkage_root_jvp(primals, tangents):
+    # symbolic_zeros: a simulation differentiated only in controller gains carries
+    # no soil or tire tangents, so their terms (a log and a pow) are skipped.
     q, k_t, C, m, z_guess = primals
     dq, dk_t, dC, dm, _ = tangents
     z, dzdq = _sinkage_root(q, k_t, C, m, z_guess)
     zs = jnp.maximum(z, _tiny(z))
     zm = zs**m
     slope = C * m * zm / zs + k_t
-    dr = -k_t * dq + (z - q) * dk_t + zm * dC + C * zm * jnp.log(zs) * dm
+    nonzero = lambda t: not isinstance(t, SymbolicZero)  # noqa: E731
+    dr = jnp.zeros_like(z)
+    if nonzero(dq):
+        dr = dr - k_t * dq
+    if nonzero(dk_t):
+        dr = dr + (z - q) * dk_t
+    if nonzero(dC):
+        dr = dr + zm * dC
+    if nonzero(dm):
+        dr = dr + C * zm * jnp.log(zs) * dm
     return (z, dzdq), (-dr / slope, jnp.zeros_like(dzdq))
+
+
+_sinkage_root.defjvp(_sinkage_root_jvp, symbolic_zeros=True)
 
 
 def soft_contact(q, tire: Tire, soil: Soil, z_guess=None, *, with_slope: bool = False):

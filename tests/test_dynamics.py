@@ -141,3 +141,19 @@ def test_checkpointed_segments_match(vehicle, soil, iso_c_roads):
                                    np.asarray(getattr(a.metrics, k)), rtol=1e-12)
     np.testing.assert_allclose(np.asarray(b.trajectory.a_s), np.asarray(a.trajectory.a_s),
                                rtol=1e-12, atol=1e-14)
+
+
+def test_vmap_over_parameter_sets(soil, iso_c_roads):
+    # A batch of VIC damping values through one vmapped simulate equals one run per value.
+    import equinox as eqx
+
+    base = jaxsus.Model(terrain=soil, controller=jaxsus.VIC())
+    values = jnp.array([1500.0, 2500.0, 4000.0])
+    batched = jax.vmap(lambda c: jaxsus.simulate(
+        eqx.tree_at(lambda m: m.controller.C_base, base, c), iso_c_roads).metrics.rms_body_acc)(values)
+    assert batched.shape == (3, iso_c_roads.shape[0])
+    for i, c in enumerate(np.asarray(values)):
+        single = jaxsus.simulate(eqx.tree_at(lambda m: m.controller.C_base, base, float(c)),
+                                 iso_c_roads).metrics.rms_body_acc
+        np.testing.assert_allclose(np.asarray(batched[i]), np.asarray(single), rtol=1e-12)
+    assert not np.allclose(np.asarray(batched[0]), np.asarray(batched[2]))
