@@ -137,3 +137,10 @@ def test_console_script_installed():
     r = subprocess.run([exe, "simulate", "--road", "/nonexistent.npy"], capture_output=True,
                        text=True, timeout=120)
     assert r.returncode == 2 and r.stderr.startswith("jaxsus: error: road file not found")
+
+
+def test_closed_pipe_is_not_an_error():
+    exe = shutil.which("jaxsus") or str(__import__("pathlib").Path(sys.executable).parent / "jaxsus")
+    r = subprocess.run(f"'{exe}' soils | head -n 1", shell=True, capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 0 and r.stderr == "" and r.stdout.startswith("Built-in soils")
