@@ -34,6 +34,18 @@ def _positive_float(name):
     return conv
 
 
+def _nonnegative_float(name):
+    def conv(s):
+        try:
+            v = float(s)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a number, got {s!r}") from None
+        if not np.isfinite(v) or v < 0:
+            raise argparse.ArgumentTypeError(f"{name} must be >= 0, got {s}")
+        return v
+    return conv
+
+
 def _positive_int(name):
     def conv(s):
         try:
@@ -195,7 +207,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--vic-params", help="VIC parameter JSON (keys of MODEL.md, SI units)")
     s.add_argument("--lqr-weights", type=float, nargs=3, default=[0.8, 1000.0, 1000.0],
                    metavar=("Q1", "Q2", "Q3"), help="LQR weights (default 0.8 1000 1000)")
-    s.add_argument("--skyhook-c", type=float, default=5000.0, help="skyhook damping, N s/m")
+    s.add_argument("--skyhook-c", type=_nonnegative_float("--skyhook-c"), default=5000.0,
+                   help="skyhook damping, N s/m (default 5000)")
     s.add_argument("--contact", default="exact", choices=["exact", "unit_delay"])
     s.add_argument("--substeps", type=_positive_int("--substeps"), default=1,
                    help="RK4 sub-steps per period (default 1)")

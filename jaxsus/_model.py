@@ -8,6 +8,8 @@ at every evaluation of the dynamics. The loop lives in `_simulate.py`.
 
 from __future__ import annotations
 
+import math
+import warnings
 from typing import NamedTuple
 
 import equinox as eqx
@@ -25,7 +27,7 @@ from ._contact import (
 from ._metrics import Sums
 from ._params import Vehicle
 from ._soil import AbstractTerrain, Rigid
-from ._validate import JaxsusError, check_positive
+from ._validate import JaxsusError, check_positive, is_concrete
 from .controllers import AbstractController, Deviation, Passive
 
 CONTACT_MODES = ("exact", "unit_delay")
@@ -74,6 +76,33 @@ class Model(eqx.Module):
                               f"Skyhook), got {type(self.controller).__name__}")
         if self.contact == "unit_delay":
             warn_if_unit_delay_diverges(self.vehicle, self.terrain)
+        _warn_if_step_too_large(self.vehicle, self.dt, self.substeps)
+
+
+# RK4's stability interval on the imaginary axis is |h omega| < 2.83; warn before it.
+RK4_H_OMEGA_WARN = 2.0
+
+
+def _warn_if_step_too_large(vehicle: Vehicle, dt, substeps: int) -> None:
+    """Warn when the RK4 sub-step is near the stability limit of the wheel-hop mode.
+
+    A run past it need not blow up (lift-off bounds it), so it would otherwise
+    return wrong numbers silently. omega uses the rigid-road (stiffest) tire.
+    """
+    if not all(is_concrete(x) for x in (vehicle.k_s, vehicle.m_u, vehicle.tire.k_t, dt)):
+        return
+    try:
+        omega = math.sqrt(float(vehicle.k_s + vehicle.tire.k_t) / float(vehicle.m_u))
+        h = float(dt) / substeps
+    except TypeError:  # batched parameter sets: skip
+        return
+    if h * omega > RK4_H_OMEGA_WARN:
+        warnings.warn(
+            f"dt / substeps = {h:g} s is near or past RK4's stability limit for the wheel-hop "
+            f"mode (omega = sqrt((k_s + k_t)/m_u) = {omega:.1f} rad/s, h omega = {h * omega:.2f} "
+            f"> {RK4_H_OMEGA_WARN}): results will be wrong. Use dt <= "
+            f"{RK4_H_OMEGA_WARN / omega:.3g} s or more substeps.",
+            RuntimeWarning, stacklevel=3)
 
 
 class State(NamedTuple):

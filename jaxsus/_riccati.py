@@ -67,6 +67,10 @@ def check_care(A, B, Q, R, N) -> None:
     """
     if not all(is_concrete(x) for x in (A, B, Q, R, N)):
         return
+    # Tolerances follow the precision the matrices were built in (float32 leaves
+    # ~1e-7 relative cancellation error in Q - N R^-1 N').
+    eps = max(np.finfo(np.result_type(*(np.asarray(x).dtype for x in (A, B, Q, R, N)))).eps,
+              np.finfo(np.float64).eps)
     A, B, Q, R, N = (np.asarray(x, dtype=float) for x in (A, B, Q, R, N))
     if not np.all(np.isfinite(np.concatenate([x.ravel() for x in (A, B, Q, R, N)]))):
         raise RiccatiError("LQR design matrices contain NaN or inf")
@@ -78,14 +82,14 @@ def check_care(A, B, Q, R, N) -> None:
         )
     H, Qh = _hamiltonian(A, B, Q, R, N)
     qh_eig = np.linalg.eigvalsh(0.5 * (np.asarray(Qh) + np.asarray(Qh).T))
-    scale = max(1.0, np.max(np.abs(qh_eig)))
-    if np.min(qh_eig) < -1e-10 * scale:
+    scale = max(1.0, np.max(np.abs(Q)), np.max(np.abs(qh_eig)))
+    if np.min(qh_eig) < -100 * eps * scale:
         raise RiccatiError(
             "LQR needs Q - N R^-1 N' >= 0 (positive semidefinite); its smallest eigenvalue is "
             f"{np.min(qh_eig):g}. For the quarter car that is diag(q2, 0, q3, 0): q2, q3 >= 0."
         )
     ev = np.linalg.eigvals(np.asarray(H))
-    tol = 1e-8 * max(1.0, np.max(np.abs(ev)))
+    tol = max(1e-8, 1e3 * eps) * max(1.0, np.max(np.abs(ev)))
     on_axis = ev[np.abs(ev.real) <= tol]
     if on_axis.size:
         raise RiccatiError(

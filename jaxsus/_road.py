@@ -90,13 +90,16 @@ def _one_road(key, road: Road, n_steps: int, dt, dtype):
     a = 2.0 * math.pi * road.f_min
     phi = jnp.exp(-a * dt)
     step_sd = road.sigma * jnp.sqrt((1.0 - phi**2) / (2.0 * a))
-    xi = jax.random.normal(key, (n_steps - 1,), dtype=dtype)
+    # Draw and filter in the widest float available, then cast: float32 and float64
+    # runs of the same seed see the same road (to rounding).
+    wide = jnp.result_type(float)
+    xi = jax.random.normal(key, (n_steps - 1,), dtype=wide)
 
     def body(z, x):
         z_next = phi * z + step_sd * x
         return z_next, z_next
 
-    z0 = jnp.zeros((), dtype)
+    z0 = jnp.zeros((), wide)
     _, rest = jax.lax.scan(body, z0, xi)
     return jnp.concatenate([z0[None], rest]).astype(dtype)
 

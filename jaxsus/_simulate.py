@@ -85,11 +85,6 @@ def _scan_one(model: Model, z_r, trajectory: bool, segment: int | None):
     return metrics, obs
 
 
-def _check_roads(roads):
-    return eqx.error_if(roads, ~jnp.all(jnp.isfinite(roads)), "jaxsus.simulate: roads contain "
-                        "NaN or inf")
-
-
 NONFINITE_MESSAGE = ("jaxsus.simulate: non-finite metrics (the run diverged: check dt, gains "
                      "and ranges)")
 
@@ -99,15 +94,10 @@ def _check_finite(metrics):
 
 
 @eqx.filter_jit
-def _simulate(model, roads, trajectory, segment, throw):
-    fn = lambda r: _scan_one(model, r, trajectory, segment)  # noqa: E731
-    if throw:
-        roads = _check_roads(roads)
+def _simulate(model, roads, trajectory, segment):
     if roads.ndim == 1:
-        metrics, obs = fn(roads)
-    else:
-        metrics, obs = jax.vmap(fn)(roads)
-    return (_check_finite(metrics) if throw else metrics), obs
+        return _scan_one(model, roads, trajectory, segment)
+    return jax.vmap(lambda r: _scan_one(model, r, trajectory, segment))(roads)
 
 
 @eqx.filter_jit
@@ -133,12 +123,8 @@ def _simulate_sharded(model, roads, trajectory, segment, mesh):
     return jax.tree.map(lambda a: a[:n], (metrics, obs))
 
 
-def _is_false(flag) -> bool:
-    """True if `flag` is a concrete False; under an outer jit/grad it is abstract: False."""
-    try:
-        return not bool(flag)
-    except jax.errors.ConcretizationTypeError:
-        return False
+def _is_traced(*trees) -> bool:
+    return any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(trees))
 
 
 def road_mesh(devices=None) -> Mesh:
@@ -164,9 +150,10 @@ def simulate(model: Model, roads, *, trajectory: bool = False, remat_segment: in
     - `trajectory`: also return the signals at every period start (memory ~ roads x steps).
     - `remat_segment`: checkpoint every this many periods, bounding reverse-mode
       memory (gradients recompute each segment once). None: no checkpointing.
-    - `throw`: raise if any metric is non-finite (a diverged run) instead of returning NaN.
-      (On the sharded path the check runs on the host after the call, so inside
-      an outer `jit` it is skipped there; use `metrics.all_finite()`.)
+    - `throw`: raise `JaxsusError` if any metric is non-finite (a diverged run, or
+      NaN roads) instead of returning NaN. Inside your own `jit`/`grad` the check
+      is an in-graph `eqx.error_if` (skipped on the sharded path, where it could
+      deadlock the devices; use `metrics.all_finite()` there).
     - `devices`: where a batch runs. "auto" (default): sharded over all local
       devices when there are several (GPUs, or CPU devices made with
       `jaxsus.use_host_devices()`), else on the default device; None: never
@@ -197,18 +184,24 @@ def simulate(model: Model, roads, *, trajectory: bool = False, remat_segment: in
             raise JaxsusError(f'devices must be "auto", None or a list of devices, got {devices!r}')
         if len(devs) > 1:
             mesh = road_mesh(devs)
+        elif not isinstance(devices, str) and len(devs) == 1:
+            roads = jax.device_put(roads, devs[0])  # the computation follows its input
     if mesh is None:
-        metrics, obs = _simulate(model, roads, bool(trajectory), seg, bool(throw))
+        metrics, obs = _simulate(model, roads, bool(trajectory), seg)
     else:
-        if throw and _is_false(jnp.all(jnp.isfinite(roads))):
-            raise JaxsusError("roads contain NaN or inf")
         metrics, obs = _simulate_sharded(model, roads, bool(trajectory), seg, mesh)
         if any(d.process_index != jax.process_index() for d in mesh.devices.flat):
             # Multi-host mesh: every process passed the same roads; give each the whole answer.
             from jax.experimental import multihost_utils
 
             metrics, obs = multihost_utils.process_allgather((metrics, obs), tiled=True)
-        if throw and _is_false(metrics.all_finite()):
+    if throw:
+        if _is_traced(metrics):
+            # Inside the caller's jit/grad/vmap: an in-graph check. Not on the sharded
+            # path, where a host callback raising on one device deadlocks the others.
+            if mesh is None:
+                metrics = _check_finite(metrics)
+        elif not bool(metrics.all_finite()):
             raise JaxsusError(NONFINITE_MESSAGE)
     t = model.dt * jnp.arange(roads.shape[-1], dtype=roads.dtype)
     return SimResult(metrics=metrics, trajectory=obs, t=t)

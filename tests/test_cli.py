@@ -109,6 +109,10 @@ def _bad_file(tmp_path, kind):
     (["road", "--dt", "0", "--out", "{out}"], "--dt must be > 0"),
     (["road", "--out", "{badext}"], "must end in .npy or .csv"),
     (["lqr", "--weights", "0.8", "0", "0"], "no stabilising solution"),
+    (["simulate", "--road", "{road}", "--controller", "skyhook", "--skyhook-c", "1e7"],
+     "non-finite metrics"),
+    (["simulate", "--road", "{road}", "--controller", "skyhook", "--skyhook-c", "-1"],
+     "--skyhook-c must be >= 0"),
     (["frobnicate"], "invalid choice"),
 ])
 def test_cli_errors_are_one_line(capsys, tmp_path, road_file, argv, match):

@@ -79,3 +79,16 @@ def test_lqr_gain_gradients_against_finite_differences():
         e[i] = h
         fd = (np.asarray(K_of(theta + e)) - np.asarray(K_of(theta - e))) / (2 * h)
         np.testing.assert_allclose(J[:, i], fd, rtol=1e-5, atol=1e-8 * np.abs(fd).max())
+
+
+@pytest.mark.parametrize("weights", [(0.8, 1000.0, 1000.0), (2.0, 1e4, 1000.0)])
+def test_lqr_design_in_float32(weights):
+    # float32 matrices leave ~1e-7 relative cancellation error in Q - N R^-1 N': valid
+    # weights must not be refused, and the gain must match float64 to float32 accuracy.
+    import jax.numpy as jnp
+
+    v64 = jaxsus.Vehicle()
+    v32 = jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), v64)
+    K32 = np.asarray(jaxsus.lqr_design(v32, *weights).K)
+    K64 = np.asarray(jaxsus.lqr_design(v64, *weights).K)
+    np.testing.assert_allclose(K32, K64, rtol=2e-3)

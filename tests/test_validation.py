@@ -3,6 +3,7 @@
 import json
 import math
 
+import jax
 import numpy as np
 import pytest
 
@@ -87,7 +88,33 @@ def test_diverged_run_is_reported_not_silent():
     # Positive body-velocity feedback makes the car unstable: simulate raises instead of returning NaN.
     model = jaxsus.Model(controller=jaxsus.LQR(K=[0.0, -3e5, 0.0, 0.0]))
     roads = jaxsus.generate_roads(0, jaxsus.iso_road("C"), 1, 20000, 1e-3)
-    with pytest.raises(Exception, match="non-finite metrics"):
-        jaxsus.simulate(model, roads)
+    for devices in ("auto", None):  # sharded and single-device paths
+        with pytest.raises(jaxsus.JaxsusError, match="non-finite metrics"):
+            jaxsus.simulate(model, roads, devices=devices)
+    with pytest.raises(Exception, match="non-finite metrics"):  # in-graph check under jit
+        jax.jit(lambda r: jaxsus.simulate(model, r, devices=None).metrics.rms_body_acc)(roads)
     res = jaxsus.simulate(model, roads, throw=False)
     assert not np.isfinite(float(res.metrics.rms_body_acc[0]))
+
+
+def test_vic_default_mass_range_follows_the_vehicle():
+    # MODEL.md: M_range defaults to [m_s, 3000]. A large deflection drives
+    # M_d = M_base - gamma (d - delta_ref) = 900 - 2e4 * 0.095 < 0 down to the lower bound.
+    vic = jaxsus.VIC()
+    for m_s in (420.0, 600.0):
+        M_d, _, _ = vic.impedance(0.1, 0.0, m_s)
+        assert float(M_d) == m_s
+    M_d, _, _ = vic.impedance(0.0, 1e3, 420.0)  # beta a = 6e4 -> capped at 3000
+    assert float(M_d) == 3000.0
+    explicit = jaxsus.VIC(M_range=(500.0, 2000.0))
+    assert float(explicit.impedance(0.1, 0.0, 420.0)[0]) == 500.0
+
+
+def test_large_step_warns():
+    with pytest.warns(RuntimeWarning, match="stability limit"):
+        jaxsus.Model(dt=0.05)
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        jaxsus.Model(dt=0.05, substeps=5)
+        jaxsus.Model(dt=1e-3)

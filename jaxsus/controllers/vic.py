@@ -31,21 +31,25 @@ _KEYS = {"M_base": "M_base", "C_base": "C_base", "K_base": "K_base", "alpha": "a
          "delta_ref": "delta_ref", "a_ref": "a_ref", "M_range": "M_range",
          "C_range": "C_range", "K_range": "K_range"}
 _UNITS = {"M_base": "kg", "C_base": "N s/m", "K_base": "N/m", "alpha": "N/m^2",
-          "beta": "kg s^2/m", "gamma": "kg/m", "lambda": "N s/m^2", "epsilon": "kg s",
+          "beta": "kg s^2/m", "gamma": "kg/m", "lambda": "N s/m^2", "epsilon": "kg s/m",
           "delta_ref": "m", "a_ref": "m/s^2", "M_range": "kg", "C_range": "N s/m",
           "K_range": "N/m"}
 
 
+DEFAULT_M_MAX = 3000.0  # kg: upper end of the default M_range [m_s, 3000]
+
+
 def _range(x):
-    return jnp.asarray(x)
+    return None if x is None else jnp.asarray(x)
 
 
 class VIC(AbstractController):
     """Variable impedance controller. Defaults are MODEL.md's initial untuned values.
 
     **Fields (SI):** `M_base` kg, `C_base` N s/m, `K_base` N/m, `alpha` N/m^2,
-    `beta` kg s^2/m, `gamma` kg/m, `lambda_` N s/m^2, `epsilon` kg s,
-    `delta_ref` m, `a_ref` m/s^2, and the admissible ranges `M_range` (kg, lo > 0),
+    `beta` kg s^2/m, `gamma` kg/m, `lambda_` N s/m^2, `epsilon` kg s/m,
+    `delta_ref` m, `a_ref` m/s^2, and the admissible ranges `M_range` (kg, lo > 0;
+    default None = `[m_s, 3000]` with the vehicle's own m_s, MODEL.md),
     `C_range` (N s/m), `K_range` (N/m), each `[lo, hi]` with lo <= hi.
     """
 
@@ -59,7 +63,7 @@ class VIC(AbstractController):
     epsilon: Float[Array, ""] = eqx.field(converter=jnp.asarray, default=300.0)
     delta_ref: Float[Array, ""] = eqx.field(converter=jnp.asarray, default=0.005)
     a_ref: Float[Array, ""] = eqx.field(converter=jnp.asarray, default=2.5)
-    M_range: Float[Array, "2"] = eqx.field(converter=_range, default=(420.0, 3000.0))
+    M_range: Float[Array, "2"] | None = eqx.field(converter=_range, default=None)
     C_range: Float[Array, "2"] = eqx.field(converter=_range, default=(0.0, 8000.0))
     K_range: Float[Array, "2"] = eqx.field(converter=_range, default=(0.0, 30000.0))
 
@@ -67,6 +71,8 @@ class VIC(AbstractController):
         for key, field in _KEYS.items():
             v = getattr(self, field)
             if key.endswith("_range"):
+                if v is None:
+                    continue
                 _check_range_pair(key, v, _UNITS[key], positive=(key == "M_range"))
             elif key in ("M_base",):
                 check_positive(f"vic.{key}", v, _UNITS[key])
@@ -75,12 +81,14 @@ class VIC(AbstractController):
             else:
                 _check_finite(f"vic.{key}", v)
 
-    def impedance(self, d, a):
-        """(M_d kg, C_d N s/m, K_d N/m) for deflection magnitude d (m), |a_s| a (m/s^2)."""
+    def impedance(self, d, a, m_s):
+        """(M_d kg, C_d N s/m, K_d N/m) for deflection magnitude d (m), |a_s| a (m/s^2)
+        and body mass m_s (kg, the lower end of the default M_range)."""
         K_d = self.K_base + self.alpha * d
         M_d = self.M_base + self.beta * a - self.gamma * (d - self.delta_ref)
         C_d = self.C_base - self.lambda_ * (d - self.delta_ref) + self.epsilon * (a - self.a_ref)
-        M_d = jnp.clip(M_d, self.M_range[0], self.M_range[1])
+        M_lo, M_hi = (m_s, DEFAULT_M_MAX) if self.M_range is None else self.M_range
+        M_d = jnp.clip(M_d, M_lo, M_hi)
         C_d = jnp.clip(C_d, self.C_range[0], self.C_range[1])
         K_d = jnp.clip(K_d, self.K_range[0], self.K_range[1])
         return M_d, C_d, K_d
@@ -88,7 +96,7 @@ class VIC(AbstractController):
     def force(self, vehicle, x: Deviation, memory):
         defl = x.z_s - x.z_u
         F_e = vehicle.k_s * defl + vehicle.c_s * (x.v_s - x.v_u)
-        M_d, C_d, K_d = self.impedance(jnp.abs(defl), memory)
+        M_d, C_d, K_d = self.impedance(jnp.abs(defl), memory, vehicle.m_s)
         ratio = vehicle.m_s / M_d
         return (1.0 - ratio) * F_e - ratio * (C_d * x.v_s + K_d * x.z_s)
 
@@ -103,8 +111,8 @@ class VIC(AbstractController):
         """The JSON layout of MODEL.md (keys M_base ... K_range, SI units)."""
         out = {}
         for key, field in _KEYS.items():
-            v = np.asarray(getattr(self, field))
-            out[key] = v.tolist()
+            v = getattr(self, field)
+            out[key] = None if v is None else np.asarray(v).tolist()
         return out
 
     @classmethod
@@ -117,6 +125,8 @@ class VIC(AbstractController):
                               f"valid keys: {', '.join(_KEYS)}")
         kwargs = {}
         for key, val in d.items():
+            if val is None and key == "M_range":
+                continue  # null: the default [m_s, 3000]
             try:
                 arr = np.asarray(val, dtype=float)
             except (TypeError, ValueError):
