@@ -77,6 +77,7 @@ class Model(eqx.Module):
         if self.contact == "unit_delay":
             warn_if_unit_delay_diverges(self.vehicle, self.terrain)
         _warn_if_step_too_large(self.vehicle, self.dt, self.substeps)
+        _warn_if_sinkage_too_deep(self.vehicle, self.terrain)
 
 
 # RK4's stability interval on the imaginary axis is |h omega| < 2.83; warn before it.
@@ -102,6 +103,26 @@ def _warn_if_step_too_large(vehicle: Vehicle, dt, substeps: int) -> None:
             f"mode (omega = sqrt((k_s + k_t)/m_u) = {omega:.1f} rad/s, h omega = {h * omega:.2f} "
             f"> {RK4_H_OMEGA_WARN}): results will be wrong. Use dt <= "
             f"{RK4_H_OMEGA_WARN / omega:.3g} s or more substeps.",
+            RuntimeWarning, stacklevel=3)
+
+
+SINKAGE_WARN_FRACTION = 0.25  # of the wheel diameter
+
+
+def _warn_if_sinkage_too_deep(vehicle: Vehicle, terrain) -> None:
+    """Eq. 18 approximates the wheel arc by a parabola: valid for z_0 << D."""
+    if isinstance(terrain, Rigid):
+        return
+    try:
+        z = float(static_sinkage(vehicle, terrain))
+        D = float(vehicle.tire.diameter)
+    except (TypeError, jax.errors.ConcretizationTypeError):
+        return
+    if z > SINKAGE_WARN_FRACTION * D:
+        warnings.warn(
+            f"static sinkage {1e3 * z:.0f} mm on soil {terrain.name!r} exceeds "
+            f"{SINKAGE_WARN_FRACTION:g} of the wheel diameter ({1e3 * D:.0f} mm): the rigid-wheel "
+            "sinkage formula (paper eq. 18, a small-sinkage approximation) is outside its range.",
             RuntimeWarning, stacklevel=3)
 
 

@@ -118,3 +118,13 @@ def test_large_step_warns():
         warnings.simplefilter("error")
         jaxsus.Model(dt=0.05, substeps=5)
         jaxsus.Model(dt=1e-3)
+
+
+def test_deep_sinkage_warns():
+    # snow_us sinks ~0.43 m under the default wheel (D = 0.9 m): outside eq. 18's range.
+    with pytest.warns(RuntimeWarning, match="small-sinkage"):
+        jaxsus.Model(terrain=jaxsus.get_soil("snow_us"))
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        jaxsus.Model(terrain=jaxsus.get_soil("sandy_loam_15"))
