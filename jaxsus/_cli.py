@@ -22,40 +22,32 @@ class _Parser(argparse.ArgumentParser):
         self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
 
 
-def _positive_float(name):
+def _number(name, cast=float, lo=0.0, strict=True):
+    """argparse type: a finite number > lo (strict) or >= lo, errors naming the flag."""
+    kind = "an integer" if cast is int else "a number"
+    bound = f"{'>' if strict else '>='} {lo:g}"
+
     def conv(s):
         try:
-            v = float(s)
+            v = cast(s)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be a number, got {s!r}") from None
-        if not np.isfinite(v) or v <= 0:
-            raise argparse.ArgumentTypeError(f"{name} must be > 0, got {s}")
+            raise argparse.ArgumentTypeError(f"{name} must be {kind}, got {s!r}") from None
+        if not np.isfinite(v) or (v <= lo if strict else v < lo):
+            raise argparse.ArgumentTypeError(f"{name} must be {bound}, got {s}")
         return v
     return conv
+
+
+def _positive_float(name):
+    return _number(name)
 
 
 def _nonnegative_float(name):
-    def conv(s):
-        try:
-            v = float(s)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be a number, got {s!r}") from None
-        if not np.isfinite(v) or v < 0:
-            raise argparse.ArgumentTypeError(f"{name} must be >= 0, got {s}")
-        return v
-    return conv
+    return _number(name, strict=False)
 
 
 def _positive_int(name):
-    def conv(s):
-        try:
-            v = int(s)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {s!r}") from None
-        if v < 1:
-            raise argparse.ArgumentTypeError(f"{name} must be >= 1, got {s}")
-        return v
-    return conv
+    return _number(name, cast=int, lo=1, strict=False)
 
 
 def _build_controller(name, vehicle, args):

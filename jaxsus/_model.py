@@ -185,26 +185,26 @@ def _accelerations(vehicle: Vehicle, y, F, W):
     return a_s, a_u
 
 
-def _contact_at(model: Model, z_u, z_r, state: State, with_slope: bool = False):
-    """Tire force and sinkage at wheel position z_u; exact mode warm-starts the solve
+def _contact_at(model: Model, z_u, z_r, state: State):
+    """`(W, z_0, q, dz_0/dq)` at wheel position z_u. Exact mode warm-starts the solve
     from the tangent predictor z0 + dz0/dq (q - q0) of the last period-start solution."""
     q = _tire_compression(model.vehicle, z_u, z_r)
     tire, terrain = model.vehicle.tire, model.terrain
     if model.contact == "unit_delay":
         W, z0 = unit_delay_contact(q, tire, terrain, state.z0)
-        return (W, z0, q, jnp.zeros_like(q)) if with_slope else (W, z0)
-    if isinstance(terrain, Rigid):
+    elif isinstance(terrain, Rigid):
         W, z0 = rigid_contact(q, tire)
-        return (W, z0, q, jnp.zeros_like(q)) if with_slope else (W, z0)
-    guess = state.z0 + state.dzdq * (q - state.q0)
-    out = soft_contact(q, tire, terrain, z_guess=guess, with_slope=with_slope)
-    return (*out[:2], q, out[2]) if with_slope else out
+    else:
+        guess = state.z0 + state.dzdq * (q - state.q0)
+        W, z0, dzdq = soft_contact(q, tire, terrain, z_guess=guess, with_slope=True)
+        return W, z0, q, dzdq
+    return W, z0, q, jnp.zeros_like(q)
 
 
 def _rk4(model: Model, y, F, z_r, state: State, W_start):
     def f(y, W=None):
         if W is None:
-            W, _ = _contact_at(model, y[2], z_r, state)
+            W = _contact_at(model, y[2], z_r, state)[0]
         a_s, a_u = _accelerations(model.vehicle, y, F, W)
         return jnp.stack([y[1], a_s, y[3], a_u])
 
@@ -232,7 +232,7 @@ def step(model: Model, state: State, z_r, weight=1.0) -> tuple[State, Observatio
     dev = Deviation(z_s=y[0] - state.z_s0, v_s=y[1], z_u=y[2] - state.z_s0, v_u=y[3],
                     z_r=z_r - state.z_r0)
     F = model.controller.force(veh, dev, state.memory)
-    W, z0, q0, dzdq = _contact_at(model, y[2], z_r, state, with_slope=True)
+    W, z0, q0, dzdq = _contact_at(model, y[2], z_r, state)
     a_s, _ = _accelerations(veh, y, F, W)
     obs = Observation(z_s=y[0], v_s=y[1], z_u=y[2], v_u=y[3], z_r=z_r, sinkage=z0, W=W, F=F,
                       a_s=a_s)

@@ -63,16 +63,17 @@ def _scan_one(model: Model, z_r, trajectory: bool, segment: int | None):
         st, obs = step(model, st, zr, w)
         return st, (obs if trajectory else None)
 
-    weights = jnp.ones_like(z_r)
     if segment is None or segment >= n:
-        state, obs = jax.lax.scan(body, state, (z_r, weights))
+        # No padding, so no mask: every period has weight 1.
+        state, obs = jax.lax.scan(lambda st, zr: body(st, (zr, 1.0)), state, z_r)
     else:
         # Segmented checkpointing: the gradient stores only segment boundaries
         # and recomputes each segment, so memory grows like n/segment + segment.
+        # The last segment is padded; weight 0 keeps padded periods out of the sums.
         n_seg = math.ceil(n / segment)
         pad = n_seg * segment - n
         zr_p = jnp.concatenate([z_r, jnp.full((pad,), z_r[-1], z_r.dtype)]).reshape(n_seg, segment)
-        w_p = jnp.concatenate([weights, jnp.zeros((pad,), z_r.dtype)]).reshape(n_seg, segment)
+        w_p = (jnp.arange(n_seg * segment) < n).astype(z_r.dtype).reshape(n_seg, segment)
 
         @jax.checkpoint
         def seg_body(st, xs):
@@ -93,11 +94,16 @@ def _check_finite(metrics):
     return eqx.error_if(metrics, ~metrics.all_finite(), NONFINITE_MESSAGE)
 
 
+def _scan_batch(model, roads, trajectory, segment):
+    """`_scan_one` vmapped over the leading (road) axis."""
+    return jax.vmap(lambda r: _scan_one(model, r, trajectory, segment))(roads)
+
+
 @eqx.filter_jit
 def _simulate(model, roads, trajectory, segment):
     if roads.ndim == 1:
         return _scan_one(model, roads, trajectory, segment)
-    return jax.vmap(lambda r: _scan_one(model, r, trajectory, segment))(roads)
+    return _scan_batch(model, roads, trajectory, segment)
 
 
 @eqx.filter_jit
@@ -114,7 +120,7 @@ def _simulate_sharded(model, roads, trajectory, segment, mesh):
         roads = jnp.concatenate([roads, jnp.repeat(roads[-1:], pad, axis=0)])
 
     def block(model, r):
-        return jax.vmap(lambda x: _scan_one(model, x, trajectory, segment))(r)
+        return _scan_batch(model, r, trajectory, segment)
 
     spec = P(ROAD_AXIS)
     metrics, obs = jax.shard_map(block, mesh=mesh, in_specs=(P(), spec), out_specs=spec,
