@@ -80,33 +80,51 @@ def _newton_root(q, k_t, C, m, z_guess):
 
 
 @jax.custom_jvp
-def _sinkage_root(q, k_t, C, m, z_guess):
-    return _newton_root(q, k_t, C, m, z_guess)
+def _contact_solve(q, k_t, C, m, z_guess):
+    """`(W, z_0, dz_0/dq)` for any q; q <= 0 is lift-off (all three 0)."""
+    pos = q > 0
+    q_safe = jnp.where(pos, q, 1.0)  # the untaken branch never sees q <= 0
+    z, dzdq = _newton_root(q_safe, k_t, C, m, jnp.where(pos, z_guess, q_safe))
+    return (jnp.where(pos, k_t * (q_safe - z), 0.0), jnp.where(pos, z, 0.0),
+            jnp.where(pos, dzdq, 0.0))
 
 
-def _sinkage_root_jvp(primals, tangents):
+def _contact_solve_jvp(primals, tangents):
+    # Implicit derivative of the root of r = C z^m + k_t (z - q): dz = -dr / r'(z).
     # symbolic_zeros: a simulation differentiated only in controller gains carries
-    # no soil or tire tangents, so their terms (a log and a pow) are skipped.
+    # no soil or tire tangents, so their terms (a log among them) are skipped.
     q, k_t, C, m, z_guess = primals
     dq, dk_t, dC, dm, _ = tangents
-    z, dzdq = _sinkage_root(q, k_t, C, m, z_guess)
+    W, z, dzdq = _contact_solve(q, k_t, C, m, z_guess)
+    pos = q > 0
     zs = jnp.maximum(z, _tiny(z))
-    zm = zs**m
-    slope = C * m * zm / zs + k_t
+    # At the root C z^m = W, so r' = C m z^(m-1) + k_t needs no power (the costly op).
+    # Lift-off is folded into the gain: zero there, so the tangents need no mask.
+    inv_slope = jnp.where(pos, 1.0 / (m * W / zs + k_t), 0.0)
+    on = pos.astype(W.dtype)
     nonzero = lambda t: not isinstance(t, SymbolicZero)  # noqa: E731
-    dr = jnp.zeros_like(z)
+    dz = jnp.zeros_like(z)
+    dW = jnp.zeros_like(W)
     if nonzero(dq):
-        dr = dr - k_t * dq
+        g = k_t * inv_slope
+        dz = dz + g * dq
+        dW = dW + (k_t * (on - g)) * dq
     if nonzero(dk_t):
-        dr = dr + (z - q) * dk_t
+        gap = jnp.where(pos, q - z, 0.0)  # = W / k_t
+        dz = dz + (gap * inv_slope) * dk_t
+        dW = dW + (gap * (1.0 - k_t * inv_slope)) * dk_t
     if nonzero(dC):
-        dr = dr + zm * dC
+        g = -(W / C) * inv_slope
+        dz = dz + g * dC
+        dW = dW - (k_t * g) * dC
     if nonzero(dm):
-        dr = dr + C * zm * jnp.log(zs) * dm
-    return (z, dzdq), (-dr / slope, jnp.zeros_like(dzdq))
+        g = -W * jnp.log(zs) * inv_slope
+        dz = dz + g * dm
+        dW = dW - (k_t * g) * dm
+    return (W, z, dzdq), (dW, dz, jnp.zeros_like(dzdq))
 
 
-_sinkage_root.defjvp(_sinkage_root_jvp, symbolic_zeros=True)
+_contact_solve.defjvp(_contact_solve_jvp, symbolic_zeros=True)
 
 
 def soft_contact(q, tire: Tire, soil: Soil, z_guess=None, *, with_slope: bool = False):
@@ -122,14 +140,10 @@ def soft_contact(q, tire: Tire, soil: Soil, z_guess=None, *, with_slope: bool = 
     """
     q = jnp.asarray(q)
     C, m = wheel_coefficient(soil, tire.width, tire.diameter)
-    pos = q > 0
-    q_safe = jnp.where(pos, q, 1.0)
-    guess = q_safe if z_guess is None else jnp.where(pos, jax.lax.stop_gradient(z_guess), q_safe)
-    z, dzdq = _sinkage_root(q_safe, tire.k_t, C, m, guess)
-    z0 = jnp.where(pos, z, 0.0)
-    W = jnp.where(pos, tire.k_t * (q_safe - z), 0.0)
+    guess = q if z_guess is None else jax.lax.stop_gradient(jnp.asarray(z_guess))
+    W, z0, dzdq = _contact_solve(q, tire.k_t, C, m, guess)
     if with_slope:
-        return W, z0, jax.lax.stop_gradient(jnp.where(pos, dzdq, 0.0))
+        return W, z0, jax.lax.stop_gradient(dzdq)
     return W, z0
 
 

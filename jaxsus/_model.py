@@ -245,6 +245,10 @@ def step(model: Model, state: State, z_r, weight=1.0) -> tuple[State, Observatio
         # unit_delay: the stages use the previous period's sinkage; z0 is kept for the next.
         stage_state = state
     y_next = _rk4(model, y, F, z_r, stage_state, W)
+    if model.contact == "exact":
+        # Only a warm start from here on (the solve's answer does not depend on
+        # it): carrying no tangent for it keeps it out of the gradient's work.
+        z0, q0 = jax.lax.stop_gradient(z0), jax.lax.stop_gradient(q0)
     new = State(y=y_next, memory=model.controller.update_memory(state.memory, a_s), z0=z0,
                 q0=q0, dzdq=dzdq, z_s0=state.z_s0, z_r0=state.z_r0, sums=sums)
     return new, obs
