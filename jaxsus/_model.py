@@ -129,7 +129,9 @@ def _warn_if_sinkage_too_deep(vehicle: Vehicle, terrain) -> None:
 class State(NamedTuple):
     """What the scan carries (SI units)."""
 
-    y: Float[Array, "4"]  # z_s, v_s, z_u, v_u
+    # (z_s, v_s, z_u, v_u), m and m/s: four arrays, not one stacked vector, so a
+    # batched scan never slices a strided column (or pads one in the gradient).
+    y: tuple[Array, Array, Array, Array]
     memory: object  # controller memory
     z0: Float[Array, ""]  # last sinkage: predictor base (exact) or the delayed value (unit_delay)
     q0: Float[Array, ""]  # tire compression at which z0 was solved, m (exact mode)
@@ -167,7 +169,7 @@ def init_state(model: Model, z_r0) -> State:
     dtype = z_r0.dtype
     z_static = static_sinkage(model.vehicle, model.terrain).astype(dtype)
     z_s0 = z_r0 - z_static
-    y = jnp.stack([z_s0, jnp.zeros_like(z_s0), z_s0, jnp.zeros_like(z_s0)])
+    y = (z_s0, jnp.zeros_like(z_s0), z_s0, jnp.zeros_like(z_s0))
     q_static = model.vehicle.static_tire_deflection.astype(dtype) + z_static
     return State(y=y, memory=model.controller.init_memory(dtype), z0=z_static, q0=q_static,
                  dzdq=jnp.zeros_like(z_static), z_s0=z_s0, z_r0=z_r0, sums=Sums.zeros(dtype))
@@ -206,16 +208,20 @@ def _rk4(model: Model, y, F, z_r, state: State, W_start):
         if W is None:
             W = _contact_at(model, y[2], z_r, state)[0]
         a_s, a_u = _accelerations(model.vehicle, y, F, W)
-        return jnp.stack([y[1], a_s, y[3], a_u])
+        return (y[1], a_s, y[3], a_u)
 
     h = model.dt / model.substeps
 
+    def ahead(y, a, k):  # y + a k, component-wise
+        return tuple(yi + a * ki for yi, ki in zip(y, k, strict=True))
+
     def rk4(i, y, W0=None):
         k1 = f(y, W0)
-        k2 = f(y + 0.5 * h * k1)
-        k3 = f(y + 0.5 * h * k2)
-        k4 = f(y + h * k3)
-        return y + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        k2 = f(ahead(y, 0.5 * h, k1))
+        k3 = f(ahead(y, 0.5 * h, k2))
+        k4 = f(ahead(y, h, k3))
+        return tuple(yi + (h / 6.0) * (a + 2.0 * b + 2.0 * c + d)
+                     for yi, a, b, c, d in zip(y, k1, k2, k3, k4, strict=True))
 
     if model.substeps == 1:
         return rk4(0, y, W_start)  # the first stage is the period start: reuse its contact

@@ -47,7 +47,7 @@ def test_passive_rigid_matches_matrix_exponential(vehicle, iso_c_roads):
 
 def _free_response(model, y0, n_steps):
     st = jaxsus.init_state(model, jnp.zeros(()))
-    st = st._replace(y=jnp.asarray(y0))
+    st = st._replace(y=tuple(jnp.asarray(v, dtype=float) for v in y0))
 
     def body(s, _):
         s, _ = jaxsus.step(model, s, jnp.zeros(()))
