@@ -76,6 +76,7 @@ from ._simulate import (
     simulate as simulate,
     use_host_devices as use_host_devices,
 )
+from ._batches import simulate_batches as simulate_batches
 
 # Soil identification (Bevameter plate tests); the module defines its own __all__.
 from ._identify import *  # noqa: F401,F403

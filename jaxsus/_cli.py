@@ -64,35 +64,72 @@ def _build_controller(name, vehicle, args):
     raise JaxsusError(f"unknown controller {name!r}")
 
 
+def _check_metrics_out(path) -> None:
+    if path is not None and os.path.splitext(path)[1].lower() not in (".csv", ".json"):
+        raise JaxsusError(f"--out must end in .csv or .json, got {path}")
+
+
+def _write_metrics(path, metrics, units) -> None:
+    """Per-road metrics to .csv (a header row with units) or .json (lists)."""
+    _check_metrics_out(path)
+    ext = os.path.splitext(path)[1].lower()
+    d = os.path.dirname(path)
+    if d:
+        os.makedirs(d, exist_ok=True)
+    names = list(metrics)
+    if ext == ".json":
+        with open(path, "w") as fh:
+            json.dump({"units": units, **{k: np.asarray(metrics[k], np.float64).tolist()
+                                          for k in names}}, fh)
+        return
+    cols = np.column_stack([np.arange(len(metrics[names[0]]))]
+                           + [np.asarray(metrics[k], np.float64) for k in names])
+    header = ",".join(["road"] + [f"{k} [{units[k]}]" for k in names])
+    np.savetxt(path, cols, delimiter=",", header=header, comments="",
+               fmt=["%d"] + ["%.17g"] * len(names))
+
+
 def _cmd_simulate(args) -> int:
+    import jax
+
     import jaxsus as js
 
     if args.vic_params and args.controller != "vic":
         raise JaxsusError("--vic-params only applies to --controller vic")
+    _check_metrics_out(args.out)  # before the run, not after it
     roads = js.load_roads(args.road)
     vehicle = js.Vehicle()
     terrain = js.Rigid() if args.terrain == "rigid" else js.load_soil(args.soil)
     controller = _build_controller(args.controller, vehicle, args)
     model = js.Model(vehicle=vehicle, terrain=terrain, controller=controller, dt=args.dt,
                      substeps=args.substeps, contact=args.contact)
+    n_roads, n_steps = roads.shape
+    devs = jax.local_devices()
+    where = f"{len(devs)} {devs[0].platform.upper()} device{'s' if len(devs) > 1 else ''}"
     t0 = time.perf_counter()
-    metrics = js.simulate(model, roads).metrics.as_dict()
+    metrics = js.simulate_batches(model, roads, batch_size=args.batch_size,
+                                  checkpoint=args.checkpoint,
+                                  progress=not args.no_progress and not args.json).as_dict()
     elapsed = time.perf_counter() - t0
+    if args.out:
+        _write_metrics(args.out, metrics, js.METRIC_UNITS)
     if args.json:
         print(json.dumps({k: np.asarray(metrics[k], dtype=np.float64).tolist()
                           for k in js.METRIC_NAMES}))
         return 0
-    n_roads, n_steps = roads.shape
     print(f"{args.controller} on {args.terrain} ground"
           + (f" ({terrain.name})" if args.terrain == "soft" else "")
           + f": {n_roads} road(s) x {n_steps} periods of {args.dt:g} s "
-          f"({n_steps * args.dt:g} s), {elapsed:.2f} s wall")
+          f"({n_steps * args.dt:g} s), {elapsed:.2f} s wall on {where}")
     print(f"{'road':>5}" + "".join(f"{k:>17}" for k in js.METRIC_NAMES))
     print(f"{'':>5}" + "".join(f"{'[' + js.METRIC_UNITS[k] + ']':>17}" for k in js.METRIC_NAMES))
-    for i in range(n_roads):
+    shown = range(n_roads) if args.out is None else range(0)
+    for i in shown:
         print(f"{i:>5}" + "".join(f"{metrics[k][i]:>17.6g}" for k in js.METRIC_NAMES))
     if n_roads > 1:
         print(f"{'mean':>5}" + "".join(f"{np.mean(metrics[k]):>17.6g}" for k in js.METRIC_NAMES))
+    if args.out:
+        print(f"wrote {args.out} (one row per road)")
     return 0
 
 
@@ -205,6 +242,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--substeps", type=_positive_int("--substeps"), default=1,
                    help="RK4 sub-steps per period (default 1)")
     s.add_argument("--json", action="store_true", help="print one JSON object of metric lists")
+    s.add_argument("--out", help="also write the per-road metrics to a .csv or .json file "
+                   "(the table then shows only the mean)")
+    s.add_argument("--batch-size", type=_positive_int("--batch-size"),
+                   default=4096, help="roads per compiled call (default 4096)")
+    s.add_argument("--checkpoint", help="resumable run: save progress to this .npz after every "
+                   "batch; rerunning the same command continues from it")
+    s.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     s.set_defaults(func=_cmd_simulate)
 
     r = sub.add_parser("road", help="generate ISO 8608 random roads")
@@ -268,7 +312,9 @@ def main(argv=None) -> int:
         print(f"jaxsus: error: {msg}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
-        print("jaxsus: interrupted", file=sys.stderr)
+        ck = getattr(args, "checkpoint", None)
+        print("jaxsus: interrupted" + (f"; finished batches are in {ck}: rerun the same command "
+                                       "to resume" if ck else ""), file=sys.stderr)
         return 130
 
 

@@ -66,6 +66,42 @@ def test_simulate_table_and_vic_params(capsys, road_file, tmp_path):
     assert code == 0 and "rms_body_acc" in out and "[m/s^2]" in out and "mean" in out
 
 
+def test_simulate_batched_with_checkpoint_and_csv(capsys, road_file, tmp_path):
+    ck, out_csv = tmp_path / "ck.npz", tmp_path / "m" / "metrics.csv"
+    code, out, err = run(capsys, "simulate", "--road", str(road_file), "--controller", "vic",
+                         "--batch-size", "1", "--checkpoint", str(ck), "--out", str(out_csv))
+    assert code == 0, err
+    assert "on 2 CPU devices" in out  # conftest splits the CPU in two: the sharded path
+    assert "2/2 roads" in err  # the progress bar, on stderr only
+    assert ck.exists() and f"wrote {out_csv}" in out
+    header = out_csv.read_text().splitlines()[0]
+    assert header == "road," + ",".join(f"{k} [{u}]" for k, u in jaxsus.METRIC_UNITS.items())
+    table = np.loadtxt(out_csv, delimiter=",", skiprows=1)
+    lib = jaxsus.simulate(jaxsus.Model(terrain=jaxsus.get_soil(), controller=jaxsus.VIC()),
+                          np.load(road_file)).metrics.as_dict()
+    for j, k in enumerate(jaxsus.METRIC_NAMES, start=1):
+        np.testing.assert_allclose(table[:, j], lib[k], rtol=1e-12)
+    # Rerun: everything is in the checkpoint already; another model's checkpoint is refused.
+    assert run(capsys, "simulate", "--road", str(road_file), "--controller", "vic",
+               "--batch-size", "1", "--checkpoint", str(ck), "--json")[0] == 0
+    code, _, err = run(capsys, "simulate", "--road", str(road_file), "--controller", "passive",
+                       "--batch-size", "1", "--checkpoint", str(ck))
+    assert code == 2 and "belongs to another run" in err
+
+
+def test_cli_uses_every_core_by_default(tmp_path, road_file):
+    """A fresh `jaxsus` process (no XLA_FLAGS) shards over one CPU device per core."""
+    import os
+
+    exe = shutil.which("jaxsus") or str(__import__("pathlib").Path(sys.executable).parent / "jaxsus")
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    r = subprocess.run([exe, "simulate", "--road", str(road_file)], capture_output=True,
+                       text=True, timeout=300, env=env)
+    assert r.returncode == 0, r.stderr
+    n = os.cpu_count()
+    assert f"on {n} CPU device{'s' if n > 1 else ''}" in r.stdout
+
+
 def test_lqr_json(capsys):
     code, out, _ = run(capsys, "lqr", "--json")
     d = json.loads(out)
@@ -98,6 +134,8 @@ def _bad_file(tmp_path, kind):
     (["simulate", "--road", "{3d}"], "expected shape"),
     (["simulate", "--road", "{malformed}"], "could not be read"),
     (["simulate", "--road", "{road}", "--dt", "0"], "--dt must be > 0"),
+    (["simulate", "--road", "{road}", "--batch-size", "0"], "--batch-size must be >= 1"),
+    (["simulate", "--road", "{road}", "--out", "m.txt"], "--out must end in .csv or .json"),
     (["simulate", "--road", "{road}", "--dt", "-0.001"], "--dt must be > 0"),
     (["simulate", "--road", "{road}", "--controller", "vic", "--vic-params", "{missing}"],
      "not found"),

@@ -1,0 +1,129 @@
+"""Long runs: many roads in fixed-size batches, with a progress bar and a resumable checkpoint.
+
+`simulate_batches` calls `simulate` (sharded over all local devices) on one
+batch of roads at a time. Every batch has the same shape (the last is padded
+with copies of its last road, then trimmed), so the whole run compiles once.
+With `checkpoint=path` the metrics computed so far are written after every
+batch; calling again with the same model, roads and batch size continues
+where the last call stopped.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+
+import jax
+import numpy as np
+
+from ._metrics import METRIC_NAMES, Metrics
+from ._model import Model
+from ._progress import Progress
+from ._simulate import simulate
+from ._validate import JaxsusError
+
+DEFAULT_BATCH_SIZE = 4096  # roads; throughput is flat from ~1024 roads up (benchmarks/)
+CHECKPOINT_VERSION = 1
+
+
+def _fingerprint(model: Model, roads: np.ndarray, batch_size: int) -> str:
+    """Digest of everything the results depend on: model (values and structure), roads, batch."""
+    h = hashlib.blake2b(digest_size=16)
+    leaves, treedef = jax.tree.flatten(model)
+    h.update(str(treedef).encode())
+    for x in leaves:
+        a = np.asarray(x)
+        h.update(str((a.dtype, a.shape)).encode())
+        h.update(np.ascontiguousarray(a).tobytes())
+    h.update(str((roads.dtype, roads.shape, batch_size, CHECKPOINT_VERSION)).encode())
+    h.update(np.ascontiguousarray(roads))
+    return h.hexdigest()
+
+
+def _save(path: str, fingerprint: str, done: int, out: dict) -> None:
+    tmp = f"{path}.tmp"
+    with open(tmp, "wb") as fh:  # a file object: numpy adds no ".npz" to the name
+        np.savez(fh, fingerprint=np.asarray(fingerprint), done=np.asarray(done), **out)
+    os.replace(tmp, path)  # atomic: an interrupted write never leaves a torn checkpoint
+
+
+def _load(path: str, fingerprint: str, n_roads: int) -> tuple[int, dict]:
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            fp, done = str(z["fingerprint"]), int(z["done"])
+            out = {k: np.array(z[k]) for k in METRIC_NAMES}
+    except Exception as e:
+        raise JaxsusError(f"checkpoint {path} could not be read ({e}); delete it to start "
+                          "over") from None
+    if fp != fingerprint or any(v.shape != (n_roads,) for v in out.values()):
+        raise JaxsusError(f"checkpoint {path} belongs to another run (different model, roads "
+                          "or batch size); delete it or choose another checkpoint path")
+    return done, out
+
+
+def simulate_batches(model: Model, roads, *, batch_size: int = DEFAULT_BATCH_SIZE,
+                     checkpoint: str | None = None, progress: bool = True,
+                     devices="auto") -> Metrics:
+    """The six metrics for every road of `roads` `(n_roads, n_steps)` (m), one batch at a time.
+
+    **Arguments:**
+    - `batch_size`: roads per `simulate` call (>= 1; default 4096). Memory per
+      call grows with it; throughput does not, past about a thousand roads.
+    - `checkpoint`: optional `.npz` path. Written after every batch; if it
+      exists, the run resumes from it (a checkpoint of another run is refused).
+      It holds the finished metrics when the run completes.
+    - `progress`: a progress bar on stderr (roads done, M road-steps/s, time left).
+    - `devices`: as in `simulate`.
+
+    **Returns:** `Metrics` of numpy arrays `(n_roads,)`, the same as
+    `simulate(model, roads).metrics` up to rounding (a few ulp).
+    """
+    roads = np.asarray(roads)
+    if roads.ndim == 1:
+        roads = roads[None, :]
+    if roads.ndim != 2:
+        raise JaxsusError(f"roads must have shape (n_roads, n_steps), got {roads.shape}")
+    if not np.issubdtype(roads.dtype, np.floating):
+        roads = roads.astype(np.float64)
+    if not np.all(np.isfinite(roads)):
+        raise JaxsusError("roads contain NaN or inf")
+    try:
+        bs = int(batch_size)
+    except (TypeError, ValueError):
+        raise JaxsusError(f"batch_size must be an integer >= 1, got {batch_size!r}") from None
+    if bs < 1 or bs != batch_size:
+        raise JaxsusError(f"batch_size must be an integer >= 1, got {batch_size!r}")
+    n_roads, n_steps = roads.shape
+    bs = min(bs, n_roads)
+
+    fp = _fingerprint(model, roads, bs) if checkpoint else ""
+    if checkpoint and os.path.exists(checkpoint):
+        done, out = _load(checkpoint, fp, n_roads)
+    else:
+        done, out = 0, {k: np.full(n_roads, np.nan) for k in METRIC_NAMES}
+        if checkpoint:
+            d = os.path.dirname(checkpoint)
+            if d:
+                os.makedirs(d, exist_ok=True)
+
+    n_batches = -(-n_roads // bs)
+    bar = Progress(n_roads, "simulate", "roads", enabled=progress and n_batches > 1,
+                   rate_scale=n_steps,
+                   rate_unit="road-steps", start=done)
+    bar.update(done)
+    try:
+        while done < n_roads:
+            stop = min(done + bs, n_roads)
+            batch = roads[done:stop]
+            if len(batch) < bs:  # same shape every call: one compilation for the whole run
+                batch = np.concatenate([batch, np.repeat(batch[-1:], bs - len(batch), axis=0)])
+            m = simulate(model, batch, devices=devices).metrics.as_dict()
+            for k in METRIC_NAMES:
+                out[k][done:stop] = np.asarray(m[k])[:stop - done]
+            done = stop
+            if checkpoint:
+                _save(checkpoint, fp, done, out)
+            bar.update(done)
+    finally:
+        bar.close()
+    return Metrics(**{k: out[k] for k in METRIC_NAMES})
