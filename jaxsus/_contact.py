@@ -28,7 +28,7 @@ from ._params import Tire, Vehicle
 from ._soil import Rigid, Soil, sinkage, soil_stiffness, wheel_coefficient
 
 MAX_NEWTON_ITERS = 60  # bisection fallback halves the bracket: 60 covers float64
-NEWTON_UNROLLED = 2
+NEWTON_UNROLLED = 1
 
 
 def _tiny(x):
@@ -38,55 +38,66 @@ def _tiny(x):
 def _newton_root(q, k_t, C, m, z_guess):
     """Root of r(z) = C z^m + k_t z - k_t q on (0, q), for q > 0 (elementwise).
 
-    Returns `(z, dz/dq)`; the slope is taken at the last Newton iterate (a
-    predictor for the next solve, not used for gradients).
+    Safeguarded Halley iteration (cubic convergence; every derivative of r
+    comes from the one power z^m). Returns `(z, dz/dq, d2z/dq2)`; the slopes are
+    taken at the last iterate (a predictor for the next solve, not used for
+    gradients).
     """
     eps = jnp.finfo(jnp.result_type(q)).eps
     tol = 8.0 * eps * q
     tiny = _tiny(q)
 
     def update(carry):
-        z, lo, hi, err, _, it = carry
+        z, lo, hi, err, _, _, it = carry
         active = err > tol  # converged entries of an array call stay put
         zs = jnp.maximum(z, tiny)
-        zm = zs**m
-        r = C * zm + k_t * (z - q)
-        slope = C * m * zm / zs + k_t
+        Czm = C * zs**m
+        r = Czm + k_t * (z - q)
+        r1 = m * Czm / zs + k_t  # dr/dz >= k_t > 0
+        r2 = m * (m - 1.0) * Czm / (zs * zs)  # d2r/dz2
+        a2 = r2 / (2.0 * r1)
+        a3 = (m - 2.0) * r2 / (6.0 * r1 * zs)  # (d3r/dz3) / (6 dr/dz)
         lo = jnp.where(r < 0, z, lo)
         hi = jnp.where(r >= 0, z, hi)
-        dz = -r / slope
+        newton = -r / r1
+        d = 1.0 + a2 * newton
+        halley = d > 0.5  # far from the root Halley's correction is unreliable: plain Newton
+        dz = jnp.where(halley, newton / jnp.where(halley, d, 1.0), newton)
         z_new = z + dz
         inside = (z_new >= lo) & (z_new <= hi)
         # Leave the bracket -> bisect; guarantees convergence for any n.
         z_new = jnp.where(inside, z_new, 0.5 * (lo + hi))
-        # Error left after this step: Newton's quadratic term |r''| dz^2 / (2 r'),
-        # or the bracket after a bisection.
-        curv = jnp.abs(C * m * (m - 1.0) * zm / (zs * zs)) / (2.0 * slope)
-        err_new = jnp.where(inside, curv * dz * dz, hi - lo)
+        # Error left after this step: the leading term of the method's error,
+        # |a2^2 - a3| dz^3 (Halley) or |a2| dz^2 (Newton), or the bracket.
+        adz = jnp.abs(dz)
+        err_new = jnp.where(inside, jnp.where(halley, jnp.abs(a2 * a2 - a3) * adz, jnp.abs(a2))
+                            * adz * adz, hi - lo)
+        dzdq = k_t / r1
         return (jnp.where(active, z_new, z), lo, hi, jnp.where(active, err_new, 0.0),
-                k_t / slope, it + 1)
+                dzdq, -r2 * dzdq * dzdq / r1, it + 1)
 
     z0 = jnp.clip(z_guess, 0.0, q)
     z0 = jnp.where((z0 > 0) & (z0 < q), z0, q)  # from the right: monotone for n >= 0.5
     inf = jnp.full_like(q, jnp.inf)
-    carry = (z0, jnp.zeros_like(q), q, inf, jnp.ones_like(q), 0)
-    # From a predicted warm start Newton is at machine precision in about two
-    # steps: take them unrolled, then let a loop finish any straggler.
+    zero = jnp.zeros_like(q)
+    carry = (z0, zero, q, inf, jnp.ones_like(q), zero, 0)
+    # From a second-order predicted warm start one Halley step is at machine
+    # precision: take it unrolled, then let a loop finish any straggler.
     for _ in range(NEWTON_UNROLLED):
         carry = update(carry)
     carry = jax.lax.while_loop(
-        lambda c: jnp.any(c[3] > tol) & (c[5] < MAX_NEWTON_ITERS), update, carry)
-    return carry[0], carry[4]
+        lambda c: jnp.any(c[3] > tol) & (c[6] < MAX_NEWTON_ITERS), update, carry)
+    return carry[0], carry[4], carry[5]
 
 
 @jax.custom_jvp
 def _contact_solve(q, k_t, C, m, z_guess):
-    """`(W, z_0, dz_0/dq)` for any q; q <= 0 is lift-off (all three 0)."""
+    """`(W, z_0, (dz_0/dq, d2z_0/dq2))` for any q; q <= 0 is lift-off (all 0)."""
     pos = q > 0
     q_safe = jnp.where(pos, q, 1.0)  # the untaken branch never sees q <= 0
-    z, dzdq = _newton_root(q_safe, k_t, C, m, jnp.where(pos, z_guess, q_safe))
+    z, dzdq, d2zdq2 = _newton_root(q_safe, k_t, C, m, jnp.where(pos, z_guess, q_safe))
     return (jnp.where(pos, k_t * (q_safe - z), 0.0), jnp.where(pos, z, 0.0),
-            jnp.where(pos, dzdq, 0.0))
+            (jnp.where(pos, dzdq, 0.0), jnp.where(pos, d2zdq2, 0.0)))
 
 
 def _contact_solve_jvp(primals, tangents):
@@ -121,7 +132,7 @@ def _contact_solve_jvp(primals, tangents):
         g = -W * jnp.log(zs) * inv_slope
         dz = dz + g * dm
         dW = dW - (k_t * g) * dm
-    return (W, z, dzdq), (dW, dz, jnp.zeros_like(dzdq))
+    return (W, z, dzdq), (dW, dz, jax.tree.map(jnp.zeros_like, dzdq))
 
 
 _contact_solve.defjvp(_contact_solve_jvp, symbolic_zeros=True)
@@ -133,10 +144,11 @@ def soft_contact(q, tire: Tire, soil: Soil, z_guess=None, *, with_slope: bool = 
     **Arguments:** `q` tire compression against the undisturbed surface, m;
     `z_guess` optional warm start for the sinkage, m (any value is safe; it
     changes the iteration count, not the answer); `with_slope` also return
-    dz_0/dq (dimensionless, not differentiated), the predictor the step uses.
+    `(dz_0/dq, d2z_0/dq2)` (1 and 1/m, not differentiated), the predictor the
+    step uses.
 
     **Returns:** `(W, z_0)`: tire force, N (>= 0) and sinkage, m (>= 0)
-    (and dz_0/dq when `with_slope`).
+    (and the slopes when `with_slope`).
     """
     q = jnp.asarray(q)
     C, m = wheel_coefficient(soil, tire.width, tire.diameter)

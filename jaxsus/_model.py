@@ -135,7 +135,8 @@ class State(NamedTuple):
     memory: object  # controller memory
     z0: Float[Array, ""]  # last sinkage: predictor base (exact) or the delayed value (unit_delay)
     q0: Float[Array, ""]  # tire compression at which z0 was solved, m (exact mode)
-    dzdq: Float[Array, ""]  # dz0/dq there: the predictor's slope (exact mode)
+    dzdq: Float[Array, ""]  # dz0/dq there: the predictor's slope (exact mode), 1
+    d2zdq2: Float[Array, ""]  # d2z0/dq2 there: its curvature (exact mode), 1/m
     z_s0: Float[Array, ""]  # static equilibrium of body and wheel, m
     z_r0: Float[Array, ""]  # road elevation at k = 0, m
     sums: Sums
@@ -172,7 +173,7 @@ def init_state(model: Model, z_r0) -> State:
     y = (z_s0, jnp.zeros_like(z_s0), z_s0, jnp.zeros_like(z_s0))
     q_static = model.vehicle.static_tire_deflection.astype(dtype) + z_static
     return State(y=y, memory=model.controller.init_memory(dtype), z0=z_static, q0=q_static,
-                 dzdq=jnp.zeros_like(z_static), z_s0=z_s0, z_r0=z_r0, sums=Sums.zeros(dtype))
+                 dzdq=jnp.zeros_like(z_static), d2zdq2=jnp.zeros_like(z_static), z_s0=z_s0, z_r0=z_r0, sums=Sums.zeros(dtype))
 
 
 def _tire_compression(vehicle: Vehicle, z_u, z_r):
@@ -188,8 +189,8 @@ def _accelerations(vehicle: Vehicle, y, F, W):
 
 
 def _contact_at(model: Model, z_u, z_r, state: State):
-    """`(W, z_0, q, dz_0/dq)` at wheel position z_u. Exact mode warm-starts the solve
-    from the tangent predictor z0 + dz0/dq (q - q0) of the last period-start solution."""
+    """`(W, z_0, q, (dz_0/dq, d2z_0/dq2))` at wheel position z_u. Exact mode warm-starts
+    the solve from the second-order Taylor predictor of the last period-start solution."""
     q = _tire_compression(model.vehicle, z_u, z_r)
     tire, terrain = model.vehicle.tire, model.terrain
     if model.contact == "unit_delay":
@@ -197,10 +198,11 @@ def _contact_at(model: Model, z_u, z_r, state: State):
     elif isinstance(terrain, Rigid):
         W, z0 = rigid_contact(q, tire)
     else:
-        guess = state.z0 + state.dzdq * (q - state.q0)
-        W, z0, dzdq = soft_contact(q, tire, terrain, z_guess=guess, with_slope=True)
-        return W, z0, q, dzdq
-    return W, z0, q, jnp.zeros_like(q)
+        dq = q - state.q0
+        guess = state.z0 + dq * (state.dzdq + 0.5 * state.d2zdq2 * dq)
+        W, z0, slopes = soft_contact(q, tire, terrain, z_guess=guess, with_slope=True)
+        return W, z0, q, slopes
+    return W, z0, q, (jnp.zeros_like(q), jnp.zeros_like(q))
 
 
 def _rk4(model: Model, y, F, z_r, state: State, W_start):
@@ -238,7 +240,7 @@ def step(model: Model, state: State, z_r, weight=1.0) -> tuple[State, Observatio
     dev = Deviation(z_s=y[0] - state.z_s0, v_s=y[1], z_u=y[2] - state.z_s0, v_u=y[3],
                     z_r=z_r - state.z_r0)
     F = model.controller.force(veh, dev, state.memory)
-    W, z0, q0, dzdq = _contact_at(model, y[2], z_r, state)
+    W, z0, q0, (dzdq, d2zdq2) = _contact_at(model, y[2], z_r, state)
     a_s, _ = _accelerations(veh, y, F, W)
     obs = Observation(z_s=y[0], v_s=y[1], z_u=y[2], v_u=y[3], z_r=z_r, sinkage=z0, W=W, F=F,
                       a_s=a_s)
@@ -246,7 +248,7 @@ def step(model: Model, state: State, z_r, weight=1.0) -> tuple[State, Observatio
                           weight)
     if model.contact == "exact":
         # The stages predict their sinkage from this period-start solution.
-        stage_state = state._replace(z0=z0, q0=q0, dzdq=dzdq)
+        stage_state = state._replace(z0=z0, q0=q0, dzdq=dzdq, d2zdq2=d2zdq2)
     else:
         # unit_delay: the stages use the previous period's sinkage; z0 is kept for the next.
         stage_state = state
@@ -256,7 +258,7 @@ def step(model: Model, state: State, z_r, weight=1.0) -> tuple[State, Observatio
         # it): carrying no tangent for it keeps it out of the gradient's work.
         z0, q0 = jax.lax.stop_gradient(z0), jax.lax.stop_gradient(q0)
     new = State(y=y_next, memory=model.controller.update_memory(state.memory, a_s), z0=z0,
-                q0=q0, dzdq=dzdq, z_s0=state.z_s0, z_r0=state.z_r0, sums=sums)
+                q0=q0, dzdq=dzdq, d2zdq2=d2zdq2, z_s0=state.z_s0, z_r0=state.z_r0, sums=sums)
     return new, obs
 
 

@@ -49,6 +49,26 @@ def test_contact_matches_bisection(vehicle, name):
         assert float(W[i]) == pytest.approx(W_ref, rel=1e-8, abs=1e-9)
 
 
+@pytest.mark.parametrize("name", jaxsus.soil_names())
+def test_contact_answer_does_not_depend_on_the_guess(vehicle, name):
+    """Every library soil (n from 0.2 to 1.6, so r(z) concave and convex), cold and
+    warm starts, good and bad guesses: the same root, to the solver's tolerance."""
+    soil = jaxsus.get_soil(name)
+    t = vehicle.tire
+    qs = np.geomspace(1e-5, 0.5, 9)
+    refs = np.array([_bisection_reference(q, float(t.k_t), soil, float(t.width),
+                                          float(t.diameter))[1] for q in qs])
+    rng = np.random.default_rng(0)
+    eps = np.finfo(np.float64).eps
+    for factor in [1.0, 1 + 1e-6, 1 - 1e-3, 1 + 3e-2, 0.1, 1.9, 0.0]:
+        guess = refs * factor * (1 + 1e-9 * rng.standard_normal(len(qs)))
+        _, z = jaxsus.soft_contact(jnp.asarray(qs), t, soil, z_guess=jnp.asarray(guess))
+        np.testing.assert_allclose(np.asarray(z), refs, rtol=1e-12, atol=64 * eps * qs.min())
+    _, cold = jaxsus.soft_contact(jnp.asarray(qs), t, soil)
+    _, warm = jaxsus.soft_contact(jnp.asarray(qs), t, soil, z_guess=jnp.asarray(refs * 1.01))
+    assert np.all(np.abs(np.asarray(cold) - np.asarray(warm)) <= 32 * eps * qs)
+
+
 def test_lift_off_and_rigid(vehicle, soil):
     W, z = jaxsus.soft_contact(jnp.array([-0.01, 0.0]), vehicle.tire, soil)
     assert np.all(np.asarray(W) == 0) and np.all(np.asarray(z) == 0)
