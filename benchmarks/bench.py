@@ -367,6 +367,22 @@ def worker_numba(a):
                     "throughput": size / best, "shape": list(roads.shape)}
     np.savez(a["metrics_out"], **res)
 
+    if a.get("jaxsus_algo"):
+        # The same loop with jaxsus's own contact algorithm (Taylor predictor + one
+        # Halley step) instead of the straightforward Newton: separates what the
+        # algorithm buys from what the JAX implementation buys.
+        peers.numba_batch(roads[:2, :10], DT, contact_algo="jaxsus")
+        ts = []
+        for i in range(1 + a["repeats"]):
+            t0 = time.perf_counter()
+            res_j = peers.numba_batch(roads, DT, contact_algo="jaxsus")
+            ts.append(time.perf_counter() - t0)
+            log(f"  numba_batch (jaxsus's contact algorithm) {out['threads']} thr call "
+                f"{i + 1}/{1 + a['repeats']}: {ts[-1]:.3f} s ({size / ts[-1]:.3g} road-steps/s)")
+        best_j = min(ts[1:])
+        out["batch_jaxsus_algo"] = {"best_s": best_j, "throughput": size / best_j,
+                                    "rel_diff_vs_newton": _max_rel(res_j, res)[0]}
+
     if a.get("per_road"):
         road_np = roads[0, :a["numpy_steps"]]
         ts = []
@@ -652,7 +668,7 @@ def run_benchmark(quick, device_counts, out_dir):
         mp = os.path.join(tmp, "numba_metrics.npz")
         R["numba"] = run.run(
             "numba", {"roads": fwd_path, "repeats": cfg["repeats"], "metrics_out": mp,
-                      "per_road": True, "numpy_steps": cfg["numpy_steps"],
+                      "per_road": True, "jaxsus_algo": True, "numpy_steps": cfg["numpy_steps"],
                       "ivp_steps": cfg["ivp_steps"], "scaling_roads": sc_path,
                       "batches": cfg["scaling_batches"]},
             f"numba_batch ({os.cpu_count()} threads), numpy_loop, solve_ivp_road")
@@ -740,6 +756,10 @@ def summarize(R, device_counts):
     S["numba_own_process"] = nb
     S["speedup_vs_numba_all_cores"] = fw[top]["float64"]["throughput"] / nbi[top]
     S["speedup_vs_numba_own_process"] = fw[top]["float64"]["throughput"] / nb
+    nbj = R["numba"].get("batch_jaxsus_algo")
+    S["numba_jaxsus_algo"] = None if nbj is None else nbj["throughput"]
+    S["speedup_vs_numba_jaxsus_algo"] = (None if nbj is None
+                                         else fw[top]["float64"]["throughput"] / nbj["throughput"])
     S["speedup_1dev_vs_numba_1thread"] = fw[one]["float64"]["throughput"] / nb1
     S["speedup_1dev_vs_numba_all_threads"] = fw[one]["float64"]["throughput"] / nbi[one]
     S["speedup_f32_vs_numba_all_cores"] = fw[top]["float32"]["throughput"] / nbi[top]
@@ -897,6 +917,10 @@ def report(R):
                  R["numba"]["batch"]["best_s"], nb, nb, busy(R["numba"]["batch"])))
     rows.append(("numba_batch, 1 thread (own process)", R["numba_1thread"]["batch"]["best_s"],
                  R["numba_1thread"]["batch"]["throughput"], nb, busy(R["numba_1thread"]["batch"])))
+    nbj = R["numba"].get("batch_jaxsus_algo")
+    if nbj:
+        rows.append((f"numba, jaxsus's contact algo, {thr_n} thr", nbj["best_s"],
+                     nbj["throughput"], nb, None))
     for key, name in (("numpy_loop", "numpy_loop"), ("solve_ivp_road", "solve_ivp_road")):
         q = R["numba"].get(key)
         if q:
@@ -1040,6 +1064,10 @@ def markdown(R):
       f"{fw[one]['float64']['throughput'] / M:.2f} | "
       f"{R['numba_1thread']['batch']['throughput'] / M:.2f} | "
       f"{S['speedup_1dev_vs_numba_1thread']:.2f} x | | |")
+    if S.get("numba_jaxsus_algo"):
+        p(f"| forward float64, {top} devices vs numba with jaxsus's contact algorithm | "
+          f"{fw[top]['float64']['throughput'] / M:.2f} | numba prange {S['numba_threads']} thr: "
+          f"{S['numba_jaxsus_algo'] / M:.2f} | {S['speedup_vs_numba_jaxsus_algo']:.2f} x | | |")
     for key in ("numpy_loop", "solve_ivp_road"):
         q = R["numba"].get(key)
         if q:

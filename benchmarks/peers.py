@@ -52,8 +52,13 @@ _TERRAIN = {"rigid": 0, "soft": 1}
 # Per-road kernel, written once in plain Python and compiled (or not) by a
 # decorator so that numba_batch and numpy_loop run literally the same code.
 # ----------------------------------------------------------------------------
-def _build(decorate, parallel_decorate, prange_fn=range):
-    def contact_soft(q, k_t, Cb, m, zguess):
+def _build(decorate, parallel_decorate, prange_fn=range, algo="newton"):
+    # algo "newton": the straightforward loop (Newton from the last solution of the
+    # same road). algo "jaxsus": jaxsus's own contact algorithm copied into the loop
+    # (second-order Taylor predictor from the period-start solution, one Halley step).
+    taylor = algo == "jaxsus"
+
+    def contact_newton(q, k_t, Cb, m, zguess):
         """Returns (W, z0) for compression q; zguess warm-starts Newton."""
         if q <= 0.0:
             return 0.0, 0.0
@@ -85,12 +90,68 @@ def _build(decorate, parallel_decorate, prange_fn=range):
             z = znew
         return k_t * (q - z), z
 
-    contact_soft = decorate(contact_soft)
+    def contact_halley(q, k_t, Cb, m, zguess):
+        """Returns (W, z0) for compression q; zguess warm-starts the iteration.
 
-    def accel(zs, vs, zu, vu, F, zr, p, soft, zg):
+        The same safeguarded Halley iteration as jaxsus (every derivative of r
+        from the one power z^m), stopped on the same predicted-error test
+        (leading error term <= 8 eps q)."""
+        if q <= 0.0:
+            return 0.0, 0.0
+        tol = 8.0 * 2.220446049250313e-16 * q
+        lo = 0.0
+        hi = q
+        z = zguess
+        if not (z > 0.0 and z < q):
+            z = q
+        for _ in range(200):
+            czm = Cb * z ** m
+            r = czm + k_t * (z - q)
+            if r == 0.0:
+                break
+            if r > 0.0:
+                hi = z
+            else:
+                lo = z
+            r1 = m * czm / z + k_t
+            r2 = m * (m - 1.0) * czm / (z * z)
+            a2 = r2 / (2.0 * r1)
+            a3 = (m - 2.0) * r2 / (6.0 * r1 * z)
+            newton = -r / r1
+            d = 1.0 + a2 * newton
+            if d > 0.5:
+                dz = newton / d
+                err = abs(a2 * a2 - a3) * abs(dz) ** 3
+            else:
+                dz = newton
+                err = abs(a2) * dz * dz
+            znew = z + dz
+            if not (znew >= lo and znew <= hi):
+                znew = 0.5 * (lo + hi)  # safeguard: bisection inside the bracket
+                err = hi - lo
+            z = znew
+            if err <= tol:
+                break
+        return k_t * (q - z), z
+
+    contact_soft = decorate(contact_halley if taylor else contact_newton)
+
+    def slopes(q, z0, k_t, m):
+        """(dz0/dq, d2z0/dq2) at a root (C z^m = W there): the Taylor predictor."""
+        czm = k_t * (q - z0)
+        r1 = m * czm / z0 + k_t
+        r2 = m * (m - 1.0) * czm / (z0 * z0)
+        s1 = k_t / r1
+        return s1, -r2 * s1 * s1 / r1
+
+    slopes = decorate(slopes)
+
+    def accel(zs, vs, zu, vu, F, zr, p, soft, zg, zP, qP, s1, s2):
         """(a_s, a_u, z0) at this state, held force F, held road sample zr."""
         q = p[_QS] + zr - zu
         if soft:
+            if taylor:
+                zg = zP + (q - qP) * (s1 + 0.5 * s2 * (q - qP))
             W, z0 = contact_soft(q, p[_KT], p[_CB], p[_MEXP], zg)
         else:
             W = p[_KT] * q if q > 0.0 else 0.0
@@ -121,6 +182,10 @@ def _build(decorate, parallel_decorate, prange_fn=range):
         vs = 0.0
         vu = 0.0
         zg = p[_ZSTAT]  # Newton warm start
+        zP = zg  # Taylor predictor base (algo "jaxsus"): sinkage, compression, slopes
+        qP = q_s + zg
+        s1 = 0.0
+        s2 = 0.0
         a_prev = 0.0
         s_acc = 0.0
         s_defl = 0.0
@@ -149,9 +214,14 @@ def _build(decorate, parallel_decorate, prange_fn=range):
             a_s = (F - fe) / m_s
             q = q_s + zr - zu
             if soft:
+                if taylor:
+                    zg = zP + (q - qP) * (s1 + 0.5 * s2 * (q - qP))
                 W, z0 = contact_soft(q, k_t, p[_CB], p[_MEXP], zg)
                 if z0 > 0.0:
                     zg = z0
+                    if taylor:
+                        zP, qP = z0, q
+                        s1, s2 = slopes(q, z0, k_t, p[_MEXP])
             else:
                 W = k_t * q if q > 0.0 else 0.0
             tire = (W - W_s) / k_t
@@ -165,28 +235,28 @@ def _build(decorate, parallel_decorate, prange_fn=range):
                 s_pos_p += pw
             a_prev = abs(a_s)
             for _ in range(substeps):
-                a1, b1, g1 = accel(zs, vs, zu, vu, F, zr, p, soft, zg)
+                a1, b1, g1 = accel(zs, vs, zu, vu, F, zr, p, soft, zg, zP, qP, s1, s2)
                 if g1 > 0.0:
                     zg = g1
                 zs2 = zs + 0.5 * h * vs
                 vs2 = vs + 0.5 * h * a1
                 zu2 = zu + 0.5 * h * vu
                 vu2 = vu + 0.5 * h * b1
-                a2, b2, g2 = accel(zs2, vs2, zu2, vu2, F, zr, p, soft, zg)
+                a2, b2, g2 = accel(zs2, vs2, zu2, vu2, F, zr, p, soft, zg, zP, qP, s1, s2)
                 if g2 > 0.0:
                     zg = g2
                 zs3 = zs + 0.5 * h * vs2
                 vs3 = vs + 0.5 * h * a2
                 zu3 = zu + 0.5 * h * vu2
                 vu3 = vu + 0.5 * h * b2
-                a3, b3, g3 = accel(zs3, vs3, zu3, vu3, F, zr, p, soft, zg)
+                a3, b3, g3 = accel(zs3, vs3, zu3, vu3, F, zr, p, soft, zg, zP, qP, s1, s2)
                 if g3 > 0.0:
                     zg = g3
                 zs4 = zs + h * vs3
                 vs4 = vs + h * a3
                 zu4 = zu + h * vu3
                 vu4 = vu + h * b3
-                a4, b4, g4 = accel(zs4, vs4, zu4, vu4, F, zr, p, soft, zg)
+                a4, b4, g4 = accel(zs4, vs4, zu4, vu4, F, zr, p, soft, zg, zP, qP, s1, s2)
                 if g4 > 0.0:
                     zg = g4
                 zs = zs + h / 6.0 * (vs + 2.0 * vs2 + 2.0 * vs3 + vs4)
@@ -214,8 +284,8 @@ try:
     from numba import njit
     from numba import prange as _nb_prange
 
-    def _compile():
-        return _build(njit(cache=False), njit(parallel=True, cache=False), _nb_prange)
+    def _compile(algo="newton"):
+        return _build(njit(cache=False), njit(parallel=True, cache=False), _nb_prange, algo)
 
     _HAVE_NUMBA = True
 except ImportError:  # pragma: no cover - numba is a bench extra
@@ -223,16 +293,18 @@ except ImportError:  # pragma: no cover - numba is a bench extra
     _HAVE_NUMBA = False
 
 _py_sim_road, _ = _build(lambda f: f, lambda f: f)
-_nb_batch = None
+_nb_batch = {}
+CONTACT_ALGOS = ("newton", "jaxsus")
 
 
-def _get_nb_batch():
-    global _nb_batch
-    if _nb_batch is None:
+def _get_nb_batch(algo="newton"):
+    if algo not in CONTACT_ALGOS:
+        raise ValueError(f"contact_algo must be one of {CONTACT_ALGOS}, got {algo!r}")
+    if algo not in _nb_batch:
         if not _HAVE_NUMBA:
             raise ImportError("numba is required for numba_batch (pip install jaxsus[bench])")
-        _nb_batch = _compile()[1]
-    return _nb_batch
+        _nb_batch[algo] = _compile(algo)[1]
+    return _nb_batch[algo]
 
 
 # ----------------------------------------------------------------------------
@@ -265,13 +337,17 @@ def _pack(controller, terrain, vehicle, soil, vic, lqr_K, lqr_weights, skyhook_c
 
 def numba_batch(roads, dt, controller="vic", terrain="soft", vehicle=DEFAULT_VEHICLE,
                 soil=DEFAULT_SOIL, vic=DEFAULT_VIC, lqr_K=None, lqr_weights=(0.8, 1000.0, 1000.0),
-                skyhook_c=DEFAULT_SKYHOOK_C, substeps=1) -> dict:
-    """Compiled batch: roads (n_roads, N) -> dict of six metric arrays (n_roads,)."""
+                skyhook_c=DEFAULT_SKYHOOK_C, substeps=1, contact_algo="newton") -> dict:
+    """Compiled batch: roads (n_roads, N) -> dict of six metric arrays (n_roads,).
+
+    `contact_algo`: "newton" (the straightforward loop) or "jaxsus" (jaxsus's
+    predictor and Halley step, to compare implementations of one algorithm).
+    """
     roads = np.ascontiguousarray(np.atleast_2d(np.asarray(roads, dtype=np.float64)))
     ctrl, soft, p, K, vp = _pack(controller, terrain, vehicle, soil, vic, lqr_K, lqr_weights,
                                  skyhook_c)
     out = np.zeros((roads.shape[0], 6))
-    _get_nb_batch()(roads, float(dt), ctrl, soft, p, K, vp, int(substeps), out)
+    _get_nb_batch(contact_algo)(roads, float(dt), ctrl, soft, p, K, vp, int(substeps), out)
     return {name: out[:, j].copy() for j, name in enumerate(METRIC_NAMES)}
 
 
