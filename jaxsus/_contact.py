@@ -9,7 +9,7 @@ Writing f's inverse W = C z^m, the sinkage is the unique root in (0, q) of
     r(z) = C z^m + k_t z - k_t q,
 
 which is increasing (r(0) = -k_t q < 0 < r(q) = C q^m). We solve it with a
-bracketed (safeguarded) Newton iteration to a dtype-aware tolerance, and
+bracketed (safeguarded) Halley iteration to a dtype-aware tolerance, and
 differentiate it implicitly: dz = -(dr/dtheta) / r'(z), exact at the root and
 finite everywhere (r' >= k_t > 0). q <= 0 is lift-off: W = 0, z_0 = 0, with
 zero gradient (double-where, so the untaken branch never sees q <= 0).

@@ -32,6 +32,10 @@ import matplotlib.pyplot as plt
 
 import jaxsus
 
+# One XLA device per CPU core, so batches of roads shard across all cores.
+# Must run before the first JAX computation (the `jaxsus` command does it itself).
+jaxsus.use_host_devices()
+
 SMOKE = bool(os.environ.get("JAXSUS_SMOKE"))
 N_ROADS, DURATION, DT = (4, 1.0, 1e-3) if SMOKE else (64, 10.0, 1e-3)
 
