@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import sys
 
 import jax
 import numpy as np
@@ -99,6 +100,9 @@ def simulate_batches(model: Model, roads, *, batch_size: int = DEFAULT_BATCH_SIZ
     fp = _fingerprint(model, roads, bs) if checkpoint else ""
     if checkpoint and os.path.exists(checkpoint):
         done, out = _load(checkpoint, fp, n_roads)
+        if progress:
+            print(f"resuming from {checkpoint}: {done}/{n_roads} roads already done",
+                  file=sys.stderr, flush=True)
     else:
         done, out = 0, {k: np.full(n_roads, np.nan) for k in METRIC_NAMES}
         if checkpoint:
