@@ -196,8 +196,11 @@ def simulate(model: Model, roads, *, trajectory: bool = False, remat_segment: in
         metrics, obs = _simulate(model, roads, bool(trajectory), seg)
     else:
         metrics, obs = _simulate_sharded(model, roads, bool(trajectory), seg, mesh)
-        if any(d.process_index != jax.process_index() for d in mesh.devices.flat):
-            # Multi-host mesh: every process passed the same roads; give each the whole answer.
+        multihost = any(d.process_index != jax.process_index() for d in mesh.devices.flat)
+        if multihost and not _is_traced(metrics):
+            # Multi-host mesh: every process passed the same roads; give each the whole
+            # answer. Inside the caller's grad/jit the result stays a global array
+            # (jnp.mean of it, or a gradient, is then computed across the hosts).
             from jax.experimental import multihost_utils
 
             metrics, obs = multihost_utils.process_allgather((metrics, obs), tiled=True)
