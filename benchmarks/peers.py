@@ -113,18 +113,20 @@ def _build(decorate, parallel_decorate, prange_fn=range, algo="newton"):
                 hi = z
             else:
                 lo = z
-            r1 = m * czm / z + k_t
-            r2 = m * (m - 1.0) * czm / (z * z)
-            a2 = r2 / (2.0 * r1)
-            a3 = (m - 2.0) * r2 / (6.0 * r1 * z)
+            t = m * czm / z
+            r1 = t + k_t
+            a2 = (m - 1.0) * (t / r1) / (2.0 * z)
+            a3 = (m - 2.0) * a2 / (3.0 * z)
             newton = -r / r1
             d = 1.0 + a2 * newton
-            if d > 0.5:
+            if d > 0.5 and d < 2.0:
                 dz = newton / d
-                err = abs(a2 * a2 - a3) * abs(dz) ** 3
+                err = (a2 * a2 + abs(a3)) * abs(dz) ** 3
             else:
                 dz = newton
                 err = abs(a2) * dz * dz
+            if abs(dz) > 0.25 * z:
+                err = max(err, abs(dz))
             znew = z + dz
             if not (znew >= lo and znew <= hi):
                 znew = 0.5 * (lo + hi)  # safeguard: bisection inside the bracket

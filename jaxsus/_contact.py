@@ -49,32 +49,38 @@ def _newton_root(q, k_t, C, m, z_guess):
 
     def update(carry):
         z, lo, hi, err, _, _, it = carry
-        active = err > tol  # converged entries of an array call stay put
+        active = ~(err <= tol)  # converged entries stay put; NaN counts as not converged
         zs = jnp.maximum(z, tiny)
         Czm = C * zs**m
         r = Czm + k_t * (z - q)
-        r1 = m * Czm / zs + k_t  # dr/dz >= k_t > 0
-        r2 = m * (m - 1.0) * Czm / (zs * zs)  # d2r/dz2
-        a2 = r2 / (2.0 * r1)
-        a3 = (m - 2.0) * r2 / (6.0 * r1 * zs)  # (d3r/dz3) / (6 dr/dz)
+        t = m * Czm / zs
+        r1 = t + k_t  # dr/dz >= k_t > 0
+        # (d2r/dz2) / (2 dr/dz), without z^2 (it underflows for tiny z)
+        a2 = (m - 1.0) * (t / r1) / (2.0 * zs)
+        a3 = (m - 2.0) * a2 / (3.0 * zs)  # (d3r/dz3) / (6 dr/dz)
         lo = jnp.where(r < 0, z, lo)
         hi = jnp.where(r >= 0, z, hi)
         newton = -r / r1
         d = 1.0 + a2 * newton
-        halley = d > 0.5  # far from the root Halley's correction is unreliable: plain Newton
+        # Far from the root (or at a tiny z, where r'' is huge) Halley's correction is
+        # unreliable: plain Newton there.
+        halley = (d > 0.5) & (d < 2.0)
         dz = jnp.where(halley, newton / jnp.where(halley, d, 1.0), newton)
         z_new = z + dz
         inside = (z_new >= lo) & (z_new <= hi)
         # Leave the bracket -> bisect; guarantees convergence for any n.
         z_new = jnp.where(inside, z_new, 0.5 * (lo + hi))
-        # Error left after this step: the leading term of the method's error,
-        # |a2^2 - a3| dz^3 (Halley) or |a2| dz^2 (Newton), or the bracket.
+        # Error left after this step: a bound on the leading term of the method's
+        # error, (a2^2 + |a3|) dz^3 (Halley; not |a2^2 - a3|, which can vanish far
+        # from the root) or |a2| dz^2 (Newton), or the bracket after a bisection. A
+        # step larger than z/4 is outside that local model: it counts in full.
         adz = jnp.abs(dz)
-        err_new = jnp.where(inside, jnp.where(halley, jnp.abs(a2 * a2 - a3) * adz, jnp.abs(a2))
-                            * adz * adz, hi - lo)
+        err_new = jnp.where(halley, (a2 * a2 + jnp.abs(a3)) * adz, jnp.abs(a2)) * adz * adz
+        err_new = jnp.where(adz > 0.25 * zs, jnp.maximum(err_new, adz), err_new)
+        err_new = jnp.where(inside, err_new, hi - lo)
         dzdq = k_t / r1
         return (jnp.where(active, z_new, z), lo, hi, jnp.where(active, err_new, 0.0),
-                dzdq, -r2 * dzdq * dzdq / r1, it + 1)
+                dzdq, -2.0 * a2 * dzdq * dzdq, it + 1)
 
     z0 = jnp.clip(z_guess, 0.0, q)
     z0 = jnp.where((z0 > 0) & (z0 < q), z0, q)  # from the right: monotone for n >= 0.5
@@ -86,7 +92,7 @@ def _newton_root(q, k_t, C, m, z_guess):
     for _ in range(NEWTON_UNROLLED):
         carry = update(carry)
     carry = jax.lax.while_loop(
-        lambda c: jnp.any(c[3] > tol) & (c[6] < MAX_NEWTON_ITERS), update, carry)
+        lambda c: jnp.any(~(c[3] <= tol)) & (c[6] < MAX_NEWTON_ITERS), update, carry)
     return carry[0], carry[4], carry[5]
 
 

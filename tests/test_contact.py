@@ -69,6 +69,39 @@ def test_contact_answer_does_not_depend_on_the_guess(vehicle, name):
     assert np.all(np.abs(np.asarray(cold) - np.asarray(warm)) <= 32 * eps * qs)
 
 
+@pytest.mark.parametrize("dtype", [jnp.float64, jnp.float32])
+@pytest.mark.parametrize("n", [0.3, 0.55, 0.7, 0.9, 1.2, 1.6])
+def test_contact_from_adversarial_guesses(vehicle, n, dtype):
+    """Tiny absolute guesses (r'' ~ z^(m-2) is huge there), NaN, 0, beyond q; in
+    float32 too. Found by review: a tiny guess once stopped after one step."""
+    soil = jaxsus.Soil(n=n, k_c=5e3, k_phi=1.5e6)
+    t = vehicle.tire
+    eps = float(jnp.finfo(dtype).eps)
+    for q in [1e-6, 0.01, 0.05, 0.3]:
+        _, z_ref = _bisection_reference(q, float(t.k_t), soil, float(t.width), float(t.diameter))
+        guesses = np.array([1e-30, 1e-20, 1e-14, 1e-11, 1e-7, np.nan, 0.0, -q, 3 * q, q])
+        qs = jnp.full(len(guesses), q, dtype)
+        W, z = jaxsus.soft_contact(qs, t, soil, z_guess=jnp.asarray(guesses, dtype))
+        assert np.all(np.isfinite(np.asarray(W)))
+        np.testing.assert_allclose(np.asarray(z, np.float64), z_ref, rtol=0,
+                                   atol=64 * eps * q, err_msg=f"q={q}")
+
+
+def test_contact_where_halleys_error_constant_vanishes(vehicle):
+    """For n > 1.5 the Halley error constant a2^2 - a3 crosses zero at some z; a guess
+    there must not look converged (snow_us, root twice that z)."""
+    soil = jaxsus.get_soil("snow_us")
+    t = vehicle.tire
+    k_t = float(t.k_t)
+    C, m = (float(x) for x in jaxsus.wheel_coefficient(soil, t.width, t.diameter))
+    s = 2 * (m - 2) / (3 * (m - 1))
+    z_c = (s / (1 - s) * k_t / (m * C)) ** (1 / (m - 1))
+    z_root = 2 * z_c
+    q = z_root + C * z_root**m / k_t
+    _, z = jaxsus.soft_contact(jnp.asarray(q), t, soil, z_guess=jnp.asarray(z_c))
+    assert float(z) == pytest.approx(z_root, rel=1e-13)
+
+
 def test_lift_off_and_rigid(vehicle, soil):
     W, z = jaxsus.soft_contact(jnp.array([-0.01, 0.0]), vehicle.tire, soil)
     assert np.all(np.asarray(W) == 0) and np.all(np.asarray(z) == 0)
