@@ -4,8 +4,9 @@
 batch of roads at a time. Every batch has the same shape (the last is padded
 with copies of its last road, then trimmed), so the whole run compiles once.
 With `checkpoint=path` the metrics computed so far are written after every
-batch; calling again with the same model, roads and batch size continues
-where the last call stopped.
+batch; calling again with the same model and roads continues where the last
+call stopped (the batch size may change in between, e.g. after running out of
+memory).
 """
 
 from __future__ import annotations
@@ -13,6 +14,9 @@ from __future__ import annotations
 import hashlib
 import os
 import sys
+import tempfile
+import warnings
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -27,25 +31,44 @@ DEFAULT_BATCH_SIZE = 4096  # roads; throughput is flat from ~1024 roads up (benc
 CHECKPOINT_VERSION = 1
 
 
-def _fingerprint(model: Model, roads: np.ndarray, batch_size: int) -> str:
-    """Digest of everything the results depend on: model (values and structure), roads, batch."""
+def _source_digest() -> bytes:
+    """The jaxsus sources: a checkpoint written by other code is not resumed."""
     h = hashlib.blake2b(digest_size=16)
+    for f in sorted(Path(__file__).parent.rglob("*.py")):
+        h.update(f.read_bytes())
+    return h.digest()
+
+
+def _fingerprint(model: Model, roads: np.ndarray) -> str:
+    """Digest of everything the results depend on: model (values and structure), roads, code."""
+    h = hashlib.blake2b(digest_size=16)
+    h.update(_source_digest())
+    h.update(str(bool(jax.config.jax_enable_x64)).encode())
     leaves, treedef = jax.tree.flatten(model)
     h.update(str(treedef).encode())
     for x in leaves:
         a = np.asarray(x)
         h.update(str((a.dtype, a.shape)).encode())
         h.update(np.ascontiguousarray(a).tobytes())
-    h.update(str((roads.dtype, roads.shape, batch_size, CHECKPOINT_VERSION)).encode())
+    h.update(str((roads.dtype, roads.shape, CHECKPOINT_VERSION)).encode())
     h.update(np.ascontiguousarray(roads))
     return h.hexdigest()
 
 
 def _save(path: str, fingerprint: str, done: int, out: dict) -> None:
-    tmp = f"{path}.tmp"
-    with open(tmp, "wb") as fh:  # a file object: numpy adds no ".npz" to the name
-        np.savez(fh, fingerprint=np.asarray(fingerprint), done=np.asarray(done), **out)
-    os.replace(tmp, path)  # atomic: an interrupted write never leaves a torn checkpoint
+    if jax.process_index() != 0:  # several hosts, one file: process 0 writes it
+        return
+    fd, tmp = tempfile.mkstemp(dir=os.path.dirname(os.path.abspath(path)), suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:  # a file object: numpy adds no ".npz" to the name
+            np.savez(fh, fingerprint=np.asarray(fingerprint), done=np.asarray(done), **out)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)  # atomic: an interrupted write never leaves a torn checkpoint
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
 
 
 def _load(path: str, fingerprint: str, n_roads: int) -> tuple[int, dict]:
@@ -58,7 +81,7 @@ def _load(path: str, fingerprint: str, n_roads: int) -> tuple[int, dict]:
                           "over") from None
     if fp != fingerprint or any(v.shape != (n_roads,) for v in out.values()):
         raise JaxsusError(f"checkpoint {path} belongs to another run (different model, roads "
-                          "or batch size); delete it or choose another checkpoint path")
+                          "or jaxsus version); delete it or choose another checkpoint path")
     return done, out
 
 
@@ -71,13 +94,17 @@ def simulate_batches(model: Model, roads, *, batch_size: int = DEFAULT_BATCH_SIZ
     - `batch_size`: roads per `simulate` call (>= 1; default 4096). Memory per
       call grows with it; throughput does not, past about a thousand roads.
     - `checkpoint`: optional `.npz` path. Written after every batch; if it
-      exists, the run resumes from it (a checkpoint of another run is refused).
-      It holds the finished metrics when the run completes.
+      exists, the run resumes from it, whatever the batch size (a checkpoint
+      of another model, other roads or other jaxsus code is refused). It holds
+      the finished metrics when the run completes.
     - `progress`: a progress bar on stderr (roads done, M road-steps/s, time left).
     - `devices`: as in `simulate`.
 
-    **Returns:** `Metrics` of numpy arrays `(n_roads,)`, the same as
-    `simulate(model, roads).metrics` up to rounding (a few ulp).
+    **Returns:** `Metrics` of numpy arrays `(n_roads,)` in the roads' dtype (a
+    1-D road counts as one road: shape `(1,)`), the same as
+    `simulate(model, roads).metrics` up to rounding (a few ulp). A road whose
+    run diverges keeps its non-finite metrics and a `RuntimeWarning` names it; the other
+    roads are still simulated.
     """
     roads = np.asarray(roads)
     if roads.ndim == 1:
@@ -97,14 +124,14 @@ def simulate_batches(model: Model, roads, *, batch_size: int = DEFAULT_BATCH_SIZ
     n_roads, n_steps = roads.shape
     bs = min(bs, n_roads)
 
-    fp = _fingerprint(model, roads, bs) if checkpoint else ""
+    fp = _fingerprint(model, roads) if checkpoint else ""
     if checkpoint and os.path.exists(checkpoint):
         done, out = _load(checkpoint, fp, n_roads)
         if progress:
             print(f"resuming from {checkpoint}: {done}/{n_roads} roads already done",
                   file=sys.stderr, flush=True)
     else:
-        done, out = 0, {k: np.full(n_roads, np.nan) for k in METRIC_NAMES}
+        done, out = 0, {k: np.full(n_roads, np.nan, roads.dtype) for k in METRIC_NAMES}
         if checkpoint:
             d = os.path.dirname(checkpoint)
             if d:
@@ -121,7 +148,8 @@ def simulate_batches(model: Model, roads, *, batch_size: int = DEFAULT_BATCH_SIZ
             batch = roads[done:stop]
             if len(batch) < bs:  # same shape every call: one compilation for the whole run
                 batch = np.concatenate([batch, np.repeat(batch[-1:], bs - len(batch), axis=0)])
-            m = simulate(model, batch, devices=devices).metrics.as_dict()
+            # throw=False: one diverged road must not stop (or, resumed, block) the rest
+            m = simulate(model, batch, devices=devices, throw=False).metrics.as_dict()
             for k in METRIC_NAMES:
                 out[k][done:stop] = np.asarray(m[k])[:stop - done]
             done = stop
@@ -130,4 +158,9 @@ def simulate_batches(model: Model, roads, *, batch_size: int = DEFAULT_BATCH_SIZ
             bar.update(done)
     finally:
         bar.close()
+    bad = np.flatnonzero(~np.all([np.isfinite(out[k]) for k in METRIC_NAMES], axis=0))
+    if bad.size:
+        shown = ", ".join(str(i) for i in bad[:10]) + (", ..." if bad.size > 10 else "")
+        warnings.warn(f"{bad.size} of {n_roads} road(s) diverged (non-finite metrics): "
+                      f"road {shown}. Check dt, gains and ranges.", RuntimeWarning, stacklevel=2)
     return Metrics(**{k: out[k] for k in METRIC_NAMES})

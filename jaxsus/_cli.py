@@ -7,6 +7,7 @@ import json
 import os
 import sys
 import time
+import warnings
 
 import numpy as np
 
@@ -107,10 +108,18 @@ def _cmd_simulate(args) -> int:
     devs = jax.local_devices()
     where = f"{len(devs)} {devs[0].platform.upper()} device{'s' if len(devs) > 1 else ''}"
     t0 = time.perf_counter()
-    metrics = js.simulate_batches(model, roads, batch_size=args.batch_size,
-                                  checkpoint=args.checkpoint,
-                                  progress=not args.no_progress and not args.json).as_dict()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", RuntimeWarning)
+        metrics = js.simulate_batches(model, roads, batch_size=args.batch_size,
+                                      checkpoint=args.checkpoint,
+                                      progress=not args.no_progress and not args.json).as_dict()
     elapsed = time.perf_counter() - t0
+    finite = np.all([np.isfinite(metrics[k]) for k in js.METRIC_NAMES], axis=0)
+    if not finite.any():
+        raise JaxsusError("non-finite metrics on every road (the run diverged: check dt, gains "
+                          "and ranges)")
+    for w in caught:  # e.g. some roads diverged: one line each, the results still follow
+        print(f"jaxsus: warning: {w.message}", file=sys.stderr)
     if args.out:
         _write_metrics(args.out, metrics, js.METRIC_UNITS)
     if args.json:
@@ -126,7 +135,7 @@ def _cmd_simulate(args) -> int:
     shown = range(n_roads) if args.out is None else range(0)
     for i in shown:
         print(f"{i:>5}" + "".join(f"{metrics[k][i]:>17.6g}" for k in js.METRIC_NAMES))
-    if n_roads > 1:
+    if n_roads > 1 or args.out:
         print(f"{'mean':>5}" + "".join(f"{np.mean(metrics[k]):>17.6g}" for k in js.METRIC_NAMES))
     if args.out:
         print(f"wrote {args.out} (one row per road)")
@@ -313,8 +322,9 @@ def main(argv=None) -> int:
         return EXIT_USAGE
     except KeyboardInterrupt:
         ck = getattr(args, "checkpoint", None)
+        saved = bool(ck) and os.path.exists(ck)
         print("jaxsus: interrupted" + (f"; finished batches are in {ck}: rerun the same command "
-                                       "to resume" if ck else ""), file=sys.stderr)
+                                       "to resume" if saved else ""), file=sys.stderr)
         return 130
 
 

@@ -73,6 +73,44 @@ def test_interrupted_run_resumes_from_checkpoint(model, roads, tmp_path, monkeyp
     _assert_same(again, got, rtol=0)
 
 
+def test_resume_with_another_batch_size(model, roads, tmp_path, monkeypatch):
+    """Running out of memory is the usual reason to change it: finished work is kept."""
+    ck = str(tmp_path / "run.npz")
+    real = _batches.simulate
+    calls = []
+
+    def flaky(*a, **k):
+        calls.append(1)
+        if len(calls) == 2:
+            raise MemoryError
+        return real(*a, **k)
+
+    monkeypatch.setattr(_batches, "simulate", flaky)
+    with pytest.raises(MemoryError):
+        jaxsus.simulate_batches(model, roads, batch_size=4, checkpoint=ck, progress=False)
+    monkeypatch.setattr(_batches, "simulate", real)
+    got = jaxsus.simulate_batches(model, roads, batch_size=2, checkpoint=ck, progress=False)
+    _assert_same(got, jaxsus.simulate(model, roads).metrics)
+
+
+def test_diverged_road_does_not_stop_the_others(model, roads):
+    wild = roads.copy()
+    wild[2] *= 1e200  # this road's sums overflow: its metrics are not finite
+    with pytest.warns(RuntimeWarning, match=r"1 of 7 road\(s\) diverged.*road 2\b"):
+        got = jaxsus.simulate_batches(model, wild, batch_size=3, progress=False)
+    ok = jaxsus.simulate(model, np.delete(roads, 2, axis=0)).metrics
+    assert not all(np.isfinite(np.asarray(getattr(got, k))[2]) for k in jaxsus.METRIC_NAMES)
+    for k in jaxsus.METRIC_NAMES:  # its batch-mates and the other batches are unaffected
+        v = np.delete(np.asarray(getattr(got, k)), 2)
+        np.testing.assert_allclose(v, np.asarray(getattr(ok, k)), rtol=1e-13)
+
+
+def test_float32_roads_give_float32_metrics(model, roads):
+    got = jaxsus.simulate_batches(model, roads.astype(np.float32), batch_size=4, progress=False)
+    assert got.rms_body_acc.dtype == np.float32
+    _assert_same(got, jaxsus.simulate(model, roads).metrics, rtol=1e-3)
+
+
 def test_checkpoint_of_another_run_is_refused(model, roads, tmp_path):
     ck = str(tmp_path / "run.npz")
     jaxsus.simulate_batches(model, roads[:2], batch_size=2, checkpoint=ck, progress=False)

@@ -61,8 +61,9 @@ def _count_compiles(caplog, fn):
 def test_second_call_does_not_recompile(caplog, soil, devices):
     road = jaxsus.iso_road("C")
     model = jaxsus.Model(terrain=soil, controller=jaxsus.VIC())
-    first = jaxsus.generate_roads(0, road, 4, 300, 1e-3)
-    other = jaxsus.generate_roads(1, road, 4, 300, 1e-3)
+    # A shape no other test uses, so the first call must compile here.
+    first = jaxsus.generate_roads(0, road, 4, 317, 1e-3)
+    other = jaxsus.generate_roads(1, road, 4, 317, 1e-3)
     assert _count_compiles(caplog, lambda: jaxsus.simulate(model, first, devices=devices)
                            .metrics) > 0
     # New roads of the same shape and new gain values: same compiled program.
