@@ -76,7 +76,7 @@ def _load(path: str, fingerprint: str, n_roads: int) -> tuple[int, dict]:
         with np.load(path, allow_pickle=False) as z:
             fp, done = str(z["fingerprint"]), int(z["done"])
             out = {k: np.array(z[k]) for k in METRIC_NAMES}
-    except Exception as e:
+    except Exception as e:  # noqa: BLE001 - numpy raises many types for a bad file
         raise JaxsusError(f"checkpoint {path} could not be read ({e}); delete it to start "
                           "over") from None
     if fp != fingerprint or any(v.shape != (n_roads,) for v in out.values()):

@@ -60,18 +60,21 @@ DEFAULT_PLATE_RADII = (0.05, 0.10)
 def _check_column(col: str, values: np.ndarray, labels: Sequence[str] | None) -> None:
     """Finite and > 0, else a JaxsusError naming the column, the row and the valid range."""
     unit = _UNITS[col]
+
+    def first(bad):
+        i = int(np.argmax(bad))
+        return i, (labels[i] if labels is not None else f"reading {i}")
+
     bad = ~np.isfinite(values)
     if bad.any():
-        i = int(np.argmax(bad))
-        where = labels[i] if labels is not None else f"reading {i}"
+        i, where = first(bad)
         raise JaxsusError(
             f"column {col}: {values[i]!r} at {where}; values must be finite numbers "
             f"in (0, inf) {unit}"
         )
     bad = values <= 0
     if bad.any():
-        i = int(np.argmax(bad))
-        where = labels[i] if labels is not None else f"reading {i}"
+        i, where = first(bad)
         raise JaxsusError(
             f"column {col} must be in (0, inf) {unit}, got {values[i]:g} {unit} at {where} "
             f"({int(bad.sum())} non-positive value(s) in all)"

@@ -27,15 +27,14 @@ from jaxtyping import Array, Float
 from ._params import Tire, Vehicle
 from ._soil import Rigid, Soil, sinkage, soil_stiffness, wheel_coefficient
 
-MAX_NEWTON_ITERS = 60  # bisection fallback halves the bracket: 60 covers float64
-NEWTON_UNROLLED = 1
+MAX_ITERS = 60  # bisection fallback halves the bracket: 60 covers float64
 
 
 def _tiny(x):
     return jnp.finfo(jnp.result_type(x)).tiny
 
 
-def _newton_root(q, k_t, C, m, z_guess):
+def _halley_root(q, k_t, C, m, z_guess):
     """Root of r(z) = C z^m + k_t z - k_t q on (0, q), for q > 0 (elementwise).
 
     Safeguarded Halley iteration (cubic convergence; every derivative of r
@@ -89,10 +88,9 @@ def _newton_root(q, k_t, C, m, z_guess):
     carry = (z0, zero, q, inf, jnp.ones_like(q), zero, 0)
     # From a second-order predicted warm start one Halley step is at machine
     # precision: take it unrolled, then let a loop finish any straggler.
-    for _ in range(NEWTON_UNROLLED):
-        carry = update(carry)
+    carry = update(carry)
     carry = jax.lax.while_loop(
-        lambda c: jnp.any(~(c[3] <= tol)) & (c[6] < MAX_NEWTON_ITERS), update, carry)
+        lambda c: jnp.any(~(c[3] <= tol)) & (c[6] < MAX_ITERS), update, carry)
     return carry[0], carry[4], carry[5]
 
 
@@ -101,7 +99,7 @@ def _contact_solve(q, k_t, C, m, z_guess):
     """`(W, z_0, (dz_0/dq, d2z_0/dq2))` for any q; q <= 0 is lift-off (all 0)."""
     pos = q > 0
     q_safe = jnp.where(pos, q, 1.0)  # the untaken branch never sees q <= 0
-    z, dzdq, d2zdq2 = _newton_root(q_safe, k_t, C, m, jnp.where(pos, z_guess, q_safe))
+    z, dzdq, d2zdq2 = _halley_root(q_safe, k_t, C, m, jnp.where(pos, z_guess, q_safe))
     return (jnp.where(pos, k_t * (q_safe - z), 0.0), jnp.where(pos, z, 0.0),
             (jnp.where(pos, dzdq, 0.0), jnp.where(pos, d2zdq2, 0.0)))
 
@@ -119,7 +117,7 @@ def _contact_solve_jvp(primals, tangents):
     # Lift-off is folded into the gain: zero there, so the tangents need no mask.
     inv_slope = jnp.where(pos, 1.0 / (m * W / zs + k_t), 0.0)
     on = pos.astype(W.dtype)
-    nonzero = lambda t: not isinstance(t, SymbolicZero)  # noqa: E731
+    nonzero = lambda t: not isinstance(t, SymbolicZero)
     dz = jnp.zeros_like(z)
     dW = jnp.zeros_like(W)
     if nonzero(dq):

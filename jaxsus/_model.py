@@ -173,7 +173,8 @@ def init_state(model: Model, z_r0) -> State:
     y = (z_s0, jnp.zeros_like(z_s0), z_s0, jnp.zeros_like(z_s0))
     q_static = model.vehicle.static_tire_deflection.astype(dtype) + z_static
     return State(y=y, memory=model.controller.init_memory(dtype), z0=z_static, q0=q_static,
-                 dzdq=jnp.zeros_like(z_static), d2zdq2=jnp.zeros_like(z_static), z_s0=z_s0, z_r0=z_r0, sums=Sums.zeros(dtype))
+                 dzdq=jnp.zeros_like(z_static), d2zdq2=jnp.zeros_like(z_static), z_s0=z_s0,
+                 z_r0=z_r0, sums=Sums.zeros(dtype))
 
 
 def _tire_compression(vehicle: Vehicle, z_u, z_r):

@@ -40,7 +40,7 @@ class Progress:
     def _line(self) -> str:
         frac = self.done / self.total
         width = 24
-        fill = int(round(frac * width))
+        fill = round(frac * width)
         bar = "#" * fill + "." * (width - fill)
         el = time.perf_counter() - self.t0
         new = self.done - self.start_done

@@ -11,17 +11,17 @@ import sys
 pid, nproc, port, out = int(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3]), sys.argv[4]
 os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=1"
 
-import jax  # noqa: E402
+import jax
 
 jax.config.update("jax_cpu_collectives_implementation", "gloo")
 jax.distributed.initialize(coordinator_address=f"localhost:{port}", num_processes=nproc,
                            process_id=pid)
 
-import equinox as eqx  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
 
-import jaxsus  # noqa: E402
+import jaxsus
 
 roads = jaxsus.generate_roads(3, jaxsus.iso_road("C"), 5, 400, 1e-3)  # 5: padded to 6
 model = jaxsus.Model(terrain=jaxsus.get_soil(), controller=jaxsus.VIC())
