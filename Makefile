@@ -3,7 +3,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.jaxsus-installed
 
-.PHONY: install compare test bench bench-quick clean
+.PHONY: install compare lint test test-min bench bench-quick clean
 
 $(STAMP): pyproject.toml
 	python3 -m venv $(VENV)
@@ -16,8 +16,31 @@ install: $(STAMP)
 compare: $(STAMP)
 	$(VENV)/bin/jaxsus compare
 
-test: $(STAMP)
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
+
+# Lint first: a lint error fails the run before the (minutes-long) suite starts.
+test: lint
 	$(PY) -m pytest
+
+# The oldest versions pyproject.toml accepts (jax 0.6.1 is the first with
+# jax.shard_map(check_vma=); equinox 0.12.2 the first that imports with it), in their
+# own venv, over the physics, sharding and gradient tests.
+VENV_MIN ?= .venv-min
+MIN_PINS := jax==0.6.1 jaxlib==0.6.1 equinox==0.12.2 numpy==1.26.4 jaxtyping==0.2.36 \
+	matplotlib==3.7.5 scipy==1.11.4
+MIN_TESTS := tests/test_dynamics.py tests/test_sharding.py tests/test_contact.py \
+	tests/test_architecture.py tests/test_gradients.py tests/test_lqr.py
+
+$(VENV_MIN)/.jaxsus-installed: pyproject.toml
+	python3 -m venv $(VENV_MIN)
+	$(VENV_MIN)/bin/python -m pip install -q --upgrade pip
+	$(VENV_MIN)/bin/python -m pip install -q -e ".[test]" $(MIN_PINS)
+	touch $@
+
+test-min: $(VENV_MIN)/.jaxsus-installed
+	$(VENV_MIN)/bin/python -m pip list 2>/dev/null | grep -E "^(jax|jaxlib|equinox|numpy) "
+	$(VENV_MIN)/bin/python -m pytest -p no:cacheprovider -W ignore::DeprecationWarning $(MIN_TESTS)
 
 bench: $(STAMP)
 	$(PY) benchmarks/bench.py
@@ -26,4 +49,4 @@ bench-quick: $(STAMP)
 	$(PY) benchmarks/bench.py --quick --out benchmarks/out/quick
 
 clean:
-	rm -rf $(VENV) jaxsus_out .pytest_cache
+	rm -rf $(VENV) $(VENV_MIN) jaxsus_out .pytest_cache

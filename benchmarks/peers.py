@@ -1,7 +1,7 @@
 """Peer implementations for benchmarking the JAX simulator (benchmark-only).
 
 These are "the tools users would otherwise reach for", all implementing the
-same physics as MODEL.md (one classical RK4 step per control period by
+same physics as docs/model.md (one classical RK4 step per control period by
 default, exact tire-soil contact re-solved at every RK4 stage, controller force
 and road sample held over each period):
 
@@ -378,7 +378,7 @@ def solve_ivp_road(road, dt, controller="vic", terrain="soft", vehicle=DEFAULT_V
 
 
 def iso_c_roads(n_roads, n_steps, dt, v=20.0, seed=0):
-    """ISO 8608 class C roads by the exact recursion of MODEL.md sec. 3 (numpy seed)."""
+    """ISO 8608 class C roads by the exact recursion of docs/model.md sec. 3 (numpy seed)."""
     return rm.iso8608_roads_ref(n_roads, n_steps, dt, road_class="C", v=v, f_min=0.01, seed=seed)
 
 

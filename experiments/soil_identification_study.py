@@ -3,17 +3,20 @@
 Synthetic Bevameter tests (`jaxsus.synthetic_plate_test`) of a known library soil
 are identified by the three estimators of `jaxsus.identify_many`; for each scenario
 we report, per parameter, the relative bias (mean estimate / true - 1), the relative
-spread (std / true) and the relative RMSE, the share of replicates with a non-physical
-k_c < 0, and the same for the quantity the simulator uses: the static rigid-wheel
-sinkage of the default vehicle (W_s = 475 kg * g, tire width 0.30 m, D 0.90 m,
-paper eq. 18) predicted with the identified soil.
+spread (std / true) and the relative RMSE, the share of replicates whose k_c is not
+resolved (k_c < 0 from WLS/OLS, which is not a physical soil; k_c = 0, its bound, from
+NLS, which is held to physical soils), the share of failed fits (NLS not converged; they
+are left out of the statistics), and the same errors for the quantity the simulator uses:
+the static rigid-wheel sinkage of the default vehicle (W_s = 475 kg * g, tire width
+0.30 m, D 0.90 m, paper eq. 18, docs/model.md section 2.2) predicted with the
+identified soil.
 
-Noise model (module docstring of jaxsus._bevameter): sigma_meas = sigma (1 + e_r) + e_a,
+Noise model (jaxsus.identification.bevameter): sigma_meas = sigma (1 + e_r) + e_a,
 z_meas = z + e_z, independent Gaussians with standard deviations rel, abs_pa, sinkage_m;
 readings that come out <= 0 are dropped. Replicate r of a scenario uses seed
 (scenario seed, r), so results do not depend on the number of replicates run before.
 
-    python experiments/soil_identification_study.py            # full size (a few minutes)
+    python experiments/soil_identification_study.py            # full size (about a minute)
     python experiments/soil_identification_study.py --quick    # smoke run
     python experiments/soil_identification_study.py --out DIR
 
@@ -32,6 +35,7 @@ import time
 import numpy as np
 
 import jaxsus
+from jaxsus._io import ensure_parent
 
 METHODS = ("wls", "ols", "nls")
 COLORS = {"wls": "C0", "ols": "C3", "nls": "C2"}
@@ -87,19 +91,27 @@ def run_case(soil, z_max, noise, reps, seed, radii=RADII):
            "sigma_range_pa": sig,
            "readings_per_test": 2 * N_POINTS, "methods": {}}
     for m in METHODS:
+        t1 = time.time()
         est = jaxsus.identify_many(tests, m)
+        fit_seconds = time.time() - t1
         est["z0"] = static_sinkage(est["n"], est["k_c"], est["k_phi"])
+        used = ~est["failed"]  # a failed fit (NLS not converged) is no estimate
         stats = {}
         for p in PARAMS:
             x = est[p] / truth[p] - 1.0
-            ok = np.isfinite(x)
+            ok = np.isfinite(x) & used
             x = x[ok]
             stats[p] = {"bias": float(np.mean(x)), "std": float(np.std(x, ddof=1)),
                         "rmse": float(np.sqrt(np.mean(x ** 2))),
                         "median_abs": float(np.median(np.abs(x))), "finite": int(ok.sum())}
-        stats["kc_negative"] = float(np.mean(est["k_c"] < 0))
+        stats["kc_negative"] = float(np.mean(used & (est["k_c"] < 0)))
+        stats["kc_zero"] = float(np.mean(used & (est["k_c"] == 0)))
+        stats["failed"] = float(np.mean(est["failed"]))
         if "converged" in est:
             stats["converged"] = float(np.mean(est["converged"]))
+            stats["status"] = {str(k): int(v) for k, v in
+                               zip(*np.unique(est["status"], return_counts=True))}
+        stats["fit_seconds"] = fit_seconds
         out["methods"][m] = stats
     out["seconds"] = time.time() - t0
     return out
@@ -116,16 +128,19 @@ def markdown(res) -> str:
          f"per plate at equally spaced true sinkages z_max/20 ... z_max; "
          f"{res['replicates']} replicates per scenario. Entries are relative errors in % of the "
          "true value: bias (mean) / spread (std) / RMSE. z0 is the static sinkage of the default "
-         "vehicle predicted from the identified soil.", ""]
-    L.append("| scenario | method | n | k_c | k_phi | z0 | k_c < 0 |")
-    L.append("|---|---|---|---|---|---|---|")
+         "vehicle predicted from the identified soil. k_c <= 0: k_c not resolved (< 0 from "
+         "WLS/OLS, not a physical soil; = 0, its bound, from NLS). Failed: NLS fits that did "
+         "not converge, left out of the statistics.", ""]
+    L.append("| scenario | method | n | k_c | k_phi | z0 | k_c <= 0 | failed |")
+    L.append("|---|---|---|---|---|---|---|---|")
     for name, sc in res["scenarios"].items():
         for m in METHODS:
             s = sc["methods"][m]
             cells = [f"{fmt_pct(s[p]['bias'])} / {100 * s[p]['std']:.2f} / "
                      f"{100 * s[p]['rmse']:.2f}" for p in PARAMS]
             L.append(f"| {name} | {m.upper()} | " + " | ".join(cells)
-                     + f" | {100 * s['kc_negative']:.1f} % |")
+                     + f" | {100 * (s['kc_negative'] + s['kc_zero']):.1f} % "
+                     f"| {100 * s['failed']:.1f} % |")
     L += ["", "Scenarios:", ""]
     for name, sc in res["scenarios"].items():
         L.append(f"- `{name}`: {sc['description']} (dropped readings: {sc['dropped_readings']})")
@@ -140,8 +155,8 @@ def markdown(res) -> str:
           "kappa_c = plate_identifiability(soil, radii)['kappa_c']: first-order amplification "
           "of relative plate-modulus errors into k_c.", "",
           "| soil | kappa_c | true sigma (kPa) | dropped | method | n | k_c | k_c median abs | "
-          "k_phi | z0 | k_c < 0 |",
-          "|---|---|---|---|---|---|---|---|---|---|---|"]
+          "k_phi | z0 | k_c <= 0 | failed |",
+          "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for soil, sc in res["soils"].items():
         lo, hi = sc["sigma_range_pa"]
         frac = sc["dropped_readings"] / (sc["replicates"] * sc["readings_per_test"])
@@ -151,7 +166,9 @@ def markdown(res) -> str:
             L.append(f"| {soil} | {sc['kappa_c']:.3g} | {lo / 1e3:.3g}-{hi / 1e3:.3g} | {drop} | "
                      f"{m.upper()} | {100 * s['n']['rmse']:.3g} | {100 * s['k_c']['rmse']:.3g} | "
                      f"{100 * s['k_c']['median_abs']:.3g} | {100 * s['k_phi']['rmse']:.3g} | "
-                     f"{100 * s['z0']['rmse']:.3g} | {100 * s['kc_negative']:.1f} % |")
+                     f"{100 * s['z0']['rmse']:.3g} | "
+                     f"{100 * (s['kc_negative'] + s['kc_zero']):.1f} % | "
+                     f"{100 * s['failed']:.1f} % |")
     return "\n".join(L) + "\n"
 
 
@@ -214,7 +231,6 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=2024)
     a = ap.parse_args(argv)
     reps = a.reps or (200 if a.quick else 10000)
-    os.makedirs(a.out, exist_ok=True)
     t0 = time.time()
     base = jaxsus.get_soil(BASE_SOIL)
     res = {"base_soil": BASE_SOIL, "radii_m": list(RADII), "points_per_plate": N_POINTS,
@@ -226,7 +242,8 @@ def main(argv=None):
         sc = run_case(base, z_max, noise, reps, seed=a.seed + i)
         sc.update(description=desc, z_max_m=z_max, noise=noise.as_dict())
         res["scenarios"][name] = sc
-        print(f"{name:10s} {sc['seconds']:6.1f} s  " + "  ".join(
+        print(f"{name:10s} {sc['seconds']:6.1f} s (NLS fits "
+              f"{sc['methods']['nls']['fit_seconds']:.2f} s)  " + "  ".join(
             f"{m}: n {100 * sc['methods'][m]['n']['rmse']:.2f}% "
             f"k_c {100 * sc['methods'][m]['k_c']['rmse']:.1f}%" for m in METHODS), flush=True)
     for i, lvl in enumerate(ABS_SWEEP_PA):
@@ -241,7 +258,7 @@ def main(argv=None):
         res["soils"][name] = sc
         print(f"soil {name:16s} kappa_c {sc['kappa_c']:7.1f}", flush=True)
     res["total_seconds"] = time.time() - t0
-    stem = os.path.join(a.out, "soil_identification_study")
+    stem = ensure_parent(os.path.join(a.out, "soil_identification_study"))
     with open(stem + ".json", "w") as fh:
         json.dump(res, fh, indent=1)
     with open(stem + ".md", "w") as fh:

@@ -28,7 +28,11 @@ from ._soil import (
     soil_stiffness as soil_stiffness,
     wheel_coefficient as wheel_coefficient,
 )
-from ._contact import (
+from .contacts import (
+    AbstractContact as AbstractContact,
+    ExactContact as ExactContact,
+    RigidContact as RigidContact,
+    UnitDelayContact as UnitDelayContact,
     contact as contact,
     rigid_contact as rigid_contact,
     soft_contact as soft_contact,
@@ -37,6 +41,9 @@ from ._contact import (
     unit_delay_contact as unit_delay_contact,
 )
 from ._road import (
+    DEFAULT_F_MIN as DEFAULT_F_MIN,
+    DEFAULT_ROAD_CLASS as DEFAULT_ROAD_CLASS,
+    DEFAULT_SPEED as DEFAULT_SPEED,
     GAINS as GAINS,
     ISO_CLASSES as ISO_CLASSES,
     Road as Road,
@@ -49,6 +56,7 @@ from ._road import (
 from .controllers import (
     AbstractController as AbstractController,
     CONTROLLERS as CONTROLLERS,
+    DEFAULT_C_SKY as DEFAULT_C_SKY,
     Deviation as Deviation,
     LQR as LQR,
     LQRDesign as LQRDesign,
@@ -64,21 +72,42 @@ from ._metrics import METRIC_NAMES as METRIC_NAMES, METRIC_UNITS as METRIC_UNITS
 from ._metrics import Metrics as Metrics
 from ._model import (
     CONTACT_MODES as CONTACT_MODES,
+    DEFAULT_DT as DEFAULT_DT,
+    TERRAINS as TERRAINS,
     Model as Model,
+)
+from ._step import (
     Observation as Observation,
     State as State,
     init_state as init_state,
     step as step,
 )
-from ._simulate import (
-    SimResult as SimResult,
-    road_mesh as road_mesh,
-    simulate as simulate,
-    use_host_devices as use_host_devices,
+from ._simulate import SimResult as SimResult, simulate as simulate
+from ._sharding import road_mesh as road_mesh, use_host_devices as use_host_devices
+from ._batches import (
+    DEFAULT_BATCH_SIZE as DEFAULT_BATCH_SIZE,
+    simulate_batches as simulate_batches,
 )
-from ._batches import simulate_batches as simulate_batches
-
-# Soil identification (Bevameter plate tests); the module defines its own __all__.
-from ._identify import *  # noqa: F401,F403
-
-__version__ = "0.1.0"
+from . import identification as identification
+from .identification import (
+    DEFAULT_BEVAMETER_NOISE as DEFAULT_BEVAMETER_NOISE,
+    DEFAULT_PLATE_RADII as DEFAULT_PLATE_RADII,
+    IDENTIFY_METHODS as IDENTIFY_METHODS,
+    PLATE_TEST_COLUMNS as PLATE_TEST_COLUMNS,
+    BevameterNoise as BevameterNoise,
+    Identification as Identification,
+    PlateTest as PlateTest,
+    bootstrap_ci as bootstrap_ci,
+    fit_nls as fit_nls,
+    fit_ols as fit_ols,
+    fit_wls as fit_wls,
+    format_table1 as format_table1,
+    identify as identify,
+    identify_many as identify_many,
+    plate_identifiability as plate_identifiability,
+    plot_identification as plot_identification,
+    read_plate_test as read_plate_test,
+    synthetic_plate_test as synthetic_plate_test,
+    write_plate_test as write_plate_test,
+)
+from ._version import __version__ as __version__

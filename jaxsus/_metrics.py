@@ -1,4 +1,4 @@
-"""Performance metrics (MODEL.md section 6).
+"""Performance metrics (docs/model.md section 6).
 
 Per road, over periods k = 0..N-1 sampled at the start of each period:
 rms_body_acc (m/s^2), rms_susp_defl (m), peak_susp_defl (m), rms_tire_defl (m,
@@ -50,7 +50,7 @@ class Sums(NamedTuple):
 
 
 class Metrics(eqx.Module):
-    """The six metrics of MODEL.md section 6 (arrays: one value per road when batched)."""
+    """The six metrics of docs/model.md section 6 (arrays: one value per road when batched)."""
 
     rms_body_acc: Float[Array, "..."]
     rms_susp_defl: Float[Array, "..."]

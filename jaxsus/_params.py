@@ -1,6 +1,6 @@
 """Vehicle and tire parameters (frozen pytrees, SI units).
 
-Defaults are MODEL.md section 7 (the paper's Table 4 is missing): rigid-road
+Defaults are docs/model.md section 7 (the paper's Table 4 is missing): rigid-road
 resonances near 1.4 Hz (body) and 11 Hz (wheel hop).
 """
 
@@ -12,7 +12,7 @@ from jaxtyping import Array, Float
 
 from ._validate import check_positive
 
-G = 9.81  # gravitational acceleration, m/s^2 (MODEL.md section 1)
+G = 9.81  # gravitational acceleration, m/s^2 (docs/model.md section 1)
 
 
 

@@ -15,7 +15,7 @@ def _fmt_s(s: float) -> str:
 
 
 class Progress:
-    """`Progress(total, label, unit)`; call `update(n_done)` as work completes, `close()` at the end.
+    """`Progress(total, label, unit)`; `update(n_done)` as work completes, `close()` at the end.
 
     On a terminal the bar redraws in place; elsewhere (logs, CI) it prints a
     line at most every `every_s` seconds and at the end. `enabled=False`

@@ -120,7 +120,30 @@ def solve_care(A, B, Q, R, N=None):
     for _ in range(2):  # polish to machine precision
         S = _kleinman(S, sg(A), sg(B), sg(Q), sg(R), sg(N))
     S = _kleinman(sg(S), A, B, Q, R, N)  # carries the implicit derivative
-    return S
+    ok = sg(_solution_ok(W, S, A, B, Q, R, N))
+    if all(is_concrete(x) for x in (ok, S)):
+        if not bool(ok):
+            raise RiccatiError("LQR: the Riccati iteration did not converge to a stabilising "
+                               "solution (residual or sign-function check failed); the weights "
+                               "are too close to a problem without one")
+        return S
+    # Traced (inside a tuning loop's jit/grad/vmap): no exception is possible, so a failed
+    # solve is NaN, which `simulate` then reports as a diverged run instead of silent garbage.
+    return jnp.where(ok, S, jnp.nan)
+
+
+def _solution_ok(W, S, A, B, Q, R, N):
+    """In-graph check: the matrix-sign iteration converged (W^2 = I: no Hamiltonian
+    eigenvalue on the imaginary axis, so S is the stabilising solution) and S solves the
+    CARE to a relative residual of sqrt(eps)."""
+    tol = jnp.sqrt(jnp.finfo(S.dtype).eps)
+    eye = jnp.eye(W.shape[0], dtype=W.dtype)
+    sign_err = jnp.linalg.norm(W @ W - eye) / jnp.linalg.norm(W)
+    G = (S @ B + N) @ jnp.linalg.solve(R, B.T @ S + N.T)
+    res = A.T @ S + S @ A - G + Q
+    scale = 2.0 * jnp.linalg.norm(A.T @ S) + jnp.linalg.norm(G) + jnp.linalg.norm(Q)
+    rel = jnp.linalg.norm(res) / scale
+    return jnp.isfinite(rel) & (rel <= tol) & (sign_err <= tol)
 
 
 def care_gain(S, B, R, N):

@@ -1,4 +1,4 @@
-"""ISO 8608 random roads (MODEL.md section 3) and road files.
+"""ISO 8608 random roads (docs/model.md section 3) and road files.
 
 Spatial one-sided PSD G_d(n) = G_d(n0) (n / n0)^-2, n0 = 0.1 cycles/m. In time
 at speed v the profile is filtered white noise,
@@ -17,6 +17,7 @@ which doubles the PSD (kept only to reproduce the paper).
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 
@@ -26,6 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from ._io import check_suffix, ensure_parent
 from ._validate import JaxsusError, check_positive
 
 N0 = 0.1  # reference spatial frequency, cycles/m
@@ -34,6 +36,11 @@ N0 = 0.1  # reference spatial frequency, cycles/m
 ISO_CLASSES = {c: 16e-6 * 4**i for i, c in enumerate("ABCDEFGH")}
 
 GAINS = ("iso", "paper")
+
+# The paper's scenario (docs/model.md section 7).
+DEFAULT_ROAD_CLASS = "C"
+DEFAULT_SPEED = 20.0  # m/s
+DEFAULT_F_MIN = 0.01  # Hz
 
 
 class Road(eqx.Module):
@@ -47,8 +54,8 @@ class Road(eqx.Module):
     """
 
     roughness: Float[Array, ""] = eqx.field(converter=jnp.asarray)
-    speed: Float[Array, ""] = eqx.field(converter=jnp.asarray, default=20.0)
-    f_min: Float[Array, ""] = eqx.field(converter=jnp.asarray, default=0.01)
+    speed: Float[Array, ""] = eqx.field(converter=jnp.asarray, default=DEFAULT_SPEED)
+    f_min: Float[Array, ""] = eqx.field(converter=jnp.asarray, default=DEFAULT_F_MIN)
     gain: str = eqx.field(static=True, default="iso")
 
     def __check_init__(self):
@@ -70,8 +77,8 @@ class Road(eqx.Module):
         return self.roughness * (jnp.asarray(n) / N0) ** -2.0
 
 
-def iso_road(road_class: str = "C", speed: float = 20.0, f_min: float = 0.01,
-             gain: str = "iso") -> Road:
+def iso_road(road_class: str = DEFAULT_ROAD_CLASS, speed: float = DEFAULT_SPEED,
+             f_min: float = DEFAULT_F_MIN, gain: str = "iso") -> Road:
     """A `Road` for an ISO 8608 class A-H (geometric-mean roughness)."""
     key = str(road_class).upper()
     if key not in ISO_CLASSES:
@@ -118,11 +125,17 @@ def generate_roads(key, road: Road, n_roads: int, n_steps: int, dt: float,
     if int(n_steps) < 2:
         raise JaxsusError(f"n_steps must be >= 2, got {n_steps}")
     check_positive("dt", dt, "s")
-    dtype = jnp.result_type(float) if dtype is None else dtype
-    keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(int(n_roads)))
-    gen = jax.jit(jax.vmap(_one_road, in_axes=(0, None, None, None, None)),
-                  static_argnums=(2, 4))
-    return gen(keys, road, int(n_steps), dt, dtype)
+    dtype = jnp.result_type(float) if dtype is None else jnp.dtype(dtype)
+    return _generate(key, road, int(n_roads), int(n_steps), jnp.asarray(dt, float), dtype)
+
+
+@functools.partial(jax.jit, static_argnums=(2, 3, 5))
+def _generate(key, road: Road, n_roads: int, n_steps: int, dt, dtype):
+    # Module-level and jitted once per (shapes, dtype, gain): tuning and Monte Carlo call
+    # this with fresh keys every step, which must not recompile.
+    keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(n_roads))
+    return jax.vmap(_one_road, in_axes=(0, None, None, None, None))(keys, road, n_steps, dt,
+                                                                     dtype)
 
 
 def load_roads(path: str) -> np.ndarray:
@@ -136,7 +149,7 @@ def load_roads(path: str) -> np.ndarray:
     try:
         if ext == ".npy":
             arr = np.load(path, allow_pickle=False)
-        elif ext in (".csv", ".txt"):
+        elif ext in ROAD_FILE_SUFFIXES:
             arr = np.loadtxt(path, delimiter=",", ndmin=1)
         else:
             raise JaxsusError(f"road file {path}: expected a .npy or .csv file")
@@ -154,7 +167,8 @@ def load_roads(path: str) -> np.ndarray:
             f"road file {path}: expected shape (n_steps,) or (n_roads, n_steps), got {arr.shape}"
         )
     if arr.shape[1] < 2 or arr.shape[0] < 1:
-        raise JaxsusError(f"road file {path}: need at least 1 road of >= 2 samples, got {arr.shape}")
+        raise JaxsusError(f"road file {path}: need at least 1 road of >= 2 samples, "
+                          f"got {arr.shape}")
     if not np.all(np.isfinite(arr)):
         bad = np.argwhere(~np.isfinite(arr))[0]
         raise JaxsusError(f"road file {path}: non-finite value (NaN/inf) at row {bad[0]}, "
@@ -162,16 +176,16 @@ def load_roads(path: str) -> np.ndarray:
     return arr.astype(np.float64)
 
 
+ROAD_FILE_SUFFIXES = (".npy", ".csv", ".txt")  # .txt: the CSV layout
+
+
 def save_roads(path: str, roads) -> None:
-    """Write roads to `.npy` or `.csv` (one road per row), m."""
+    """Write roads to `.npy` or `.csv`/`.txt` (one road per row, comma separated), m.
+    A missing folder is created."""
+    ext = check_suffix(path, ROAD_FILE_SUFFIXES, "road file")
     arr = np.asarray(roads, dtype=np.float64)
-    ext = os.path.splitext(path)[1].lower()
-    d = os.path.dirname(path)
-    if d:
-        os.makedirs(d, exist_ok=True)
+    ensure_parent(path)
     if ext == ".npy":
         np.save(path, arr)
-    elif ext == ".csv":
-        np.savetxt(path, np.atleast_2d(arr), delimiter=",", fmt="%.17g")
     else:
-        raise JaxsusError(f"--out must end in .npy or .csv, got {path}")
+        np.savetxt(path, np.atleast_2d(arr), delimiter=",", fmt="%.17g")

@@ -12,14 +12,13 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 from jaxtyping import Array, Float
 
 from ._metrics import Metrics
-from ._model import Model, Observation, init_state, step
+from ._model import Model
+from ._step import Observation, init_state, step
+from ._sharding import is_traced, resolve_devices, road_mesh, run_sharded
 from ._validate import JaxsusError
-
-ROAD_AXIS = "roads"
 
 
 class SimResult(eqx.Module):
@@ -33,7 +32,7 @@ class SimResult(eqx.Module):
 
     metrics: Metrics
     trajectory: Observation | None
-    t: Float[Array, "steps"]
+    t: Float[Array, " steps"]
 
 
 def _cast(model: Model, dtype) -> Model:
@@ -106,45 +105,6 @@ def _simulate(model, roads, trajectory, segment):
     return _scan_batch(model, roads, trajectory, segment)
 
 
-@eqx.filter_jit
-def _simulate_sharded(model, roads, trajectory, segment, mesh):
-    """The same vmapped scan, one block of roads per device (shard_map over the batch).
-
-    No `eqx.error_if` in here: a host callback that raises on one device would
-    leave the others waiting in a collective. `simulate` checks on the host.
-    """
-    n = roads.shape[0]
-    n_dev = mesh.devices.size
-    pad = (-n) % n_dev
-    if pad:  # repeat the last road: padded lanes are real roads, then dropped
-        roads = jnp.concatenate([roads, jnp.repeat(roads[-1:], pad, axis=0)])
-
-    def block(model, r):
-        return _scan_batch(model, r, trajectory, segment)
-
-    spec = P(ROAD_AXIS)
-    metrics, obs = jax.shard_map(block, mesh=mesh, in_specs=(P(), spec), out_specs=spec,
-                                 check_vma=False)(
-        model, jax.lax.with_sharding_constraint(roads, NamedSharding(mesh, spec)))
-    return jax.tree.map(lambda a: a[:n], (metrics, obs))
-
-
-def _is_traced(*trees) -> bool:
-    return any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(trees))
-
-
-def road_mesh(devices=None) -> Mesh:
-    """A 1-D device mesh over which `simulate` shards the road batch (axis name "roads").
-
-    Default: every device of this process (`jax.local_devices()`); with
-    `jax.distributed.initialize()` pass `jax.devices()` for every host's devices.
-    """
-    devs = jax.local_devices() if devices is None else list(devices)
-    if not devs:
-        raise JaxsusError("devices must name at least one device")
-    return Mesh(np.array(devs), (ROAD_AXIS,))
-
-
 def simulate(model: Model, roads, *, trajectory: bool = False, remat_segment: int | None = None,
              throw: bool = True, devices="auto") -> SimResult:
     """Simulate one road `(n_steps,)` or a batch `(n_roads, n_steps)` of road elevations, m.
@@ -183,29 +143,19 @@ def simulate(model: Model, roads, *, trajectory: bool = False, remat_segment: in
         raise JaxsusError(f"remat_segment must be >= 1 or None, got {remat_segment}")
     model = _cast(model, roads.dtype)
     seg = None if remat_segment is None else int(remat_segment)
+    devs = resolve_devices(devices)
     mesh = None
-    if roads.ndim == 2 and devices is not None:
-        devs = jax.local_devices() if isinstance(devices, str) and devices == "auto" else devices
-        if isinstance(devices, str) and devices != "auto":
-            raise JaxsusError(f'devices must be "auto", None or a list of devices, got {devices!r}')
+    if roads.ndim == 2 and devs is not None:
         if len(devs) > 1:
             mesh = road_mesh(devs)
-        elif not isinstance(devices, str) and len(devs) == 1:
+        elif not isinstance(devices, str):
             roads = jax.device_put(roads, devs[0])  # the computation follows its input
     if mesh is None:
         metrics, obs = _simulate(model, roads, bool(trajectory), seg)
     else:
-        metrics, obs = _simulate_sharded(model, roads, bool(trajectory), seg, mesh)
-        multihost = any(d.process_index != jax.process_index() for d in mesh.devices.flat)
-        if multihost and not _is_traced(metrics):
-            # Multi-host mesh: every process passed the same roads; give each the whole
-            # answer. Inside the caller's grad/jit the result stays a global array
-            # (jnp.mean of it, or a gradient, is then computed across the hosts).
-            from jax.experimental import multihost_utils
-
-            metrics, obs = multihost_utils.process_allgather((metrics, obs), tiled=True)
+        metrics, obs = run_sharded(_scan_batch, model, roads, bool(trajectory), seg, mesh)
     if throw:
-        if _is_traced(metrics):
+        if is_traced(metrics):
             # Inside the caller's jit/grad/vmap: an in-graph check. Not on the sharded
             # path, where a host callback raising on one device deadlocks the others.
             if mesh is None:
@@ -214,31 +164,3 @@ def simulate(model: Model, roads, *, trajectory: bool = False, remat_segment: in
             raise JaxsusError(NONFINITE_MESSAGE)
     t = model.dt * jnp.arange(roads.shape[-1], dtype=roads.dtype)
     return SimResult(metrics=metrics, trajectory=obs, t=t)
-
-
-def use_host_devices(n: int | None = None) -> int:
-    """Split the CPU into `n` XLA devices (default: all cores) so batches shard across cores.
-
-    Must run before JAX first touches a device (before any computation);
-    afterwards it changes nothing and returns the current device count. The
-    CLI does this by default. Equivalent to setting
-    `XLA_FLAGS=--xla_force_host_platform_device_count=n` before starting Python.
-    """
-    import os
-
-    n = (os.cpu_count() or 1) if n is None else int(n)
-    if n < 1:
-        raise JaxsusError(f"n must be >= 1, got {n}")
-    flags = os.environ.get("XLA_FLAGS", "")
-    if "xla_force_host_platform_device_count" not in flags and not _backend_started():
-        os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={n}".strip()
-    return n if not _backend_started() else jax.local_device_count()
-
-
-def _backend_started() -> bool:
-    try:
-        from jax._src import xla_bridge
-
-        return bool(xla_bridge.backends_are_initialized())
-    except Exception:  # private API moved: assume started, change nothing
-        return True

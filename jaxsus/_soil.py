@@ -1,7 +1,7 @@
 """Bekker soil, the rigid-wheel sinkage formula and the built-in soil library.
 
 Pressure-sinkage (Bekker): sigma = (k_c / b + k_phi) z^n.
-Rigid-wheel sinkage under load W (paper eq. 18, MODEL.md section 2):
+Rigid-wheel sinkage under load W (paper eq. 18, docs/model.md section 2):
 
     z_0 = f(W) = ( 3 W / ( b (3 - n) (k_c/b + k_phi) sqrt(D) ) ) ^ (2 / (2n + 1))
 
@@ -99,7 +99,7 @@ def soil_stiffness(soil: Soil, W, width, diameter) -> Float[Array, "..."]:
     return m * W / z
 
 
-# Wong, Theory of Ground Vehicles, Table 2.3, via MODEL.md section 7.
+# Wong, Theory of Ground Vehicles, Table 2.3, via docs/model.md section 7.
 # name: (n, k_c kN/m^(n+1), k_phi kN/m^(n+2), c kPa, phi deg, description)
 _TABLE = {
     "dry_sand": (1.1, 0.99, 1528.43, 1.04, 28.0, "dry sand (LLL)"),

@@ -88,3 +88,34 @@ def read_json(path: str, what: str) -> dict:
     if not isinstance(d, dict):
         raise JaxsusError(f"{what} {path} must hold a JSON object")
     return d
+
+
+def _internal_dirs() -> tuple[str, ...]:
+    import os
+
+    import equinox
+
+    dirs = [os.path.dirname(os.path.abspath(__file__))]
+    for mod in (equinox, jax):
+        dirs.append(os.path.dirname(os.path.abspath(mod.__file__)))
+    return tuple(d + os.sep for d in dirs)
+
+
+def warn(message: str, category=RuntimeWarning) -> None:
+    """`warnings.warn` pointing at the user's line: the first frame outside jaxsus, equinox
+    and jax (a parameter check runs several frames deep inside equinox's `__init__`)."""
+    import sys
+    import warnings
+
+    skip = _internal_dirs()
+
+    def internal(frame) -> bool:
+        name = frame.f_code.co_filename
+        if name.startswith("<"):  # generated code (dataclass __init__): judge by its module
+            return frame.f_globals.get("__name__", "").split(".")[0] in ("jaxsus", "equinox", "jax")
+        return name.startswith(skip)
+
+    level, frame = 2, sys._getframe(1)
+    while frame is not None and internal(frame):
+        frame, level = frame.f_back, level + 1
+    warnings.warn(message, category, stacklevel=level)

@@ -1,9 +1,9 @@
-"""Independent reference implementation of MODEL.md sections 1-6 (one road).
+"""Independent reference implementation of docs/model.md sections 1-6 (one road).
 
 Pure numpy + scipy, written plainly for correctness, not speed. It is the test
 oracle for the JAX library and deliberately shares no code with ``jaxsus``.
 
-Conventions (see MODEL.md):
+Conventions (see docs/model.md):
   * upward positive; states z_s, v_s, z_u, v_u measured from the static
     equilibrium on a rigid road with z_r = 0;
   * q = q_s + z_r - z_u, W = k_t max(0, q - z0), z0 = f(W) (soft) or 0 (rigid),
@@ -123,7 +123,7 @@ def lqr_ref(vehicle=DEFAULT_VEHICLE, q1=0.8, q2=1000.0, q3=1000.0):
 
 
 # ----------------------------------------------------------------------------
-# ISO 8608 road (exact discretisation of MODEL.md sec. 3), numpy RNG
+# ISO 8608 road (exact discretisation of docs/model.md sec. 3), numpy RNG
 # ----------------------------------------------------------------------------
 def iso8608_roads_ref(n_roads, n_steps, dt, road_class="C", v=20.0, f_min=0.01, n0=0.1,
                       seed=0, z_start=0.0):

@@ -22,7 +22,7 @@ def model(soil):
     return jaxsus.Model(terrain=soil, controller=jaxsus.VIC())
 
 
-def _assert_same(a, b, rtol=1e-13):
+def _assert_same(a, b, rtol=1e-14):  # batches against one call: measured 1.3e-15 worst
     for k in jaxsus.METRIC_NAMES:
         np.testing.assert_allclose(np.asarray(getattr(a, k)), np.asarray(getattr(b, k)),
                                    rtol=rtol, atol=0, err_msg=k)
@@ -108,7 +108,8 @@ def test_diverged_road_does_not_stop_the_others(model, roads):
 def test_float32_roads_give_float32_metrics(model, roads):
     got = jaxsus.simulate_batches(model, roads.astype(np.float32), batch_size=4, progress=False)
     assert got.rms_body_acc.dtype == np.float32
-    _assert_same(got, jaxsus.simulate(model, roads).metrics, rtol=1e-3)
+    # float32 against float64: measured 1.5e-6 worst, asserted 2e-5.
+    _assert_same(got, jaxsus.simulate(model, roads).metrics, rtol=2e-5)
 
 
 def test_checkpoint_of_another_run_is_refused(model, roads, tmp_path):

@@ -1,6 +1,15 @@
-"""Sinkage formula, contact solve and the unit-delay shortcut against independent references."""
+"""Sinkage formula, contact solve and the unit-delay shortcut against independent references.
 
+The reference root of the tire-soil loop is computed here in 36-digit decimal arithmetic
+(float64 brentq start, Newton, then certified by a sign change of the residual at
+1e-30 relative), so the library's float64 answers can be held to their own precision.
+The solver stops at 8 eps q; the worst error measured over every library soil is
+3.9 eps q (cold start), 6.5 eps q (any warm start), 7 eps q (adversarial guesses).
+"""
+
+import math
 import warnings
+from decimal import Decimal, localcontext
 
 import jax
 import jax.numpy as jnp
@@ -10,43 +19,124 @@ from scipy.optimize import brentq
 
 import jaxsus
 
+EPS = float(np.finfo(np.float64).eps)
+
+
+def _f(W, n, k_c, k_phi, b, D):
+    """docs/model.md section 2: f(W) = (3 W / (b (3 - n) (k_c/b + k_phi) sqrt(D)))^(2/(2n+1))."""
+    return (3 * W / (b * (3 - n) * (k_c / b + k_phi) * math.sqrt(D))) ** (2 / (2 * n + 1))
+
+
+def _certified(q, k_t, n, k_c, k_phi, b, D):
+    """The root z of z = f(k_t (q - z)), i.e. of r(z) = C z^m + k_t (z - q) with
+    W = C z^m the inverse of f (C = b (3-n) (k_c/b + k_phi) sqrt(D) / 3, m = n + 1/2),
+    in decimal arithmetic. Returns Decimals (z, W, C, m)."""
+    with localcontext() as ctx:
+        ctx.prec = 36
+        q, k_t, n, k_c, k_phi, b, D = (Decimal(float(x)) for x in (q, k_t, n, k_c, k_phi, b, D))
+        C = b * (3 - n) * (k_c / b + k_phi) * D.sqrt() / 3
+        m = (2 * n + 1) / 2
+
+        def r(z):
+            return C * z ** m + k_t * (z - q)
+
+        fC, fm, fk, fq = float(C), float(m), float(k_t), float(q)
+        z0 = brentq(lambda z: fC * z ** fm + fk * (z - fq), 0.0, fq, xtol=1e-300, rtol=1e-15,
+                    maxiter=500)
+        z = Decimal(z0) if z0 > 0 else q / 2
+        for _ in range(100):
+            Czm = C * z ** m
+            step = (Czm + k_t * (z - q)) / (m * Czm / z + k_t)
+            z = z - step if step < z else z / 2
+            if abs(step) <= Decimal("1e-32") * z:
+                break
+        delta = Decimal("1e-30") * z
+        assert r(z - delta) < 0 < r(z + delta), "reference root not certified"
+        return z, k_t * (q - z), C, m
+
+
+def _ref_root(q, tire, soil):
+    return _certified(q, float(tire.k_t), float(soil.n), float(soil.k_c), float(soil.k_phi),
+                      float(tire.width), float(tire.diameter))
+
+
+@jax.jit
+def _solve(q, k_t, n, k_c, k_phi, guess):
+    """`jaxsus.soft_contact` compiled once per shape and dtype (default tire geometry).
+    A guess equal to q is what soft_contact uses without one."""
+    tire = jaxsus.Tire(k_t=k_t)
+    return jaxsus.soft_contact(q, tire, jaxsus.Soil(n=n, k_c=k_c, k_phi=k_phi), z_guess=guess)
+
+
+def _contact(q, tire, soil, guess=None, dtype=jnp.float64):
+    q = jnp.asarray(q, dtype)
+    g = q if guess is None else jnp.asarray(guess, dtype)
+    cast = lambda x: jnp.asarray(x, dtype)  # noqa: E731
+    return _solve(q, cast(tire.k_t), cast(soil.n), cast(soil.k_c), cast(soil.k_phi), g)
+
 
 def test_sinkage_lunar_roving_vehicle():
-    # MODEL.md section 7: published check of eq. 18 (n 1, k_c 1400, k_phi 820000).
+    # docs/model.md section 7: published check of eq. 18 (n 1, k_c 1400, k_phi 820000),
+    # z_0 = 0.01731 m given to 4 significant digits: its rounding is the tolerance.
     s = jaxsus.Soil(n=1.0, k_c=1400.0, k_phi=820000.0)
     z = float(jaxsus.sinkage(s, 259.0, 0.229, 0.813))
     assert z == pytest.approx(0.01731, abs=5e-6)
+    assert z == pytest.approx(_f(259.0, 1.0, 1400.0, 820000.0, 0.229, 0.813), rel=4 * EPS)
+
+
+@pytest.mark.parametrize("name", jaxsus.soil_names())
+def test_sinkage_is_the_closed_form(name):
+    # Measured: the library's pow and the formula agree to 2 ulp.
+    soil = jaxsus.get_soil(name)
+    n, k_c, k_phi = float(soil.n), float(soil.k_c), float(soil.k_phi)
+    W = np.array([1e-3, 1.0, 259.0, 4659.75, 2e4])
+    got = np.asarray(jaxsus.sinkage(soil, jnp.asarray(W), 0.3, 0.9))
+    np.testing.assert_allclose(got, [_f(w, n, k_c, k_phi, 0.3, 0.9) for w in W], rtol=8 * EPS)
+    np.testing.assert_array_equal(np.asarray(jaxsus.sinkage(soil, jnp.array([0.0, -5.0]),
+                                                            0.3, 0.9)), 0.0)
 
 
 def test_default_static_sinkage_and_soil_stiffness(vehicle, soil):
-    # MODEL.md: static sinkage 28.4 mm, k_soil = 197 kN/m at the static load.
-    assert float(jaxsus.static_sinkage(vehicle, soil)) == pytest.approx(0.0284, abs=5e-5)
-    assert float(jaxsus.static_soil_stiffness(vehicle, soil)) == pytest.approx(197e3, rel=3e-3)
+    # docs/model.md: static sinkage 28.4 mm, k_soil = 197 kN/m at the static load (the
+    # rounding of those published figures is the first tolerance) ...
+    z = float(jaxsus.static_sinkage(vehicle, soil))
+    k = float(jaxsus.static_soil_stiffness(vehicle, soil))
+    assert z == pytest.approx(0.0284, abs=5e-5)
+    assert k == pytest.approx(197e3, rel=3e-3)
+    # ... and exactly the closed form: W_s = (420 + 55) 9.81 N, b 0.3 m, D 0.9 m,
+    # k_soil = dW/dz_0 = (2n+1)/2 W_s / z_0.
+    W_s = (420.0 + 55.0) * 9.81
+    z_f = _f(W_s, 0.7, 5.27e3, 1515.04e3, 0.30, 0.90)
+    assert z == pytest.approx(z_f, rel=8 * EPS)
+    assert k == pytest.approx((2 * 0.7 + 1) / 2 * W_s / z_f, rel=16 * EPS)
 
 
 def _bisection_reference(q, k_t, soil, b, D):
-    """z_0 = f(k_t (q - z_0)) by brentq on h(z) = z - f(k_t (q - z)) directly (MODEL.md form)."""
+    """z_0 = f(k_t (q - z_0)) by brentq on h(z) = z - f(k_t (q - z)) directly (docs/model.md
+    form). Only a second opinion: its own accuracy is ~1e-13 relative at worst."""
     n, kc, kphi = float(soil.n), float(soil.k_c), float(soil.k_phi)
-
-    def f(W):
-        return (3 * W / (b * (3 - n) * (kc / b + kphi) * np.sqrt(D))) ** (2 / (2 * n + 1))
-
-    z = brentq(lambda z: z - f(k_t * (q - z)), 0.0, q, xtol=1e-18, rtol=1e-15, maxiter=500)
+    z = brentq(lambda z: z - _f(k_t * (q - z), n, kc, kphi, b, D), 0.0, q, xtol=1e-18,
+               rtol=1e-15, maxiter=500)
     return k_t * (q - z), z
 
 
 @pytest.mark.parametrize("name", ["sandy_loam_15", "sandy_loam_22", "dry_sand", "heavy_clay_25",
                                   "snow_us", "lete_sand"])
-def test_contact_matches_bisection(vehicle, name):
+def test_contact_matches_certified_root(vehicle, name):
     soil = jaxsus.get_soil(name)
     t = vehicle.tire
     qs = np.array([1e-6, 1e-4, 3e-3, 0.02, 0.05, 0.2, 0.6])
     W, z = jaxsus.soft_contact(jnp.asarray(qs), t, soil)
     for i, q in enumerate(qs):
-        W_ref, z_ref = _bisection_reference(q, float(t.k_t), soil, float(t.width),
-                                            float(t.diameter))
-        assert float(z[i]) == pytest.approx(z_ref, rel=1e-10, abs=1e-15)
-        assert float(W[i]) == pytest.approx(W_ref, rel=1e-8, abs=1e-9)
+        z_ref, W_ref, _, _ = _ref_root(q, t, soil)
+        # The solver's stopping tolerance, 8 eps q (measured worst 3.9 eps q) ...
+        assert abs(float(z[i]) - float(z_ref)) <= 8 * EPS * q, (q, float(z[i]), z_ref)
+        # ... and W = k_t (q - z_0) inherits it (measured worst 3.6 eps k_t q).
+        assert abs(float(W[i]) - float(W_ref)) <= 8 * EPS * float(t.k_t) * q, (q, W_ref)
+        # The brentq second opinion agrees to its own (lower) precision.
+        W_b, z_b = _bisection_reference(q, float(t.k_t), soil, float(t.width),
+                                        float(t.diameter))
+        assert z_b == pytest.approx(float(z_ref), rel=1e-12)
 
 
 @pytest.mark.parametrize("name", jaxsus.soil_names())
@@ -56,17 +146,16 @@ def test_contact_answer_does_not_depend_on_the_guess(vehicle, name):
     soil = jaxsus.get_soil(name)
     t = vehicle.tire
     qs = np.geomspace(1e-5, 0.5, 9)
-    refs = np.array([_bisection_reference(q, float(t.k_t), soil, float(t.width),
-                                          float(t.diameter))[1] for q in qs])
+    refs = np.array([float(_ref_root(q, t, soil)[0]) for q in qs])
     rng = np.random.default_rng(0)
-    eps = np.finfo(np.float64).eps
     for factor in [1.0, 1 + 1e-6, 1 - 1e-3, 1 + 3e-2, 0.1, 1.9, 0.0]:
         guess = refs * factor * (1 + 1e-9 * rng.standard_normal(len(qs)))
-        _, z = jaxsus.soft_contact(jnp.asarray(qs), t, soil, z_guess=jnp.asarray(guess))
-        np.testing.assert_allclose(np.asarray(z), refs, rtol=1e-12, atol=64 * eps * qs.min())
-    _, cold = jaxsus.soft_contact(jnp.asarray(qs), t, soil)
-    _, warm = jaxsus.soft_contact(jnp.asarray(qs), t, soil, z_guess=jnp.asarray(refs * 1.01))
-    assert np.all(np.abs(np.asarray(cold) - np.asarray(warm)) <= 32 * eps * qs)
+        _, z = _contact(qs, t, soil, guess)
+        # measured worst 6.5 eps q over all soils and guesses (was: rtol 1e-12)
+        assert np.all(np.abs(np.asarray(z) - refs) <= 64 * EPS * qs), (factor, z, refs)
+    _, cold = _contact(qs, t, soil)
+    _, warm = _contact(qs, t, soil, refs * 1.01)
+    assert np.all(np.abs(np.asarray(cold) - np.asarray(warm)) <= 32 * EPS * qs)
 
 
 @pytest.mark.parametrize("dtype", [jnp.float64, jnp.float32])
@@ -78,11 +167,11 @@ def test_contact_from_adversarial_guesses(vehicle, n, dtype):
     t = vehicle.tire
     eps = float(jnp.finfo(dtype).eps)
     for q in [1e-6, 0.01, 0.05, 0.3]:
-        _, z_ref = _bisection_reference(q, float(t.k_t), soil, float(t.width), float(t.diameter))
+        z_ref = float(_ref_root(q, t, soil)[0])
         guesses = np.array([1e-30, 1e-20, 1e-14, 1e-11, 1e-7, np.nan, 0.0, -q, 3 * q, q])
-        qs = jnp.full(len(guesses), q, dtype)
-        W, z = jaxsus.soft_contact(qs, t, soil, z_guess=jnp.asarray(guesses, dtype))
+        W, z = _contact(np.full(len(guesses), q), t, soil, guesses, dtype=dtype)
         assert np.all(np.isfinite(np.asarray(W)))
+        # measured worst 7.0 eps q (float64), 4.7 eps q (float32)
         np.testing.assert_allclose(np.asarray(z, np.float64), z_ref, rtol=0,
                                    atol=64 * eps * q, err_msg=f"q={q}")
 
@@ -93,24 +182,48 @@ def test_contact_where_halleys_error_constant_vanishes(vehicle):
     soil = jaxsus.get_soil("snow_us")
     t = vehicle.tire
     k_t = float(t.k_t)
-    C, m = (float(x) for x in jaxsus.wheel_coefficient(soil, t.width, t.diameter))
+    _, _, C, m = _ref_root(0.1, t, soil)  # C and m of the formula, not the library's
+    C, m = float(C), float(m)
     s = 2 * (m - 2) / (3 * (m - 1))
     z_c = (s / (1 - s) * k_t / (m * C)) ** (1 / (m - 1))
-    z_root = 2 * z_c
-    q = z_root + C * z_root**m / k_t
+    q = 2 * z_c + C * (2 * z_c)**m / k_t
+    z_root = float(_ref_root(q, t, soil)[0])  # twice z_c up to the rounding of q
+    assert z_root == pytest.approx(2 * z_c, rel=1e-14)
     _, z = jaxsus.soft_contact(jnp.asarray(q), t, soil, z_guess=jnp.asarray(z_c))
-    assert float(z) == pytest.approx(z_root, rel=1e-13)
+    assert abs(float(z) - z_root) <= 8 * EPS * q
 
 
 def test_lift_off_and_rigid(vehicle, soil):
     W, z = jaxsus.soft_contact(jnp.array([-0.01, 0.0]), vehicle.tire, soil)
     assert np.all(np.asarray(W) == 0) and np.all(np.asarray(z) == 0)
     W, z = jaxsus.rigid_contact(jnp.array([-0.01, 0.02]), vehicle.tire)
-    np.testing.assert_allclose(np.asarray(W), [0.0, 0.02 * 230e3])
+    np.testing.assert_allclose(np.asarray(W), [0.0, 0.02 * 230e3], rtol=EPS, atol=0)
+
+
+def _implicit_gradient(q, tire, n, k_c, k_phi):
+    """dW/d(q, k_t, n, k_c, k_phi) at the certified root, by implicit differentiation of
+    r(z) = C z^m + k_t (z - q) = 0 and W = k_t (q - z): dz = -dr / r'(z)."""
+    with localcontext() as ctx:
+        ctx.prec = 36
+        z, W, C, m = _certified(q, tire.k_t, n, k_c, k_phi, tire.width, tire.diameter)
+        k_t, b, D, kc, kp = (Decimal(float(x)) for x in (tire.k_t, tire.width, tire.diameter,
+                                                          k_c, k_phi))
+        q = Decimal(float(q))
+        zm = z ** m
+        r1 = m * C * zm / z + k_t
+        dC_dn = -b * (kc / b + kp) * D.sqrt() / 3  # C = b (3 - n) (k_c/b + k_phi) sqrt(D)/3
+        dC_dkc = (3 - Decimal(float(n))) * D.sqrt() / 3
+        dC_dkp = b * dC_dkc
+        s = m * C * zm / z  # r' - k_t, kept apart: 1 - k_t / r' would cancel
+        dW = {"q": k_t * s / r1, "k_t": (q - z) * s / r1,  # W = k_t (q - z): dz = -dr / r'
+              "n": k_t * (dC_dn * zm + C * zm * z.ln()) / r1,  # dm/dn = 1
+              "k_c": k_t * dC_dkc * zm / r1, "k_phi": k_t * dC_dkp * zm / r1}
+        dW = {key: float(v) for key, v in dW.items()}
+        return dW
 
 
 @pytest.mark.parametrize("name", ["sandy_loam_15", "sandy_loam_22", "dry_sand"])
-def test_contact_gradient_finite_difference(vehicle, name):
+def test_contact_gradient_closed_form_and_finite_difference(vehicle, name):
     soil = jaxsus.get_soil(name)
     q0 = float(vehicle.static_tire_deflection + jaxsus.static_sinkage(vehicle, soil))
 
@@ -121,26 +234,76 @@ def test_contact_gradient_finite_difference(vehicle, name):
         return jaxsus.soft_contact(q, tire, s)[0]
 
     theta = jnp.array([q0, 230e3, float(soil.n), float(soil.k_c), float(soil.k_phi)])
-    g = np.asarray(jax.grad(W_of)(theta))
-    for i in range(5):
-        h = 1e-6 * abs(float(theta[i]))
+    g = np.asarray(jax.jit(jax.grad(W_of))(theta))
+    W_jit = jax.jit(W_of)
+    exact = _implicit_gradient(q0, vehicle.tire, *(float(x) for x in theta[2:]))
+    for i, key in enumerate(("q", "k_t", "n", "k_c", "k_phi")):
+        # The implicit derivative at the exact root: measured 1.1e-15 relative.
+        assert g[i] == pytest.approx(exact[key], rel=1e-13, abs=0), key
+        # Central differences, step 1e-5 relative: measured 8.9e-9 worst.
+        h = 1e-5 * abs(float(theta[i]))
         e = jnp.zeros(5).at[i].set(h)
-        fd = (float(W_of(theta + e)) - float(W_of(theta - e))) / (2 * h)
-        assert g[i] == pytest.approx(fd, rel=1e-6, abs=1e-9 * abs(fd) + 1e-12)
+        fd = (float(W_jit(theta + e)) - float(W_jit(theta - e))) / (2 * h)
+        assert g[i] == pytest.approx(fd, rel=2e-7, abs=0), key
 
 
-def test_gradients_finite_at_lift_off_and_zero_load(vehicle, soil):
-    f = lambda q: jaxsus.soft_contact(q, vehicle.tire, soil)[0]  # noqa: E731
-    for q in (-0.05, 0.0, 1e-300, 1e-12, 1e-6):
-        g = float(jax.grad(f)(q))
-        assert np.isfinite(g)
-    # W -> 0: the sinkage pow has an infinite slope at 0 (n > 0.5), its guarded gradient is finite.
-    gz = jax.grad(lambda W: jaxsus.sinkage(soil, W, 0.3, 0.9))(0.0)
-    assert np.isfinite(float(gz))
-    # Soil-parameter gradients near lift-off.
-    gs = jax.grad(lambda n: jaxsus.soft_contact(1e-9, vehicle.tire,
-                                                jaxsus.Soil(n=n, k_c=5e3, k_phi=1.5e6))[0])(0.7)
-    assert np.isfinite(float(gs))
+def test_gradients_at_lift_off_and_zero_load(vehicle, soil):
+    t = vehicle.tire
+    n, k_c, k_phi = float(soil.n), float(soil.k_c), float(soil.k_phi)
+    dW = jax.jit(jax.grad(lambda q: jaxsus.soft_contact(q, t, soil)[0]))
+    W = jax.jit(lambda q: jaxsus.soft_contact(q, t, soil)[0])
+    # Lifted off (q < 0) W is identically 0; at q = 0 both one-sided slopes are 0 too
+    # (m = n + 1/2 > 1: dW/dq = k_t m C z^(m-1) / r' -> 0): the derivative is exactly 0.
+    for q in (-0.05, -1e-9, 0.0):
+        assert float(dW(q)) == 0.0, q
+    assert float(W(-0.05 + 1e-6)) == float(W(-0.05 - 1e-6)) == 0.0
+    # Just above lift-off: the implicit derivative at the certified root (measured 1.8e-14)
+    # and central differences (step 1e-4 q; measured 2.8e-10). dW/dq = k_t (1 - k_t / r'):
+    # its round-off is eps k_t in absolute terms; at q = 1e-300 the true slope is ~4e-55
+    # N/m, the library's 2.6e-11 N/m (W = k_t times one ulp of q): 1e-16 of k_t.
+    k_t = float(t.k_t)
+    for q in (1e-300, 1e-12, 1e-6, 1e-3):
+        g = float(dW(q))
+        exact = _implicit_gradient(q, t, n, k_c, k_phi)["q"]
+        assert g == pytest.approx(exact, rel=1e-12, abs=4 * EPS * k_t), q
+        if q >= 1e-12:
+            h = 1e-4 * q
+            fd = (float(W(q + h)) - float(W(q - h))) / (2 * h)
+            assert g == pytest.approx(fd, rel=5e-9), q
+    # Soil-parameter gradients near lift-off (q = 1e-9): closed form (measured 3.1e-15)
+    # and differences (step 1e-5; measured 1e-8).
+    for key, value in (("n", n), ("k_c", k_c), ("k_phi", k_phi)):
+        def W_of(p, key=key):
+            kw = {"n": n, "k_c": k_c, "k_phi": k_phi, key: p}
+            return jaxsus.soft_contact(1e-9, t, jaxsus.Soil(**kw))[0]
+
+        g = float(jax.grad(W_of)(value))
+        exact = _implicit_gradient(1e-9, t, n, k_c, k_phi)[key]
+        assert g == pytest.approx(exact, rel=1e-13), key
+        h = 1e-5 * value
+        fd = (float(W_of(value + h)) - float(W_of(value - h))) / (2 * h)
+        assert g == pytest.approx(fd, rel=2e-7), key
+
+
+def test_sinkage_gradient_at_and_near_zero_load():
+    # f(W) = (W / C)^(1/m): f'(W) = f(W) / (m W) for W > 0 (measured 1 ulp) ...
+    for name in ("sandy_loam_15", "sandy_loam_22", "clayey_soil_38"):  # n 0.7, 0.2, 0.5
+        soil = jaxsus.get_soil(name)
+        n, k_c, k_phi = float(soil.n), float(soil.k_c), float(soil.k_phi)
+        df = jax.jit(jax.grad(lambda W, s=soil: jaxsus.sinkage(s, W, 0.3, 0.9)))
+        for W in (1e-9, 1e-3, 1.0, 4659.75):
+            want = _f(W, n, k_c, k_phi, 0.3, 0.9) / ((2 * n + 1) / 2 * W)
+            assert float(df(W)) == pytest.approx(want, rel=16 * EPS), (name, W)
+        g0 = float(df(0.0))
+        if n < 0.5:
+            # f ~ W^(2/(2n+1)) with exponent > 1: both one-sided slopes at 0 are 0.
+            assert g0 == 0.0
+            h = 1e-9
+            assert (_f(h, n, k_c, k_phi, 0.3, 0.9) - 0.0) / (2 * h) < 1e-6
+        else:
+            # n >= 0.5: the right slope is infinite (n > 0.5) or 1/C (n = 0.5), the left
+            # one 0; the guarded gradient is finite (documented: 0).
+            assert g0 == 0.0
 
 
 def _fixed_point_errors(vehicle, soil, n_iter=12):
@@ -162,7 +325,8 @@ def test_unit_delay_diverges_on_default_soil(vehicle, soil):
     assert np.all(np.sign(e[1:]) == -np.sign(e[:-1]))  # period-2 oscillation
     ratio = abs(e[4] / e[3])
     k_soil = float(jaxsus.static_soil_stiffness(vehicle, soil))
-    assert ratio == pytest.approx(230e3 / k_soil, rel=0.05)  # slope -k_t / k_soil, > 1
+    # slope -k_t / k_soil, > 1; measured within 0.22 % (the 1 % start is not infinitesimal)
+    assert ratio == pytest.approx(230e3 / k_soil, rel=0.01)
     assert abs(e[-1]) > 3 * abs(e[0])
     with pytest.warns(RuntimeWarning, match="diverges"):
         jaxsus.Model(vehicle=vehicle, terrain=soil, contact="unit_delay")
@@ -173,6 +337,8 @@ def test_unit_delay_converges_on_stiff_soil(vehicle, iso_c_roads):
     assert float(jaxsus.static_soil_stiffness(vehicle, stiff)) > 230e3
     e = _fixed_point_errors(vehicle, stiff)
     assert abs(e[-1]) < 0.1 * abs(e[0])
+    k_soil = float(jaxsus.static_soil_stiffness(vehicle, stiff))
+    assert abs(e[4] / e[3]) == pytest.approx(230e3 / k_soil, rel=0.01)  # contraction k_t/k_soil
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         m_delay = jaxsus.Model(vehicle=vehicle, terrain=stiff, contact="unit_delay")

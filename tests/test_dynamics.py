@@ -1,4 +1,8 @@
-"""Time stepping against closed forms: exact linear solution, RK4 order 4, rest, float32."""
+"""Time stepping against closed forms: exact linear solution, RK4 order 4, rest, float32.
+
+Tolerances: docs/model.md's bars are kept as documented requirements; the assertions
+are set at 10-100x the agreement measured on the CI machine class (stated per test).
+"""
 
 import jax
 import jax.numpy as jnp
@@ -21,28 +25,59 @@ def _linear_rigid(v):
     return A, b
 
 
-def test_passive_rigid_matches_matrix_exponential(vehicle, iso_c_roads):
-    dt = 1e-3
+def _propagate(Phi, Gam, road):
+    y = np.array([road[0], 0, road[0], 0])
+    out = []
+    for r in road:
+        out.append(y)
+        y = Phi @ y + Gam * r
+    return np.array(out)
+
+
+def _rel_errors(ours, exact, road):
+    return [np.max(np.abs(ours[:, j] - exact[:, j])) / np.max(np.abs(exact[:, j] - road[0]))
+            for j in range(4)]
+
+
+@pytest.fixture(scope="module")
+def passive_rigid_trajectory(vehicle, iso_c_roads):
     road = np.asarray(iso_c_roads[0])
-    res = jaxsus.simulate(jaxsus.Model(vehicle=vehicle, dt=dt), road, trajectory=True)
-    tr = res.trajectory
+    tr = jaxsus.simulate(jaxsus.Model(vehicle=vehicle, dt=1e-3), road, trajectory=True).trajectory
     assert np.all(np.asarray(tr.W) > 0)  # stays linear: no lift-off on this road
+    ours = np.stack([np.asarray(tr.z_s), np.asarray(tr.v_s), np.asarray(tr.z_u),
+                     np.asarray(tr.v_u)], axis=1)
+    return road, ours
+
+
+def test_passive_rigid_matches_matrix_exponential(vehicle, passive_rigid_trajectory):
+    dt = 1e-3
+    road, ours = passive_rigid_trajectory
     A, b = _linear_rigid(vehicle)
     M = np.zeros((5, 5))
     M[:4, :4], M[:4, 4] = A * dt, b * dt
     E = sla.expm(M)  # exact zero-order-hold discretisation
-    Phi, Gam = E[:4, :4], E[:4, 4]
-    y = np.array([road[0], 0, road[0], 0])
-    exact = []
-    for r in road:
-        exact.append(y)
-        y = Phi @ y + Gam * r
-    exact = np.array(exact)
-    ours = np.stack([np.asarray(tr.z_s), np.asarray(tr.v_s), np.asarray(tr.z_u),
-                     np.asarray(tr.v_u)], axis=1)
-    for j in range(4):
-        err = np.max(np.abs(ours[:, j] - exact[:, j])) / np.max(np.abs(exact[:, j] - road[0]))
+    exact = _propagate(E[:4, :4], E[:4, 4], road)
+    # RK4's truncation error against the exact solution: measured 3.8e-7 worst (v_u; the
+    # 11 Hz wheel mode has omega dt = 0.07).
+    for j, err in enumerate(_rel_errors(ours, exact, road)):
         assert err < 1e-6, (j, err)
+
+
+def test_passive_rigid_is_exactly_classical_rk4(vehicle, passive_rigid_trajectory):
+    """On a linear system one classical RK4 step is a closed form: y+ = P(hA) y + h R(hA) b r
+    with P(X) = I + X + X^2/2 + X^3/6 + X^4/24, R(X) = I + X/2 + X^2/6 + X^3/24. The
+    scheme itself, not only its order: measured agreement 1.9e-14 relative (round-off)."""
+    h = 1e-3
+    road, ours = passive_rigid_trajectory
+    A, b = _linear_rigid(vehicle)
+    X, eye = A * h, np.eye(4)
+    X2 = X @ X
+    X3 = X2 @ X
+    P = eye + X + X2 / 2 + X3 / 6 + X3 @ X / 24
+    R = eye + X / 2 + X2 / 6 + X3 / 24
+    rk4 = _propagate(P, h * R @ b, road)
+    for j, err in enumerate(_rel_errors(ours, rk4, road)):
+        assert err < 1e-12, (j, err)
 
 
 def _free_response(model, y0, n_steps):
@@ -64,7 +99,9 @@ def test_rk4_order_rigid(vehicle):
     errs = [np.linalg.norm(_free_response(jaxsus.Model(vehicle=vehicle, dt=dt), y0,
                                           int(round(T / dt))) - exact) for dt in dts]
     order = np.polyfit(np.log(dts), np.log(errs), 1)[0]
-    assert order == pytest.approx(4.0, abs=0.2), (order, errs)
+    assert order == pytest.approx(4.0, abs=0.2), (order, errs)  # measured 3.89 (fit)
+    finest = np.log2(errs[-2] / errs[-1])  # measured 3.97: the asymptotic order
+    assert finest == pytest.approx(4.0, abs=0.1), (finest, errs)
 
 
 def test_rk4_order_soft_soil(vehicle, soil):
@@ -81,11 +118,14 @@ def test_rk4_order_soft_soil(vehicle, soil):
     subs = np.array([1, 2, 4, 8])
     errs = [np.linalg.norm(run(s) - ref) for s in subs]
     order = -np.polyfit(np.log(subs), np.log(errs), 1)[0]
-    assert order == pytest.approx(4.0, abs=0.25), (order, errs)
+    assert order == pytest.approx(4.0, abs=0.25), (order, errs)  # measured 4.14 (fit)
+    finest = np.log2(errs[-2] / errs[-1])  # measured 4.05
+    assert finest == pytest.approx(4.0, abs=0.1), (finest, errs)
 
 
 def test_default_scheme_within_half_percent_of_ten_substeps(vehicle, soil, iso_c_roads):
-    # MODEL.md section 5's accuracy bar for the default integrator.
+    # docs/model.md section 5's accuracy bar for the default integrator is 0.5 %; the
+    # agreement reached is 8.5e-7 (LQR; 2.6e-7 VIC, 3.8e-8 passive): asserted at 1e-5.
     for name in ("passive", "lqr", "vic"):
         c = CONTROLLERS[name](vehicle)
         a = jaxsus.simulate(jaxsus.Model(vehicle=vehicle, terrain=soil, controller=c),
@@ -93,7 +133,8 @@ def test_default_scheme_within_half_percent_of_ten_substeps(vehicle, soil, iso_c
         b = jaxsus.simulate(jaxsus.Model(vehicle=vehicle, terrain=soil, controller=c, substeps=10),
                             iso_c_roads).metrics.as_dict()
         for k in jaxsus.METRIC_NAMES:
-            np.testing.assert_allclose(a[k], b[k], rtol=5e-3, atol=1e-12)
+            np.testing.assert_allclose(a[k], b[k], rtol=5e-3, atol=0, err_msg=f"{name} {k}")
+            np.testing.assert_allclose(a[k], b[k], rtol=1e-5, atol=0, err_msg=f"{name} {k}")
 
 
 @pytest.mark.parametrize("terrain", ["rigid", "soft"])
@@ -106,14 +147,17 @@ def test_static_equilibrium_is_kept(vehicle, soil, terrain, name, level):
     res = jaxsus.simulate(model, road, trajectory=True)
     z_eq = level - float(jaxsus.static_sinkage(vehicle, model.terrain))
     tr = res.trajectory
-    assert np.max(np.abs(np.asarray(tr.z_s) - z_eq)) < 1e-12
-    assert np.max(np.abs(np.asarray(tr.z_u) - z_eq)) < 1e-12
-    assert np.max(np.abs(np.asarray(tr.F))) < 1e-8
+    # Measured: positions exact (0), |F| <= 2.3e-11 N (LQR on soil: K ~ 1e5 N/m times
+    # 1e-16 m of round-off), metrics <= 5.2e-15.
+    assert np.max(np.abs(np.asarray(tr.z_s) - z_eq)) < 1e-15
+    assert np.max(np.abs(np.asarray(tr.z_u) - z_eq)) < 1e-15
+    assert np.max(np.abs(np.asarray(tr.F))) < 1e-9
     for k, val in res.metrics.as_dict().items():
-        assert abs(float(val)) < 1e-9, k
+        assert abs(float(val)) < 5e-13, k
 
 
 def test_float32_matches_float64(vehicle, soil, iso_c_roads):
+    # Measured worst relative difference 1.8e-6 (VIC peak deflection): asserted at 2e-5.
     for name in ("passive", "lqr", "vic"):
         model = jaxsus.Model(vehicle=vehicle, terrain=soil, controller=CONTROLLERS[name](vehicle))
         m64 = jaxsus.simulate(model, iso_c_roads).metrics
@@ -121,7 +165,7 @@ def test_float32_matches_float64(vehicle, soil, iso_c_roads):
         assert m32.rms_body_acc.dtype == jnp.float32
         for k in jaxsus.METRIC_NAMES:
             a, b = np.asarray(getattr(m64, k)), np.asarray(getattr(m32, k))
-            np.testing.assert_allclose(b, a, rtol=1e-3, atol=1e-7, err_msg=f"{name} {k}")
+            np.testing.assert_allclose(b, a, rtol=2e-5, atol=0, err_msg=f"{name} {k}")
 
 
 def test_batch_equals_single_road(vehicle, soil, iso_c_roads):
@@ -129,18 +173,20 @@ def test_batch_equals_single_road(vehicle, soil, iso_c_roads):
     batch = jaxsus.simulate(model, iso_c_roads).metrics
     one = jaxsus.simulate(model, iso_c_roads[2]).metrics
     for k in jaxsus.METRIC_NAMES:
-        assert float(getattr(batch, k)[2]) == pytest.approx(float(getattr(one, k)), rel=1e-12)
+        # measured 5.6e-16
+        assert float(getattr(batch, k)[2]) == pytest.approx(float(getattr(one, k)), rel=1e-14,
+                                                            abs=0)
 
 
 def test_checkpointed_segments_match(vehicle, soil, iso_c_roads):
     model = jaxsus.Model(vehicle=vehicle, terrain=soil, controller=jaxsus.VIC())
     a = jaxsus.simulate(model, iso_c_roads, trajectory=True)
     b = jaxsus.simulate(model, iso_c_roads, trajectory=True, remat_segment=300)  # 2000 % 300 != 0
-    for k in jaxsus.METRIC_NAMES:
+    for k in jaxsus.METRIC_NAMES:  # measured 2.2e-16; trajectories bitwise equal
         np.testing.assert_allclose(np.asarray(getattr(b.metrics, k)),
-                                   np.asarray(getattr(a.metrics, k)), rtol=1e-12)
+                                   np.asarray(getattr(a.metrics, k)), rtol=1e-14)
     np.testing.assert_allclose(np.asarray(b.trajectory.a_s), np.asarray(a.trajectory.a_s),
-                               rtol=1e-12, atol=1e-14)
+                               rtol=1e-14, atol=1e-15)
 
 
 def test_vmap_over_parameter_sets(soil, iso_c_roads):
@@ -149,11 +195,11 @@ def test_vmap_over_parameter_sets(soil, iso_c_roads):
 
     base = jaxsus.Model(terrain=soil, controller=jaxsus.VIC())
     values = jnp.array([1500.0, 2500.0, 4000.0])
-    batched = jax.vmap(lambda c: jaxsus.simulate(
-        eqx.tree_at(lambda m: m.controller.C_base, base, c), iso_c_roads).metrics.rms_body_acc)(values)
+    batched = jax.vmap(lambda c: jaxsus.simulate(eqx.tree_at(
+        lambda m: m.controller.C_base, base, c), iso_c_roads).metrics.rms_body_acc)(values)
     assert batched.shape == (3, iso_c_roads.shape[0])
     for i, c in enumerate(np.asarray(values)):
         single = jaxsus.simulate(eqx.tree_at(lambda m: m.controller.C_base, base, float(c)),
                                  iso_c_roads).metrics.rms_body_acc
-        np.testing.assert_allclose(np.asarray(batched[i]), np.asarray(single), rtol=1e-12)
+        np.testing.assert_allclose(np.asarray(batched[i]), np.asarray(single), rtol=1e-14)
     assert not np.allclose(np.asarray(batched[0]), np.asarray(batched[2]))

@@ -1,7 +1,10 @@
 """Reverse-mode gradients of every metric against central finite differences (float64).
 
 One jacrev over the six metrics per parameter group; finite differences of the
-same forward function (one compile, then cached).
+same forward function (one compile, then cached). Relative step 1e-5: at 1e-6 the
+differences' round-off dominates (1.3e-5 worst), at 1e-5 the worst disagreement
+measured is 9.4e-7 (vehicle and soil), 8.0e-8 (VIC), 8.3e-10 (through the LQR
+design); each test asserts ~20x its own.
 """
 
 import equinox as eqx
@@ -17,7 +20,7 @@ def _metric_vector(m):
     return jnp.stack([jnp.mean(getattr(m, k)) for k in jaxsus.METRIC_NAMES])
 
 
-def _check(f, theta, rel_step=1e-6, rtol=2e-4):
+def _check(f, theta, rtol, rel_step=1e-5):
     theta = jnp.asarray(theta, dtype=jnp.float64)
     J = np.asarray(jax.jit(jax.jacrev(f))(theta))
     f_jit = jax.jit(f)
@@ -47,7 +50,7 @@ def test_gradients_vehicle_and_soil(short_roads):
                                    m.terrain.k_phi), base, tuple(th))
         return _metric_vector(jaxsus.simulate(m, short_roads).metrics)
 
-    _check(f, [420.0, 40e3, 2.5e3, 230e3, 0.7, 5.27e3, 1515.04e3])
+    _check(f, [420.0, 40e3, 2.5e3, 230e3, 0.7, 5.27e3, 1515.04e3], rtol=2e-5)
 
 
 def test_gradients_vic_parameters(short_roads):
@@ -59,7 +62,7 @@ def test_gradients_vic_parameters(short_roads):
         return _metric_vector(jaxsus.simulate(m, short_roads).metrics)
 
     v = jaxsus.VIC()
-    _check(f, [float(getattr(v, n)) for n in names])
+    _check(f, [float(getattr(v, n)) for n in names], rtol=2e-6)
 
 
 def test_gradients_through_lqr_design(short_roads):
@@ -72,12 +75,40 @@ def test_gradients_through_lqr_design(short_roads):
                          controller=jaxsus.LQR.design(veh, q1, q2, q3))
         return _metric_vector(jaxsus.simulate(m, short_roads).metrics)
 
-    _check(f, [0.8, 1000.0, 1000.0, 420.0])
+    _check(f, [0.8, 1000.0, 1000.0, 420.0], rtol=2e-8)
 
 
-def test_gradient_is_finite_on_a_flat_road():
-    # All metrics are 0 at rest (sqrt at 0, max at a tie): the guarded gradient stays finite.
+def test_gradient_on_a_flat_road_is_exactly_zero():
+    # At rest every metric is 0 whatever the parameters (sqrt at 0, max at a tie): the
+    # function is constant, so its derivative is exactly 0 (and so is the central
+    # difference); the guarded gradient must give that, not NaN.
     model = jaxsus.Model(terrain=jaxsus.get_soil(), controller=jaxsus.VIC())
-    g = jax.grad(lambda c: jaxsus.simulate(eqx.tree_at(lambda m: m.controller.C_base, model, c),
-                                           jnp.zeros(50)).metrics.rms_body_acc)(2500.0)
-    assert np.isfinite(float(g))
+
+    def f(th):
+        m = eqx.tree_at(lambda m: (m.controller.C_base, m.vehicle.k_s, m.terrain.n), model,
+                        tuple(th))
+        return _metric_vector(jaxsus.simulate(m, jnp.zeros(50)).metrics)
+
+    theta = jnp.array([2500.0, 40e3, 0.7])
+    J = np.asarray(jax.jacrev(f)(theta))
+    assert np.all(np.asarray(f(theta)) == 0)
+    for i in range(3):  # the function is flat: 0, or round-off of the equilibrium (soil n)
+        e = jnp.zeros(3).at[i].set(1e-3 * float(theta[i]))
+        for th in (theta + e, theta - e):
+            assert np.all(np.abs(np.asarray(f(th))) < 1e-14), (i, np.asarray(f(th)))
+    # 0 up to the round-off of the soft-soil equilibrium (measured 2e-17 in d peak / d n).
+    np.testing.assert_allclose(J, 0.0, rtol=0, atol=1e-15)
+
+
+def test_gradient_on_a_nearly_flat_road():
+    # Just off rest (a 1 um road): the guarded branches are not taken, the gradient is
+    # the true one. The metrics barely depend on the parameters here, so the differences
+    # need a larger step (3e-3 relative: measured 4e-7 worst; 1e-5 at a 1e-4 step).
+    model = jaxsus.Model(terrain=jaxsus.get_soil(), controller=jaxsus.VIC())
+    road = 1e-6 * jnp.sin(jnp.linspace(0.0, 6.0, 50))
+
+    def f(th):
+        m = eqx.tree_at(lambda m: (m.controller.C_base, m.vehicle.k_s), model, tuple(th))
+        return _metric_vector(jaxsus.simulate(m, road).metrics)
+
+    _check(f, [2500.0, 40e3], rtol=1e-5, rel_step=3e-3)

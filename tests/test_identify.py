@@ -1,14 +1,16 @@
-"""Soil identification from plate-sinkage tests (issue 3): estimators, data format,
-synthetic Bevameter, bootstrap and the `identify` / `soil-test` CLI.
+"""Soil identification from plate-sinkage tests (`jaxsus.identification`): estimators,
+data format, synthetic Bevameter, bootstrap and the `identify` / `soil-test` CLI.
 
-Every check is against something independent of the code under test: the
-generating soil, closed forms re-derived here, numpy.polyfit, numpy.linalg and
-scipy.optimize.least_squares. Seeds are fixed.
+Every correctness check is against something independent of the code under test:
+the generating soil, closed forms re-derived here, numpy.polyfit, numpy.linalg,
+scipy.optimize.least_squares (unbounded and bounded) and the stated noise model.
+Where a tolerance is tighter than the documented requirement (docs/identification.md),
+the comment gives both: the requirement, and the agreement reached with its margin.
+Seeds are fixed.
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import os
@@ -17,18 +19,23 @@ import sys
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.optimize import least_squares
+from scipy.stats import chi2
 
 import jaxsus
 from jaxsus import JaxsusError
-from jaxsus._cli_identify import register
+from jaxsus.cli import main as _cli_main
+from jaxsus.identification import NLS_STATUSES
+from jaxsus.identification.bootstrap import _bootstrap_indices
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 EXAMPLE = os.path.join(ROOT, "data", "plate_test_example.csv")
 
 # Soils whose two-plate system (radii 50/100 mm) is well enough conditioned for the
-# noise-free 1e-8 check (kappa_c up to ~300: dry sand). grenville_loam_24 (kappa_c ~ 2e4)
-# is tested separately as the ill-conditioned case.
+# documented noise-free 1e-8 requirement (kappa_c up to ~300: dry sand). grenville_loam_24
+# (kappa_c ~ 2e4) is tested separately as the ill-conditioned case.
 SOILS = ["sandy_loam_15", "sandy_loam_11", "lete_sand", "snow_sweden", "heavy_clay_25",
          "clayey_soil_38", "dry_sand"]
 
@@ -50,6 +57,11 @@ def generic_start(test):
 # Noise-free recovery
 # ---------------------------------------------------------------------------------------
 
+# Noise-free recovery: documented requirement 1e-8 relative. Reached in float64: WLS/OLS
+# 1.7e-13 (dry sand, kappa_c 312), NLS 5e-15; asserted with margins of 60x and 200x.
+NOISE_FREE_RTOL = {"wls": 1e-11, "ols": 1e-11, "nls": 1e-12}
+
+
 @pytest.mark.parametrize("name", SOILS)
 @pytest.mark.parametrize("method", ["wls", "ols", "nls"])
 def test_noise_free_recovery(name, method):
@@ -57,9 +69,9 @@ def test_noise_free_recovery(name, method):
     test = jaxsus.synthetic_plate_test(soil)  # noise-free by default
     kw = {"x0": generic_start(test)} if method == "nls" else {}
     r = jaxsus.identify(test, method, **kw)
-    np.testing.assert_allclose(est(r), truth(soil), rtol=1e-8, atol=0)
+    np.testing.assert_allclose(est(r), truth(soil), rtol=NOISE_FREE_RTOL[method], atol=0)
     if method == "nls":
-        assert r.info["converged"]
+        assert r.info["converged"] and r.info["status"] == "converged"
 
 
 @pytest.mark.parametrize("method", ["wls", "ols", "nls"])
@@ -70,7 +82,8 @@ def test_noise_free_recovery_more_plates(method, radii):
     kw = {"x0": generic_start(test)} if method == "nls" else {}
     r = jaxsus.identify(test, method, **kw)
     assert r.plate_radii == tuple(sorted(radii))
-    np.testing.assert_allclose(est(r), truth(soil), rtol=1e-8, atol=0)
+    # requirement 1e-8; reached 1.3e-14 (WLS), 2e-15 (NLS)
+    np.testing.assert_allclose(est(r), truth(soil), rtol=NOISE_FREE_RTOL[method], atol=0)
 
 
 def test_ill_conditioned_soil_is_flagged():
@@ -81,11 +94,13 @@ def test_ill_conditioned_soil_is_flagged():
     kappa = jaxsus.plate_identifiability(soil, (b1, b2))["kappa_c"]
     assert kappa == pytest.approx(b1 * b2 * (e1 + e2) / ((b2 - b1) * 60.0), rel=1e-12)
     assert kappa > 1e4
-    # noise-free, float64 still gets k_phi and n; k_c only to ~kappa * 1e-15
-    r = jaxsus.fit_wls(jaxsus.synthetic_plate_test(soil))
-    assert r.n == pytest.approx(1.01, rel=1e-12)
-    assert r.k_phi == pytest.approx(5.88e6, rel=1e-12)
-    assert r.k_c == pytest.approx(60.0, rel=1e-8)
+    # noise-free, float64 still gets k_phi and n; k_c only to ~kappa * 1e-15 (reached
+    # 3.4e-11 with WLS, 3e-14 with NLS; asserted with a 30x margin)
+    for r in (jaxsus.fit_wls(jaxsus.synthetic_plate_test(soil)),
+              jaxsus.fit_nls(jaxsus.synthetic_plate_test(soil))):
+        assert r.n == pytest.approx(1.01, rel=1e-13)
+        assert r.k_phi == pytest.approx(5.88e6, rel=1e-13)
+        assert r.k_c == pytest.approx(60.0, rel=1e-9)
 
 
 def test_identifiability_two_plate_closed_form():
@@ -93,9 +108,10 @@ def test_identifiability_two_plate_closed_form():
     b1, b2, kc, kp = 0.05, 0.1, 5270.0, 1515040.0
     e1, e2 = kc / b1 + kp, kc / b2 + kp
     d = jaxsus.plate_identifiability(soil, (b1, b2))
-    assert d["kappa_c"] == pytest.approx(b1 * b2 * (e1 + e2) / ((b2 - b1) * kc), rel=1e-12)
+    # a pseudo-inverse against the closed form: agreement to a few ulps (~1e-15)
+    assert d["kappa_c"] == pytest.approx(b1 * b2 * (e1 + e2) / ((b2 - b1) * kc), rel=1e-13)
     # k_phi = (b2 e2 - b1 e1)/(b2 - b1): d k_phi / d ln e_j = +-b_j e_j / (b2 - b1)
-    assert d["kappa_phi"] == pytest.approx((b1 * e1 + b2 * e2) / ((b2 - b1) * kp), rel=1e-12)
+    assert d["kappa_phi"] == pytest.approx((b1 * e1 + b2 * e2) / ((b2 - b1) * kp), rel=1e-13)
 
 
 # ---------------------------------------------------------------------------------------
@@ -121,18 +137,20 @@ def test_log_fits_match_polyfit_and_paper_closed_form(weighted):
         Sx.append(np.sum(W * np.log(z)))
         Sy.append(np.sum(W * np.log(s)))
         S0.append(np.sum(W))
-    np.testing.assert_allclose(r.plate_n, n_j, rtol=1e-10)
+    # Reached: n_j 4e-15, K_j 2e-16, k_c and k_phi 6e-15 relative (round-off, times
+    # kappa_c ~ 7 for k_c); asserted with margins of 15-50x.
+    np.testing.assert_allclose(r.plate_n, n_j, rtol=1e-13)
     nbar = np.mean(n_j)
-    assert r.n == pytest.approx(nbar, rel=1e-10)
+    assert r.n == pytest.approx(nbar, rel=1e-13)
     K = [(Sy[j] - nbar * Sx[j]) / S0[j] for j in range(2)]  # paper: re-evaluated K_j
-    np.testing.assert_allclose(r.plate_K, K, rtol=1e-12)
+    np.testing.assert_allclose(r.plate_K, K, rtol=1e-14)
     b1, b2 = test.plate_radii
     e1, e2 = math.exp(K[0]), math.exp(K[1])
-    assert r.k_c == pytest.approx(b1 * b2 * (e1 - e2) / (b2 - b1), rel=1e-9)
-    assert r.k_phi == pytest.approx((b2 * e2 - b1 * e1) / (b2 - b1), rel=1e-9)
+    assert r.k_c == pytest.approx(b1 * b2 * (e1 - e2) / (b2 - b1), rel=1e-13)
+    assert r.k_phi == pytest.approx((b2 * e2 - b1 * e1) / (b2 - b1), rel=1e-13)
     # the closed form is the 2x2 solve of k_c/b_j + k_phi = e^{K_j}
     sol = np.linalg.solve([[1 / b1, 1.0], [1 / b2, 1.0]], [e1, e2])
-    np.testing.assert_allclose([r.k_c, r.k_phi], sol, rtol=1e-8)
+    np.testing.assert_allclose([r.k_c, r.k_phi], sol, rtol=1e-13)
 
 
 def test_wls_more_plates_relative_least_squares():
@@ -148,8 +166,9 @@ def test_wls_more_plates_relative_least_squares():
     b = test.plate_radii
     A = np.stack([1 / b, np.ones(3)], axis=1) / e[:, None]
     kc, kp = np.linalg.lstsq(A, np.ones(3), rcond=None)[0]
-    assert r.n == pytest.approx(nbar, rel=1e-10)
-    np.testing.assert_allclose([r.k_c, r.k_phi], [kc, kp], rtol=1e-8)
+    # reached: n exact, k_c and k_phi 3.6e-14 (lstsq against lstsq); margins 100x and 30x
+    assert r.n == pytest.approx(nbar, rel=1e-13)
+    np.testing.assert_allclose([r.k_c, r.k_phi], [kc, kp], rtol=1e-12)
 
 
 # ---------------------------------------------------------------------------------------
@@ -171,9 +190,171 @@ def test_nls_matches_scipy_least_squares(residual, seed):
                         gtol=1e-15, max_nfev=100000)
     r = jaxsus.fit_nls(test, x0=x0, residual=residual)
     assert r.info["converged"]
+    # documented 1e-6; reached 3e-9 to 7e-8 (k_c along the flat k_c/k_phi valley), so
+    # this keeps a 15x margin
     np.testing.assert_allclose(est(r), ref.x, rtol=1e-6)
-    # and it is a minimum: the cost is not above scipy's
-    assert np.sum(res(est(r)) ** 2) <= np.sum(ref.fun ** 2) * (1 + 1e-10)
+    # and it is a minimum: the cost is not above scipy's (reached within 4e-15 relative)
+    assert np.sum(res(est(r)) ** 2) <= np.sum(ref.fun ** 2) * (1 + 1e-13)
+
+
+# ---------------------------------------------------------------------------------------
+# NLS: physical iterates and an honest convergence report
+# ---------------------------------------------------------------------------------------
+
+def plates_on_law(n, radii=(0.05, 0.10), points=20):
+    """Noise-free readings of sigma = (5 kN/m^(n+1) / b + 1.5 MN/m^(n+2)) z^n for ANY n
+    (a `Soil` refuses n outside (0, 3); the data do not have to)."""
+    z = np.tile(np.linspace(0.0025, 0.05, points), len(radii))
+    b = np.repeat(radii, points)
+    return jaxsus.PlateTest(b, z, (5e3 / b + 1.5e6) * z ** n)
+
+
+@pytest.mark.parametrize("x0", [(2.9, 1e9, 1e6), (2.99, 1e12, 0.0), (2.999999, 1e9, -1e9)])
+def test_nls_from_a_bad_start_converges_to_the_truth_or_says_it_did_not(x0):
+    """The reported bug: from n near 3 and a huge k_c the old solver ran n to ~4e9 (z^n
+    underflowed, the jacobian vanished) and said converged=True."""
+    soil = jaxsus.get_soil("sandy_loam_15")
+    r = jaxsus.fit_nls(jaxsus.synthetic_plate_test(soil), x0=x0)
+    assert 0 < r.n < 3 and r.k_c >= 0 and r.k_phi >= 0
+    if r.info["converged"]:
+        np.testing.assert_allclose(est(r), truth(soil), rtol=1e-12)
+    # and with n bounded and (k_c, k_phi) solved at every n, it does converge
+    assert r.info["status"] == "converged", r.info
+
+
+_CLEAN = {}
+
+
+def clean_test(name):
+    if name not in _CLEAN:
+        _CLEAN[name] = jaxsus.synthetic_plate_test(jaxsus.get_soil(name))
+    return _CLEAN[name]
+
+
+@settings(max_examples=120, deadline=None, derandomize=True, database=None)
+@given(name=st.sampled_from(jaxsus.soil_names()),
+       n0=st.floats(min_value=1e-9, max_value=3 - 1e-9),
+       k0=st.tuples(st.floats(-1e12, 1e12), st.floats(-1e12, 1e12)),
+       max_iter=st.integers(min_value=1, max_value=30),
+       residual=st.sampled_from(["absolute", "relative"]))
+def test_nls_iterates_are_physical_and_converged_means_correct(name, n0, k0, max_iter,
+                                                               residual):
+    """Stopping after any number of iterations (every iterate, from any start): n strictly
+    inside (0, 3), k_c, k_phi >= 0; and 'converged' only ever with the true soil."""
+    soil = jaxsus.get_soil(name)
+    r = jaxsus.fit_nls(clean_test(name), x0=(n0, *k0), max_iter=max_iter, residual=residual)
+    assert 0 < r.n < 3 and r.k_c >= 0 and r.k_phi >= 0 and r.physical
+    assert r.info["status"] in NLS_STATUSES
+    assert r.info["converged"] == (r.info["status"] == "converged")
+    assert r.info["converged"] or r.info["status"] == "max_iter"
+    if r.info["converged"]:
+        np.testing.assert_allclose(est(r), truth(soil), rtol=1e-10)
+
+
+@settings(max_examples=60, deadline=None, derandomize=True, database=None)
+@given(name=st.sampled_from(jaxsus.soil_names()),
+       n0=st.floats(min_value=1e-9, max_value=3 - 1e-9),
+       residual=st.sampled_from(["absolute", "relative"]))
+def test_nls_converges_from_any_start(name, n0, residual):
+    """With the default iteration limit every start in (0, 3) reaches the true soil of every
+    library soil (18 soils; ill-conditioned grenville loam's k_c included, to 1e-10)."""
+    r = jaxsus.fit_nls(clean_test(name), x0=n0, residual=residual)
+    assert r.info["status"] == "converged", r.info
+    np.testing.assert_allclose(est(r), truth(jaxsus.get_soil(name)), rtol=1e-10)
+
+
+@pytest.mark.parametrize("n_data", [3.5, 3.0, -0.5, 0.0])
+def test_nls_reports_n_at_bound_when_the_data_leave_0_3(n_data):
+    """Data that want n >= 3 or n <= 0: the fit stops at the edge and says so."""
+    r = jaxsus.fit_nls(plates_on_law(n_data))
+    assert not r.info["converged"] and r.info["status"] == "n_at_bound"
+    assert 0 < r.n < 3 and abs(r.n - min(max(n_data, 0.0), 3.0)) < 1e-9
+    assert "NOT converged (n_at_bound" in jaxsus.format_table1(r)
+
+
+def test_nls_reports_max_iter_and_a_vanishing_jacobian():
+    r = jaxsus.fit_nls(clean_test("sandy_loam_15"), x0=2.9, max_iter=2)
+    assert r.info["status"] == "max_iter" and not r.info["converged"]
+    assert r.info["iterations"] == 2
+    # every sinkage within 1e-13 of 1 m: the residual does not depend on n at all
+    z = np.tile([1.0, 1.0 + 1e-13], 2)
+    b = np.repeat([0.05, 0.1], 2)
+    r = jaxsus.fit_nls(jaxsus.PlateTest(b, z, (5e3 / b + 1.5e6) * z ** 0.7))
+    assert r.info["status"] == "jacobian_vanished" and not r.info["converged"]
+
+
+def test_nls_on_the_k_c_bound_is_the_bounded_scipy_minimum():
+    """Dry sand with noise: WLS gives k_c < 0 (not physical, and kept so). NLS is held to
+    k_c >= 0 and ends on k_c = 0 with the minimum scipy's bounded solver finds."""
+    t = jaxsus.synthetic_plate_test(jaxsus.get_soil("dry_sand"),
+                                    noise=jaxsus.DEFAULT_BEVAMETER_NOISE, seed=(13, 2))
+    w = jaxsus.fit_wls(t)
+    assert w.k_c < 0 and not w.physical
+    r = jaxsus.fit_nls(t)
+    assert r.info["converged"] and r.info["at_bound"] == ["k_c"] and r.k_c == 0.0
+    assert r.physical
+    b, z, s = t.radius, t.sinkage, t.pressure
+
+    def res(x):
+        return (x[1] / b + x[2]) * z ** x[0] - s
+
+    ref = least_squares(res, [w.n, 1.0, w.k_phi], bounds=([1e-9, 0, 0], [3, np.inf, np.inf]),
+                        method="trf", x_scale="jac", xtol=1e-15, ftol=1e-15, gtol=1e-15)
+    # reached: n and k_phi 1e-9, scipy's k_c 2e-12 N/m^(n+1) (its interior-point approach)
+    np.testing.assert_allclose([r.n, r.k_phi], ref.x[[0, 2]], rtol=1e-7)
+    assert ref.x[1] < 1e-6
+    assert np.sum(res(est(r)) ** 2) <= np.sum(ref.fun ** 2) * (1 + 1e-13)
+    # KKT: the cost still falls towards k_c < 0 and is stationary in k_phi
+    zn = z ** r.n
+    assert res(est(r)) @ (zn / b) > 0
+    assert abs(res(est(r)) @ zn) < 1e-9 * np.linalg.norm(res(est(r))) * np.linalg.norm(zn)
+
+
+def near_n3_test():
+    """Noisy data of n = 2.99: some bootstrap resamples want n >= 3."""
+    z = np.tile(np.linspace(0.005, 0.05, 10), 2)
+    b = np.repeat([0.05, 0.1], 10)
+    p = (5e3 / b + 1.5e6) * z ** 2.99 * (1 + 0.03 * np.random.default_rng(1).standard_normal(20))
+    return jaxsus.PlateTest(b, z, p)
+
+
+@pytest.mark.parametrize("case", ["near_n3", "max_iter"])
+def test_bootstrap_counts_non_converged_fits_as_failed(case):
+    """n_failed is exactly the resamples whose own fit_nls (same start) does not converge,
+    checked one by one; their rows are NaN and stay out of the intervals."""
+    if case == "near_n3":
+        t, kw = near_n3_test(), {}
+    else:
+        t, kw = noisy_test(), {"max_iter": 4}
+    point = jaxsus.fit_nls(t, **kw) if case == "near_n3" else jaxsus.fit_nls(t)
+    assert point.info["converged"]
+    ci, samples = jaxsus.bootstrap_ci(t, "nls", n_boot=60, seed=0, _point=point, **kw)
+    idx = _bootstrap_indices(t, 60, np.random.default_rng(0))
+    statuses = []
+    for k in range(60):
+        rk = jaxsus.PlateTest(t.radius[idx[k]], t.sinkage[idx[k]], t.pressure[idx[k]])
+        statuses.append(jaxsus.fit_nls(rk, x0=point.n, **kw).info["status"])
+    failed = np.array([s != "converged" for s in statuses])
+    assert 0 < failed.sum() < 60
+    assert ci["n_failed"] == failed.sum()
+    assert sum(ci["failures"].values()) == ci["n_failed"]
+    assert set(ci["failures"]) == {s for s in statuses if s != "converged"}
+    np.testing.assert_array_equal(np.isnan(samples).all(axis=1), failed)
+    assert np.isfinite(samples[~failed]).all()
+
+
+def test_identify_many_counts_non_converged_fits_as_failed():
+    soil = jaxsus.get_soil("sandy_loam_15")
+    tests = [jaxsus.synthetic_plate_test(soil, noise=jaxsus.DEFAULT_BEVAMETER_NOISE,
+                                         seed=(5, r)) for r in range(3)]
+    tests.insert(1, plates_on_law(3.5))
+    e = jaxsus.identify_many(tests, "nls")
+    np.testing.assert_array_equal(e["failed"], [False, True, False, False])
+    np.testing.assert_array_equal(e["converged"], ~e["failed"])
+    assert list(e["status"]) == ["converged", "n_at_bound", "converged", "converged"]
+    assert np.all((e["n"] > 0) & (e["n"] < 3)) and np.all(e["k_c"] >= 0)
+    for m in ("wls", "ols"):  # closed forms: nothing to fail on finite data
+        assert not jaxsus.identify_many(tests, m)["failed"].any()
 
 
 # ---------------------------------------------------------------------------------------
@@ -181,7 +362,6 @@ def test_nls_matches_scipy_least_squares(residual, seed):
 # ---------------------------------------------------------------------------------------
 
 def test_bootstrap_resamples_within_plates():
-    from jaxsus._identify import _bootstrap_indices
     test = noisy_test(n_points=9)
     idx = _bootstrap_indices(test, 50, np.random.default_rng(0))
     assert idx.shape == (50, test.n_readings)
@@ -268,10 +448,12 @@ def test_identify_many_matches_single_fits():
     assert len({t.n_readings for t in tests}) > 1  # some readings dropped: padding used
     for m in ("wls", "ols", "nls"):
         e = jaxsus.identify_many(tests, m)
+        assert not e["failed"].any()
         for k, t in enumerate(tests):
             r = jaxsus.identify(t, m)
+            # padded and masked against one test alone: reached 1e-12 (OLS), 100x margin
             np.testing.assert_allclose([e["n"][k], e["k_c"][k], e["k_phi"][k]], est(r),
-                                       rtol=1e-9)
+                                       rtol=1e-10)
 
 
 # ---------------------------------------------------------------------------------------
@@ -285,7 +467,8 @@ def test_synthetic_noise_free_is_the_bekker_law():
     np.testing.assert_array_equal(t.radius, np.repeat([0.06, 0.09], 8))
     np.testing.assert_allclose(t.sinkage, np.tile(z, 2), rtol=1e-15)
     expect = (16030.0 / t.radius + 1262530.0) * t.sinkage ** 0.7
-    np.testing.assert_allclose(t.pressure, expect, rtol=1e-13)
+    # the same arithmetic: equal to the last bit here; 1e-15 allows a few ulps of pow
+    np.testing.assert_allclose(t.pressure, expect, rtol=1e-15)
 
 
 @pytest.mark.parametrize("field,value", [("rel", 0.05), ("abs_pa", 800.0), ("sinkage_m", 3e-4)])
@@ -389,6 +572,7 @@ def test_missing_file():
     (lambda t: jaxsus.identify(t, "wls", residual="absolute"), "only to method 'nls'"),
     (lambda t: jaxsus.fit_nls(t, residual="squared"), "'absolute' or 'relative'"),
     (lambda t: jaxsus.fit_nls(t, x0=[1.0, 2.0]), "x0"),
+    (lambda t: jaxsus.fit_nls(t, x0=[3.0, 0.0, 1e6]), r"x0: n must be in \(0, 3\)"),
     (lambda t: jaxsus.fit_nls(t, max_iter=0), "max_iter"),
     (lambda t: jaxsus.fit_wls("file.csv"), "PlateTest"),
     (lambda t: jaxsus.identify_many([t, jaxsus.synthetic_plate_test(jaxsus.get_soil(),
@@ -413,8 +597,9 @@ def test_identified_soil_to_simulator_and_unphysical_result():
     r = jaxsus.fit_wls(jaxsus.synthetic_plate_test(soil))
     s = r.soil("id")
     veh = jaxsus.Vehicle()
+    # the soil round trip: requirement 1e-8 (noise-free recovery); reached 1.6e-15
     assert float(jaxsus.static_sinkage(veh, s)) == pytest.approx(
-        float(jaxsus.static_sinkage(veh, soil)), rel=1e-8)
+        float(jaxsus.static_sinkage(veh, soil)), rel=1e-13)
     # dry sand (kappa_c ~ 300) with heavy noise: k_c comes out negative in some replicates
     bad = None
     for k in range(50):
@@ -430,18 +615,12 @@ def test_identified_soil_to_simulator_and_unphysical_result():
 
 
 # ---------------------------------------------------------------------------------------
-# CLI (in-process, with the main CLI's error handling)
+# CLI: through the one entry point, `jaxsus.cli.main(argv)`
 # ---------------------------------------------------------------------------------------
 
 def cli(argv, capsys):
-    parser = argparse.ArgumentParser(prog="jaxsus")
-    register(parser.add_subparsers(dest="command", required=True))
-    args = parser.parse_args(argv)
-    try:
-        rc = args.func(args)
-    except JaxsusError as e:
-        print(f"jaxsus: error: {e}", file=sys.stderr)
-        rc = 2
+    """`jaxsus ARGV...` in-process: (exit code, stdout, stderr)."""
+    rc = _cli_main([str(a) for a in argv])
     out = capsys.readouterr()
     return rc, out.out, out.err
 
@@ -473,10 +652,14 @@ def test_cli_json_loads_as_soil(tmp_path, capsys, method):
     assert rc == 0
     d = json.loads(out)
     assert d["method"] == method and {"n", "k_c", "k_phi", "name"} <= set(d)
+    if method == "nls":
+        assert d["solver"]["converged"] and d["solver"]["status"] == "converged"
     p = tmp_path / "soil.json"
     p.write_text(out)
     soil = jaxsus.load_soil(str(p))
-    np.testing.assert_allclose(truth(soil), truth(jaxsus.get_soil("lete_sand")), rtol=1e-8)
+    # requirement 1e-8 (noise-free recovery, through JSON's exact float repr)
+    np.testing.assert_allclose(truth(soil), truth(jaxsus.get_soil("lete_sand")),
+                               rtol=NOISE_FREE_RTOL[method])
 
 
 def test_cli_bootstrap_json_and_out(tmp_path, capsys):
@@ -506,6 +689,49 @@ def test_cli_soil_test_noise_and_seed(tmp_path, capsys):
     assert t.sinkage.max() < 0.031
 
 
+# lete_sand from Wong Table 2.3, written out here: n, k_c N/m^(n+1), k_phi N/m^(n+2)
+LETE = (0.79, 102e3, 5301e3)
+
+
+def soil_test_readings(tmp_path, capsys, noise, points=2000):
+    """`jaxsus soil-test` of lete sand, plates 50/100 mm, `points` per plate; returns the
+    readings and the true (noise-free) sinkage grid and pressure they were taken at."""
+    out = tmp_path / f"noise_{'_'.join(noise).replace('=', '')}.csv"
+    rc, _, err = cli(["soil-test", "--soil", "lete_sand", "--out", out, "--points", points,
+                      "--z-max", "0.05", "--seed", "11", "--noise", *noise], capsys)
+    assert rc == 0, err
+    t = jaxsus.read_plate_test(str(out))
+    assert t.n_readings == 2 * points  # nothing dropped: the shallowest reading is ~1.7 kPa
+    n, kc, kp = LETE
+    z_true = np.tile(np.linspace(0.05 / points, 0.05, points), 2)
+    return t, z_true, (kc / t.radius + kp) * z_true ** n
+
+
+def test_cli_soil_test_noise_none_is_exactly_the_bekker_law(tmp_path, capsys):
+    t, z_true, p_true = soil_test_readings(tmp_path, capsys, ["none"], points=50)
+    np.testing.assert_array_equal(t.radius, np.repeat([0.05, 0.1], 50))
+    np.testing.assert_allclose(t.sinkage, z_true, rtol=1e-15)
+    np.testing.assert_allclose(t.pressure, p_true, rtol=1e-14)  # a few ulps of pow
+
+
+@pytest.mark.parametrize("spec,sd", [(["rel=0.05"], 0.05), (["abs=100"], 100.0),
+                                     (["sinkage=1e-6"], 1e-6)])
+def test_cli_soil_test_noise_spec_sets_the_noise(tmp_path, capsys, spec, sd):
+    """Each --noise key adds noise of the stated sd to its own quantity and nothing else:
+    relative pressure residuals, absolute ones in Pa, sinkage deviations in m."""
+    t, z_true, p_true = soil_test_readings(tmp_path, capsys, spec)
+    key = spec[0].split("=")[0]
+    if key == "sinkage":
+        dev = t.sinkage - z_true
+        np.testing.assert_allclose(t.pressure, p_true, rtol=1e-14)  # pressure at the true z
+    else:
+        np.testing.assert_allclose(t.sinkage, z_true, rtol=1e-15)
+        dev = t.pressure / p_true - 1 if key == "rel" else t.pressure - p_true
+    # 4000 draws: the sd estimate has a relative standard error of 1/sqrt(8000) = 1.1 %
+    assert np.std(dev) == pytest.approx(sd, rel=0.05)
+    assert abs(np.mean(dev)) < 4 * sd / math.sqrt(len(dev))
+
+
 @pytest.mark.parametrize("argv,needle", [
     (["identify", "/nonexistent.csv"], "not found"),
     (["identify", "BAD", "--bootstrap", "1"], "[2, inf)"),
@@ -514,15 +740,29 @@ def test_cli_soil_test_noise_and_seed(tmp_path, capsys):
     (["soil-test", "--out", "OUT", "--noise", "loud"], "key=value"),
     (["soil-test", "--out", "OUT", "--noise", "abs=x"], "not a number"),
     (["soil-test", "--out", "OUT", "--radii", "0.1"], "at least 2 distinct"),
-    (["soil-test", "--out", "/nonexistent/dir/x.csv"], "does not exist"),
+    (["soil-test", "--out", "FILE/x.csv"], "cannot create the folder"),
+    (["identify", "GOOD", "--out", "FILE/soil.json"], "cannot create the folder"),
+    (["identify", "GOOD", "--plot", "FILE/fig.png"], "cannot create the folder"),
 ])
 def test_cli_errors_exit_2_without_traceback(tmp_path, capsys, argv, needle):
     bad = write(tmp_path, GOOD.replace("0.05,0.02,95000", "0.05,0.02,-1"))
-    argv = [bad if a == "BAD" else str(tmp_path / "o.csv") if a == "OUT" else a for a in argv]
+    good = write(tmp_path, GOOD, "good.csv")
+    a_file = write(tmp_path, "not a folder", "a_file")
+    subst = {"BAD": bad, "GOOD": good, "OUT": str(tmp_path / "o.csv")}
+    argv = [subst.get(a, a.replace("FILE", a_file)) for a in argv]
     rc, out, err = cli(argv, capsys)
     assert rc == 2
     assert err.startswith("jaxsus: error: ") and needle in err
-    assert "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+
+
+def test_cli_warns_when_nls_does_not_converge(tmp_path, capsys):
+    p = str(tmp_path / "steep.csv")
+    jaxsus.write_plate_test(plates_on_law(3.5), p)
+    rc, out, err = cli(["identify", p, "--method", "nls"], capsys)
+    assert rc == 0
+    assert "NOT converged (n_at_bound" in out
+    assert err.startswith("jaxsus: warning: Levenberg-Marquardt did not converge (n_at_bound")
 
 
 def test_cli_bad_csv_names_column(tmp_path, capsys):
@@ -538,13 +778,78 @@ def test_cli_argparse_rejects_unknown_method(capsys):
 
 
 # ---------------------------------------------------------------------------------------
+# Output files: a missing parent folder is created, for every writer
+# ---------------------------------------------------------------------------------------
+
+def test_outputs_go_into_folders_that_do_not_exist_yet(tmp_path, capsys):
+    csv_out = tmp_path / "new" / "plates" / "p.csv"
+    rc, out, err = cli(["soil-test", "--soil", "lete_sand", "--out", csv_out, "--noise",
+                        "rel=0.02"], capsys)
+    assert rc == 0, err
+    assert jaxsus.read_plate_test(str(csv_out)).n_readings == 40
+    soil_out, png_out = tmp_path / "a" / "b" / "soil.json", tmp_path / "c" / "d" / "fig.png"
+    rc, out, err = cli(["identify", csv_out, "--out", soil_out, "--plot", png_out], capsys)
+    assert rc == 0, err
+    assert jaxsus.load_soil(str(soil_out)).name == "p_wls"
+    assert png_out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # the library writers follow the same rule
+    t = jaxsus.read_plate_test(str(csv_out))
+    jaxsus.write_plate_test(t, str(tmp_path / "e" / "f" / "p.csv"))
+    np.testing.assert_array_equal(jaxsus.read_plate_test(str(tmp_path / "e" / "f" / "p.csv"))
+                                  .pressure, t.pressure)
+    jaxsus.plot_identification(t, jaxsus.fit_wls(t), str(tmp_path / "g" / "h" / "fig.png"))
+    assert (tmp_path / "g" / "h" / "fig.png").stat().st_size > 10000
+
+
+def test_figures_use_the_object_oriented_matplotlib_api(tmp_path):
+    """plot_identification and the estimator study draw on a Figure with the Agg canvas:
+    no pyplot (no global figure state, no backend switch)."""
+    code = ("import sys, jaxsus\n"
+            f"t = jaxsus.read_plate_test({EXAMPLE!r})\n"
+            f"jaxsus.plot_identification(t, jaxsus.fit_wls(t), {str(tmp_path / 'f.png')!r})\n"
+            "assert 'matplotlib.pyplot' not in sys.modules, 'pyplot was imported'\n")
+    subprocess.run([sys.executable, "-c", code], check=True, capture_output=True)
+    for path in ("jaxsus/identification/report.py", "experiments/soil_identification_study.py"):
+        with open(os.path.join(ROOT, path)) as fh:
+            src = fh.read()
+        for needle in ("matplotlib.pyplot", "import pyplot", "matplotlib.use("):
+            assert needle not in src, (path, needle)
+        assert "FigureCanvasAgg" in src, path
+
+
+# ---------------------------------------------------------------------------------------
 # The shipped example
 # ---------------------------------------------------------------------------------------
 
-def test_shipped_example_is_reproducible(tmp_path):
+def test_shipped_example_regenerates_byte_for_byte(tmp_path):
+    """Reproducibility, not correctness: data/make_plate_test_example.py still writes
+    exactly the shipped data/plate_test_example.csv (same generator, seed and format).
+    Its correctness is `test_shipped_example_follows_its_soil_within_the_noise_model`."""
     out = str(tmp_path / "ex.csv")
     subprocess.run([sys.executable, os.path.join(ROOT, "data", "make_plate_test_example.py"),
                     "--out", out], check=True, capture_output=True)
     assert open(out).read() == open(EXAMPLE).read()
+
+
+def test_shipped_example_follows_its_soil_within_the_noise_model():
+    """The shipped readings are the Bekker law of the soil they name (sandy loam 15 %,
+    Wong Table 2.3, written out here) at the stated sinkage grid, plus noise consistent
+    with the stated model: z_meas - z ~ N(0, (0.2 mm)^2) and sigma_meas - sigma ~
+    N(0, (0.02 sigma)^2 + (1 kPa)^2). Each sum of squares of standardised residuals is
+    chi-square with 40 degrees of freedom; a plate size taken as the diameter instead of
+    the radius gives 126 for the pressures, far outside the 99.9 % band [16.9, 76.1]."""
+    with open(EXAMPLE) as fh:
+        header = "".join(ln for ln in fh if ln.startswith("#"))
+    for s in ("soil sandy_loam_15: n = 0.7, k_c = 5270 N/m^(n+1), k_phi = 1.51504e+06",
+              "0.02^2", "(1000 Pa)^2", "(0.0002 m)^2", "0.0025..0.05 m", "0 reading(s) dropped"):
+        assert s in header, s
+    n, k_c, k_phi = 0.7, 5270.0, 1515040.0
     t = jaxsus.read_plate_test(EXAMPLE)
-    assert t.n_plates == 2 and t.n_readings == 40
+    np.testing.assert_array_equal(t.radius, np.repeat([0.05, 0.10], 20))
+    z_true = np.tile(np.linspace(0.0025, 0.05, 20), 2)
+    sigma = (k_c / t.radius + k_phi) * z_true ** n
+    band = chi2.ppf([0.0005, 0.9995], 40)
+    for u in ((t.sinkage - z_true) / 2e-4,
+              (t.pressure - sigma) / np.sqrt((0.02 * sigma) ** 2 + 1000.0 ** 2)):
+        assert band[0] < np.sum(u ** 2) < band[1]
+        assert abs(np.mean(u)) < 3.5 / math.sqrt(40)

@@ -1,8 +1,18 @@
-"""Metrics against an independent numpy/scipy implementation of MODEL.md (tests/reference_model.py).
+"""Metrics against an independent numpy/scipy implementation of docs/model.md
+(tests/reference_model.py).
 
-The reference was written from MODEL.md alone, without reading jaxsus: brentq for
-the contact, scipy's Riccati solver for the LQR, and both its own RK4 and
+The reference was written from the model statement alone, without reading jaxsus:
+brentq for the contact, scipy's Riccati solver for the LQR, and both its own RK4 and
 scipy's solve_ivp (DOP853, rtol 1e-10) per control period.
+
+Tolerances (measured on the CI machine class, 2 ISO C roads x 2 s):
+  * reference RK4 (same scheme, dt = 1 ms): worst relative difference 1.1e-13 (LQR, whose
+    gain comes from a different Riccati solver; 1e-14 for the others): asserted at 2e-12;
+  * reference solve_ivp (near-exact per period): the difference is RK4's own truncation
+    error at dt = 1 ms; worst 2.9e-7 passive, 5.7e-5 LQR (its fast closed-loop pole),
+    1.7e-6 VIC, 4.7e-7 skyhook: asserted at about 10x that (SOLVE_IVP_TOL), and no
+    larger than the reference RK4's own distance from solve_ivp;
+  * the spec's agreement bar (1 %, VIC 2 %) is kept as the documented requirement.
 """
 
 import numpy as np
@@ -11,7 +21,9 @@ import pytest
 import jaxsus
 import reference_model as ref
 
-TOL = {"passive": 0.01, "lqr": 0.01, "skyhook": 0.01, "vic": 0.02}  # issue 2's agreement bar
+SPEC_TOL = {"passive": 0.01, "lqr": 0.01, "skyhook": 0.01, "vic": 0.02}  # the required bar
+RK4_TOL = 2e-12  # same RK4: ~20x the worst measured (1.1e-13)
+SOLVE_IVP_TOL = {"passive": 3e-6, "lqr": 6e-4, "vic": 2e-5, "skyhook": 5e-6}  # ~10x measured
 
 
 def _controller(name, vehicle):
@@ -32,18 +44,32 @@ def test_metrics_match_independent_reference(vehicle, soil, roads, terrain, name
                          controller=_controller(name, vehicle))
     ours = jaxsus.simulate(model, roads).metrics.as_dict()
     for i, road in enumerate(roads):
-        theirs = ref.simulate_ref(road, 1e-3, name, terrain, method="solve_ivp" if i == 0 else "rk4")
+        rk4 = ref.simulate_ref(road, 1e-3, name, terrain, method="rk4")
+        ivp = ref.simulate_ref(road, 1e-3, name, terrain, method="solve_ivp") if i == 0 else None
         for k in jaxsus.METRIC_NAMES:
             if name == "passive" and k.endswith("power"):
-                assert ours[k][i] == 0 and theirs[k] == 0
+                assert ours[k][i] == 0 and rk4[k] == 0
                 continue
-            assert ours[k][i] == pytest.approx(theirs[k], rel=TOL[name]), (k, i)
-            # Much tighter in practice: same spec, same RK4 at dt = 1 ms.
-            assert ours[k][i] == pytest.approx(theirs[k], rel=1e-4), (k, i)
+            assert rk4[k] > 0, (k, i)
+            # The requirement (docs/model.md; issue 2's bar).
+            assert ours[k][i] == pytest.approx(rk4[k], rel=SPEC_TOL[name]), (k, i)
+            # What the same scheme reaches: round-off only.
+            assert ours[k][i] == pytest.approx(rk4[k], rel=RK4_TOL, abs=0), (k, i)
+            if ivp is not None:
+                err = abs(ours[k][i] - ivp[k])
+                assert err <= SOLVE_IVP_TOL[name] * ivp[k], (k, err / ivp[k])
+                # Our distance from the near-exact solution is RK4's truncation error: the
+                # reference's RK4 is as far (same scheme, same dt).
+                assert err <= 1.01 * abs(rk4[k] - ivp[k]) + RK4_TOL * ivp[k], (k, err, rk4[k])
 
 
 def test_lqr_gain_matches_reference(vehicle):
-    K_ref, S_ref, _ = ref.lqr_ref()
+    # Measured: K to 1.7e-14, S to 1.5e-13 (relative, elementwise) of scipy's CARE solution.
+    K_ref, S_ref, E_ref = ref.lqr_ref()
     d = jaxsus.lqr_design(vehicle)
-    np.testing.assert_allclose(np.asarray(d.K), K_ref, rtol=1e-9)
-    np.testing.assert_allclose(np.asarray(d.S), S_ref, rtol=1e-8, atol=1e-10 * np.abs(S_ref).max())
+    np.testing.assert_allclose(np.asarray(d.K), K_ref, rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(d.S), S_ref, rtol=1e-11,
+                               atol=1e-14 * np.abs(S_ref).max())
+    E = d.closed_loop_eigenvalues
+    for e in E_ref:
+        assert np.min(np.abs(E - e)) <= 1e-12 * abs(e)

@@ -25,15 +25,21 @@ def _spatial_psd(roads, dt, v, nperseg=8192):
 
 @pytest.mark.parametrize("cls", list("ABCDEFGH"))
 def test_psd_matches_iso_8608(cls):
-    v, dt = 20.0, 1e-3
-    roads = jaxsus.generate_roads(11 + ord(cls), jaxsus.iso_road(cls, v), 64, 40_000, dt)
-    n, G = _spatial_psd(roads, dt, v)
+    v, dt, n_roads, n_steps, nperseg = 20.0, 1e-3, 64, 40_000, 8192
+    roads = jaxsus.generate_roads(11 + ord(cls), jaxsus.iso_road(cls, v), n_roads, n_steps, dt)
+    n, G = _spatial_psd(roads, dt, v, nperseg)
+    # Sampling error of a Welch estimate averaged over roads, segments and the band's bins
+    # (Hann: ~1.5 bins per independent value); 4 standard errors, plus 1 % for the bias of
+    # the sampled process (its PSD is 1 + (2 pi f dt)^2 / 12 above the continuous one:
+    # 0.5 % at the top band) and of the window.
+    n_segments = (n_steps - nperseg) // (nperseg // 2) + 1
     edges = np.geomspace(0.05, 2.0, 9)
     for lo, hi in zip(edges[:-1], edges[1:]):
         sel = (n >= lo) & (n < hi)
         target = ISO_G0[cls] * (n[sel] / 0.1) ** -2.0
         ratio = np.mean(G[sel] / target)
-        assert ratio == pytest.approx(1.0, abs=0.10), (cls, lo, hi, ratio)
+        se = math.sqrt(1.5 / (n_roads * n_segments * sel.sum()))
+        assert ratio == pytest.approx(1.0, abs=4 * se + 0.01), (cls, lo, hi, ratio, se)
 
 
 def test_paper_gain_doubles_the_psd():
@@ -41,7 +47,9 @@ def test_paper_gain_doubles_the_psd():
     iso = jaxsus.generate_roads(5, jaxsus.iso_road("C", v, gain="iso"), 8, 20_000, dt)
     paper = jaxsus.generate_roads(5, jaxsus.iso_road("C", v, gain="paper"), 8, 20_000, dt)
     # Same draws, gain ratio 2 pi n0 sqrt(G v) / (pi n0 sqrt(2 G v)) = sqrt(2): PSD x 2.
-    np.testing.assert_allclose(np.asarray(paper), math.sqrt(2) * np.asarray(iso), rtol=1e-10, atol=1e-14)
+    # Measured 1.0e-15 m worst (round-off of the recursion on ~1e-2 m values).
+    np.testing.assert_allclose(np.asarray(paper), math.sqrt(2) * np.asarray(iso), rtol=1e-13,
+                               atol=1e-14)
 
 
 def test_exact_discretisation_variance():
@@ -71,10 +79,10 @@ def test_batch_size_independence_and_keys():
 
 def test_road_files_roundtrip(tmp_path):
     roads = np.asarray(jaxsus.generate_roads(1, jaxsus.iso_road("B"), 2, 100, 1e-3))
-    for ext in ("npy", "csv"):
+    for ext in ("npy", "csv"):  # csv is written with 17 significant digits: exact too
         p = str(tmp_path / f"r.{ext}")
         jaxsus.save_roads(p, roads)
-        np.testing.assert_allclose(jaxsus.load_roads(p), roads, rtol=1e-15)
+        np.testing.assert_array_equal(jaxsus.load_roads(p), roads)
     p = str(tmp_path / "one.npy")
     np.save(p, roads[0])
     assert jaxsus.load_roads(p).shape == (1, 100)

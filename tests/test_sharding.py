@@ -21,11 +21,11 @@ def test_sharded_equals_unsharded(soil, n_roads):
     model = jaxsus.Model(terrain=soil, controller=jaxsus.VIC())
     a = jaxsus.simulate(model, roads, trajectory=True, devices="auto")
     b = jaxsus.simulate(model, roads, trajectory=True, devices=None)
-    for k in jaxsus.METRIC_NAMES:
+    for k in jaxsus.METRIC_NAMES:  # measured: bitwise equal (each road is on one device)
         np.testing.assert_allclose(np.asarray(getattr(a.metrics, k)),
-                                   np.asarray(getattr(b.metrics, k)), rtol=1e-13, atol=0)
+                                   np.asarray(getattr(b.metrics, k)), rtol=1e-14, atol=0)
     np.testing.assert_allclose(np.asarray(a.trajectory.a_s), np.asarray(b.trajectory.a_s),
-                               rtol=1e-13, atol=1e-15)
+                               rtol=1e-14, atol=1e-16)
     assert a.metrics.rms_body_acc.shape == (n_roads,)
 
 
@@ -40,7 +40,8 @@ def test_sharded_gradient_equals_unsharded(soil):
 
     g_sharded = jax.grad(loss)(2500.0, "auto")
     g_single = jax.grad(loss)(2500.0, None)
-    assert float(g_sharded) == pytest.approx(float(g_single), rel=1e-12)
+    # measured 1.1e-15 (the mean over roads sums in another order)
+    assert float(g_sharded) == pytest.approx(float(g_single), rel=1e-13, abs=0)
 
 
 def test_diverged_sharded_run_raises():

@@ -85,7 +85,8 @@ def test_soil_json(tmp_path):
 
 
 def test_diverged_run_is_reported_not_silent():
-    # Positive body-velocity feedback makes the car unstable: simulate raises instead of returning NaN.
+    # Positive body-velocity feedback makes the car unstable: simulate raises instead of
+    # returning NaN.
     model = jaxsus.Model(controller=jaxsus.LQR(K=[0.0, -3e5, 0.0, 0.0]))
     roads = jaxsus.generate_roads(0, jaxsus.iso_road("C"), 1, 20000, 1e-3)
     for devices in ("auto", None):  # sharded and single-device paths
@@ -98,7 +99,7 @@ def test_diverged_run_is_reported_not_silent():
 
 
 def test_vic_default_mass_range_follows_the_vehicle():
-    # MODEL.md: M_range defaults to [m_s, 3000]. A large deflection drives
+    # docs/model.md section 4: M_range defaults to [m_s, 3000]. A large deflection drives
     # M_d = M_base - gamma (d - delta_ref) = 900 - 2e4 * 0.095 < 0 down to the lower bound.
     vic = jaxsus.VIC()
     for m_s in (420.0, 600.0):

@@ -3,7 +3,7 @@
 A controller is a frozen pytree of gains. Once per control period the step
 calls `force(vehicle, x, memory)` with the suspension state as deviations from
 the static equilibrium on the terrain in use (a levelling system removes static
-offsets, MODEL.md section 4); the force is held over the period. After the
+offsets, docs/model.md section 4); the force is held over the period. After the
 period's body acceleration is known, `update_memory` stores whatever the
 controller needs next period (VIC's unit-delayed |a_s|).
 """

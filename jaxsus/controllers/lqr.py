@@ -1,4 +1,4 @@
-"""LQR designed on the rigid-road quarter car (paper sec. 5.2, MODEL.md section 4).
+"""LQR designed on the rigid-road quarter car (paper sec. 5.2, docs/model.md section 4).
 
 State x = [z_s - z_u, v_s, (z_u - z_u0) - (z_r - z_r0), v_u], input u = F,
 disturbance w = dz_r/dt. Cost J = q1 a_s^2 + q2 (z_s - z_u)^2 + q3 (z_u - z_r)^2
@@ -83,7 +83,7 @@ def lqr_design(vehicle: Vehicle | None = None, q1=PAPER_WEIGHTS[0], q2=PAPER_WEI
 
 
 class LQR(AbstractController):
-    """u = F = -K x on the LQR state (MODEL.md section 4).
+    """u = F = -K x on the LQR state (docs/model.md section 4).
 
     **Fields:** `K`: gain, shape (4,), units [N/m, N s/m, N/m, N s/m].
     Build it with `LQR.design(vehicle, q1, q2, q3)`.

@@ -10,6 +10,9 @@ from .._validate import check_nonnegative
 from ._base import AbstractController
 
 
+DEFAULT_C_SKY = 5000.0  # N s/m, about 0.6 of critical for the default body mode
+
+
 class Skyhook(AbstractController):
     """F = -c_sky v_s: a damper from the body to an inertial 'sky'.
 
@@ -17,7 +20,7 @@ class Skyhook(AbstractController):
     (about 0.6 of critical for the default body mode).
     """
 
-    c_sky: Float[Array, ""] = eqx.field(converter=jnp.asarray, default=5000.0)
+    c_sky: Float[Array, ""] = eqx.field(converter=jnp.asarray, default=DEFAULT_C_SKY)
 
     def __check_init__(self):
         check_nonnegative("skyhook.c_sky", self.c_sky, "N s/m")

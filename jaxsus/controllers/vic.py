@@ -1,4 +1,4 @@
-"""Variable impedance control (paper sec. 4, MODEL.md section 4).
+"""Variable impedance control (paper sec. 4, docs/model.md section 4).
 
 Environmental force F_e = k_s (z_s - z_u) + c_s (v_s - v_u), position error
 x_e = z_s - z_s0. The target impedance M_d x_e'' + C_d x_e' + K_d x_e = -F_e,
@@ -25,7 +25,7 @@ from jaxtyping import Array, Float
 from .._validate import JaxsusError, check_nonnegative, check_positive, is_concrete, read_json
 from ._base import AbstractController, Deviation
 
-# JSON keys (MODEL.md) -> field names ("lambda" is a Python keyword).
+# JSON keys (docs/model.md) -> field names ("lambda" is a Python keyword).
 _KEYS = {"M_base": "M_base", "C_base": "C_base", "K_base": "K_base", "alpha": "alpha",
          "beta": "beta", "gamma": "gamma", "lambda": "lambda_", "epsilon": "epsilon",
          "delta_ref": "delta_ref", "a_ref": "a_ref", "M_range": "M_range",
@@ -37,6 +37,8 @@ _UNITS = {"M_base": "kg", "C_base": "N s/m", "K_base": "N/m", "alpha": "N/m^2",
 
 
 DEFAULT_M_MAX = 3000.0  # kg: upper end of the default M_range [m_s, 3000]
+MAX_DEFLECTION = 1e3  # m: input bound of the impedance laws (never reached by a real run)
+MAX_ACCELERATION = 1e6  # m/s^2: likewise
 
 
 def _range(x):
@@ -44,12 +46,12 @@ def _range(x):
 
 
 class VIC(AbstractController):
-    """Variable impedance controller. Defaults are MODEL.md's initial untuned values.
+    """Variable impedance controller. Defaults are docs/model.md's initial untuned values.
 
     **Fields (SI):** `M_base` kg, `C_base` N s/m, `K_base` N/m, `alpha` N/m^2,
     `beta` kg s^2/m, `gamma` kg/m, `lambda_` N s/m^2, `epsilon` kg s/m,
     `delta_ref` m, `a_ref` m/s^2, and the admissible ranges `M_range` (kg, lo > 0;
-    default None = `[m_s, 3000]` with the vehicle's own m_s, MODEL.md),
+    default None = `[m_s, 3000]` with the vehicle's own m_s, docs/model.md),
     `C_range` (N s/m), `K_range` (N/m), each `[lo, hi]` with lo <= hi.
     """
 
@@ -84,6 +86,10 @@ class VIC(AbstractController):
     def impedance(self, d, a, m_s):
         """(M_d kg, C_d N s/m, K_d N/m) for deflection magnitude d (m), |a_s| a (m/s^2)
         and body mass m_s (kg, the lower end of the default M_range)."""
+        # Bound the inputs far beyond any physical run (1 km, 1e6 m/s^2): the products
+        # with the gains then stay finite, so inf - inf never turns an impedance into NaN.
+        d = jnp.minimum(d, MAX_DEFLECTION)
+        a = jnp.minimum(a, MAX_ACCELERATION)
         K_d = self.K_base + self.alpha * d
         M_d = self.M_base + self.beta * a - self.gamma * (d - self.delta_ref)
         C_d = self.C_base - self.lambda_ * (d - self.delta_ref) + self.epsilon * (a - self.a_ref)
@@ -108,7 +114,7 @@ class VIC(AbstractController):
 
     # --- parameter files -------------------------------------------------
     def to_dict(self) -> dict:
-        """The JSON layout of MODEL.md (keys M_base ... K_range, SI units)."""
+        """The JSON layout of docs/model.md (keys M_base ... K_range, SI units)."""
         out = {}
         for key, field in _KEYS.items():
             v = getattr(self, field)

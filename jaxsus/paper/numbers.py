@@ -1,4 +1,4 @@
-"""The paper's reported numbers (MODEL.md section 8: ISO C soft soil, 20 m/s).
+"""The paper's reported numbers (docs/model.md section 8: ISO C soft soil, 20 m/s).
 
 They came from vehicle, soil and VIC parameters we do not have, so ours are
 shown beside them, never tuned to them.

@@ -1,16 +1,17 @@
-"""Figures (matplotlib, Agg backend: no display needed)."""
+"""Figures of the reproduction, with matplotlib's object-oriented API.
+
+A `Figure` drawn on its own Agg canvas: no pyplot state and no global backend
+switch, so importing jaxsus never changes the user's matplotlib setup.
+"""
 
 from __future__ import annotations
 
-import os
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from ._paper import PAPER_RELATIVE_TO_PASSIVE  # noqa: E402
+from .._io import ensure_parent
+from .numbers import PAPER_RELATIVE_TO_PASSIVE
 
 COLORS = {"passive": "0.35", "lqr": "tab:blue", "vic": "tab:red", "skyhook": "tab:green"}
 LABELS = {"passive": "Passive", "lqr": "LQR", "vic": "VIC", "skyhook": "Skyhook"}
@@ -21,7 +22,9 @@ def plot_compare(result: dict, path: str, window_s: float = 5.0) -> str:
     t = result["t"]
     sel = t <= window_s
     soft, rigid = result["traj"]["soft"], result["traj"]["rigid"]
-    fig, axes = plt.subplots(3, 2, figsize=(12, 10), constrained_layout=True)
+    fig = Figure(figsize=(12, 10), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(3, 2)
 
     ax = axes[0, 0]
     ax.plot(t[sel], rigid["passive"].a_s[sel], color="tab:blue", lw=0.8, label="rigid road")
@@ -67,9 +70,5 @@ def plot_compare(result: dict, path: str, window_s: float = 5.0) -> str:
     cfg = result["config"]
     fig.suptitle(f"jaxsus compare: ISO {cfg['road_class']}, {cfg['speed_m_s']:g} m/s, "
                  f"soil {cfg['soil']}, road 0 of {cfg['n_roads']} (first {window_s:g} s)")
-    d = os.path.dirname(path)
-    if d:
-        os.makedirs(d, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    fig.savefig(ensure_parent(path), dpi=110)
     return path

@@ -1,8 +1,8 @@
-"""Tire-soil contact: the algebraic loop between tire force W and sinkage z_0.
+"""The exact tire-soil contact: the algebraic loop between tire force W and sinkage z_0.
 
 With q = q_s + z_r - z_u the tire compression against the undisturbed surface,
 
-    W = k_t max(0, q - z_0),   z_0 = f(W)   (MODEL.md section 2).
+    W = k_t max(0, q - z_0),   z_0 = f(W)   (docs/model.md section 2).
 
 Writing f's inverse W = C z^m, the sinkage is the unique root in (0, q) of
 
@@ -17,15 +17,16 @@ zero gradient (double-where, so the untaken branch never sees q <= 0).
 
 from __future__ import annotations
 
-import warnings
+from typing import ClassVar, NamedTuple
 
 import jax
 import jax.numpy as jnp
 from jax.custom_derivatives import SymbolicZero
-from jaxtyping import Array, Float
+from jaxtyping import Array
 
-from ._params import Tire, Vehicle
-from ._soil import Rigid, Soil, sinkage, soil_stiffness, wheel_coefficient
+from .._params import Tire
+from .._soil import Soil, wheel_coefficient
+from ._base import AbstractContact
 
 MAX_ITERS = 60  # bisection fallback halves the bracket: 60 covers float64
 
@@ -163,61 +164,41 @@ def soft_contact(q, tire: Tire, soil: Soil, z_guess=None, *, with_slope: bool = 
     return W, z0
 
 
-def rigid_contact(q, tire: Tire):
-    """Tire force on a rigid road, W = k_t max(0, q), N; sinkage 0."""
-    q = jnp.asarray(q)
-    return tire.k_t * jnp.maximum(q, 0.0), jnp.zeros_like(q)
+class Predictor(NamedTuple):
+    """Where the last period-start root was found, for a second-order Taylor warm start."""
+
+    z0: Array  # sinkage there, m
+    q0: Array  # tire compression there, m
+    dzdq: Array  # dz0/dq there, 1
+    d2zdq2: Array  # d2z0/dq2 there, 1/m
+
+    def guess(self, q):
+        dq = q - self.q0
+        return self.z0 + dq * (self.dzdq + 0.5 * self.d2zdq2 * dq)
 
 
-def contact(q, tire: Tire, terrain, z_guess=None):
-    """`(W, z_0)` for either terrain (`Rigid()` or a `Soil`)."""
-    if isinstance(terrain, Rigid):
-        return rigid_contact(q, tire)
-    return soft_contact(q, tire, terrain, z_guess)
+class ExactContact(AbstractContact):
+    """The algebraic loop solved to machine precision at every evaluation (the default).
 
-
-def unit_delay_contact(q, tire: Tire, terrain, z0_prev):
-    """The paper's ECU shortcut: W from the previous step's sinkage, then z_0 = f(W).
-
-    A fixed-point iteration with slope -k_t / k_soil: it diverges (period-2
-    oscillation) when the soil is softer than the tire. Returns `(W, z_0_new)`.
+    Carry: a `Predictor` from the last period-start root. The stages of a period
+    predict from that period's start; the answer never depends on the guess,
+    only the iteration count does.
     """
-    if isinstance(terrain, Rigid):
-        return rigid_contact(q, tire)
-    W = tire.k_t * jnp.maximum(q - z0_prev, 0.0)
-    return W, sinkage(terrain, W, tire.width, tire.diameter)
 
+    name: ClassVar[str] = "exact"
 
-def static_sinkage(vehicle: Vehicle, terrain) -> Float[Array, ""]:
-    """Sinkage at rest, f(W_s), m (0 on a rigid road)."""
-    if isinstance(terrain, Rigid):
-        return jnp.zeros(())
-    t = vehicle.tire
-    return sinkage(terrain, vehicle.static_load, t.width, t.diameter)
+    def init(self, vehicle, terrain, z_static, q_static):
+        zero = jnp.zeros_like(z_static)
+        return Predictor(z0=z_static, q0=q_static, dzdq=zero, d2zdq2=zero)
 
+    def start(self, vehicle, terrain, q, carry: Predictor):
+        W, z0, (dzdq, d2zdq2) = soft_contact(q, vehicle.tire, terrain, z_guess=carry.guess(q),
+                                             with_slope=True)
+        stage = Predictor(z0=z0, q0=q, dzdq=dzdq, d2zdq2=d2zdq2)
+        # Only a warm start from here on (the answer does not depend on it): carrying
+        # no tangent for it keeps it out of the gradient's work.
+        sg = jax.lax.stop_gradient
+        return W, z0, stage, Predictor(z0=sg(z0), q0=sg(q), dzdq=dzdq, d2zdq2=d2zdq2)
 
-def static_soil_stiffness(vehicle: Vehicle, soil: Soil) -> Float[Array, ""]:
-    """k_soil = dW/dz_0 at the static load, N/m (MODEL.md section 2)."""
-    t = vehicle.tire
-    return soil_stiffness(soil, vehicle.static_load, t.width, t.diameter)
-
-
-def warn_if_unit_delay_diverges(vehicle: Vehicle, terrain) -> bool:
-    """Warn (and return True) when the unit-delay loop diverges: k_t > k_soil."""
-    if isinstance(terrain, Rigid):
-        return False
-    try:
-        k_soil = float(static_soil_stiffness(vehicle, terrain))
-        k_t = float(vehicle.tire.k_t)
-    except (TypeError, jax.errors.ConcretizationTypeError):
-        return False
-    if k_t > k_soil:
-        warnings.warn(
-            f"contact='unit_delay' diverges on this soil: the tire (k_t = {k_t / 1e3:.0f} kN/m) "
-            f"is stiffer than the soil under the static load (k_soil = {k_soil / 1e3:.0f} kN/m), "
-            "so the delayed sinkage oscillates with period 2. Use contact='exact'.",
-            RuntimeWarning,
-            stacklevel=3,
-        )
-        return True
-    return False
+    def stage(self, vehicle, terrain, q, stage: Predictor):
+        return soft_contact(q, vehicle.tire, terrain, z_guess=stage.guess(q))[0]

@@ -1,8 +1,8 @@
 """`jaxsus compare`: passive, LQR and VIC on the default scenario, rigid and soft.
 
 A thin layer over `simulate`: builds the models, runs the batch, tabulates
-absolute and relative metrics beside the paper's (MODEL.md section 8), and
-draws the time histories.
+absolute and relative metrics beside the paper's (docs/model.md section 8),
+and keeps the time history of road 0 only (the one that is plotted).
 """
 
 from __future__ import annotations
@@ -12,25 +12,29 @@ import sys
 import jax
 import numpy as np
 
-from ._metrics import METRIC_NAMES, METRIC_UNITS
-from ._model import Model
-from ._paper import PAPER_MEAN_POWER_W, PAPER_PEAK_SUSP_DEFL_BOUND_M, PAPER_RELATIVE_TO_PASSIVE
-from ._params import Vehicle
-from ._road import generate_roads, iso_road, n_steps_for
-from ._simulate import simulate
-from ._soil import DEFAULT_SOIL, Rigid, get_soil
-from .controllers import LQR, VIC, Passive
+from .._metrics import METRIC_NAMES, METRIC_UNITS
+from .._model import DEFAULT_DT, Model
+from .._params import Vehicle
+from .._road import DEFAULT_ROAD_CLASS, DEFAULT_SPEED, generate_roads, iso_road, n_steps_for
+from .._simulate import simulate
+from .._soil import DEFAULT_SOIL, Rigid, get_soil
+from ..controllers import LQR, VIC, Passive
+from .numbers import PAPER_MEAN_POWER_W, PAPER_PEAK_SUSP_DEFL_BOUND_M, PAPER_RELATIVE_TO_PASSIVE
 
 CONTROLLER_ORDER = ("passive", "lqr", "vic")
+DEFAULT_N_ROADS = 16
+DEFAULT_DURATION = 10.0  # s
 
 
-def run_compare(*, n_roads: int = 16, duration: float = 10.0, dt: float = 1e-3, seed: int = 0,
-                road_class: str = "C", speed: float = 20.0, soil=None, vehicle=None, vic=None,
+def run_compare(*, n_roads: int = DEFAULT_N_ROADS, duration: float = DEFAULT_DURATION,
+                dt: float = DEFAULT_DT, seed: int = 0, road_class: str = DEFAULT_ROAD_CLASS,
+                speed: float = DEFAULT_SPEED, soil=None, vehicle=None, vic=None,
                 progress=True) -> dict:
     """Run the comparison. Returns a dict of per-road metrics, trajectories of road 0, and t.
 
     Keys: `metrics[terrain][controller]` -> dict of arrays `(n_roads,)`;
-    `traj[terrain][controller]` -> `Observation` of road 0; `t` (s); `config`.
+    `traj[terrain][controller]` -> `Observation` of road 0 (numpy arrays `(n_steps,)`);
+    `t` (s); `config`. Memory: one road's time history per model, whatever `n_roads`.
     """
     vehicle = Vehicle() if vehicle is None else vehicle
     soil = get_soil(DEFAULT_SOIL) if soil is None else soil
@@ -49,12 +53,20 @@ def run_compare(*, n_roads: int = 16, duration: float = 10.0, dt: float = 1e-3, 
                   file=sys.stderr, flush=True)
         model = Model(vehicle=vehicle, terrain=Rigid() if terr == "rigid" else soil,
                       controller=controllers[name], dt=dt)
-        res = simulate(model, roads, trajectory=True)
-        out["metrics"].setdefault(terr, {})[name] = res.metrics.as_dict()
-        out["traj"].setdefault(terr, {})[name] = jax.tree.map(lambda a: np.asarray(a[0]),
-                                                             res.trajectory)
-        out["t"] = np.asarray(res.t)
+        out["metrics"].setdefault(terr, {})[name] = simulate(model, roads).metrics.as_dict()
+        one = simulate(model, roads[0], trajectory=True)  # the plotted road only
+        out["traj"].setdefault(terr, {})[name] = jax.tree.map(np.asarray, one.trajectory)
+        out["t"] = np.asarray(one.t)
     return out
+
+
+def peak_summary(peaks, bound: float = PAPER_PEAK_SUSP_DEFL_BOUND_M) -> dict:
+    """Per-road peak suspension deflections (m) summarised: the largest, the mean, and how
+    many roads exceed `bound` (m)."""
+    peaks = np.asarray(peaks)
+    return {"max_m": float(np.max(peaks)), "mean_of_road_peaks_m": float(np.mean(peaks)),
+            "n_roads_over_bound": int(np.sum(peaks > bound)), "n_roads": int(peaks.size),
+            "bound_m": bound}
 
 
 def compare_table(result: dict) -> str:
@@ -73,29 +85,39 @@ def compare_table(result: dict) -> str:
             lines.append(row)
     soft = result["metrics"]["soft"]
     lines.append("\nSOFT ground relative to passive on the same roads (mean of per-road ratios)"
-                 " beside the paper (MODEL.md section 8)")
-    lines.append(f"{'metric':<16}{'LQR ours':>10}{'LQR paper':>11}{'VIC ours':>10}{'VIC paper':>11}")
-    for k in ("rms_body_acc", "rms_susp_defl", "peak_susp_defl", "rms_tire_defl"):
+                 " beside the paper (docs/model.md section 8)")
+    lines.append(f"{'metric':<16}{'LQR ours':>10}{'LQR paper':>11}{'VIC ours':>10}"
+                 f"{'VIC paper':>11}")
+    for k in ("rms_body_acc", "rms_susp_defl", "rms_tire_defl"):
         row = f"{k:<16}"
         for c in ("lqr", "vic"):
             ratio = np.mean(soft[c][k] / soft["passive"][k])
             paper = PAPER_RELATIVE_TO_PASSIVE.get(k, {}).get(c)
             row += f"{100 * ratio:>9.1f}%" + (f"{100 * paper:>10.1f}%" if paper else f"{'-':>11}")
         lines.append(row)
-    lines.append(f"{'mean_abs_power':<16}"
-                 + "".join(f"{np.mean(soft[c]['mean_abs_power']):>8.1f} W{PAPER_MEAN_POWER_W[c]:>9.1f} W"
-                           for c in ("lqr", "vic")))
-    peak = max(np.max(soft[c]["peak_susp_defl"]) for c in CONTROLLER_ORDER)
-    lines.append(f"largest peak suspension deflection on soft ground: {1e3 * peak:.1f} mm "
-                 f"(paper: all within +-{1e3 * PAPER_PEAK_SUSP_DEFL_BOUND_M:.0f} mm)")
+    lines.append(f"{'mean_abs_power':<16}" + "".join(
+        f"{np.mean(soft[c]['mean_abs_power']):>8.1f} W{PAPER_MEAN_POWER_W[c]:>9.1f} W"
+        for c in ("lqr", "vic")))
+    bound_mm = 1e3 * PAPER_PEAK_SUSP_DEFL_BOUND_M
+    lines.append(f"\nSOFT ground peak suspension deflection |z_s - z_u| over {n} roads "
+                 f"(paper: all within +-{bound_mm:.0f} mm)")
+    lines.append(f"{'controller':<12}{'largest':>10}{'mean of road peaks':>20}"
+                 f"{f'roads over {bound_mm:.0f} mm':>20}")
+    for c in CONTROLLER_ORDER:
+        s = peak_summary(soft[c]["peak_susp_defl"])
+        lines.append(f"{c:<12}{1e3 * s['max_m']:>7.1f} mm"
+                     f"{1e3 * s['mean_of_road_peaks_m']:>17.1f} mm"
+                     f"{s['n_roads_over_bound']:>14d} of {s['n_roads']}")
     lines.append("The paper's vehicle, soil and VIC parameters (its Tables 1, 3, 4) are missing: "
-                 "ours are MODEL.md's defaults, untuned, so the numbers are not expected to match.")
+                 "ours are the documented defaults, untuned, so the numbers are not expected to "
+                 "match.")
     return "\n".join(lines)
 
 
 def compare_json(result: dict) -> dict:
     """JSON-ready summary (SI units)."""
-    out = {"config": result["config"], "metrics": {}, "relative_to_passive": {}}
+    out = {"config": result["config"], "metrics": {}, "relative_to_passive": {},
+           "peak_susp_defl": {}}
     for terr, by_c in result["metrics"].items():
         out["metrics"][terr] = {c: {k: np.asarray(v).tolist() for k, v in d.items()}
                                 for c, d in by_c.items()}
@@ -103,6 +125,9 @@ def compare_json(result: dict) -> dict:
             c: {k: float(np.mean(d[k] / by_c["passive"][k])) for k in d
                 if np.all(by_c["passive"][k] > 0)}
             for c, d in by_c.items() if c != "passive"}
+        out["peak_susp_defl"][terr] = {c: peak_summary(d["peak_susp_defl"])
+                                       for c, d in by_c.items()}
     out["paper"] = {"relative_to_passive_soft": PAPER_RELATIVE_TO_PASSIVE,
-                    "mean_power_W": PAPER_MEAN_POWER_W}
+                    "mean_power_W": PAPER_MEAN_POWER_W,
+                    "peak_susp_defl_bound_m": PAPER_PEAK_SUSP_DEFL_BOUND_M}
     return out

@@ -1,0 +1,38 @@
+"""What the benchmark measures: the problem sizes of each mode and the targets of issue 4.
+
+Kept free of JAX imports: the parent process and the numba worker read it too.
+The soil and the metric names come from `jaxsus` itself, where JAX is loaded anyway.
+"""
+
+DT = 1e-3  # s: the control period (the ECU rate; jaxsus.Model's default)
+ROAD_CLASS, SPEED, SEED = "C", 20.0, 0  # ISO 8608 class, m/s, generate_roads seed
+# The VIC parameters the gradient is taken with respect to.
+VIC_PARAMS = ("C_base", "M_base", "K_base", "alpha", "beta", "gamma", "lambda_", "epsilon")
+
+CONFIGS = {
+    "full": {
+        "n_roads": 1024, "n_steps": 10_000, "repeats": 3,
+        "grad_n_roads": 1024, "grad_n_steps": 10_000, "grad_repeats": 2,
+        "grad_K": [None, 10, 100, 1000], "grad_K_multi": [100], "grad_headline_K": 100,
+        "scaling_batches": [16, 64, 256, 1024, 4096], "scaling_steps": 2000, "scaling_repeats": 3,
+        "numpy_steps": 2000, "ivp_steps": 1000,
+    },
+    "quick": {
+        "n_roads": 128, "n_steps": 2000, "repeats": 2,
+        "grad_n_roads": 128, "grad_n_steps": 2000, "grad_repeats": 2,
+        "grad_K": [None, 100], "grad_K_multi": [], "grad_headline_K": 100,
+        "scaling_batches": [16, 64, 256], "scaling_steps": 500, "scaling_repeats": 2,
+        "numpy_steps": 1000, "ivp_steps": 200,
+    },
+}
+
+TARGETS = {
+    "forward_speedup_vs_numba": 3.0,  # >=
+    "grad_over_forward": 3.0,  # <=
+    "compile_s": 10.0,  # <=
+    "float32_speed_ratio": 1.0,  # >= (f32 throughput / f64 throughput)
+    "float32_rel_diff": 0.01,  # <=
+    "jax_vs_numba_rel_diff": 1e-9,  # ~
+}
+
+BYTES_PER_ROAD_STEP_NO_REMAT = 1000  # measured ~720 B on CPU float64; used to skip if RAM is short

@@ -1,0 +1,488 @@
+"""From the results dict R to the summary, the report and the scaling plot.
+
+`sections(R)` builds the report once, as a list of `Section`s (a title, a
+table of already formatted cells, notes); `render_text` and `render_markdown`
+only lay that one list out, so bench.txt and bench.md carry the same figures.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+
+from config import VIC_PARAMS
+
+M = 1e6  # throughputs are shown in M road-steps/s
+
+
+# =============================================================================
+# Summary (stored in bench.json as R["summary"])
+# =============================================================================
+def summarize(R, device_counts):
+    S = {}
+    nb = R["numba"]["batch"]["throughput"]
+    nb1 = R["numba_1thread"]["batch"]["throughput"]
+    fw = R["forward"]
+    one, top = str(device_counts[0]), str(max(device_counts))
+    S["numba_threads"] = R["numba"]["threads"]
+    S["forward_f64"] = {n: fw[n]["float64"]["throughput"] for n in fw}
+    S["forward_f32"] = {n: fw[n]["float32"]["throughput"] for n in fw}
+    # headline: jaxsus against the numba calls interleaved with it in the same process
+    nbi = {n: fw[n]["numba_interleaved"]["throughput"] for n in fw}
+    S["numba_interleaved"] = nbi
+    S["numba_own_process"] = nb
+    S["speedup_vs_numba_all_cores"] = fw[top]["float64"]["throughput"] / nbi[top]
+    S["speedup_vs_numba_own_process"] = fw[top]["float64"]["throughput"] / nb
+    nbj = R["numba"].get("batch_jaxsus_algo")
+    S["numba_jaxsus_algo"] = None if nbj is None else nbj["throughput"]
+    S["speedup_vs_numba_jaxsus_algo"] = (None if nbj is None
+                                         else fw[top]["float64"]["throughput"] / nbj["throughput"])
+    S["speedup_1dev_vs_numba_1thread"] = fw[one]["float64"]["throughput"] / nb1
+    S["speedup_1dev_vs_numba_all_threads"] = fw[one]["float64"]["throughput"] / nbi[one]
+    S["speedup_f32_vs_numba_all_cores"] = fw[top]["float32"]["throughput"] / nbi[top]
+    S["f32_speed_ratio"] = {n: fw[n]["float32"]["throughput"] / fw[n]["float64"]["throughput"]
+                            for n in fw}
+    S["f32_rel_diff"] = max(fw[n]["f32_vs_f64"]["max_rel_diff"] for n in fw)
+    S["jax_vs_numba_rel_diff"] = max(v["max_rel_diff"] for k, v in R["agreement"].items()
+                                     if k.endswith("vs_numba"))
+    S["compile_forward_s"] = fw[one]["float64"]["compile_s"]
+    gr = [g for g in R["grad"] if "skipped" not in g]
+    head = [g for g in gr if g["n_dev"] == 1 and g["K"] == R["config"]["grad_headline_K"]]
+    head = head[0] if head else (gr[0] if gr else None)
+    S["grad_headline"] = None if head is None else {
+        "K": head["K"], "grad_over_forward": head["grad_over_forward"],
+        "grad_throughput": head["grad"]["throughput"], "compile_s": head["grad"]["compile_s"],
+        "rss_peak_mb": head["rss_peak_mb"]}
+    S["compile_grad_s"] = None if head is None else head["grad"]["compile_s"]
+    S["grad_over_forward"] = {f"{g['n_dev']}dev_K={g['K']}": g["grad_over_forward"] for g in gr}
+    if gr:  # remat and sharding must not change the gradient
+        g0 = gr[0]
+        S["grad_agreement_max_rel_diff"] = max(
+            max(abs(g["grads"][k] - g0["grads"][k]) / max(abs(g0["grads"][k]), 1e-300)
+                for k in g0["grads"]) for g in gr)
+    recompiled = []
+    for n in fw:
+        for d in ("float64", "float32", "float64_unsharded"):
+            if d in fw[n] and fw[n][d]["recompiled_on_later_calls"]:
+                recompiled.append(f"forward {d} {n} dev")
+    for g in gr:
+        for part in ("forward", "grad"):
+            if g[part]["recompiled_on_later_calls"]:
+                recompiled.append(f"{part} K={g['K']} {g['n_dev']} dev")
+    for n, sc in R["scaling"].items():
+        for p in sc["points"]:
+            if p["recompiled_on_later_calls"]:
+                recompiled.append(f"scaling batch {p['batch']} {n} dev")
+    S["recompiled_on_later_calls"] = recompiled
+    if len(device_counts) > 1:
+        S["scaleout_speedup"] = fw[top]["float64"]["throughput"] / fw[one]["float64"]["throughput"]
+        S["sharded_vs_unsharded"] = {
+            "in_process": fw[top].get("sharded_vs_unsharded"),
+            "across_processes": R["agreement"].get(f"jaxsus_{top}dev_vs_{one}dev_processes")}
+    T = R["targets"]
+    gh = S["grad_headline"]
+    S["targets"] = {
+        "forward >= 3x numba (float64, all cores)": S["speedup_vs_numba_all_cores"]
+        >= T["forward_speedup_vs_numba"],
+        "gradient <= 3x forward (headline K)": bool(gh and gh["grad_over_forward"]
+                                                    <= T["grad_over_forward"]),
+        "first-call compile <= 10 s (forward)": S["compile_forward_s"] <= T["compile_s"],
+        "first-call compile <= 10 s (gradient)": bool(S["compile_grad_s"] is not None
+                                                      and S["compile_grad_s"] <= T["compile_s"]),
+        "float32 at least as fast as float64": min(S["f32_speed_ratio"].values())
+        >= T["float32_speed_ratio"],
+        "float32 within 1 % of float64": S["f32_rel_diff"] <= T["float32_rel_diff"],
+        "jaxsus == numba to ~1e-9": S["jax_vs_numba_rel_diff"] <= T["jax_vs_numba_rel_diff"],
+        "no recompilation on later calls": not recompiled,
+    }
+    if len(device_counts) > 1:
+        ss = S["sharded_vs_unsharded"]
+        S["targets"]["sharded == unsharded (bit-identical or <= 1e-14, a few ulp)"] = bool(
+            ss["in_process"] and (ss["in_process"]["bit_identical"]
+                                  or ss["in_process"]["max_rel_diff"] <= 1e-14))
+    return S
+
+
+# =============================================================================
+# The report: one list of sections, two renderers
+# =============================================================================
+@dataclass
+class Section:
+    """A titled table of formatted cells, and notes below it.
+
+    A row shorter than `columns` ends in a cell that spans the rest of the row.
+    """
+
+    title: str
+    columns: tuple = ()
+    rows: list = field(default_factory=list)
+    notes: list = field(default_factory=list)
+
+
+def _devs(n):
+    return f"{n} device{'s' if int(n) > 1 else ''}"
+
+
+def _g(x):
+    """A target threshold, short: 3, 10, 1e-9 (not 1e-09)."""
+    return re.sub(r"e([+-])0*(\d)", r"e\1\2", f"{x:g}")
+
+
+def _status(ok):
+    return "met" if ok else "NOT MET"
+
+
+def _by_count(d):
+    return sorted(d.items(), key=lambda kv: int(kv[0]))
+
+
+def _busy(summary):
+    """Cores busy during the best steady-state call (all calls are steady without a first_s)."""
+    steady = summary["calls"][1:] if "first_s" in summary else summary["calls"]
+    best = min(steady or summary["calls"], key=lambda c: c["s"])
+    b = best.get("cores_busy")
+    return "" if b is None else f"{b:.2f}"
+
+
+def _xla_s(q):
+    return q["calls"][0]["compile_phase_s"].get("backend_compile_duration", 0.0)
+
+
+def _header(R):
+    cfg, m, v, st, src = R["config"], R["machine"], R["versions"], R["setup"], R["source"]
+    load = {k: ", ".join(f"{x:.2f}" for x in m[f"loadavg_at_{k}"]) for k in ("start", "end")}
+    notes = []
+    notes.append(f"machine: {m['cpu']}, {m['cores']} cores, {m['mem_gb']:.0f} GB; load average at "
+                 f"start {load['start']}, at end {load['end']}")
+    notes.append(f"effective parallel cores (CPU-bound probe): start "
+                 f"{R['core_probe_start']['effective_cores']:.2f}, end "
+                 f"{R['core_probe_end']['effective_cores']:.2f} of {m['cores']}")
+    if R.get("other_processes_cores"):
+        noise = R["other_processes_cores"]
+        worst = max(noise, key=lambda x: x[1])
+        notes.append(f"other processes' CPU use during the workers: mean "
+                     f"{sum(x[1] for x in noise) / len(noise):.2f} cores, worst {worst[1]:.2f} "
+                     f"({worst[0]})" + ("  -> NOISY RUN" if worst[1] > 0.25 else ""))
+    notes.append(f"jaxsus sources: fingerprint {src['fingerprint_start']} (git {src.get('commit')}"
+                 f"{', uncommitted changes' if src.get('jaxsus_uncommitted_changes') else ''})"
+                 + ("; WARNING: CHANGED DURING THE RUN -> " + src["fingerprint_end"]
+                    if src["changed_during_run"] else ""))
+    notes.append(f"versions: jax {v['jax']}, jaxlib {v['jaxlib']}, numba {v['numba']}, numpy "
+                 f"{v['numpy']}, equinox {v['equinox']}, python {m['python']}")
+    size = cfg["n_roads"] * cfg["n_steps"]
+    notes.append(f"setup: VIC() on {st['soil']}, {st['road']} at {st['speed_m_s']:g} m/s, seed "
+                 f"{st['seed']}, dt {st['dt'] * 1e3:g} ms, {cfg['n_roads']} roads x "
+                 f"{cfg['n_steps']} steps = {size / M:.2f} M road-steps; {st['contact']} contact, "
+                 f"{st['substeps']} RK4 step per period")
+    return Section(f"jaxsus benchmark (issue 4), {R['mode']} mode, {R['date']}", notes=notes)
+
+
+def _headline(R):
+    """The figures of issue 4 against their targets (the table pasted into the README)."""
+    S, cfg, T, fw = R["summary"], R["config"], R["targets"], R["forward"]
+    ns = sorted(fw, key=int)
+    one, top = ns[0], ns[-1]
+    ok = S["targets"]
+    f64_top = fw[top]["float64"]["throughput"]
+    rows = []
+    for n in ns[::-1]:
+        f, ref = fw[n], fw[n]["numba_interleaved"]
+        target = ((f">= {_g(T['forward_speedup_vs_numba'])} x",
+                   _status(ok["forward >= 3x numba (float64, all cores)"])) if n == top
+                  else ("", ""))
+        rows.append((f"forward float64, {_devs(n)} (M road-steps/s)",
+                     f"{f['float64']['throughput'] / M:.2f}",
+                     f"numba prange {ref['threads']} thr: {ref['throughput'] / M:.2f}",
+                     f"{f['float64']['throughput'] / ref['throughput']:.2f} x", *target))
+    rows.append((f"forward float64, {_devs(one)} vs numba 1 thread",
+                 f"{fw[one]['float64']['throughput'] / M:.2f}",
+                 f"{R['numba_1thread']['batch']['throughput'] / M:.2f}",
+                 f"{S['speedup_1dev_vs_numba_1thread']:.2f} x", "", ""))
+    if S.get("numba_jaxsus_algo"):
+        rows.append((f"forward float64, {_devs(top)} vs numba with jaxsus's contact algorithm",
+                     f"{f64_top / M:.2f}",
+                     f"numba prange {S['numba_threads']} thr: {S['numba_jaxsus_algo'] / M:.2f}",
+                     f"{S['speedup_vs_numba_jaxsus_algo']:.2f} x", "", ""))
+    for key in ("numpy_loop", "solve_ivp_road"):
+        q = R["numba"].get(key)
+        if q:
+            rows.append((f"forward vs {key} (1 road x {q['steps']}, extrapolated)",
+                         f"{f64_top / M:.2f}", f"{q['throughput'] / M:.4f}",
+                         f"{f64_top / q['throughput']:.0f} x", "", ""))
+    for n in ns[::-1]:
+        f, ratio = fw[n], S["f32_speed_ratio"][n]
+        rows.append((f"forward float32, {_devs(n)} (M road-steps/s)",
+                     f"{f['float32']['throughput'] / M:.2f}",
+                     f"float64: {f['float64']['throughput'] / M:.2f}", f"{ratio:.2f} x",
+                     f">= {_g(T['float32_speed_ratio'])} x",
+                     _status(ratio >= T["float32_speed_ratio"])))
+    rows.append(("float32 vs float64, max rel. metric difference", f"{S['f32_rel_diff']:.1e}", "",
+                 "", f"<= {_g(T['float32_rel_diff'])}",
+                 _status(ok["float32 within 1 % of float64"])))
+    rows.append(("jaxsus vs numba, max rel. metric difference (float64)",
+                 f"{S['jax_vs_numba_rel_diff']:.1e}", "", "",
+                 f"~{_g(T['jax_vs_numba_rel_diff'])}", _status(ok["jaxsus == numba to ~1e-9"])))
+    for g in R["grad"]:
+        if "skipped" in g or g["K"] != cfg["grad_headline_K"]:
+            continue
+        rows.append((f"gradient / forward time, remat_segment={g['K']}, {_devs(g['n_dev'])}",
+                     f"{g['grad']['best_s']:.2f} s", f"forward {g['forward']['best_s']:.2f} s",
+                     f"{g['grad_over_forward']:.2f} x", f"<= {_g(T['grad_over_forward'])} x",
+                     _status(g["grad_over_forward"] <= T["grad_over_forward"])))
+    rows.append((f"first call - steady call, simulate ({_devs(one)}, fresh process)",
+                 f"{S['compile_forward_s']:.1f} s", "", "", f"<= {_g(T['compile_s'])} s",
+                 _status(ok["first-call compile <= 10 s (forward)"])))
+    gh = S["grad_headline"]
+    if gh:
+        rows.append((f"first call - steady call, gradient (remat_segment={gh['K']})",
+                     f"{gh['compile_s']:.1f} s", "", "", f"<= {_g(T['compile_s'])} s",
+                     _status(ok["first-call compile <= 10 s (gradient)"])))
+    rows.append(("numba compile (first call)", "", f"{R['numba']['compile_s']:.1f} s", "", "", ""))
+    if "scaleout_speedup" in S:
+        ss = S["sharded_vs_unsharded"]["in_process"]
+        rows.append((f"scale-out: {_devs(top)} / {_devs(one)}, main batch",
+                     f"{S['scaleout_speedup']:.2f} x", "", "", "", ""))
+        bits = "bit-identical" if ss["bit_identical"] else "not bit-identical"
+        rows.append(("sharded vs unsharded, max rel. metric difference",
+                     f"{ss['max_rel_diff']:.1e} ({bits})", "", "", "~1e-15",
+                     _status(ok["sharded == unsharded (bit-identical or <= 1e-14, a few ulp)"])))
+    rows.append(("recompilation on 2nd and later calls",
+                 ", ".join(S["recompiled_on_later_calls"]) or "none", "", "", "none",
+                 _status(ok["no recompilation on later calls"])))
+    return Section("Headline figures (targets of issue 4: measured, not asserted)",
+                   ("figure", "jaxsus", "peer (same run)", "ratio", "target", "status"), rows)
+
+
+def _forward(R):
+    S, cfg = R["summary"], R["config"]
+    nb, thr_n = R["numba"]["batch"], R["numba"]["threads"]
+    size = cfg["n_roads"] * cfg["n_steps"]
+
+    def row(name, best_s, thr, ref, busy=""):
+        return (name, f"{best_s:.3f}", f"{thr / M:.3f}", f"{thr / ref:.3f} x", busy)
+
+    rows = []
+    for n, f in _by_count(R["forward"]):
+        ref = f["numba_interleaved"]
+        rows += [row(f"jaxsus.simulate float64, {_devs(n)}", f["float64"]["best_s"],
+                     f["float64"]["throughput"], ref["throughput"], _busy(f["float64"])),
+                 row(f"  numba_batch {ref['threads']} thr, interleaved", ref["best_s"],
+                     ref["throughput"], ref["throughput"], _busy(ref)),
+                 row(f"jaxsus.simulate float32, {_devs(n)}", f["float32"]["best_s"],
+                     f["float32"]["throughput"], ref["throughput"], _busy(f["float32"]))]
+    rows.append(row(f"numba_batch prange, {thr_n} thr (own process)", nb["best_s"],
+                    nb["throughput"], nb["throughput"], _busy(nb)))
+    nb1 = R["numba_1thread"]["batch"]
+    rows.append(row("numba_batch, 1 thread (own process)", nb1["best_s"], nb1["throughput"],
+                    nb["throughput"], _busy(nb1)))
+    nbj = R["numba"].get("batch_jaxsus_algo")
+    if nbj:
+        rows.append(row(f"numba, jaxsus's contact algo, {thr_n} thr", nbj["best_s"],
+                        nbj["throughput"], nb["throughput"]))
+    for key in ("numpy_loop", "solve_ivp_road"):
+        q = R["numba"].get(key)
+        if q:
+            rows.append(row(f"{key} (1 road x {q['steps']}; extrap.)", size / q["throughput"],
+                            q["throughput"], nb["throughput"]))
+    top = max(R["forward"], key=int)
+    notes = []
+    notes.append("vs numba: jaxsus rows against the numba_batch calls interleaved with them in the "
+                 f"same process (same machine conditions); other rows against numba_batch {thr_n} "
+                 "thr in its own process. numpy_loop / solve_ivp 'best s' = extrapolated to the "
+                 "whole batch.")
+    notes.append(f"speed-up vs numba ({thr_n} thr), float64: {_devs(top)} "
+                 f"{S['speedup_vs_numba_all_cores']:.2f} x (float32 "
+                 f"{S['speedup_f32_vs_numba_all_cores']:.2f} x); 1 device "
+                 f"{S['speedup_1dev_vs_numba_all_threads']:.2f} x; 1 device vs numba 1 thread "
+                 f"{S['speedup_1dev_vs_numba_1thread']:.2f} x")
+    return Section(f"Forward throughput ({cfg['n_roads']} roads x {cfg['n_steps']} steps)",
+                   ("run", "best s", "M road-steps/s", "vs numba", "cores busy"), rows, notes)
+
+
+def _compile(R):
+    S = R["summary"]
+
+    def row(name, q):
+        return (name, f"{q['first_s']:.2f}", f"{q['best_s']:.2f}", f"{q['compile_s']:.2f}",
+                f"{_xla_s(q):.2f}")
+
+    rows = [row(f"simulate {d}, {_devs(n)}", f[d])
+            for n, f in _by_count(R["forward"]) for d in ("float64", "float32")]
+    rows += [row(f"value_and_grad remat_segment={g['K']}, {_devs(g['n_dev'])}", g["grad"])
+             for g in R["grad"] if "skipped" not in g]
+    notes = []
+    notes.append("first - steady includes first-touch memory; XLA compile s = backend compile "
+                 "only; the float32 row follows float64 in the same process")
+    notes.append(f"numba_batch compile (first call, tiny input): {R['numba']['compile_s']:.2f} s; "
+                 f"first full call {R['numba']['batch']['first_s']:.2f} s")
+    notes.append("recompilation on later calls: "
+                 f"{', '.join(S['recompiled_on_later_calls']) or 'none'}")
+    return Section("Compile / first call (fresh process)",
+                   ("call", "first s", "steady s", "first - steady", "XLA compile s"), rows, notes)
+
+
+def _gradient(R):
+    S, cfg = R["summary"], R["config"]
+    g0 = next((g for g in R["grad"] if "shape" in g), None)
+    shape = g0["shape"] if g0 else [cfg["grad_n_roads"], cfg["grad_n_steps"]]
+    rows = []
+    for g in R["grad"]:
+        if "skipped" in g:
+            rows.append((str(g["K"]), str(g["n_dev"]), f"skipped: {g['skipped']}"))
+            continue
+        rows.append((str(g["K"]), str(g["n_dev"]), f"{g['forward']['best_s']:.3f}",
+                     f"{g['grad']['best_s']:.3f}", f"{g['grad_over_forward']:.2f} x",
+                     f"{g['grad']['throughput'] / M:.3f}", f"{g['rss_after_forward_mb']:.0f}",
+                     f"{g['rss_peak_mb']:.0f}"))
+    notes = []
+    if "grad_agreement_max_rel_diff" in S:
+        notes.append(f"the gradient is the same in every row to "
+                     f"{S['grad_agreement_max_rel_diff']:.1e} (max. relative difference over the "
+                     f"{len(VIC_PARAMS)} components)")
+    return Section(f"Reverse-mode gradient: jax.value_and_grad of the mean rms_body_acc over "
+                   f"{shape[0]} roads x {shape[1]} steps w.r.t. {', '.join(VIC_PARAMS)}; each row "
+                   "a fresh process (peak RSS = ru_maxrss, whole process)",
+                   ("remat_segment", "devices", "forward s", "gradient s", "gradient / forward",
+                    "gradient M road-steps/s", "peak RSS, forward only (MB)",
+                    "peak RSS with gradient (MB)"), rows, notes)
+
+
+def _agreement(R):
+    rows = [(k, f"{a['max_rel_diff']:.2e}", str(a.get("bit_identical", "")))
+            for k, a in R["agreement"].items()]
+    for n, f in R["forward"].items():
+        rows.append((f"float32 vs float64, {_devs(n)}", f"{f['f32_vs_f64']['max_rel_diff']:.2e}",
+                     ""))
+        if "sharded_vs_unsharded" in f:
+            s = f["sharded_vs_unsharded"]
+            rows.append(("sharded vs devices=None, same process", f"{s['max_rel_diff']:.2e}",
+                         str(s["bit_identical"])))
+    for key in ("numpy_loop", "solve_ivp_road"):
+        q = R["numba"].get(key)
+        if q:
+            rows.append((f"{key} vs numba (1 road x {q['steps']})",
+                         f"{q['rel_diff_vs_numba']:.2e}", ""))
+    return Section("Agreement (max relative difference over the six metrics and all roads)",
+                   ("comparison", "max rel. diff", "bit-identical"), rows)
+
+
+def _scaling(R):
+    S, cfg = R["summary"], R["config"]
+    steps = next(iter(R["scaling"].values()))["n_steps"]
+
+    def row(name, points):
+        return (name, *(f"{q['throughput'] / M:.3f}" for q in points))
+
+    rows = [row(f"jaxsus, {_devs(n)}", sc["points"]) for n, sc in _by_count(R["scaling"])]
+    nsc = R["numba"].get("scaling")
+    if nsc:
+        rows.append(row(f"numba, {R['numba']['threads']} threads", nsc["points"]))
+    notes = []
+    if "scaleout_speedup" in S:
+        notes.append(f"{_devs(max(R['forward'], key=int))} vs 1 on the main batch: "
+                     f"{S['scaleout_speedup']:.2f} x")
+    return Section(f"Scaling (float64, roads of {steps} steps; M road-steps/s, best of "
+                   f"{cfg['scaling_repeats']})",
+                   ("batch", *(str(b) for b in cfg["scaling_batches"])), rows, notes)
+
+
+def _worker_messages(R):
+    """Worker stderr other than progress lines, once each (JAX warnings repeat per process)."""
+    seen = {}
+    for w in R.get("worker_stderr", []):
+        for line in w["lines"]:
+            key = re.sub(r"^\S+ \S+\s+\d+ ", "", line)[:160]  # drop the glog time stamp
+            key = re.sub(r"f\d+\[[\d,]+\]", "f..[..]", key)  # and the array shapes
+            seen.setdefault(key, w["worker"])
+    return [f"{worker}: {key}" for key, worker in seen.items()]
+
+
+def sections(R):
+    """The whole report, built once from R."""
+    out = [_header(R), _headline(R), _forward(R), _compile(R)]
+    if R["grad"]:
+        out.append(_gradient(R))
+    out += [_agreement(R), _scaling(R),
+            Section("Targets of issue 4 (measured, not asserted)", ("target", "status"),
+                    [(k, _status(ok)) for k, ok in R["summary"]["targets"].items()])]
+    messages = _worker_messages(R)
+    if messages:
+        out.append(Section("Other messages from the workers (stderr, deduplicated)",
+                           notes=messages))
+    out.append(Section(f"wall time {R['bench_wall_s']:.0f} s; files: "
+                       f"{', '.join(R['out_files'])}"))
+    return out
+
+
+def render_text(secs):
+    """Plain text: columns padded to width, first one left-aligned, the others right-aligned."""
+    L = []
+    for s in secs:
+        L.append(s.title)
+        table = [s.columns, *s.rows] if s.columns else []
+        w = [max(len(r[i]) for r in table if len(r) == len(s.columns))
+             for i in range(len(s.columns))]
+        for r in table:
+            cells = [c.ljust(w[0]) if i == 0 else c.rjust(w[i]) for i, c in enumerate(r[:-1])]
+            last = r[-1] if len(r) < len(s.columns) else r[-1].rjust(w[len(r) - 1])
+            L.append(("  " + "   ".join([*cells, last])).rstrip())
+        L += [f"  {n}" for n in s.notes]
+        L.append("")
+    return "\n".join(L).rstrip()
+
+
+def render_markdown(secs):
+    """Markdown: the title as a paragraph, the table, the notes as a list."""
+    L = []
+    for s in secs:
+        L += [s.title, ""]
+        if s.columns:
+            L.append("| " + " | ".join(s.columns) + " |")
+            L.append("|" + "---|" * len(s.columns))
+            for r in s.rows:
+                L.append("| " + " | ".join((*r, *[""] * (len(s.columns) - len(r)))) + " |")
+            L.append("")
+        if s.notes:
+            L += [f"- {n}" for n in s.notes] + [""]
+    return "\n".join(L).rstrip()
+
+
+# =============================================================================
+# Plot
+# =============================================================================
+def plot_scaling(R, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for n, sc in _by_count(R["scaling"]):
+        pts = sc["points"]
+        ax.plot([p["batch"] for p in pts], [p["throughput"] / M for p in pts], "o-",
+                label=f"jaxsus, {_devs(n)} (float64)")
+    nsc = R["numba"].get("scaling")
+    if nsc:
+        pts = nsc["points"]
+        ax.plot([p["batch"] for p in pts], [p["throughput"] / M for p in pts], "s--",
+                color="gray", label=f"numba prange, {R['numba']['threads']} threads")
+    ax.set_xscale("log", base=2)
+    bs = sorted({p["batch"] for sc in R["scaling"].values() for p in sc["points"]})
+    ax.set_xticks(bs)
+    ax.set_xticklabels([str(b) for b in bs])
+    ax.set_xlabel("batch size (roads)")
+    ax.set_ylabel("throughput (M road-steps / s)")
+    steps = next(iter(R["scaling"].values()))["n_steps"]
+    m = R["machine"]
+    ax.set_title(f"jaxsus forward, VIC on {R['setup']['soil']}, roads of {steps} steps at "
+                 f"{R['setup']['dt'] * 1e3:g} ms\n"
+                 f"{m['cpu']}, {m['cores']} cores, {R['date'][:10]}; effective cores (probe) "
+                 f"{R['core_probe_start']['effective_cores']:.1f} / "
+                 f"{R['core_probe_end']['effective_cores']:.1f}", fontsize=9)
+    ax.set_ylim(bottom=0)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

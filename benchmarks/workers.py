@@ -1,0 +1,247 @@
+"""The measurements, each run in a fresh subprocess by `harness.Runner`:
+
+    python benchmarks/workers.py KIND ARGS_JSON RESULT_JSON
+
+JAX and jaxsus are imported inside the JAX workers only, after the parent has
+set XLA_FLAGS (the device count) in this process's environment; the numba
+worker never loads JAX.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+
+from config import DT, VIC_PARAMS
+from harness import Compiles, bit_identical, log, max_rel, maxrss_mb, time_calls, timed
+
+
+def _jax_setup(n_dev):
+    """JAX, jaxsus, the benchmark's model, the `devices=` argument for n_dev, and a compile
+    counter (registered before anything is compiled)."""
+    import jax
+
+    import jaxsus
+
+    local = jax.local_devices()
+    if n_dev > len(local):
+        raise SystemExit(f"asked for {n_dev} devices, have {len(local)}")
+    devices = "auto" if n_dev == len(local) else (None if n_dev == 1 else local[:n_dev])
+    model = jaxsus.Model(terrain=jaxsus.get_soil(jaxsus.DEFAULT_SOIL), controller=jaxsus.VIC(),
+                         dt=DT)
+    info = {"n_devices": n_dev, "local_devices": len(local), "platform": local[0].platform,
+            "device_kind": local[0].device_kind, "jax": jax.__version__}
+    return jax, jaxsus, model, devices, info, Compiles()
+
+
+def _jax_calls(fn, n_calls, label, comp, size, between=None):
+    """`time_calls` of a JAX function: each call waits for its result (async dispatch)."""
+    import jax
+
+    return time_calls(lambda: jax.block_until_ready(fn()), n_calls, label, size, comp, between)
+
+
+def _metrics_dict(res):
+    import numpy as np
+
+    import jaxsus
+
+    return {k: np.asarray(getattr(res.metrics, k)) for k in jaxsus.METRIC_NAMES}
+
+
+class _NumbaInterleaved:
+    """numba_batch timed in the jaxsus process, one call between jaxsus calls (same conditions)."""
+
+    def __init__(self, roads_np, label):
+        import numba
+        import peers
+
+        self.peers, self.roads, self.label = peers, roads_np, label
+        self.threads = numba.get_num_threads()
+        self.calls = []
+        self.ready = False
+
+    def __call__(self):
+        if not self.ready:  # compile (timed in the numba worker) and warm up, not counted
+            self.peers.numba_batch(self.roads[:2, :10], DT)
+            self.peers.numba_batch(self.roads, DT)
+            self.ready = True
+        _, t, busy = timed(lambda: self.peers.numba_batch(self.roads, DT))
+        self.calls.append({"s": t, "cores_busy": busy})
+        log(f"  {self.label} (interleaved) numba_batch {self.threads} thr: {t:.3f} s "
+            f"({self.roads.size / t:.3g} road-steps/s), {busy:.2f} cores busy")
+
+    def summary(self):
+        best = min(c["s"] for c in self.calls)
+        return {"threads": self.threads, "calls": self.calls, "best_s": best,
+                "throughput": self.roads.size / best}
+
+
+def worker_forward(a):
+    import numpy as np
+
+    jax, jaxsus, model, devices, info, comp = _jax_setup(a["n_dev"])
+    import jax.numpy as jnp
+
+    names = jaxsus.METRIC_NAMES
+    roads_np = np.ascontiguousarray(np.load(a["roads"]))
+    roads = jnp.asarray(roads_np)
+    size = roads.size
+    out = {"info": info, "shape": list(roads.shape), "rss_before_mb": maxrss_mb()}
+    saved = {}
+    for dtype in ("float64", "float32"):
+        r = jax.block_until_ready(roads.astype(dtype))
+        label = f"forward {dtype} {a['n_dev']} dev"
+        # numba interleaved with the float64 calls only: the headline comparison
+        nb = (_NumbaInterleaved(roads_np, label)
+              if dtype == "float64" and a.get("interleave_numba") else None)
+        res, out[dtype] = _jax_calls(lambda r=r: jaxsus.simulate(model, r, devices=devices),
+                                     1 + a["repeats"], label, comp, size, between=nb)
+        saved[dtype] = _metrics_dict(res)
+        if nb is not None:
+            out["numba_interleaved"] = nb.summary()
+    if a["n_dev"] > 1:  # the same process, unsharded (one device): must not change results
+        res, out["float64_unsharded"] = _jax_calls(
+            lambda: jaxsus.simulate(model, roads, devices=None), 1 + a["repeats"],
+            "forward float64 unsharded (devices=None)", comp, size)
+        un = _metrics_dict(res)
+        su = out["sharded_vs_unsharded"] = {
+            "bit_identical": bit_identical(saved["float64"], un, names),
+            "max_rel_diff": max_rel(saved["float64"], un, names)[0]}
+        log(f"  sharded vs unsharded: bit-identical {su['bit_identical']}"
+            f", max rel diff {su['max_rel_diff']:.2e}")
+    out["f32_vs_f64"] = dict(zip(("max_rel_diff", "per_metric"),
+                                 max_rel(saved["float32"], saved["float64"], names), strict=True))
+    out["rss_peak_mb"] = maxrss_mb()
+    np.savez(a["metrics_out"], **{f"{d}__{k}": v for d, m in saved.items() for k, v in m.items()})
+    return out
+
+
+def worker_grad(a):
+    import numpy as np
+
+    jax, jaxsus, model, devices, info, comp = _jax_setup(a["n_dev"])
+    import equinox as eqx
+    import jax.numpy as jnp
+
+    roads = jnp.asarray(np.load(a["roads"])[:a["n_roads"], :a["n_steps"]])
+    size = roads.size
+    K = a["K"]
+    out = {"info": info, "K": K, "shape": list(roads.shape), "rss_before_mb": maxrss_mb()}
+
+    _, fwd = _jax_calls(lambda: jaxsus.simulate(model, roads, devices=devices),
+                        1 + a["repeats"], f"forward (for the ratio) {a['n_dev']} dev", comp, size)
+    out["forward"] = fwd
+    out["rss_after_forward_mb"] = maxrss_mb()
+
+    p0 = tuple(getattr(model.controller, n) for n in VIC_PARAMS)
+
+    def loss(p):
+        m = eqx.tree_at(lambda m: tuple(getattr(m.controller, n) for n in VIC_PARAMS), model,
+                        tuple(p))
+        res = jaxsus.simulate(m, roads, remat_segment=K, devices=devices)
+        return jnp.mean(res.metrics.rms_body_acc)
+
+    vg = jax.value_and_grad(loss)  # as a user would write it (README); not wrapped in jit
+    (val, grads), g = _jax_calls(lambda: vg(p0), 1 + a["repeats"],
+                                 f"value_and_grad remat_segment={K} {a['n_dev']} dev", comp, size)
+    out["grad"] = g
+    out["grad_over_forward"] = g["best_s"] / fwd["best_s"]
+    out["rss_peak_mb"] = maxrss_mb()
+    out["value"] = float(val)
+    out["grads"] = {n: float(x) for n, x in zip(VIC_PARAMS, grads, strict=True)}
+    log(f"  grad/forward = {out['grad_over_forward']:.2f}, peak RSS {out['rss_peak_mb']:.0f} MB "
+        f"(after forward {out['rss_after_forward_mb']:.0f} MB)")
+    return out
+
+
+def worker_scaling(a):
+    import numpy as np
+
+    _, jaxsus, model, devices, info, comp = _jax_setup(a["n_dev"])
+    import jax.numpy as jnp
+
+    all_roads = np.load(a["roads"])
+    out = {"info": info, "n_steps": int(all_roads.shape[1]), "points": []}
+    for b in a["batches"]:
+        r = jnp.asarray(all_roads[:b])
+        _, s = _jax_calls(lambda r=r: jaxsus.simulate(model, r, devices=devices),
+                          1 + a["repeats"], f"scaling {a['n_dev']} dev batch {b}", comp, r.size)
+        out["points"].append({"batch": b, **s})
+    return out
+
+
+def worker_numba(a):
+    import numba
+    import numpy as np
+    import peers
+
+    names = peers.METRIC_NAMES  # the peers' own outputs: no JAX in this process
+    roads = np.ascontiguousarray(np.load(a["roads"]))
+    size = roads.size
+    threads = numba.get_num_threads()
+    n_calls = 1 + a["repeats"]
+    out = {"numba": numba.__version__, "threads": threads}
+
+    _, out["compile_s"], _ = timed(lambda: peers.numba_batch(roads[:2, :10], DT))
+    log(f"  numba compile (first call, 2 roads x 10 steps): {out['compile_s']:.2f} s "
+        f"({threads} threads)")
+    res, batch = time_calls(lambda: peers.numba_batch(roads, DT), n_calls,
+                            f"numba_batch {threads} thr", size)
+    out["batch"] = {**batch, "shape": list(roads.shape)}
+    np.savez(a["metrics_out"], **res)
+
+    if a.get("jaxsus_algo"):
+        # The same loop with jaxsus's own contact algorithm (Taylor predictor + one
+        # Halley step) instead of the straightforward Newton: separates what the
+        # algorithm buys from what the JAX implementation buys.
+        peers.numba_batch(roads[:2, :10], DT, contact_algo="jaxsus")  # compiles this variant
+        res_j, s = time_calls(lambda: peers.numba_batch(roads, DT, contact_algo="jaxsus"),
+                              n_calls, f"numba_batch (jaxsus's contact algorithm) {threads} thr",
+                              size)
+        out["batch_jaxsus_algo"] = {"best_s": s["best_s"], "throughput": s["throughput"],
+                                    "rel_diff_vs_newton": max_rel(res_j, res, names)[0]}
+
+    def one_road(fn, road, n_calls, label):
+        """Pure-Python peers on one short road (best of n_calls; no warm-up to discard)."""
+        runs = [timed(lambda: fn(road, DT)) for _ in range(n_calls)]
+        best = min(t for _, t, _ in runs)
+        rel = max_rel(runs[-1][0], peers.numba_batch(road[None], DT), names)[0]
+        log(f"  {label} 1 road x {road.size}: {best:.3f} s ({road.size / best:.3g} road-steps/s)")
+        return {"steps": int(road.size), "best_s": best, "throughput": road.size / best,
+                "rel_diff_vs_numba": rel}
+
+    if a.get("per_road"):
+        out["numpy_loop"] = one_road(peers.numpy_loop, roads[0, :a["numpy_steps"]], 2,
+                                     "numpy_loop")
+        out["solve_ivp_road"] = one_road(peers.solve_ivp_road, roads[0, :a["ivp_steps"]], 1,
+                                         "solve_ivp_road (DOP853 per period)")
+
+    if a.get("scaling_roads"):
+        sr = np.ascontiguousarray(np.load(a["scaling_roads"]))
+        out["scaling"] = {"n_steps": int(sr.shape[1]), "points": []}
+        for b in a["batches"]:
+            r = np.ascontiguousarray(sr[:b])
+            _, s = time_calls(lambda r=r: peers.numba_batch(r, DT), 1 + a["repeats"],
+                              f"scaling numba batch {b}", r.size)
+            out["scaling"]["points"].append({"batch": b, "best_s": s["best_s"],
+                                             "throughput": s["throughput"]})
+    return out
+
+
+WORKERS = {"forward": worker_forward, "grad": worker_grad, "scaling": worker_scaling,
+           "numba": worker_numba}
+
+
+def main(kind, args_path, result_path):
+    with open(args_path) as fh:
+        a = json.load(fh)
+    res = WORKERS[kind](a)
+    res["wall_rss_peak_mb"] = maxrss_mb()
+    with open(result_path, "w") as fh:
+        json.dump(res, fh)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(*sys.argv[1:]))

@@ -1,0 +1,30 @@
+"""Output files: one rule for every writer (library and CLI).
+
+A missing parent folder is created (as `mkdir -p` would); the caller then
+prints or returns the path written. An existing file is overwritten.
+"""
+
+from __future__ import annotations
+
+import os
+
+from ._validate import JaxsusError
+
+
+def ensure_parent(path: str) -> str:
+    """Create the folder that will hold `path` if it is missing; return `path`."""
+    d = os.path.dirname(os.fspath(path))
+    if d:
+        try:
+            os.makedirs(d, exist_ok=True)
+        except OSError as e:
+            raise JaxsusError(f"cannot create the folder {d} for {path}: {e.strerror}") from None
+    return os.fspath(path)
+
+
+def check_suffix(path: str, suffixes: tuple[str, ...], flag: str = "--out") -> str:
+    """The lower-case extension of `path`, or a `JaxsusError` naming `flag` and the choices."""
+    ext = os.path.splitext(os.fspath(path))[1].lower()
+    if ext not in suffixes:
+        raise JaxsusError(f"{flag} must end in {' or '.join(suffixes)}, got {path}")
+    return ext

@@ -1,0 +1,107 @@
+"""What every subcommand shares: the parser class, number types that name their flag,
+and the model options (vehicle, terrain, controller) with their defaults from the library."""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+from .._model import DEFAULT_DT, TERRAINS
+from .._soil import DEFAULT_SOIL
+from .._validate import JaxsusError
+from ..contacts import CONTACT_MODES
+from ..controllers import CONTROLLERS, DEFAULT_C_SKY, PAPER_WEIGHTS
+
+EXIT_USAGE = 2
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse that reports a usage error in one line (no usage dump, no traceback)."""
+
+    def error(self, message):
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+
+
+def number(name, cast=float, lo=0.0, strict=True):
+    """argparse type: a finite number > lo (strict) or >= lo; errors name the flag."""
+    kind = "an integer" if cast is int else "a number"
+    bound = f"{'>' if strict else '>='} {lo:g}"
+
+    def conv(s):
+        try:
+            v = cast(s)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be {kind}, got {s!r}") from None
+        if not np.isfinite(v) or (v <= lo if strict else v < lo):
+            raise argparse.ArgumentTypeError(f"{name} must be {bound}, got {s}")
+        return v
+    return conv
+
+
+def positive_float(name):
+    return number(name)
+
+
+def nonnegative_float(name):
+    return number(name, strict=False)
+
+
+def positive_int(name):
+    return number(name, cast=int, lo=1, strict=False)
+
+
+def add_dt(p) -> None:
+    p.add_argument("--dt", type=positive_float("--dt"), default=DEFAULT_DT,
+                   help=f"control period, s (default {DEFAULT_DT:g})")
+
+
+def add_soil(p) -> None:
+    p.add_argument("--soil", default=DEFAULT_SOIL,
+                   help="built-in soil name (see 'jaxsus soils') or a soil JSON file "
+                        f"(default {DEFAULT_SOIL})")
+
+
+def add_model_options(p, *, controller_default: str = "passive") -> None:
+    """--controller --terrain --dt --soil --vic-params --lqr-weights --skyhook-c --contact
+    --substeps: everything `model_from_args` needs."""
+    p.add_argument("--controller", default=controller_default, choices=list(CONTROLLERS))
+    p.add_argument("--terrain", default="soft", choices=list(TERRAINS))
+    add_dt(p)
+    add_soil(p)
+    p.add_argument("--vic-params", help="VIC parameter JSON (keys M_base ... K_range, SI units; "
+                   "see docs/model.md section 4)")
+    p.add_argument("--lqr-weights", type=float, nargs=3, default=list(PAPER_WEIGHTS),
+                   metavar=("Q1", "Q2", "Q3"),
+                   help="LQR weights (default the paper's {:g} {:g} {:g})".format(*PAPER_WEIGHTS))
+    p.add_argument("--skyhook-c", type=nonnegative_float("--skyhook-c"), default=DEFAULT_C_SKY,
+                   help=f"skyhook damping, N s/m (default {DEFAULT_C_SKY:g})")
+    p.add_argument("--contact", default=CONTACT_MODES[0], choices=list(CONTACT_MODES))
+    p.add_argument("--substeps", type=positive_int("--substeps"), default=1,
+                   help="RK4 sub-steps per period (default 1)")
+
+
+def model_from_args(args):
+    """The `Model` the model options describe (default vehicle)."""
+    import jaxsus as js
+
+    if args.vic_params and args.controller != "vic":
+        raise JaxsusError("--vic-params only applies to --controller vic")
+    vehicle = js.Vehicle()
+    terrain = js.Rigid() if args.terrain == "rigid" else js.load_soil(args.soil)
+    controller = {
+        "passive": lambda: js.Passive(),
+        "lqr": lambda: js.LQR.design(vehicle, *args.lqr_weights),
+        "vic": lambda: js.VIC.from_json(args.vic_params) if args.vic_params else js.VIC(),
+        "skyhook": lambda: js.Skyhook(c_sky=args.skyhook_c),
+    }[args.controller]()
+    return js.Model(vehicle=vehicle, terrain=terrain, controller=controller, dt=args.dt,
+                    substeps=args.substeps, contact=args.contact)
+
+
+def describe_devices() -> str:
+    """'2 CPU devices': what a sharded run uses."""
+    import jax
+
+    devs = jax.local_devices()
+    return f"{len(devs)} {devs[0].platform.upper()} device{'s' if len(devs) > 1 else ''}"

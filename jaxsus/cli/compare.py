@@ -1,0 +1,48 @@
+"""`jaxsus compare`: passive, LQR and VIC on the default scenario, rigid and soft (the main job)."""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+
+from .._io import ensure_parent
+from ..paper.compare import DEFAULT_DURATION, DEFAULT_N_ROADS
+from ._args import add_dt, add_soil, positive_float, positive_int
+
+DEFAULT_OUT_DIR = "jaxsus_out"
+
+
+def run(args) -> int:
+    import jaxsus as js
+    from ..paper import compare_json, compare_table, plot_compare, run_compare
+
+    soil = js.load_soil(args.soil)
+    t0 = time.perf_counter()
+    res = run_compare(n_roads=args.n_roads, duration=args.duration, dt=args.dt, seed=args.seed,
+                      soil=soil, progress=True)
+    print(compare_table(res))
+    jpath = ensure_parent(os.path.join(args.out_dir, "compare.json"))
+    with open(jpath, "w") as fh:
+        json.dump(compare_json(res), fh, indent=1)
+    print(f"\nwrote {jpath}")
+    if not args.no_plot:
+        print(f"wrote {plot_compare(res, os.path.join(args.out_dir, 'compare.png'))}")
+    print(f"done in {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
+def register(sub) -> None:
+    c = sub.add_parser("compare", help="passive vs LQR vs VIC on ISO C, rigid and soft "
+                       "(the main job)")
+    c.add_argument("--n-roads", type=positive_int("--n-roads"), default=DEFAULT_N_ROADS)
+    c.add_argument("--duration", type=positive_float("--duration"), default=DEFAULT_DURATION,
+                   help=f"s (default {DEFAULT_DURATION:g})")
+    add_dt(c)
+    c.add_argument("--seed", type=int, default=0)
+    add_soil(c)
+    c.add_argument("--out-dir", default=DEFAULT_OUT_DIR,
+                   help=f"folder for compare.json and compare.png (default {DEFAULT_OUT_DIR}; "
+                        "created if missing)")
+    c.add_argument("--no-plot", action="store_true")
+    c.set_defaults(func=run)

@@ -1,0 +1,40 @@
+"""`jaxsus road`: ISO 8608 random roads to a file."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .._road import DEFAULT_F_MIN, DEFAULT_ROAD_CLASS, DEFAULT_SPEED, GAINS
+from ._args import add_dt, positive_float, positive_int
+
+
+def run(args) -> int:
+    import jaxsus as js
+
+    road = js.iso_road(args.road_class, args.speed, args.f_min, args.gain)
+    n_steps = js.n_steps_for(args.duration, args.dt)
+    roads = js.generate_roads(args.seed, road, args.n_roads, n_steps, args.dt)
+    js.save_roads(args.out, roads)
+    print(f"wrote {args.out}: {args.n_roads} ISO 8608 class {args.road_class.upper()} road(s), "
+          f"{n_steps} samples each (dt {args.dt:g} s, {args.speed:g} m/s, seed {args.seed}), "
+          f"elevation in m; RMS {np.sqrt(np.mean(np.asarray(roads) ** 2)) * 1e3:.1f} mm")
+    return 0
+
+
+def register(sub) -> None:
+    r = sub.add_parser("road", help="generate ISO 8608 random roads")
+    r.add_argument("--class", dest="road_class", default=DEFAULT_ROAD_CLASS,
+                   help=f"ISO class A-H (default {DEFAULT_ROAD_CLASS})")
+    r.add_argument("--speed", type=positive_float("--speed"), default=DEFAULT_SPEED,
+                   help=f"m/s (default {DEFAULT_SPEED:g})")
+    r.add_argument("--duration", type=positive_float("--duration"), default=10.0,
+                   help="s (default 10)")
+    add_dt(r)
+    r.add_argument("--n-roads", type=positive_int("--n-roads"), default=4)
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--f-min", type=positive_float("--f-min"), default=DEFAULT_F_MIN,
+                   help=f"Hz (default {DEFAULT_F_MIN:g})")
+    r.add_argument("--gain", choices=list(GAINS), default=GAINS[0],
+                   help="iso: ISO 8608 PSD (default); paper: the paper's literal gain (2x PSD)")
+    r.add_argument("--out", required=True, help="output .npy or .csv")
+    r.set_defaults(func=run)

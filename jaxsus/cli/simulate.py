@@ -1,0 +1,90 @@
+"""`jaxsus simulate`: roads from a file through one model; the per-road metrics."""
+
+from __future__ import annotations
+
+import json
+import time
+import warnings
+
+import numpy as np
+
+from .._batches import DEFAULT_BATCH_SIZE
+from .._io import check_suffix, ensure_parent
+from .._metrics import METRIC_NAMES, METRIC_UNITS
+from ._args import add_model_options, describe_devices, model_from_args, positive_int
+
+METRICS_SUFFIXES = (".csv", ".json")
+
+
+def write_metrics(path, metrics) -> None:
+    """Per-road metrics to .csv (a header row naming each metric and its unit) or .json."""
+    ext = check_suffix(path, METRICS_SUFFIXES)
+    ensure_parent(path)
+    if ext == ".json":
+        with open(path, "w") as fh:
+            json.dump({"units": METRIC_UNITS, **{k: np.asarray(metrics[k], np.float64).tolist()
+                                                 for k in METRIC_NAMES}}, fh)
+        return
+    cols = np.column_stack([np.arange(len(metrics[METRIC_NAMES[0]]))]
+                           + [np.asarray(metrics[k], np.float64) for k in METRIC_NAMES])
+    header = ",".join(["road"] + [f"{k} [{METRIC_UNITS[k]}]" for k in METRIC_NAMES])
+    np.savetxt(path, cols, delimiter=",", header=header, comments="",
+               fmt=["%d"] + ["%.17g"] * len(METRIC_NAMES))
+
+
+def run(args) -> int:
+    import jaxsus as js
+
+    if args.out is not None:
+        check_suffix(args.out, METRICS_SUFFIXES)  # before the run, not after it
+    roads = js.load_roads(args.road)
+    model = model_from_args(args)
+    n_roads, n_steps = roads.shape
+    t0 = time.perf_counter()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        metrics = js.simulate_batches(model, roads, batch_size=args.batch_size,
+                                      checkpoint=args.checkpoint,
+                                      progress=not args.no_progress and not args.json).as_dict()
+    elapsed = time.perf_counter() - t0
+    finite = np.all([np.isfinite(metrics[k]) for k in METRIC_NAMES], axis=0)
+    if not finite.any():  # one error line, not the per-road warning as well
+        raise js.JaxsusError("non-finite metrics on every road (the run diverged: check dt, "
+                             "gains and ranges)")
+    for w in caught:  # e.g. some roads diverged: the results still follow
+        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    if args.out:
+        write_metrics(args.out, metrics)
+    if args.json:
+        print(json.dumps({k: np.asarray(metrics[k], dtype=np.float64).tolist()
+                          for k in METRIC_NAMES}))
+        return 0
+    soil = f" ({model.terrain.name})" if args.terrain == "soft" else ""
+    print(f"{args.controller} on {args.terrain} ground{soil}: {n_roads} road(s) x {n_steps} "
+          f"periods of {args.dt:g} s ({n_steps * args.dt:g} s), {elapsed:.2f} s wall on "
+          f"{describe_devices()}")
+    print(f"{'road':>5}" + "".join(f"{k:>17}" for k in METRIC_NAMES))
+    print(f"{'':>5}" + "".join(f"{'[' + METRIC_UNITS[k] + ']':>17}" for k in METRIC_NAMES))
+    for i in range(n_roads) if args.out is None else ():
+        print(f"{i:>5}" + "".join(f"{metrics[k][i]:>17.6g}" for k in METRIC_NAMES))
+    if n_roads > 1 or args.out:
+        print(f"{'mean':>5}" + "".join(f"{np.mean(metrics[k]):>17.6g}" for k in METRIC_NAMES))
+    if args.out:
+        print(f"wrote {args.out} (one row per road)")
+    return 0
+
+
+def register(sub) -> None:
+    s = sub.add_parser("simulate", help="simulate roads from a file; print the metrics")
+    s.add_argument("--road", required=True, help="road file .npy/.csv, (n_roads, n_steps) or "
+                   "(n_steps,), elevation in m, one sample per period")
+    add_model_options(s)
+    s.add_argument("--json", action="store_true", help="print one JSON object of metric lists")
+    s.add_argument("--out", help="also write the per-road metrics to a .csv or .json file "
+                   "(the table then shows only the mean)")
+    s.add_argument("--batch-size", type=positive_int("--batch-size"), default=DEFAULT_BATCH_SIZE,
+                   help=f"roads per compiled call (default {DEFAULT_BATCH_SIZE})")
+    s.add_argument("--checkpoint", help="resumable run: save progress to this .npz after every "
+                   "batch; rerunning the same command continues from it")
+    s.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    s.set_defaults(func=run)

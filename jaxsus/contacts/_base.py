@@ -1,0 +1,73 @@
+"""The contact interface: how the tire force W and the sinkage z_0 are found.
+
+The step asks its contact strategy twice per period:
+
+- `start(vehicle, terrain, q, carry)` at the period start: `(W, z_0, stage, next)`,
+  where `stage` is what the RK4 stages of this period need and `next` is the
+  carry for the next period;
+- `stage(vehicle, terrain, q, stage)` at every later evaluation of the
+  dynamics inside the period: W.
+
+q = q_s + z_r - z_u is the tire compression against the undisturbed surface,
+m. The carry is the strategy's own (opaque to the step): a warm start for the
+exact solve, the delayed sinkage for the unit delay, nothing on a rigid road.
+A new terrain or contact model is one file with one final class.
+"""
+
+from __future__ import annotations
+
+import abc
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from .._params import Vehicle
+from .._soil import AbstractTerrain, Rigid, sinkage, soil_stiffness
+
+
+class AbstractContact(eqx.Module):
+    """Base class of the contact strategies (`ExactContact`, `UnitDelayContact`, `RigidContact`).
+
+    Strategies hold no arrays (they are static configuration of a `Model`).
+    """
+
+    name: eqx.AbstractClassVar[str]
+
+    @abc.abstractmethod
+    def init(self, vehicle: Vehicle, terrain: AbstractTerrain, z_static, q_static):
+        """The carry at the static equilibrium (sinkage `z_static`, compression `q_static`, m)."""
+
+    @abc.abstractmethod
+    def start(self, vehicle: Vehicle, terrain: AbstractTerrain, q, carry):
+        """`(W N, z_0 m, stage, next_carry)` at the period start."""
+
+    @abc.abstractmethod
+    def stage(self, vehicle: Vehicle, terrain: AbstractTerrain, q, stage) -> Array:
+        """W, N, at a later evaluation within the period."""
+
+    def check(self, vehicle: Vehicle, terrain: AbstractTerrain) -> None:
+        """Construction-time warnings for this vehicle and terrain (default: none)."""
+
+
+def static_sinkage(vehicle: Vehicle, terrain) -> Float[Array, ""]:
+    """Sinkage at rest, f(W_s), m (0 on a rigid road)."""
+    if isinstance(terrain, Rigid):
+        return jnp.zeros(())
+    t = vehicle.tire
+    return sinkage(terrain, vehicle.static_load, t.width, t.diameter)
+
+
+def static_soil_stiffness(vehicle: Vehicle, soil) -> Float[Array, ""]:
+    """k_soil = dW/dz_0 at the static load, N/m (docs/model.md section 2)."""
+    t = vehicle.tire
+    return soil_stiffness(soil, vehicle.static_load, t.width, t.diameter)
+
+
+def concrete_floats(*xs) -> tuple[float, ...] | None:
+    """The values as Python floats, or None inside a trace or for batched parameters."""
+    try:
+        return tuple(float(x) for x in xs)
+    except (TypeError, jax.errors.ConcretizationTypeError):
+        return None
