@@ -1,4 +1,4 @@
-"""Benchmark of jaxsus against its peers (GitHub issue 4).
+"""Benchmark of jaxsus against its peers (GitHub issues 4 and 13).
 
     python benchmarks/bench.py [--quick] [--json] [--out DIR] [--devices 1,2]
 
@@ -10,8 +10,14 @@ count can be chosen before JAX starts):
     float32, on 1 and 2 devices, beside `peers.numba_batch` (prange over roads,
     all threads and 1 thread) on the very same roads; `peers.numpy_loop` and
     `peers.solve_ivp_road` on one short road (extrapolated);
-  * agreement of the six metrics: jaxsus vs numba, float32 vs float64,
-    sharded vs unsharded (in one process and across processes);
+  * beside them (issue 13) the two strongest peers, interleaved with the same
+    jaxsus calls: `peers_soa.soa_batch` (structure-of-arrays numba, blocks of
+    roads per prange iteration, fastmath) and `peer_simd.simd_batch` (C with
+    OpenMP and `omp simd`, built here with the system compiler; skipped
+    without one), both with 2 warm-started Newton steps per contact solve;
+  * agreement of the six metrics: jaxsus vs numba, float32 vs float64, the
+    issue-13 peers vs numba, sharded vs unsharded (in one process and across
+    processes);
   * first-call compile time (first call minus steady-state call) of the
     forward and of the gradient, and the number of XLA compilations per call
     (a steady-state call that compiles is a recompilation bug);
@@ -25,7 +31,7 @@ Writes `bench.json` (every number), `bench.txt` (the printed report),
 `bench.md` (the same report in Markdown) and `scaling.png` to the output
 directory (default `benchmarks/out/`); prints the report to stdout (`--json`:
 the JSON instead) and one progress line per measurement to stderr. Nothing is
-asserted: the targets of issue 4 are reported as met or not met.
+asserted: the targets of issues 4 and 13 are reported as met or not met.
 
 On CPU the devices are XLA host devices
 (`XLA_FLAGS=--xla_force_host_platform_device_count=n`, set in each child). On
@@ -34,7 +40,8 @@ a GPU machine the child uses the first n of `jax.local_devices()` instead.
 The parts: `config.py` (sizes, targets), `suite.py` (the sequence of
 measurements), `workers.py` (each measurement, in its own process),
 `harness.py` (timing, subprocesses, machine facts), `report.py` (summary,
-report, plot), `peers.py` (the implementations jaxsus is measured against).
+report, plot), `peers.py`, `peers_soa.py`, `peer_simd.py` + `peer_simd.c`
+(the implementations jaxsus is measured against).
 """
 
 from __future__ import annotations

@@ -1,4 +1,5 @@
-"""What the benchmark measures: the problem sizes of each mode and the targets of issue 4.
+"""What the benchmark measures: the problem sizes of each mode and the targets of issues 4
+and 13.
 
 Kept free of JAX imports: the parent process and the numba worker read it too.
 The soil and the metric names come from `jaxsus` itself, where JAX is loaded anyway.
@@ -33,6 +34,10 @@ TARGETS = {
     "float32_speed_ratio": 1.0,  # >= (f32 throughput / f64 throughput)
     "float32_rel_diff": 0.01,  # <=
     "jax_vs_numba_rel_diff": 1e-9,  # ~
+    # issue 13, against the strongest peers (peers_soa.py, peer_simd.c), float64, all cores
+    "forward_speedup_vs_soa_numba": 1.5,  # >=
+    "forward_ratio_vs_simd_c": 0.7,  # >=
+    "float32_speed_ratio_issue13": 1.5,  # >= (jaxsus f32 throughput / f64 throughput)
 }
 
 BYTES_PER_ROAD_STEP_NO_REMAT = 1000  # measured ~720 B on CPU float64; used to skip if RAM is short

@@ -19,6 +19,7 @@ import time
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 WORKER_SCRIPT = os.path.join(HERE, "workers.py")
+PEER_SOURCES = ("peers.py", "peers_soa.py", "peer_simd.py", "peer_simd.c")
 
 
 def log(msg):
@@ -288,13 +289,13 @@ def versions():
 
 
 def source_fingerprint():
-    """sha256 of jaxsus/**/*.py (and peers.py): detects the code changing during a run."""
+    """sha256 of jaxsus/**/*.py and the peers' sources: detects code changing during a run."""
     import hashlib
 
     h = hashlib.sha256()
     pkg = os.path.join(ROOT, "jaxsus")
     files = sorted(os.path.join(d, f) for d, _, fs in os.walk(pkg) for f in fs if f.endswith(".py"))
-    for path in files + [os.path.join(HERE, "peers.py")]:
+    for path in files + [os.path.join(HERE, f) for f in PEER_SOURCES]:
         with open(path, "rb") as fh:
             h.update(os.path.relpath(path, ROOT).encode() + b"\0" + fh.read())
     return h.hexdigest()[:16]
@@ -304,7 +305,8 @@ def git_state():
     try:
         rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True,
                              text=True, check=False).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "jaxsus", "benchmarks/peers.py"],
+        dirty = subprocess.run(["git", "status", "--porcelain", "jaxsus",
+                                *(f"benchmarks/{f}" for f in PEER_SOURCES)],
                                cwd=ROOT, capture_output=True, text=True, check=False).stdout.strip()
         return {"commit": rev, "jaxsus_uncommitted_changes": bool(dirty)}
     except OSError:  # no git

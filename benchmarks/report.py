@@ -10,9 +10,20 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass, field
 
-from config import VIC_PARAMS
+from config import TARGETS, VIC_PARAMS
 
 M = 1e6  # throughputs are shown in M road-steps/s
+# the issue-13 peers (workers._PeersInterleaved): key in R, label in the report
+NEW_PEERS = (("soa_numba", "SoA numba"), ("simd_c", "SIMD C"))
+T13 = {"soa_numba": ("forward_speedup_vs_soa_numba", "forward >= 1.5x SoA numba (float64, "
+                     "all cores)"),
+       "simd_c": ("forward_ratio_vs_simd_c", "forward >= 0.7x SIMD C (float64, all cores)")}
+T13_F32 = "float32 >= 1.5x float64 (issue 13)"
+
+
+def _new_peers(R, n):
+    """The issue-13 peers measured beside n devices: {key: summary}, {} in an older bench.json."""
+    return R["forward"][n].get("peers_interleaved", {})
 
 
 # =============================================================================
@@ -43,6 +54,16 @@ def summarize(R, device_counts):
     S["f32_speed_ratio"] = {n: fw[n]["float32"]["throughput"] / fw[n]["float64"]["throughput"]
                             for n in fw}
     S["f32_rel_diff"] = max(fw[n]["f32_vs_f64"]["max_rel_diff"] for n in fw)
+    # issue 13: jaxsus (float64, all devices) against the strongest peers interleaved with it
+    for key, _ in NEW_PEERS:
+        q = _new_peers(R, top).get(key)
+        ok = q is not None and "skipped" not in q
+        S[key] = {"throughput": q["throughput"] if ok else None,
+                  "ratio": fw[top]["float64"]["throughput"] / q["throughput"] if ok else None,
+                  "rel_diff_vs_numba": max((_new_peers(R, n)[key]["rel_diff_vs_numba"]
+                                            for n in fw if "rel_diff_vs_numba"
+                                            in _new_peers(R, n).get(key, {})), default=None),
+                  "skipped": None if ok else (q or {}).get("skipped", "not measured")}
     S["jax_vs_numba_rel_diff"] = max(v["max_rel_diff"] for k, v in R["agreement"].items()
                                      if k.endswith("vs_numba"))
     S["compile_forward_s"] = fw[one]["float64"]["compile_s"]
@@ -79,7 +100,7 @@ def summarize(R, device_counts):
         S["sharded_vs_unsharded"] = {
             "in_process": fw[top].get("sharded_vs_unsharded"),
             "across_processes": R["agreement"].get(f"jaxsus_{top}dev_vs_{one}dev_processes")}
-    T = R["targets"]
+    T = {**TARGETS, **R["targets"]}  # an older bench.json lacks the newer targets
     gh = S["grad_headline"]
     S["targets"] = {
         "forward >= 3x numba (float64, all cores)": S["speedup_vs_numba_all_cores"]
@@ -95,6 +116,11 @@ def summarize(R, device_counts):
         "jaxsus == numba to ~1e-9": S["jax_vs_numba_rel_diff"] <= T["jax_vs_numba_rel_diff"],
         "no recompilation on later calls": not recompiled,
     }
+    for key, (tkey, label) in T13.items():  # None: the peer was not measured (skipped)
+        r = S[key]["ratio"]
+        S["targets"][label] = None if r is None else r >= T[tkey]
+    S["targets"][T13_F32] = (min(S["f32_speed_ratio"].values())
+                             >= T["float32_speed_ratio_issue13"])
     if len(device_counts) > 1:
         ss = S["sharded_vs_unsharded"]
         S["targets"]["sharded == unsharded (bit-identical or <= 1e-14, a few ulp)"] = bool(
@@ -129,7 +155,7 @@ def _g(x):
 
 
 def _status(ok):
-    return "met" if ok else "NOT MET"
+    return "skipped" if ok is None else "met" if ok else "NOT MET"
 
 
 def _by_count(d):
@@ -174,12 +200,13 @@ def _header(R):
                  f"{st['seed']}, dt {st['dt'] * 1e3:g} ms, {cfg['n_roads']} roads x "
                  f"{cfg['n_steps']} steps = {size / M:.2f} M road-steps; {st['contact']} contact, "
                  f"{st['substeps']} RK4 step per period")
-    return Section(f"jaxsus benchmark (issue 4), {R['mode']} mode, {R['date']}", notes=notes)
+    return Section(f"jaxsus benchmark (issues 4, 13), {R['mode']} mode, {R['date']}", notes=notes)
 
 
 def _headline(R):
     """The figures of issue 4 against their targets (the table pasted into the README)."""
-    S, cfg, T, fw = R["summary"], R["config"], R["targets"], R["forward"]
+    S, cfg, fw = R["summary"], R["config"], R["forward"]
+    T = {**TARGETS, **R["targets"]}
     ns = sorted(fw, key=int)
     one, top = ns[0], ns[-1]
     ok = S["targets"]
@@ -203,6 +230,15 @@ def _headline(R):
                      f"{f64_top / M:.2f}",
                      f"numba prange {S['numba_threads']} thr: {S['numba_jaxsus_algo'] / M:.2f}",
                      f"{S['speedup_vs_numba_jaxsus_algo']:.2f} x", "", ""))
+    for key, name in NEW_PEERS:
+        q, (tkey, label) = S.get(key), T13[key]
+        if q is None:  # a summary from before issue 13
+            continue
+        peer = (f"{name} {S['numba_threads']} thr: {q['throughput'] / M:.2f}"
+                if q["ratio"] is not None else q["skipped"])
+        rows.append((f"forward float64, {_devs(top)} vs {name} (issue 13)", f"{f64_top / M:.2f}",
+                     peer, "" if q["ratio"] is None else f"{q['ratio']:.2f} x",
+                     f">= {_g(T[tkey])} x", _status(ok[label])))
     for key in ("numpy_loop", "solve_ivp_road"):
         q = R["numba"].get(key)
         if q:
@@ -216,12 +252,22 @@ def _headline(R):
                      f"float64: {f['float64']['throughput'] / M:.2f}", f"{ratio:.2f} x",
                      f">= {_g(T['float32_speed_ratio'])} x",
                      _status(ratio >= T["float32_speed_ratio"])))
+    if T13_F32 in ok:
+        worst = min(S["f32_speed_ratio"].items(), key=lambda kv: kv[1])
+        rows.append((f"forward float32 / float64, slowest ({_devs(worst[0])}; issue 13)",
+                     f"{worst[1]:.2f} x", "", "", f">= {_g(T['float32_speed_ratio_issue13'])} x",
+                     _status(ok[T13_F32])))
     rows.append(("float32 vs float64, max rel. metric difference", f"{S['f32_rel_diff']:.1e}", "",
                  "", f"<= {_g(T['float32_rel_diff'])}",
                  _status(ok["float32 within 1 % of float64"])))
     rows.append(("jaxsus vs numba, max rel. metric difference (float64)",
                  f"{S['jax_vs_numba_rel_diff']:.1e}", "", "",
                  f"~{_g(T['jax_vs_numba_rel_diff'])}", _status(ok["jaxsus == numba to ~1e-9"])))
+    for key, name in NEW_PEERS:
+        q = S.get(key)
+        if q and q["rel_diff_vs_numba"] is not None:
+            rows.append((f"{name} vs numba_batch, max rel. metric difference (float64)", "",
+                         f"{q['rel_diff_vs_numba']:.1e}", "", "", ""))
     for g in R["grad"]:
         if "skipped" in g or g["K"] != cfg["grad_headline_K"]:
             continue
@@ -249,7 +295,7 @@ def _headline(R):
     rows.append(("recompilation on 2nd and later calls",
                  ", ".join(S["recompiled_on_later_calls"]) or "none", "", "", "none",
                  _status(ok["no recompilation on later calls"])))
-    return Section("Headline figures (targets of issue 4: measured, not asserted)",
+    return Section("Headline figures (targets of issues 4 and 13: measured, not asserted)",
                    ("figure", "jaxsus", "peer (same run)", "ratio", "target", "status"), rows)
 
 
@@ -268,6 +314,10 @@ def _forward(R):
                      f["float64"]["throughput"], ref["throughput"], _busy(f["float64"])),
                  row(f"  numba_batch {ref['threads']} thr, interleaved", ref["best_s"],
                      ref["throughput"], ref["throughput"], _busy(ref)),
+                 *[row(f"  {name} {q['threads']} thr, interleaved", q["best_s"], q["throughput"],
+                       ref["throughput"], _busy(q))
+                   for key, name in NEW_PEERS
+                   for q in [_new_peers(R, n).get(key, {"skipped": True})] if "skipped" not in q],
                  row(f"jaxsus.simulate float32, {_devs(n)}", f["float32"]["best_s"],
                      f["float32"]["throughput"], ref["throughput"], _busy(f["float32"]))]
     rows.append(row(f"numba_batch prange, {thr_n} thr (own process)", nb["best_s"],
@@ -286,6 +336,10 @@ def _forward(R):
                             q["throughput"], nb["throughput"]))
     top = max(R["forward"], key=int)
     notes = []
+    for key, name in NEW_PEERS:
+        q = _new_peers(R, top).get(key)
+        if q and "skipped" in q:
+            notes.append(f"{name} peer {q['skipped']}")
     notes.append("vs numba: jaxsus rows against the numba_batch calls interleaved with them in the "
                  f"same process (same machine conditions); other rows against numba_batch {thr_n} "
                  "thr in its own process. numpy_loop / solve_ivp 'best s' = extrapolated to the "
@@ -295,6 +349,12 @@ def _forward(R):
                  f"{S['speedup_f32_vs_numba_all_cores']:.2f} x); 1 device "
                  f"{S['speedup_1dev_vs_numba_all_threads']:.2f} x; 1 device vs numba 1 thread "
                  f"{S['speedup_1dev_vs_numba_1thread']:.2f} x")
+    if _new_peers(R, top):
+        notes.append("issue-13 peers (one call of each after every numba_batch call, same process):"
+                     " SoA numba = peers_soa.py, prange over blocks of roads, roads innermost, "
+                     "fastmath; SIMD C = peer_simd.c, OpenMP blocks, omp simd over roads, libmvec "
+                     "exp/log; both solve the contact by 2 warm-started Newton steps without "
+                     "jaxsus's safeguards")
     return Section(f"Forward throughput ({cfg['n_roads']} roads x {cfg['n_steps']} steps)",
                    ("run", "best s", "M road-steps/s", "vs numba", "cores busy"), rows, notes)
 
@@ -315,6 +375,22 @@ def _compile(R):
                  "only; the float32 row follows float64 in the same process")
     notes.append(f"numba_batch compile (first call, tiny input): {R['numba']['compile_s']:.2f} s; "
                  f"first full call {R['numba']['batch']['first_s']:.2f} s")
+    peers13 = _new_peers(R, min(R["forward"], key=int))
+    q = peers13.get("soa_numba")
+    if q and "compile_s" in q:
+        vm = q["vector_math"]
+        vec = ", ".join(vm.get("ir_vector_intrinsics", [])) or "none"
+        notes.append(f"SoA numba compile: {q['compile_s']:.2f} s; exp/log vectorised by LLVM as "
+                     f"{vec}, executed as " + (", ".join(vm.get("vector_lib_calls", []))
+                                                if vm.get("vector_lib_calls") else
+                                                "scalar libm calls, one per lane (numba has no "
+                                                "SVML here)"))
+    q = peers13.get("simd_c")
+    if q and "build" in q:
+        b = q["build"]
+        notes.append(f"SIMD C build: {b['build_s']:.2f} s{' (cached)' if b['cached'] else ''}, "
+                     f"{b['version']} {b['flags']}, block {b['block']} roads; vector math: "
+                     f"{', '.join(b['vector_math']) or 'none'}")
     notes.append("recompilation on later calls: "
                  f"{', '.join(S['recompiled_on_later_calls']) or 'none'}")
     return Section("Compile / first call (fresh process)",
@@ -357,6 +433,12 @@ def _agreement(R):
             s = f["sharded_vs_unsharded"]
             rows.append(("sharded vs devices=None, same process", f"{s['max_rel_diff']:.2e}",
                          str(s["bit_identical"])))
+    for n, _ in _by_count(R["forward"]):
+        for key, name in NEW_PEERS:
+            q = _new_peers(R, n).get(key, {})
+            if "rel_diff_vs_numba" in q:
+                rows.append((f"{name} vs numba_batch (benchmark roads, beside {_devs(n)})",
+                             f"{q['rel_diff_vs_numba']:.2e}", ""))
     for key in ("numpy_loop", "solve_ivp_road"):
         q = R["numba"].get(key)
         if q:
@@ -403,7 +485,7 @@ def sections(R):
     if R["grad"]:
         out.append(_gradient(R))
     out += [_agreement(R), _scaling(R),
-            Section("Targets of issue 4 (measured, not asserted)", ("target", "status"),
+            Section("Targets of issues 4 and 13 (measured, not asserted)", ("target", "status"),
                     [(k, _status(ok)) for k, ok in R["summary"]["targets"].items()])]
     messages = _worker_messages(R)
     if messages:

@@ -49,32 +49,83 @@ def _metrics_dict(res):
     return {k: np.asarray(getattr(res.metrics, k)) for k in jaxsus.METRIC_NAMES}
 
 
-class _NumbaInterleaved:
-    """numba_batch timed in the jaxsus process, one call between jaxsus calls (same conditions)."""
+class _PeersInterleaved:
+    """The compiled peers timed in the jaxsus process, one call of each between jaxsus calls
+    (same machine conditions): `peers.numba_batch` (the straightforward loop), and the two
+    issue-13 peers, `peers_soa.soa_batch` (SoA numba) and `peer_simd.simd_batch` (SIMD C),
+    always in that order. The new peers' metrics are compared with numba_batch's."""
 
     def __init__(self, roads_np, label):
         import numba
+        import peer_simd
         import peers
+        import peers_soa
 
         self.peers, self.roads, self.label = peers, roads_np, label
         self.threads = numba.get_num_threads()
         self.calls = []
         self.ready = False
+        self.fns = {"soa_numba": peers_soa.soa_batch}
+        self.extra = {"soa_numba": {"threads": self.threads, "calls": []},
+                      "simd_c": {"threads": self.threads, "calls": []}}
+        if peer_simd.available():
+            self.fns["simd_c"] = lambda r, dt: peer_simd.simd_batch(r, dt, threads=self.threads)
+        else:
+            self.extra["simd_c"] = {"skipped": peer_simd.why_unavailable()}
+        self._soa, self._simd = peers_soa, peer_simd
+
+    def _warm_up(self):
+        """Compile (timed here: these peers have no worker of their own) and warm up."""
+        tiny = self.roads[:2, :10]
+        self.peers.numba_batch(tiny, DT)
+        self.peers.numba_batch(self.roads, DT)
+        for name, fn in self.fns.items():
+            _, t, _ = timed(lambda fn=fn: fn(tiny, DT))
+            fn(self.roads, DT)
+            self.extra[name]["first_call_tiny_s"] = t
+        e = self.extra["soa_numba"]
+        e["compile_s"] = self._soa.compile_s()
+        e["vector_math"] = self._soa.vector_math()
+        log(f"  SoA numba compile {e['compile_s']:.2f} s; vector math {e['vector_math']}")
+        if "simd_c" in self.fns:
+            e = self.extra["simd_c"]
+            e["build"] = self._simd.build_info()
+            log(f"  SIMD C build {e['build']['build_s']:.2f} s (cached {e['build']['cached']}); "
+                f"vector math {e['build']['vector_math']}")
+        else:
+            log(f"  SIMD C peer {self.extra['simd_c']['skipped']}")
+        self.ready = True
 
     def __call__(self):
-        if not self.ready:  # compile (timed in the numba worker) and warm up, not counted
-            self.peers.numba_batch(self.roads[:2, :10], DT)
-            self.peers.numba_batch(self.roads, DT)
-            self.ready = True
-        _, t, busy = timed(lambda: self.peers.numba_batch(self.roads, DT))
+        if not self.ready:
+            self._warm_up()
+        ref, t, busy = timed(lambda: self.peers.numba_batch(self.roads, DT))
         self.calls.append({"s": t, "cores_busy": busy})
         log(f"  {self.label} (interleaved) numba_batch {self.threads} thr: {t:.3f} s "
             f"({self.roads.size / t:.3g} road-steps/s), {busy:.2f} cores busy")
+        for name, fn in self.fns.items():
+            res, t, busy = timed(lambda fn=fn: fn(self.roads, DT))
+            e = self.extra[name]
+            e["calls"].append({"s": t, "cores_busy": busy})
+            e["rel_diff_vs_numba"], e["per_metric_vs_numba"] = max_rel(
+                res, ref, self.peers.METRIC_NAMES)
+            log(f"  {self.label} (interleaved) {name} {self.threads} thr: {t:.3f} s "
+                f"({self.roads.size / t:.3g} road-steps/s), {busy:.2f} cores busy, max rel diff "
+                f"vs numba_batch {e['rel_diff_vs_numba']:.1e}")
 
     def summary(self):
         best = min(c["s"] for c in self.calls)
         return {"threads": self.threads, "calls": self.calls, "best_s": best,
                 "throughput": self.roads.size / best}
+
+    def summary_new_peers(self):
+        out = {}
+        for name, e in self.extra.items():
+            if "skipped" not in e:
+                best = min(c["s"] for c in e["calls"])
+                e = {**e, "best_s": best, "throughput": self.roads.size / best}
+            out[name] = e
+        return out
 
 
 def worker_forward(a):
@@ -92,14 +143,15 @@ def worker_forward(a):
     for dtype in ("float64", "float32"):
         r = jax.block_until_ready(roads.astype(dtype))
         label = f"forward {dtype} {a['n_dev']} dev"
-        # numba interleaved with the float64 calls only: the headline comparison
-        nb = (_NumbaInterleaved(roads_np, label)
+        # the compiled peers interleaved with the float64 calls only: the headline
+        nb = (_PeersInterleaved(roads_np, label)
               if dtype == "float64" and a.get("interleave_numba") else None)
         res, out[dtype] = _jax_calls(lambda r=r: jaxsus.simulate(model, r, devices=devices),
                                      1 + a["repeats"], label, comp, size, between=nb)
         saved[dtype] = _metrics_dict(res)
         if nb is not None:
             out["numba_interleaved"] = nb.summary()
+            out["peers_interleaved"] = nb.summary_new_peers()
     if a["n_dev"] > 1:  # the same process, unsharded (one device): must not change results
         res, out["float64_unsharded"] = _jax_calls(
             lambda: jaxsus.simulate(model, roads, devices=None), 1 + a["repeats"],

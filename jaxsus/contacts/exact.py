@@ -51,7 +51,9 @@ def _halley_root(q, k_t, C, m, z_guess):
         z, lo, hi, err, _, _, it = carry
         active = ~(err <= tol)  # converged entries stay put; NaN counts as not converged
         zs = jnp.maximum(z, tiny)
-        Czm = C * zs**m
+        # exp(m log z), not z**m: XLA's pow costs more than its exp and log together
+        # (forward 1.2x faster in float64, 1.4x in float32 here), and z > 0 here.
+        Czm = C * jnp.exp(m * jnp.log(zs))
         r = Czm + k_t * (z - q)
         t = m * Czm / zs
         r1 = t + k_t  # dr/dz >= k_t > 0
