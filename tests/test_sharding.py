@@ -21,14 +21,11 @@ def test_sharded_equals_unsharded(soil, n_roads):
     model = jaxsus.Model(terrain=soil, controller=jaxsus.VIC())
     a = jaxsus.simulate(model, roads, trajectory=True, devices="auto")
     b = jaxsus.simulate(model, roads, trajectory=True, devices=None)
-    # Each road is on one device, but a block of another size vectorises the contact's
-    # exp/log differently in its last lanes: measured metrics 1.1e-16 relative, a_s 1.3e-15
-    # m/s^2 absolute (a_s up to 5 m/s^2; 0 for 4 roads).
-    for k in jaxsus.METRIC_NAMES:
+    for k in jaxsus.METRIC_NAMES:  # measured: bitwise equal (each road is on one device)
         np.testing.assert_allclose(np.asarray(getattr(a.metrics, k)),
                                    np.asarray(getattr(b.metrics, k)), rtol=1e-14, atol=0)
     np.testing.assert_allclose(np.asarray(a.trajectory.a_s), np.asarray(b.trajectory.a_s),
-                               rtol=0, atol=2e-14)
+                               rtol=1e-14, atol=1e-16)
     assert a.metrics.rms_body_acc.shape == (n_roads,)
 
 
