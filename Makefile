@@ -5,7 +5,7 @@ STAMP := $(VENV)/.jaxsus-installed
 
 .PHONY: install compare lint test test-min bench bench-quick clean
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml jaxsus/_version.py
 	python3 -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -e ".[test,bench]"
@@ -32,7 +32,7 @@ MIN_PINS := jax==0.6.1 jaxlib==0.6.1 equinox==0.12.2 numpy==1.26.4 jaxtyping==0.
 MIN_TESTS := tests/test_dynamics.py tests/test_sharding.py tests/test_contact.py \
 	tests/test_architecture.py tests/test_gradients.py tests/test_lqr.py
 
-$(VENV_MIN)/.jaxsus-installed: pyproject.toml
+$(VENV_MIN)/.jaxsus-installed: pyproject.toml jaxsus/_version.py
 	python3 -m venv $(VENV_MIN)
 	$(VENV_MIN)/bin/python -m pip install -q --upgrade pip
 	$(VENV_MIN)/bin/python -m pip install -q -e ".[test]" $(MIN_PINS)

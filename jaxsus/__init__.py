@@ -110,4 +110,5 @@ from .identification import (
     synthetic_plate_test as synthetic_plate_test,
     write_plate_test as write_plate_test,
 )
+from . import tuning as tuning
 from ._version import __version__ as __version__

@@ -21,6 +21,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from ._io import ensure_parent
 from ._metrics import METRIC_NAMES, Metrics
 from ._model import Model
 from ._progress import Progress
@@ -133,9 +134,7 @@ def simulate_batches(model: Model, roads, *, batch_size: int = DEFAULT_BATCH_SIZ
     else:
         done, out = 0, {k: np.full(n_roads, np.nan, roads.dtype) for k in METRIC_NAMES}
         if checkpoint:
-            d = os.path.dirname(checkpoint)
-            if d:
-                os.makedirs(d, exist_ok=True)
+            ensure_parent(checkpoint)
 
     n_batches = -(-n_roads // bs)
     bar = Progress(n_roads, "simulate", "roads", enabled=progress and n_batches > 1,

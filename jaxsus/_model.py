@@ -14,14 +14,13 @@ from jaxtyping import Array, Float
 
 from ._params import Vehicle
 from ._soil import AbstractTerrain, Rigid
-from ._validate import JaxsusError, check_positive, is_concrete, warn
-from .contacts import CONTACTS, AbstractContact, RigidContact, static_sinkage
+from ._validate import JaxsusError, check_positive, warn
+from .contacts import CONTACT_MODES, CONTACTS, AbstractContact, RigidContact, static_sinkage
 from .contacts._base import concrete_floats
 from .controllers import AbstractController, Passive
 
 DEFAULT_DT = 1e-3  # s: the ECU rate
 TERRAINS = ("rigid", "soft")  # `Rigid()` or a `Soil`
-CONTACT_MODES = tuple(CONTACTS)
 
 
 def _as_int(x):
@@ -94,8 +93,6 @@ def _warn_if_step_too_large(vehicle: Vehicle, dt, substeps: int) -> None:
     A run past it need not blow up (lift-off bounds it), so it would otherwise
     return wrong numbers silently. omega uses the rigid-road (stiffest) tire.
     """
-    if not all(is_concrete(x) for x in (vehicle.k_s, vehicle.m_u, vehicle.tire.k_t, dt)):
-        return
     vals = concrete_floats(vehicle.k_s + vehicle.tire.k_t, vehicle.m_u, dt)
     if vals is None:  # batched parameter sets: skip
         return

@@ -18,7 +18,6 @@ from jaxtyping import Array, Float
 from ._metrics import Sums
 from ._model import Model
 from ._params import Vehicle
-from .contacts import static_sinkage
 from .controllers import Deviation
 
 
@@ -61,11 +60,12 @@ def init_state(model: Model, z_r0) -> State:
     """Static equilibrium on the terrain in use, at rest (docs/model.md section 2)."""
     z_r0 = jnp.asarray(z_r0)
     dtype = z_r0.dtype
-    z_static = static_sinkage(model.vehicle, model.terrain).astype(dtype)
+    contact = model.contact_strategy
+    z_static = contact.static_sinkage(model.vehicle, model.terrain).astype(dtype)
     z_s0 = z_r0 - z_static
     y = (z_s0, jnp.zeros_like(z_s0), z_s0, jnp.zeros_like(z_s0))
     q_static = model.vehicle.static_tire_deflection.astype(dtype) + z_static
-    carry = model.contact_strategy.init(model.vehicle, model.terrain, z_static, q_static)
+    carry = contact.init(model.vehicle, model.terrain, z_static, q_static)
     return State(y=y, memory=model.controller.init_memory(dtype), contact=carry, z_s0=z_s0,
                  z_r0=z_r0, sums=Sums.zeros(dtype))
 

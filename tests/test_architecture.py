@@ -99,8 +99,9 @@ def _independent_lqr(q1, q2, q3):
 def test_riccati_inside_jit_matches_scipy_and_is_nan_without_a_solution():
     design = jax.jit(lambda q2, q3: jaxsus.lqr_design(jaxsus.Vehicle(), 0.8, q2, q3).K)
     for q2, q3 in ((1000.0, 1000.0), (10.0, 1e5), (1e4, 1.0)):
+        # the same solver outside a trace reaches 3e-13 against scipy (test_lqr.py)
         np.testing.assert_allclose(np.asarray(design(q2, q3)), _independent_lqr(0.8, q2, q3),
-                                   rtol=1e-8)
+                                   rtol=1e-11)
     # No stabilising solution (the body mode is free): NaN inside a trace, not garbage.
     assert np.all(np.isnan(np.asarray(design(0.0, 0.0))))
     # ... which simulate then reports instead of returning numbers.
@@ -126,22 +127,49 @@ def test_contact_strategies_are_selected_and_named(soil):
         jaxsus.Model(contact="magic")
 
 
-def test_unit_delay_strategy_is_the_delayed_fixed_point(soil):
-    """One period of the unit-delay strategy by hand: W from the previous sinkage, then f(W)."""
+def _bekker_sinkage(W, soil, b=0.30, D=0.90):
+    """Paper eq. 18 written out (docs/model.md section 2), for the default tire."""
+    n, kc, kphi = float(soil.n), float(soil.k_c), float(soil.k_phi)
+    return (3 * W / (b * (3 - n) * (kc / b + kphi) * np.sqrt(D))) ** (2 / (2 * n + 1))
+
+
+def test_unit_delay_strategy_is_the_delayed_fixed_point():
+    """Two periods of the unit delay against RK4 written out by hand: within a period every
+    stage uses the sinkage of the previous period start, W = k_t max(q - z_prev, 0)."""
     lete = jaxsus.get_soil("lete_sand")  # k_soil > k_t: the delayed loop converges
     model = jaxsus.Model(terrain=lete, contact="unit_delay")
-    v = model.vehicle
-    st = jaxsus.init_state(model, jnp.zeros(()))
+    m_s, m_u, k_s, c_s, k_t, dt = 420.0, 55.0, 40e3, 2.5e3, 230e3, 1e-3
+    W_s = (m_s + m_u) * 9.81
+    z_prev = _bekker_sinkage(W_s, lete)  # at rest
+    y = np.array([-z_prev, 0.0, -z_prev, 0.0])  # wheel z_static below the surface
     z_r = 0.004
-    _, obs = jaxsus.step(model, st, jnp.asarray(z_r))
-    z_static = float(jaxsus.static_sinkage(v, lete))
-    # At rest the wheel sits z_static below the surface: q = q_s + z_r - z_u, z_u = -z_static.
-    q = float(v.static_tire_deflection) + z_r + z_static
-    W = float(v.tire.k_t) * (q - z_static)
-    assert float(obs.W) == pytest.approx(W, rel=1e-14)
-    z_new = (W / float(jaxsus.wheel_coefficient(lete, v.tire.width, v.tire.diameter)[0])) ** (
-        1 / ((2 * float(lete.n) + 1) / 2))
-    assert float(obs.sinkage) == pytest.approx(z_new, rel=1e-12)
+
+    def f(y, z_sink):
+        W = k_t * max(W_s / k_t + z_r - y[2] - z_sink, 0.0)
+        fs = k_s * (y[0] - y[2]) + c_s * (y[1] - y[3])
+        return np.array([y[1], -fs / m_s, y[3], (fs + W - W_s) / m_u])
+
+    st = jaxsus.init_state(model, jnp.zeros(()))
+    for _ in range(2):
+        W0 = k_t * max(W_s / k_t + z_r - y[2] - z_prev, 0.0)
+        k1 = f(y, z_prev)
+        k2 = f(y + 0.5 * dt * k1, z_prev)
+        k3 = f(y + 0.5 * dt * k2, z_prev)
+        k4 = f(y + dt * k3, z_prev)
+        y = y + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        z_prev = _bekker_sinkage(W0, lete)  # what the next period's stages use
+        st, obs = jaxsus.step(model, st, jnp.asarray(z_r))
+        assert float(obs.W) == pytest.approx(W0, rel=1e-13)
+        assert float(obs.sinkage) == pytest.approx(z_prev, rel=1e-12)
+    np.testing.assert_allclose(np.asarray(st.y), y, rtol=1e-12, atol=1e-15)
+
+
+def test_rigid_contact_on_soil_starts_at_rest():
+    # The strategy owns the equilibrium: RigidContact ignores the soil, so it starts unsunk.
+    m = jaxsus.Model(terrain=jaxsus.get_soil(), contact=jaxsus.RigidContact())
+    res = jaxsus.simulate(m, jnp.zeros(100))
+    # (W - W_s) / k_t with W = k_t (W_s / k_t): one rounding, 1e-18 m
+    assert float(res.metrics.rms_body_acc) == 0.0 and float(res.metrics.rms_tire_defl) < 1e-15
 
 
 def test_compare_keeps_one_trajectory_and_reports_the_true_largest_peak(tmp_path, capsys):

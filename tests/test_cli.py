@@ -306,7 +306,7 @@ def _bad_file(tmp_path, kind):
     (["road", "--speed", "-5", "--out", "{out}"], "--speed must be > 0"),
     (["road", "--duration", "0", "--out", "{out}"], "--duration must be > 0"),
     (["road", "--dt", "0", "--out", "{out}"], "--dt must be > 0"),
-    (["road", "--out", "{badext}"], "road file must end in .npy or .csv or .txt"),
+    (["road", "--out", "{badext}"], "--out must end in .npy or .csv or .txt"),
     (["lqr", "--weights", "0.8", "0", "0"], "no stabilising solution"),
     (["simulate", "--road", "{road}", "--controller", "skyhook", "--skyhook-c", "1e7"],
      "non-finite metrics"),

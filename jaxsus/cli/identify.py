@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
+import warnings
 
 from .._io import ensure_parent
 from .._validate import JaxsusError
@@ -17,7 +17,8 @@ from ..identification import (IDENTIFY_METHODS, format_table1, identify, plot_id
 
 
 def _warn(msg: str) -> None:
-    print(f"jaxsus: warning: {msg}", file=sys.stderr)
+    # Through `warnings`, so `main` prints it as one line like every other warning.
+    warnings.warn(msg, RuntimeWarning, stacklevel=2)
 
 
 def run(args) -> int:

@@ -4,13 +4,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from .._road import DEFAULT_F_MIN, DEFAULT_ROAD_CLASS, DEFAULT_SPEED, GAINS
+from .._io import check_suffix
+from .._road import DEFAULT_F_MIN, DEFAULT_ROAD_CLASS, DEFAULT_SPEED, GAINS, ROAD_FILE_SUFFIXES
 from ._args import add_dt, positive_float, positive_int
 
 
 def run(args) -> int:
     import jaxsus as js
 
+    check_suffix(args.out, ROAD_FILE_SUFFIXES, "--out")  # before the work, naming the flag
     road = js.iso_road(args.road_class, args.speed, args.f_min, args.gain)
     n_steps = js.n_steps_for(args.duration, args.dt)
     roads = js.generate_roads(args.seed, road, args.n_roads, n_steps, args.dt)

@@ -47,6 +47,11 @@ class AbstractContact(eqx.Module):
     def stage(self, vehicle: Vehicle, terrain: AbstractTerrain, q, stage) -> Array:
         """W, N, at a later evaluation within the period."""
 
+    def static_sinkage(self, vehicle: Vehicle, terrain: AbstractTerrain) -> Float[Array, ""]:
+        """The sinkage at rest under this contact, m: where a simulation starts (default:
+        f(W_s) on soil, 0 on a rigid road)."""
+        return static_sinkage(vehicle, terrain)
+
     def check(self, vehicle: Vehicle, terrain: AbstractTerrain) -> None:
         """Construction-time warnings for this vehicle and terrain (default: none)."""
 

@@ -21,6 +21,9 @@ class RigidContact(AbstractContact):
 
     name: ClassVar[str] = "rigid"
 
+    def static_sinkage(self, vehicle, terrain):
+        return jnp.zeros(())  # whatever the terrain: this contact never sinks
+
     def init(self, vehicle, terrain, z_static, q_static):
         return None
 

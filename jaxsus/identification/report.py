@@ -109,4 +109,6 @@ def plot_identification(test: PlateTest, result: Identification, path: str | Non
             fig.savefig(ensure_parent(path))
         except OSError as e:
             raise JaxsusError(f"cannot write plot {path}: {e.strerror or e}") from None
+        except ValueError as e:  # matplotlib: unknown image format (the file extension)
+            raise JaxsusError(f"cannot write plot {path}: {e}") from None
     return fig

@@ -1,0 +1,24 @@
+"""Gain tuning of the VIC (in progress): the search space and the objective.
+
+`VICSpace` maps any real vector inside the admissible box of the VIC's fields;
+`Objective` is the loss of docs/model.md section 12 (metrics relative to
+passive on the same roads, constraint penalties). Both are thin layers over
+`jaxsus.simulate`: the loss of a parameter vector is
+
+    objective(simulate(model_with(space.to_vic(u, vic)), roads).metrics, passive_metrics)
+
+and `jax.grad` of it is the tuning gradient.
+"""
+
+from .loss import (
+    DEFAULT_PENALTY as DEFAULT_PENALTY,
+    DEFAULT_RATTLE as DEFAULT_RATTLE,
+    POWER_REF_W as POWER_REF_W,
+    Objective as Objective,
+)
+from .space import (
+    BASE_KEYS as BASE_KEYS,
+    GAIN_BOUNDS as GAIN_BOUNDS,
+    GAIN_KEYS as GAIN_KEYS,
+    VICSpace as VICSpace,
+)

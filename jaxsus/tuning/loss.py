@@ -1,0 +1,88 @@
+"""The tuning objective: a weighted sum of metrics relative to passive, plus constraint penalties.
+
+For a batch of roads (docs/model.md section 12):
+
+    L = w_acc J_acc + w_defl J_defl + w_tire J_tire + w_power P / P_ref + penalties,
+
+J_x the mean over roads of the per-road ratio of RMS metric x to the passive
+suspension on the same road, P the mean |power| in W (passive has none, so it
+is scaled by `POWER_REF_W`). Constraints enter as quadratic penalties
+mu relu(g)^2 on the relative violation g:
+
+- rattle space: the largest peak suspension deflection over the roads (every
+  road, the true max, not a surrogate) within `rattle` m;
+- road holding: J_tire <= 1 (on average over the roads);
+- optional power budget: P <= `power_budget` W (on average).
+"""
+
+from __future__ import annotations
+
+import math
+
+import equinox as eqx
+import jax.numpy as jnp
+
+from .._metrics import Metrics
+from .._validate import JaxsusError
+
+POWER_REF_W = 100.0  # W: scale of the power term (passive uses none)
+DEFAULT_RATTLE = 0.075  # m (docs/model.md section 12.3)
+DEFAULT_PENALTY = 100.0  # mu: a 10 % violation costs as much as 1 unit of relative RMS
+
+
+class Objective(eqx.Module):
+    """Weights and constraints of the tuning loss (static configuration, SI units).
+
+    **Fields:** `w_acc`, `w_defl`, `w_tire`, `w_power` (>= 0, not all 0; default comfort
+    only: 1, 0, 0, 0); `rattle` m (> 0, default 0.075); `road_holding` (keep J_tire <= 1,
+    default True); `power_budget` W (> 0) or None; `penalty` mu (> 0).
+    """
+
+    w_acc: float = eqx.field(static=True, default=1.0)
+    w_defl: float = eqx.field(static=True, default=0.0)
+    w_tire: float = eqx.field(static=True, default=0.0)
+    w_power: float = eqx.field(static=True, default=0.0)
+    rattle: float = eqx.field(static=True, default=DEFAULT_RATTLE)
+    road_holding: bool = eqx.field(static=True, default=True)
+    power_budget: float | None = eqx.field(static=True, default=None)
+    penalty: float = eqx.field(static=True, default=DEFAULT_PENALTY)
+
+    def __check_init__(self):
+        ws = (self.w_acc, self.w_defl, self.w_tire, self.w_power)
+        for name, w in zip(("w_acc", "w_defl", "w_tire", "w_power"), ws):
+            if not (math.isfinite(w) and w >= 0):
+                raise JaxsusError(f"tuning weight {name} must be a finite number >= 0, got {w}")
+        if not any(w > 0 for w in ws):
+            raise JaxsusError("tuning weights must not all be 0 (nothing to minimise)")
+        if not (math.isfinite(self.rattle) and self.rattle > 0):
+            raise JaxsusError(f"rattle space must be > 0 m, got {self.rattle}")
+        if self.power_budget is not None and not (math.isfinite(self.power_budget)
+                                                  and self.power_budget > 0):
+            raise JaxsusError(f"power budget must be > 0 W, got {self.power_budget}")
+        if not (math.isfinite(self.penalty) and self.penalty > 0):
+            raise JaxsusError(f"penalty must be > 0, got {self.penalty}")
+
+    def terms(self, metrics: Metrics, passive: Metrics) -> dict:
+        """Every term of the loss (dimensionless) and the quantities behind the constraints,
+        from per-road metrics of the controller and of passive on the same roads."""
+        rel = lambda k: jnp.mean(getattr(metrics, k) / getattr(passive, k))
+        J = {"acc": rel("rms_body_acc"), "defl": rel("rms_susp_defl"),
+             "tire": rel("rms_tire_defl")}
+        power = jnp.mean(metrics.mean_abs_power)
+        peak = jnp.max(metrics.peak_susp_defl)
+        relu2 = lambda g: jnp.maximum(g, 0.0) ** 2
+        pen_rattle = self.penalty * relu2(peak / self.rattle - 1.0)
+        pen_tire = self.penalty * relu2(J["tire"] - 1.0) if self.road_holding else 0.0 * power
+        pen_power = (self.penalty * relu2(power / self.power_budget - 1.0)
+                     if self.power_budget is not None else 0.0 * power)
+        objective = (self.w_acc * J["acc"] + self.w_defl * J["defl"] + self.w_tire * J["tire"]
+                     + self.w_power * power / POWER_REF_W)
+        return {"loss": objective + pen_rattle + pen_tire + pen_power, "objective": objective,
+                "rel_rms_body_acc": J["acc"], "rel_rms_susp_defl": J["defl"],
+                "rel_rms_tire_defl": J["tire"], "mean_abs_power_w": power,
+                "max_peak_susp_defl_m": peak, "penalty_rattle": pen_rattle,
+                "penalty_road_holding": pen_tire, "penalty_power": pen_power}
+
+    def __call__(self, metrics: Metrics, passive: Metrics):
+        """The scalar loss."""
+        return self.terms(metrics, passive)["loss"]

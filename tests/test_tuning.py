@@ -1,0 +1,128 @@
+"""The tuning search space and objective (docs/model.md section 12)."""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import jaxsus
+from jaxsus.tuning import GAIN_KEYS, Objective, VICSpace
+
+VIC = jaxsus.VIC()
+SPACE = VICSpace.for_vic(VIC, 420.0)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.floats(-1e6, 1e6), min_size=SPACE.size, max_size=SPACE.size))
+def test_any_real_vector_maps_strictly_inside_the_box(u):
+    x = np.asarray(SPACE.values(jnp.asarray(u)))
+    assert np.all(x > np.asarray(SPACE.lo)) and np.all(x < np.asarray(SPACE.hi)), x
+    v = SPACE.to_vic(jnp.asarray(u), VIC)
+    M_d, C_d, K_d = v.impedance(0.01, 2.0, 420.0)  # a valid controller: finite impedances
+    assert all(np.isfinite(float(z)) for z in (M_d, C_d, K_d))
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.floats(-12.0, 12.0), min_size=SPACE.size, max_size=SPACE.size))
+def test_round_trip(u):
+    u = np.asarray(u)
+    back = SPACE.from_vic(SPACE.to_vic(jnp.asarray(u), VIC))
+    # sigmoid then logit: exact up to the rounding of x (1e-16 of the box) amplified by
+    # logit's slope 1 / (s (1 - s)) ~ e^|u| near the edges
+    assert np.all(np.abs(back - u) <= 1e-12 * (1.0 + np.exp(np.abs(u)))), back - u
+
+
+def test_defaults_are_reproduced_and_bounds_are_the_vics_own():
+    v = SPACE.to_vic(jnp.asarray(SPACE.from_vic(VIC)), VIC)
+    for k, f in (("M_base", "M_base"), ("C_base", "C_base"), ("K_base", "K_base"),
+                 ("alpha", "alpha"), ("lambda", "lambda_"), ("epsilon", "epsilon")):
+        assert float(getattr(v, f)) == pytest.approx(float(getattr(VIC, f)), rel=1e-9), k
+    b = dict(zip(SPACE.keys, zip(SPACE.lo, SPACE.hi)))
+    assert b["M_base"] == (420.0, 3000.0)  # default M_range [m_s, 3000]
+    assert b["C_base"] == (0.0, 8000.0) and b["K_base"] == (0.0, 30000.0)
+
+
+def test_fixed_impedance_tunes_the_bases_with_every_gain_zero():
+    sp = VICSpace.for_vic(VIC, 420.0, fixed_impedance=True)
+    assert sp.keys == ("M_base", "C_base", "K_base") and sp.fixed_impedance
+    v = sp.to_vic(jnp.zeros(3), VIC)
+    assert all(float(getattr(v, "lambda_" if k == "lambda" else k)) == 0.0 for k in GAIN_KEYS)
+    # the impedance is then constant: M, C, K do not move with d or a
+    assert [float(x) for x in v.impedance(0.0, 0.0, 420.0)] == \
+        [float(x) for x in v.impedance(0.02, 7.0, 420.0)]
+
+
+@pytest.fixture(scope="module")
+def setup():
+    soil = jaxsus.get_soil()
+    roads = jaxsus.generate_roads(11, jaxsus.iso_road("C"), 2, 400, 1e-3)
+    passive = jaxsus.simulate(jaxsus.Model(terrain=soil), roads).metrics
+    return soil, roads, passive
+
+
+def test_passive_scores_one_on_every_relative_term(setup):
+    soil, roads, passive = setup
+    t = Objective(w_defl=1.0, w_tire=1.0).terms(passive, passive)
+    for k in ("rel_rms_body_acc", "rel_rms_susp_defl", "rel_rms_tire_defl"):
+        assert float(t[k]) == 1.0
+    assert float(t["mean_abs_power_w"]) == 0.0 and float(t["penalty_road_holding"]) == 0.0
+    assert float(t["max_peak_susp_defl_m"]) == float(np.max(np.asarray(passive.peak_susp_defl)))
+
+
+def test_loss_terms_against_a_direct_computation(setup):
+    soil, roads, passive = setup
+    m = jaxsus.simulate(jaxsus.Model(terrain=soil, controller=VIC), roads).metrics
+    obj = Objective(w_acc=1.0, w_defl=0.5, w_tire=0.25, w_power=2.0, rattle=0.01,
+                    power_budget=10.0, penalty=7.0)
+    a = {k: np.asarray(getattr(m, k)) for k in jaxsus.METRIC_NAMES}
+    p = {k: np.asarray(getattr(passive, k)) for k in jaxsus.METRIC_NAMES}
+    J = [np.mean(a[k] / p[k]) for k in ("rms_body_acc", "rms_susp_defl", "rms_tire_defl")]
+    P = np.mean(a["mean_abs_power"])
+    expected = (J[0] + 0.5 * J[1] + 0.25 * J[2] + 2.0 * P / 100.0
+                + 7.0 * max(np.max(a["peak_susp_defl"]) / 0.01 - 1, 0) ** 2
+                + 7.0 * max(J[2] - 1, 0) ** 2 + 7.0 * max(P / 10.0 - 1, 0) ** 2)
+    assert float(obj(m, passive)) == pytest.approx(expected, rel=1e-13)
+
+
+def test_loss_gradient_against_central_differences(setup):
+    soil, roads, passive = setup
+    # Every term on, and the rattle penalty active (0.012 m is below the peaks here).
+    obj = Objective(w_acc=1.0, w_defl=0.3, w_tire=0.3, w_power=0.5, rattle=0.012,
+                    power_budget=20.0)
+    model = jaxsus.Model(terrain=soil, controller=VIC)
+
+    def loss(u):
+        m = eqx.tree_at(lambda m: m.controller, model, SPACE.to_vic(u, VIC))
+        return obj(jaxsus.simulate(m, roads).metrics, passive)
+
+    u0 = jnp.asarray(SPACE.from_vic(VIC)) + 0.3
+    g = np.asarray(jax.grad(loss)(u0))
+    assert float(obj.terms(jaxsus.simulate(eqx.tree_at(
+        lambda m: m.controller, model, SPACE.to_vic(u0, VIC)), roads).metrics,
+        passive)["penalty_rattle"]) > 0
+    h = 1e-5
+    for i in range(SPACE.size):
+        e = jnp.zeros(SPACE.size).at[i].set(h)
+        fd = (float(loss(u0 + e)) - float(loss(u0 - e))) / (2 * h)
+        assert g[i] == pytest.approx(fd, rel=1e-5, abs=1e-9 * np.max(np.abs(g))), \
+            (SPACE.keys[i], g[i], fd)
+
+
+@pytest.mark.parametrize("kwargs,match", [
+    (dict(w_acc=-1.0), "w_acc must be a finite number >= 0"),
+    (dict(w_acc=0.0), "must not all be 0"),
+    (dict(rattle=0.0), "rattle space must be > 0 m"),
+    (dict(power_budget=-5.0), "power budget must be > 0 W"),
+    (dict(penalty=0.0), "penalty must be > 0"),
+])
+def test_bad_objectives_are_refused(kwargs, match):
+    with pytest.raises(jaxsus.JaxsusError, match=match):
+        Objective(**kwargs)
+
+
+def test_empty_range_is_refused():
+    with pytest.raises(jaxsus.JaxsusError, match="tuning bounds of C_base"):
+        VICSpace.for_vic(jaxsus.VIC(C_range=(100.0, 100.0)), 420.0)
