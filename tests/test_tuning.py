@@ -126,3 +126,72 @@ def test_bad_objectives_are_refused(kwargs, match):
 def test_empty_range_is_refused():
     with pytest.raises(jaxsus.JaxsusError, match="tuning bounds of C_base"):
         VICSpace.for_vic(jaxsus.VIC(C_range=(100.0, 100.0)), 420.0)
+
+
+# --------------------------------------------------------------------------------------
+# The loop
+# --------------------------------------------------------------------------------------
+def _vic_model():
+    return jaxsus.Model(terrain=jaxsus.get_soil(), controller=jaxsus.VIC())
+
+
+def _heldout_loss(model, vic, roads, obj):
+    passive = jaxsus.simulate(eqx.tree_at(lambda m: m.controller, model, jaxsus.Passive()),
+                              roads).metrics
+    m = jaxsus.simulate(eqx.tree_at(lambda m: m.controller, model, vic), roads).metrics
+    return float(obj(m, passive))
+
+
+def test_a_short_run_lowers_the_heldout_loss():
+    from jaxsus.tuning import heldout_roads, tune
+
+    model, road = _vic_model(), jaxsus.iso_road("C", 20.0)
+    res = tune(model, road, n_roads=8, n_steps=1000, steps=10, lr=0.05, seed=0,
+               progress=False)
+    held = heldout_roads(0, road, 16, 1000, 1e-3)
+    before = _heldout_loss(model, model.controller, held, Objective())
+    after = _heldout_loss(model, res.vic, held, Objective())
+    assert after < before - 0.01, (before, after)  # measured 0.673 -> 0.647
+    assert len(res.history) == 10 and all(np.isfinite(h["loss"]) for h in res.history)
+    # every iterate is an admissible VIC
+    x = dict(zip(SPACE.keys, SPACE.values(jnp.asarray(res.u))))
+    assert 420.0 < float(x["M_base"]) < 3000.0
+
+
+def test_heldout_roads_never_meet_training_roads():
+    from jaxsus.tuning import heldout_roads, train_roads
+
+    road = jaxsus.iso_road("C")
+    held = np.asarray(heldout_roads(3, road, 4, 50, 1e-3))
+    for k in range(5):
+        train = np.asarray(train_roads(3, k, road, 4, 50, 1e-3))
+        assert not np.any(np.isin(held[:, 1:], train[:, 1:]))
+
+
+def test_kill_and_resume_gives_the_uninterrupted_parameters(tmp_path):
+    from jaxsus.tuning import tune
+
+    model, road = _vic_model(), jaxsus.iso_road("C")
+    kw = dict(n_roads=2, n_steps=200, steps=5, lr=0.05, seed=4, progress=False)
+    whole = tune(model, road, **kw)
+    ck = tmp_path / "run" / "tune.npz"
+    first = tune(model, road, checkpoint=str(ck), checkpoint_every=1, stop_after=2, **kw)
+    assert len(first.history) == 2 and ck.exists()
+    resumed = tune(model, road, checkpoint=str(ck), checkpoint_every=1, **kw)
+    np.testing.assert_array_equal(resumed.u, whole.u)
+    assert [h["loss"] for h in resumed.history] == [h["loss"] for h in whole.history]
+    # a checkpoint of other settings is refused
+    with pytest.raises(jaxsus.JaxsusError, match="other settings"):
+        tune(model, road, checkpoint=str(ck), **{**kw, "lr": 0.1})
+
+
+def test_tune_refuses_bad_input():
+    from jaxsus.tuning import tune
+
+    road = jaxsus.iso_road("C")
+    with pytest.raises(jaxsus.JaxsusError, match="controller is a VIC"):
+        tune(jaxsus.Model(), road)
+    with pytest.raises(jaxsus.JaxsusError, match="lr must be > 0"):
+        tune(_vic_model(), road, lr=-1.0)
+    with pytest.raises(jaxsus.JaxsusError, match="steps must be an integer >= 1"):
+        tune(_vic_model(), road, steps=0)

@@ -1,4 +1,4 @@
-"""Gain tuning of the VIC (in progress): the search space and the objective.
+"""Gain tuning of the VIC (in progress): the search space, the objective and the loop.
 
 `VICSpace` maps any real vector inside the admissible box of the VIC's fields;
 `Objective` is the loss of docs/model.md section 12 (metrics relative to
@@ -15,6 +15,12 @@ from .loss import (
     DEFAULT_RATTLE as DEFAULT_RATTLE,
     POWER_REF_W as POWER_REF_W,
     Objective as Objective,
+)
+from .optimise import (
+    TuneResult as TuneResult,
+    heldout_roads as heldout_roads,
+    train_roads as train_roads,
+    tune as tune,
 )
 from .space import (
     BASE_KEYS as BASE_KEYS,

@@ -1,0 +1,181 @@
+"""The tuning loop: Adam on the unconstrained VIC vector, fresh roads every step, checkpoints.
+
+A thin layer over `simulate`: each step draws its training roads from keys
+derived from the seed and the step number (so a resumed run sees exactly the
+roads the uninterrupted one saw), simulates the VIC and the passive car on
+them, and takes one optax update of `Objective` through `jax.grad`. Held-out
+roads come from a key that training never uses (docs/model.md section 12.2).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+import time
+from dataclasses import dataclass, field
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from .._io import ensure_parent
+from .._model import Model
+from .._progress import Progress
+from .._road import Road, generate_roads
+from .._simulate import simulate
+from .._validate import JaxsusError
+from ..controllers import VIC, Passive
+from .loss import Objective
+from .space import VICSpace
+
+TRAIN_TAG, HELDOUT_TAG = 0, 1  # fold_in tags: training and held-out keys never meet
+REMAT_SEGMENT = 100  # periods: bounds the gradient's memory on long roads
+
+
+@dataclass
+class TuneResult:
+    """What `tune` returns: the tuned VIC, its vector, and the history (one dict per step)."""
+
+    vic: VIC
+    u: np.ndarray
+    history: list = field(default_factory=list)
+
+
+def train_roads(seed: int, step: int, road: Road, n_roads: int, n_steps: int, dt: float):
+    """The training roads of `step` (fixed per seed and step; `step` 0 for a fixed set)."""
+    key = jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(seed), TRAIN_TAG), step)
+    return generate_roads(key, road, n_roads, n_steps, dt)
+
+
+def heldout_roads(seed: int, road: Road, n_roads: int, n_steps: int, dt: float):
+    """Held-out roads: a key no training step uses."""
+    key = jax.random.fold_in(jax.random.PRNGKey(seed), HELDOUT_TAG)
+    return generate_roads(key, road, n_roads, n_steps, dt)
+
+
+def _loss_fn(space: VICSpace, objective: Objective, model: Model):
+    def loss(u, roads):
+        vic_model = eqx.tree_at(lambda m: m.controller, model, space.to_vic(u, model.controller))
+        passive = jax.lax.stop_gradient(simulate(eqx.tree_at(
+            lambda m: m.controller, model, Passive()), roads, throw=False).metrics)
+        metrics = simulate(vic_model, roads, remat_segment=REMAT_SEGMENT, throw=False).metrics
+        terms = objective.terms(metrics, passive)
+        return terms["loss"], terms
+    return loss
+
+
+def _fingerprint(settings: dict) -> str:
+    return hashlib.blake2b(json.dumps(settings, sort_keys=True).encode(),
+                           digest_size=16).hexdigest()
+
+
+def _save(path, fp, step, u, opt_state, history):
+    leaves = jax.tree.leaves(opt_state)
+    fd, tmp = tempfile.mkstemp(dir=os.path.dirname(os.path.abspath(path)), suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            np.savez(fh, fingerprint=np.asarray(fp), step=np.asarray(step), u=np.asarray(u),
+                     history=np.asarray(json.dumps(history)),
+                     **{f"opt_{i}": np.asarray(x) for i, x in enumerate(leaves)})
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)  # atomic: a kill never leaves a torn checkpoint
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
+
+
+def _load(path, fp, opt_state):
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            if str(z["fingerprint"]) != fp:
+                raise JaxsusError(f"checkpoint {path} belongs to a tuning run with other "
+                                  "settings; delete it or choose another --out")
+            treedef = jax.tree.structure(opt_state)
+            n = treedef.num_leaves
+            leaves = [jnp.asarray(z[f"opt_{i}"]) for i in range(n)]
+            return (int(z["step"]), np.array(z["u"]), jax.tree.unflatten(treedef, leaves),
+                    json.loads(str(z["history"])))
+    except JaxsusError:
+        raise
+    except Exception as e:  # noqa: BLE001 - numpy raises many types for a bad file
+        raise JaxsusError(f"checkpoint {path} could not be read ({e})") from None
+
+
+def tune(model: Model, road: Road, *, space: VICSpace | None = None,
+         objective: Objective | None = None, n_roads: int = 64, n_steps: int = 2000,
+         steps: int = 100, lr: float = 0.05, seed: int = 0, fixed_roads: bool = False,
+         checkpoint: str | None = None, checkpoint_every: int = 10, stop_after: int | None = None,
+         progress: bool = True) -> TuneResult:
+    """Tune `model.controller` (a `VIC`) on roads of `road` by Adam on its unconstrained vector.
+
+    **Arguments:** `space` (default `VICSpace.for_vic`), `objective` (default comfort only,
+    rattle 0.075 m, road holding); `n_roads` x `n_steps` training roads per step at
+    `model.dt`; `steps` updates; `lr` the peak learning rate (Adam with global-norm
+    clipping 1 and a cosine decay); `seed`; `fixed_roads` one training set instead of
+    fresh roads each step; `checkpoint` an `.npz` written every `checkpoint_every` steps
+    and at the end; an existing one (same settings) is resumed, reproducing the
+    uninterrupted run; `stop_after` ends after that many steps of this call (to test
+    resuming).
+
+    **Returns:** `TuneResult` (the tuned `VIC`, its vector `u`, the per-step history).
+    """
+    if not isinstance(model.controller, VIC):
+        raise JaxsusError("tune needs a model whose controller is a VIC")
+    for name, v, lo in (("n_roads", n_roads, 1), ("n_steps", n_steps, 2), ("steps", steps, 1),
+                        ("checkpoint_every", checkpoint_every, 1)):
+        if int(v) != v or v < lo:
+            raise JaxsusError(f"{name} must be an integer >= {lo}, got {v!r}")
+    if not (np.isfinite(lr) and lr > 0):
+        raise JaxsusError(f"lr must be > 0, got {lr}")
+    space = VICSpace.for_vic(model.controller, float(model.vehicle.m_s)) if space is None \
+        else space
+    objective = Objective() if objective is None else objective
+    schedule = optax.cosine_decay_schedule(lr, steps, alpha=0.1)
+    opt = optax.chain(optax.clip_by_global_norm(1.0), optax.adam(schedule))
+    u = jnp.asarray(space.from_vic(model.controller))
+    opt_state = opt.init(u)
+    loss = _loss_fn(space, objective, model)
+
+    @jax.jit
+    def update(u, opt_state, roads):
+        (value, terms), g = jax.value_and_grad(loss, has_aux=True)(u, roads)
+        upd, opt_state = opt.update(g, opt_state, u)
+        return optax.apply_updates(u, upd), opt_state, terms
+
+    settings = {"space": [space.keys, space.lo, space.hi], "objective": repr(objective),
+                "model": repr(jax.tree.map(lambda x: np.asarray(x).tolist(), model)),
+                "road": repr(jax.tree.map(lambda x: np.asarray(x).tolist(), road)),
+                "n_roads": n_roads, "n_steps": n_steps, "steps": steps, "lr": lr,
+                "seed": seed, "fixed_roads": fixed_roads}
+    fp = _fingerprint(settings)
+    start, history = 0, []
+    if checkpoint and os.path.exists(checkpoint):
+        start, u_np, opt_state, history = _load(checkpoint, fp, opt_state)
+        u = jnp.asarray(u_np)
+    elif checkpoint:
+        ensure_parent(checkpoint)
+    dt = float(model.dt)
+    bar = Progress(steps, "tune", "steps", enabled=progress, start=start, every_s=5.0)
+    t0 = time.perf_counter()
+    last = steps if stop_after is None else min(steps, start + int(stop_after))
+    try:
+        for k in range(start, last):
+            roads = train_roads(seed, 0 if fixed_roads else k, road, n_roads, n_steps, dt)
+            u, opt_state, terms = update(u, opt_state, roads)
+            history.append({"step": k, "lr": float(schedule(k)),
+                            "wall_s": time.perf_counter() - t0,
+                            **{name: float(v) for name, v in terms.items()}})
+            if not np.isfinite(history[-1]["loss"]):
+                raise JaxsusError(f"tuning diverged at step {k} (non-finite loss): lower lr")
+            if checkpoint and ((k + 1) % checkpoint_every == 0 or k + 1 == last):
+                _save(checkpoint, fp, k + 1, u, opt_state, history)
+            bar.update(k + 1)
+    finally:
+        bar.close()
+    return TuneResult(vic=space.to_vic(u, model.controller), u=np.asarray(u), history=history)
