@@ -195,3 +195,54 @@ def test_tune_refuses_bad_input():
         tune(_vic_model(), road, lr=-1.0)
     with pytest.raises(jaxsus.JaxsusError, match="steps must be an integer >= 1"):
         tune(_vic_model(), road, steps=0)
+
+
+def test_cli_tune_writes_its_files_and_the_tuned_file_simulates(tmp_path, capsys):
+    import json
+
+    from jaxsus.cli import main
+
+    out = tmp_path / "t"
+    argv = ["tune", "--n-roads", "2", "--duration", "0.2", "--steps", "2", "--n-heldout", "2",
+            "--heldout-duration", "0.2", "--out", str(out), "--no-progress"]
+    assert main(argv) == 0
+    printed = capsys.readouterr().out
+    for name in ("vic_tuned.json", "history.csv", "loss.png", "heldout.json", "checkpoint.npz"):
+        assert (out / name).exists(), name
+    tuned = jaxsus.VIC.from_json(str(out / "vic_tuned.json"))
+    assert set(json.loads((out / "vic_tuned.json").read_text())) == set(VIC.to_dict())
+    held = json.loads((out / "heldout.json").read_text())
+    ctrl = held["scenarios"][0]["controllers"]
+    assert set(ctrl) == {"passive", "lqr_paper", "vic_untuned", "vic_tuned"}
+    assert ctrl["passive"]["rms_body_acc"]["relative_to_passive"] == 1.0
+    # The printed tuned row is the file's controller simulated on the held-out roads.
+    from jaxsus.tuning import heldout_roads
+
+    roads = heldout_roads(0, jaxsus.iso_road("C", 20.0), 2, 200, 1e-3)
+    m = jaxsus.simulate(jaxsus.Model(terrain=jaxsus.get_soil(), controller=tuned), roads)
+    assert float(np.mean(m.metrics.rms_body_acc)) == pytest.approx(
+        ctrl["vic_tuned"]["rms_body_acc"]["mean"], rel=1e-10)
+    assert "vic_tuned" in printed
+    # The same command again without --resume is refused (the checkpoint would be reused).
+    assert main(argv) == 2
+    assert "pass --resume" in capsys.readouterr().err
+    # ... and with --resume it finishes at once from the checkpoint.
+    assert main(argv + ["--resume"]) == 0
+
+
+@pytest.mark.parametrize("extra,match", [
+    (["--weights", "-1", "0", "0", "0"], "--weights must be >= 0"),
+    (["--weights", "0", "0", "0", "0"], "must not all be 0"),
+    (["--classes", "Q"], "road class must be one of A-H"),
+    (["--rattle", "0"], "--rattle must be > 0"),
+    (["--power-budget", "-3"], "--power-budget must be > 0"),
+])
+def test_cli_tune_refuses_bad_input(tmp_path, capsys, extra, match):
+    from jaxsus.cli import main
+
+    try:
+        code = main(["tune", "--out", str(tmp_path / "x"), "--steps", "1"] + extra)
+    except SystemExit as e:  # argparse's own checks
+        code = e.code
+    err = capsys.readouterr().err
+    assert code == 2 and match in err and len(err.strip().splitlines()) == 1, err

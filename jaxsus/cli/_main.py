@@ -8,11 +8,11 @@ import warnings
 
 from .._validate import JaxsusError
 from .._version import __version__
-from . import compare, identify, lqr, road, simulate, soil_test, soils
+from . import compare, identify, lqr, road, simulate, soil_test, soils, tune
 from ._args import EXIT_USAGE, Parser
 
 # Order of `jaxsus --help`. A new subcommand is a module with `register(subparsers)`.
-SUBCOMMANDS = (simulate, road, lqr, compare, soils, identify, soil_test)
+SUBCOMMANDS = (simulate, road, lqr, compare, soils, identify, soil_test, tune)
 
 
 def build_parser() -> Parser:

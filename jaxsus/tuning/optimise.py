@@ -45,25 +45,33 @@ class TuneResult:
     history: list = field(default_factory=list)
 
 
-def train_roads(seed: int, step: int, road: Road, n_roads: int, n_steps: int, dt: float):
-    """The training roads of `step` (fixed per seed and step; `step` 0 for a fixed set)."""
+def train_roads(seed: int, step: int, road: Road, n_roads: int, n_steps: int, dt: float,
+                scenario: int = 0):
+    """The training roads of `step` for scenario `scenario` (fixed per seed, step and
+    scenario; `step` 0 for a fixed set)."""
     key = jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(seed), TRAIN_TAG), step)
-    return generate_roads(key, road, n_roads, n_steps, dt)
+    return generate_roads(jax.random.fold_in(key, scenario), road, n_roads, n_steps, dt)
 
 
-def heldout_roads(seed: int, road: Road, n_roads: int, n_steps: int, dt: float):
-    """Held-out roads: a key no training step uses."""
-    key = jax.random.fold_in(jax.random.PRNGKey(seed), HELDOUT_TAG)
+def heldout_roads(seed: int, road: Road, n_roads: int, n_steps: int, dt: float,
+                  scenario: int = 0):
+    """Held-out roads of scenario `scenario`: a key no training step uses."""
+    key = jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(seed), HELDOUT_TAG), scenario)
     return generate_roads(key, road, n_roads, n_steps, dt)
 
 
 def _loss_fn(space: VICSpace, objective: Objective, model: Model):
-    def loss(u, roads):
+    def one(u, roads):
         vic_model = eqx.tree_at(lambda m: m.controller, model, space.to_vic(u, model.controller))
         passive = jax.lax.stop_gradient(simulate(eqx.tree_at(
             lambda m: m.controller, model, Passive()), roads, throw=False).metrics)
         metrics = simulate(vic_model, roads, remat_segment=REMAT_SEGMENT, throw=False).metrics
-        terms = objective.terms(metrics, passive)
+        return objective.terms(metrics, passive)
+
+    def loss(u, road_sets):
+        # Several scenarios train one robust gain set: every term averaged over them.
+        terms = [one(u, r) for r in road_sets]
+        terms = {k: sum(t[k] for t in terms) / len(terms) for k in terms[0]}
         return terms["loss"], terms
     return loss
 
@@ -107,12 +115,15 @@ def _load(path, fp, opt_state):
         raise JaxsusError(f"checkpoint {path} could not be read ({e})") from None
 
 
-def tune(model: Model, road: Road, *, space: VICSpace | None = None,
+def tune(model: Model, road: Road | tuple[Road, ...], *, space: VICSpace | None = None,
          objective: Objective | None = None, n_roads: int = 64, n_steps: int = 2000,
          steps: int = 100, lr: float = 0.05, seed: int = 0, fixed_roads: bool = False,
          checkpoint: str | None = None, checkpoint_every: int = 10, stop_after: int | None = None,
          progress: bool = True) -> TuneResult:
     """Tune `model.controller` (a `VIC`) on roads of `road` by Adam on its unconstrained vector.
+
+    `road` may be a tuple of `Road`s (several classes or speeds): one gain set is trained
+    on all of them, the loss averaged over the scenarios.
 
     **Arguments:** `space` (default `VICSpace.for_vic`), `objective` (default comfort only,
     rattle 0.075 m, road holding); `n_roads` x `n_steps` training roads per step at
@@ -125,6 +136,9 @@ def tune(model: Model, road: Road, *, space: VICSpace | None = None,
 
     **Returns:** `TuneResult` (the tuned `VIC`, its vector `u`, the per-step history).
     """
+    scenarios = tuple(road) if isinstance(road, (tuple, list)) else (road,)
+    if not scenarios or not all(isinstance(r, Road) for r in scenarios):
+        raise JaxsusError("road must be a Road or a non-empty tuple of Roads")
     if not isinstance(model.controller, VIC):
         raise JaxsusError("tune needs a model whose controller is a VIC")
     for name, v, lo in (("n_roads", n_roads, 1), ("n_steps", n_steps, 2), ("steps", steps, 1),
@@ -150,7 +164,7 @@ def tune(model: Model, road: Road, *, space: VICSpace | None = None,
 
     settings = {"space": [space.keys, space.lo, space.hi], "objective": repr(objective),
                 "model": repr(jax.tree.map(lambda x: np.asarray(x).tolist(), model)),
-                "road": repr(jax.tree.map(lambda x: np.asarray(x).tolist(), road)),
+                "road": repr(jax.tree.map(lambda x: np.asarray(x).tolist(), scenarios)),
                 "n_roads": n_roads, "n_steps": n_steps, "steps": steps, "lr": lr,
                 "seed": seed, "fixed_roads": fixed_roads}
     fp = _fingerprint(settings)
@@ -166,7 +180,8 @@ def tune(model: Model, road: Road, *, space: VICSpace | None = None,
     last = steps if stop_after is None else min(steps, start + int(stop_after))
     try:
         for k in range(start, last):
-            roads = train_roads(seed, 0 if fixed_roads else k, road, n_roads, n_steps, dt)
+            roads = tuple(train_roads(seed, 0 if fixed_roads else k, r, n_roads, n_steps, dt, i)
+                          for i, r in enumerate(scenarios))
             u, opt_state, terms = update(u, opt_state, roads)
             history.append({"step": k, "lr": float(schedule(k)),
                             "wall_s": time.perf_counter() - t0,

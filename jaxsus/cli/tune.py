@@ -1,0 +1,185 @@
+"""`jaxsus tune`: gradient tuning of the VIC on random roads, judged on held-out roads."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import time
+
+import numpy as np
+
+from .._io import ensure_parent
+from .._metrics import METRIC_NAMES
+from .._road import DEFAULT_ROAD_CLASS, DEFAULT_SPEED
+from ..tuning.loss import DEFAULT_RATTLE
+from ._args import add_dt, add_soil, nonnegative_float, positive_float, positive_int
+
+DEFAULT_OUT = os.path.join("jaxsus_out", "tune")
+HELDOUT_DURATION = 10.0  # s
+
+
+def _summary(metrics: dict, passive: dict) -> dict:
+    """Mean and 95 % confidence interval of the mean over roads, absolute and relative."""
+    out = {}
+    n = len(passive[METRIC_NAMES[0]])
+    for k in METRIC_NAMES:
+        v = np.asarray(metrics[k], np.float64)
+        half = 1.96 * v.std(ddof=1) / np.sqrt(n) if n > 1 else float("nan")
+        out[k] = {"mean": float(v.mean()), "ci95": [float(v.mean() - half), float(v.mean() + half)]}
+        p = np.asarray(passive[k], np.float64)
+        if np.all(p > 0):
+            r = v / p
+            rh = 1.96 * r.std(ddof=1) / np.sqrt(n) if n > 1 else float("nan")
+            out[k]["relative_to_passive"] = float(r.mean())
+            out[k]["relative_ci95"] = [float(r.mean() - rh), float(r.mean() + rh)]
+    out["max_peak_susp_defl_m"] = float(np.max(metrics["peak_susp_defl"]))
+    return out
+
+
+def _plot(history, path):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(8, 4.5), layout="constrained")
+    FigureCanvasAgg(fig)
+    ax = fig.subplots()
+    steps = [h["step"] for h in history]
+    ax.plot(steps, [h["loss"] for h in history], label="loss (with penalties)")
+    ax.plot(steps, [h["rel_rms_body_acc"] for h in history], label="RMS body acc. / passive")
+    ax.plot(steps, [h["rel_rms_tire_defl"] for h in history], label="RMS tire defl. / passive")
+    ax.set(xlabel="step", ylabel="dimensionless (training roads of the step)",
+           title="jaxsus tune: training loss and its terms")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.savefig(ensure_parent(path), dpi=110)
+
+
+def run(args) -> int:
+    import equinox as eqx
+
+    import jaxsus as js
+    from ..tuning import Objective, VICSpace, heldout_roads, tune
+
+    w_acc, w_defl, w_tire, w_power = args.weights
+    objective = Objective(w_acc=w_acc, w_defl=w_defl, w_tire=w_tire, w_power=w_power,
+                          rattle=args.rattle, power_budget=args.power_budget)
+    roads = tuple(js.iso_road(c, v) for c in args.classes for v in args.speeds)
+    vehicle = js.Vehicle()
+    terrain = js.Rigid() if args.terrain == "rigid" else js.load_soil(args.soil)
+    vic = js.VIC.from_json(args.init) if args.init else js.VIC()
+    model = js.Model(vehicle=vehicle, terrain=terrain, controller=vic, dt=args.dt)
+    space = VICSpace.for_vic(vic, float(vehicle.m_s), fixed_impedance=args.fixed_impedance)
+    n_steps = js.n_steps_for(args.duration, args.dt)
+    ck = os.path.join(args.out, "checkpoint.npz")
+    if os.path.exists(ck) and not args.resume:
+        raise js.JaxsusError(f"{ck} exists: pass --resume to continue that run, or choose "
+                             "another --out")
+    scen = ", ".join(f"ISO {c} at {v:g} m/s" for c in args.classes for v in args.speeds)
+    print(f"jaxsus tune: VIC ({'fixed impedance: ' if args.fixed_impedance else ''}"
+          f"{', '.join(space.keys)}) on {args.terrain} ground"
+          + (f" ({terrain.name})" if args.terrain == "soft" else "")
+          + f", {scen}; {args.n_roads} {'fixed' if args.fixed_roads else 'fresh'} roads x "
+          f"{args.duration:g} s per step, {args.steps} steps, lr {args.lr:g}, seed {args.seed}")
+    t0 = time.perf_counter()
+    res = tune(model, roads, space=space, objective=objective, n_roads=args.n_roads,
+               n_steps=n_steps, steps=args.steps, lr=args.lr, seed=args.seed,
+               fixed_roads=args.fixed_roads, checkpoint=ck, progress=not args.no_progress)
+    train_s = time.perf_counter() - t0
+
+    with open(ensure_parent(os.path.join(args.out, "vic_tuned.json")), "w") as fh:
+        json.dump(res.vic.to_dict(), fh, indent=1)
+    with open(os.path.join(args.out, "history.csv"), "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(res.history[0]))
+        w.writeheader()
+        w.writerows(res.history)
+    _plot(res.history, os.path.join(args.out, "loss.png"))
+
+    # Held-out roads: keys no training step used (one set per scenario).
+    n_held = js.n_steps_for(args.heldout_duration, args.dt)
+    controllers = {"passive": js.Passive(), "lqr_paper": js.LQR.design(vehicle),
+                   "vic_untuned": vic, "vic_tuned": res.vic}
+    report = {"settings": {"classes": args.classes, "speeds_m_s": args.speeds,
+                           "terrain": args.terrain, "soil": getattr(terrain, "name", "rigid"),
+                           "n_roads": args.n_roads, "duration_s": args.duration,
+                           "steps": args.steps, "lr": args.lr, "seed": args.seed,
+                           "weights": args.weights, "rattle_m": args.rattle,
+                           "power_budget_w": args.power_budget,
+                           "fixed_impedance": args.fixed_impedance,
+                           "heldout_roads": args.n_heldout,
+                           "heldout_duration_s": args.heldout_duration,
+                           "train_wall_s": train_s}, "scenarios": []}
+    for i, road in enumerate(roads):
+        held = heldout_roads(args.seed, road, args.n_heldout, n_held, args.dt, scenario=i)
+        ms = {name: js.simulate(eqx.tree_at(lambda m: m.controller, model, c),
+                                held).metrics.as_dict() for name, c in controllers.items()}
+        report["scenarios"].append({
+            "road_class": args.classes[i // len(args.speeds)],
+            "speed_m_s": args.speeds[i % len(args.speeds)],
+            "controllers": {name: _summary(m, ms["passive"]) for name, m in ms.items()}})
+    with open(os.path.join(args.out, "heldout.json"), "w") as fh:
+        json.dump(report, fh, indent=1)
+
+    for sc in report["scenarios"]:
+        print(f"\nheld-out: {args.n_heldout} roads x {args.heldout_duration:g} s, ISO "
+              f"{sc['road_class']} at {sc['speed_m_s']:g} m/s (mean [95 % CI of the mean])")
+        print(f"{'controller':<13}{'RMS acc/passive':>24}{'RMS tire/passive':>24}"
+              f"{'RMS defl/passive':>24}{'power W':>18}{'max peak mm':>13}")
+        for name, s in sc["controllers"].items():
+            def cell(k, s=s):
+                if "relative_to_passive" not in s[k]:
+                    return f"{'-':>24}"
+                lo, hi = s[k]["relative_ci95"]
+                return (f"{100 * s[k]['relative_to_passive']:>9.1f} % "
+                        f"[{100 * lo:.1f}, {100 * hi:.1f}]")
+            p = s["mean_abs_power"]
+            print(f"{name:<13}{cell('rms_body_acc'):>24}{cell('rms_tire_defl'):>24}"
+                  f"{cell('rms_susp_defl'):>24}{p['mean']:>10.1f} "
+                  f"[{p['ci95'][0]:.0f}, {p['ci95'][1]:.0f}]"
+                  f"{1e3 * s['max_peak_susp_defl_m']:>10.1f}")
+    print(f"\ntrained in {train_s:.1f} s; wrote {args.out}/vic_tuned.json (use it with "
+          f"--vic-params), history.csv, loss.png, heldout.json")
+    return 0
+
+
+def register(sub) -> None:
+    t = sub.add_parser("tune", help="tune the VIC by gradient on random roads; report on "
+                       "held-out roads")
+    t.add_argument("--classes", nargs="+", default=[DEFAULT_ROAD_CLASS],
+                   help=f"ISO 8608 classes trained jointly (default {DEFAULT_ROAD_CLASS})")
+    t.add_argument("--speeds", nargs="+", type=positive_float("--speeds"),
+                   default=[DEFAULT_SPEED], help=f"m/s (default {DEFAULT_SPEED:g})")
+    t.add_argument("--terrain", default="soft", choices=["rigid", "soft"])
+    add_soil(t)
+    add_dt(t)
+    t.add_argument("--n-roads", type=positive_int("--n-roads"), default=64,
+                   help="training roads per step and scenario (default 64)")
+    t.add_argument("--duration", type=positive_float("--duration"), default=2.0,
+                   help="training road length, s (default 2)")
+    t.add_argument("--steps", type=positive_int("--steps"), default=100,
+                   help="optimiser steps (default 100)")
+    t.add_argument("--lr", type=positive_float("--lr"), default=0.05,
+                   help="peak learning rate of Adam on the unconstrained vector (default 0.05)")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--rattle", type=positive_float("--rattle"), default=DEFAULT_RATTLE,
+                   help=f"rattle space, m: the largest training peak within it (default "
+                        f"{DEFAULT_RATTLE:g})")
+    t.add_argument("--weights", type=nonnegative_float("--weights"), nargs=4,
+                   default=[1.0, 0.0, 0.0, 0.0], metavar=("ACC", "DEFL", "TIRE", "POWER"),
+                   help="loss weights (default comfort only: 1 0 0 0)")
+    t.add_argument("--power-budget", type=positive_float("--power-budget"), default=None,
+                   help="mean |power| budget, W (default none)")
+    t.add_argument("--fixed-impedance", action="store_true",
+                   help="tune only M_base, C_base, K_base with every adaptation gain 0")
+    t.add_argument("--fixed-roads", action="store_true",
+                   help="one fixed training set instead of fresh roads every step")
+    t.add_argument("--init", help="VIC parameter JSON to start from (default the untuned VIC)")
+    t.add_argument("--n-heldout", type=positive_int("--n-heldout"), default=64,
+                   help="held-out roads per scenario (default 64)")
+    t.add_argument("--heldout-duration", type=positive_float("--heldout-duration"),
+                   default=HELDOUT_DURATION, help=f"s (default {HELDOUT_DURATION:g})")
+    t.add_argument("--out", default=DEFAULT_OUT, help=f"output folder (default {DEFAULT_OUT})")
+    t.add_argument("--resume", action="store_true",
+                   help="continue the run whose checkpoint is in --out")
+    t.add_argument("--no-progress", action="store_true")
+    t.set_defaults(func=run)
