@@ -146,12 +146,8 @@ def main():
     print(f"built with {info['version']} {info['flags']} in {info['build_s']:.2f} s "
           f"(cached {info['cached']}), block {info['block']} roads, vector math "
           f"{', '.join(info['vector_math']) or 'none (scalar libm calls)'}")
-    dt, worst = 1e-3, 0.0
-    for n_roads, n_steps in ((3, 700), (37, 2000)):  # odd sizes: padded block, partial chunk
-        roads = peers.iso_c_roads(n_roads, n_steps, dt, seed=1)
-        err = peers._max_rel(simd_batch(roads, dt), peers.numba_batch(roads, dt))
-        worst = max(worst, err)
-        print(f"  {n_roads} roads x {n_steps}: max rel diff vs numba_batch {err:.2e}")
+    dt = 1e-3
+    worst = peers.check_against_numba(simd_batch, dt)
     roads = peers.iso_c_roads(256, 2000, dt)
     simd_batch(roads[:2, :10], dt)
     t0 = time.perf_counter()

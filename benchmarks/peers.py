@@ -382,6 +382,18 @@ def iso_c_roads(n_roads, n_steps, dt, v=20.0, seed=0):
     return rm.iso8608_roads_ref(n_roads, n_steps, dt, road_class="C", v=v, f_min=0.01, seed=seed)
 
 
+def check_against_numba(batch_fn, dt=1e-3):
+    """Self-check of a peer: its metrics against `numba_batch` on odd sizes (a padded block,
+    a partial chunk); prints each and returns the worst relative difference."""
+    worst = 0.0
+    for n_roads, n_steps in ((3, 700), (37, 2000)):
+        roads = iso_c_roads(n_roads, n_steps, dt, seed=1)
+        err = _max_rel(batch_fn(roads, dt), numba_batch(roads, dt))
+        worst = max(worst, err)
+        print(f"  {n_roads} roads x {n_steps}: max rel diff vs numba_batch {err:.2e}")
+    return worst
+
+
 def _max_rel(a, b, floor=1e-12):
     worst = 0.0
     for name in METRIC_NAMES:

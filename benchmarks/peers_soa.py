@@ -234,16 +234,12 @@ def vector_math():
 def main():
     import numba
 
-    dt, worst = 1e-3, 0.0
+    dt = 1e-3
     soa_batch(peers.iso_c_roads(2, 10, dt), dt)
     print(f"numba {numba.__version__}, {numba.get_num_threads()} threads, SVML "
           f"{numba.config.USING_SVML}; compile {compile_s():.2f} s; block {BLOCK} roads")
     print(f"  vector math in the kernel: {vector_math()}")
-    for n_roads, n_steps in ((3, 700), (37, 2000)):  # odd sizes: padded block, partial chunk
-        roads = peers.iso_c_roads(n_roads, n_steps, dt, seed=1)
-        err = peers._max_rel(soa_batch(roads, dt), peers.numba_batch(roads, dt))
-        worst = max(worst, err)
-        print(f"  {n_roads} roads x {n_steps}: max rel diff vs numba_batch {err:.2e}")
+    worst = peers.check_against_numba(soa_batch, dt)
     roads = peers.iso_c_roads(256, 2000, dt)
     for name, fn in (("soa_batch", soa_batch), ("numba_batch", peers.numba_batch)):
         fn(roads[:2, :10], dt)

@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-import scipy.linalg
+import reference_model as ref  # the independent numpy/scipy model (tests/)
 
 import jaxsus
 from jaxsus.cli import main
@@ -80,27 +80,11 @@ def test_cli_warning_is_one_line(capsys, tmp_path):
     assert len(lines) == 1 and lines[0].startswith("jaxsus: warning: contact='unit_delay'"), err
 
 
-def _independent_lqr(q1, q2, q3):
-    """The paper's LQR from scipy, matrices written out from the equations of motion."""
-    v = jaxsus.Vehicle()
-    m_s, m_u, k_s, c_s, k_t = (float(x) for x in (v.m_s, v.m_u, v.k_s, v.c_s, v.tire.k_t))
-    A = np.array([[0, 1, 0, -1], [-k_s / m_s, -c_s / m_s, 0, c_s / m_s], [0, 0, 0, 1],
-                  [k_s / m_u, c_s / m_u, -k_t / m_u, -c_s / m_u]])
-    B = np.array([[0], [1 / m_s], [0], [-1 / m_u]])
-    C = A[1:2]
-    D = np.array([[1 / m_s]])
-    Q = q1 * C.T @ C + np.diag([q2, 0, q3, 0])
-    R = q1 * D.T @ D
-    N = q1 * C.T @ D
-    S = scipy.linalg.solve_continuous_are(A, B, Q, R, s=N)
-    return np.linalg.solve(R, B.T @ S + N.T)[0]
-
-
 def test_riccati_inside_jit_matches_scipy_and_is_nan_without_a_solution():
     design = jax.jit(lambda q2, q3: jaxsus.lqr_design(jaxsus.Vehicle(), 0.8, q2, q3).K)
     for q2, q3 in ((1000.0, 1000.0), (10.0, 1e5), (1e4, 1.0)):
         # the same solver outside a trace reaches 3e-13 against scipy (test_lqr.py)
-        np.testing.assert_allclose(np.asarray(design(q2, q3)), _independent_lqr(0.8, q2, q3),
+        np.testing.assert_allclose(np.asarray(design(q2, q3)), ref.lqr_ref(q1=0.8, q2=q2, q3=q3)[0],
                                    rtol=1e-11)
     # No stabilising solution (the body mode is free): NaN inside a trace, not garbage.
     assert np.all(np.isnan(np.asarray(design(0.0, 0.0))))
