@@ -36,6 +36,8 @@ class Progress:
         self.done = int(start)
         self.t0 = time.perf_counter()
         self._last = -float("inf")
+        self._width = 0
+        self.note = ""  # e.g. the current loss; shown after the bar
 
     def _line(self) -> str:
         frac = self.done / self.total
@@ -52,16 +54,23 @@ class Progress:
             left = (self.total - self.done) / rate
             parts.append(f"{_fmt_s(el)} elapsed" + (f", ~{_fmt_s(left)} left"
                                                     if self.done < self.total else ""))
+        if self.note:
+            parts.append(self.note)
         return ", ".join(parts)
 
-    def update(self, done: int) -> None:
+    def update(self, done: int, note: str | None = None) -> None:
         self.done = min(int(done), self.total)
+        if note is not None:
+            self.note = note
         if not self.enabled:
             return
         now = time.perf_counter()
         final = self.done >= self.total
         if self.tty:
-            print("\r" + self._line(), end="\n" if final else "", file=self.stream, flush=True)
+            line = self._line()
+            pad = max(0, self._width - len(line))  # a shorter line must erase the last one
+            self._width = len(line)
+            print("\r" + line + " " * pad, end="\n" if final else "", file=self.stream, flush=True)
         elif final or now - self._last >= self.every_s:
             print(self._line(), file=self.stream, flush=True)
             self._last = now

@@ -185,6 +185,62 @@ def test_kill_and_resume_gives_the_uninterrupted_parameters(tmp_path):
         tune(model, road, checkpoint=str(ck), **{**kw, "lr": 0.1})
 
 
+def test_heldout_monitoring_matches_a_direct_evaluation():
+    from jaxsus.tuning import heldout_roads, tune
+
+    model, road = _vic_model(), jaxsus.iso_road("C")
+    res = tune(model, road, n_roads=2, n_steps=200, steps=4, seed=1, heldout=(3, 300),
+               heldout_every=2, progress=False)
+    rows = [h for h in res.history if "heldout_loss" in h]
+    assert [h["step"] for h in rows] == [1, 3]  # every 2 steps, the last included
+    assert [h["road_s"] for h in res.history] == pytest.approx([0.4, 0.8, 1.2, 1.6])
+    held = heldout_roads(1, road, 3, 300, 1e-3)  # the keys the CLI's final report uses
+    assert rows[-1]["heldout_loss"] == pytest.approx(
+        _heldout_loss(model, res.vic, held, Objective()), rel=1e-12)
+
+
+def test_from_values_inverts_values():
+    x = np.array([0.5 * (lo + hi) for lo, hi in zip(SPACE.lo, SPACE.hi)])
+    np.testing.assert_allclose(np.asarray(SPACE.values(jnp.asarray(SPACE.from_values(x)))), x,
+                               rtol=1e-12)
+
+
+def test_random_search_keeps_the_best_candidate_in_the_box():
+    from jaxsus.tuning import random_search, train_roads
+
+    model, road = _vic_model(), jaxsus.iso_road("C")
+    res = random_search(model, road, n_roads=2, n_steps=300, evaluations=9, batch=4, seed=2,
+                        progress=False)
+    assert [h["evaluations"] for h in res.history] == [4, 8, 9]
+    assert res.history[-1]["road_s"] == pytest.approx(9 * 2 * 0.3)
+    losses = [h["loss"] for h in res.history]
+    assert all(b <= a for a, b in zip(losses, losses[1:]))  # an incumbent never gets worse
+    # its score is the returned VIC's loss on the fixed training set, recomputed directly,
+    # and no worse than the untuned start (which is candidate 0)
+    roads = train_roads(2, 0, road, 2, 300, 1e-3)
+    assert losses[-1] == pytest.approx(_heldout_loss(model, res.vic, roads, Objective()),
+                                       rel=1e-12)
+    assert losses[-1] <= _heldout_loss(model, model.controller, roads, Objective()) + 1e-12
+    x = np.asarray(SPACE.values(jnp.asarray(res.u)))
+    assert np.all(x > np.asarray(SPACE.lo)) and np.all(x < np.asarray(SPACE.hi))
+
+
+def test_cma_es_is_reproducible_and_counts_its_budget():
+    pytest.importorskip("cma")
+    from jaxsus.tuning import cma_es
+
+    model, road = _vic_model(), jaxsus.iso_road("C")
+    kw = dict(n_roads=2, n_steps=200, generations=3, popsize=4, seed=5, progress=False)
+    a, b = cma_es(model, road, **kw), cma_es(model, road, **kw)
+    np.testing.assert_array_equal(a.u, b.u)
+    assert [h["road_s"] for h in a.history] == pytest.approx([1.6, 3.2, 4.8])
+    assert not np.array_equal(a.u, SPACE.from_vic(model.controller))  # it moved
+    with pytest.raises(jaxsus.JaxsusError, match="sigma0 must be > 0"):
+        cma_es(model, road, sigma0=0.0)
+    with pytest.raises(jaxsus.JaxsusError, match="popsize must be an integer >= 2"):
+        cma_es(model, road, popsize=1)
+
+
 def test_tune_refuses_bad_input():
     from jaxsus.tuning import tune
 
@@ -246,3 +302,28 @@ def test_cli_tune_refuses_bad_input(tmp_path, capsys, extra, match):
         code = e.code
     err = capsys.readouterr().err
     assert code == 2 and match in err and len(err.strip().splitlines()) == 1, err
+
+
+@pytest.mark.parametrize("method", ["cma-es", "random"])
+def test_cli_tune_baseline_methods_write_the_same_files(tmp_path, capsys, method):
+    import json
+
+    if method == "cma-es":
+        pytest.importorskip("cma")
+    from jaxsus.cli import main
+
+    out = tmp_path / method
+    argv = ["tune", "--method", method, "--popsize", "3", "--n-roads", "2", "--duration", "0.2",
+            "--steps", "2", "--n-heldout", "2", "--heldout-duration", "0.2", "--heldout-every",
+            "1", "--out", str(out), "--no-progress"]
+    assert main(argv) == 0
+    assert "training road-seconds" in capsys.readouterr().out
+    held = json.loads((out / "heldout.json").read_text())
+    assert held["settings"]["method"] == method
+    assert held["settings"]["train_road_seconds"] == pytest.approx(2 * 3 * 2 * 0.2)
+    jaxsus.VIC.from_json(str(out / "vic_tuned.json"))
+    header = (out / "history.csv").read_text().splitlines()[0]
+    assert "road_s" in header and "heldout_loss" in header
+    assert not (out / "checkpoint.npz").exists()  # baselines are not checkpointed ...
+    assert main(argv + ["--resume"]) == 2  # ... so --resume is refused
+    assert "not checkpointed" in capsys.readouterr().err

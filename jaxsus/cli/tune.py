@@ -13,7 +13,8 @@ from .._io import ensure_parent
 from .._metrics import METRIC_NAMES
 from .._road import DEFAULT_ROAD_CLASS, DEFAULT_SPEED
 from ..tuning.loss import DEFAULT_RATTLE
-from ._args import add_dt, add_soil, nonnegative_float, positive_float, positive_int
+from ._args import (add_dt, add_soil, nonnegative_float, number, positive_float,
+                    positive_int)
 
 DEFAULT_OUT = os.path.join("jaxsus_out", "tune")
 HELDOUT_DURATION = 10.0  # s
@@ -59,7 +60,7 @@ def run(args) -> int:
     import equinox as eqx
 
     import jaxsus as js
-    from ..tuning import Objective, VICSpace, heldout_roads, tune
+    from ..tuning import Objective, VICSpace, cma_es, heldout_roads, random_search, tune
 
     w_acc, w_defl, w_tire, w_power = args.weights
     objective = Objective(w_acc=w_acc, w_defl=w_defl, w_tire=w_tire, w_power=w_power,
@@ -72,37 +73,55 @@ def run(args) -> int:
     space = VICSpace.for_vic(vic, float(vehicle.m_s), fixed_impedance=args.fixed_impedance)
     n_steps = js.n_steps_for(args.duration, args.dt)
     ck = os.path.join(args.out, "checkpoint.npz")
+    if args.method != "gradient" and args.resume:
+        raise js.JaxsusError(f"--resume continues a gradient run; --method {args.method} "
+                             "runs in seconds and is not checkpointed")
     if os.path.exists(ck) and not args.resume:
         raise js.JaxsusError(f"{ck} exists: pass --resume to continue that run, or choose "
                              "another --out")
     scen = ", ".join(f"ISO {c} at {v:g} m/s" for c in args.classes for v in args.speeds)
-    print(f"jaxsus tune: VIC ({'fixed impedance: ' if args.fixed_impedance else ''}"
+    n_held = js.n_steps_for(args.heldout_duration, args.dt)
+    common = dict(space=space, objective=objective, n_roads=args.n_roads, n_steps=n_steps,
+                  seed=args.seed, heldout=(args.n_heldout, n_held),
+                  heldout_every=args.heldout_every, progress=not args.no_progress)
+    unit = {"gradient": "steps", "cma-es": "generations", "random": "rounds"}[args.method]
+    print(f"jaxsus tune ({args.method}): VIC ({'fixed impedance: ' if args.fixed_impedance else ''}"
           f"{', '.join(space.keys)}) on {args.terrain} ground"
           + (f" ({terrain.name})" if args.terrain == "soft" else "")
           + f", {scen}; {args.n_roads} {'fixed' if args.fixed_roads else 'fresh'} roads x "
-          f"{args.duration:g} s per step, {args.steps} steps, lr {args.lr:g}, seed {args.seed}")
+          f"{args.duration:g} s per {'candidate' if args.method != 'gradient' else 'step'}, "
+          f"{args.steps} {unit}" + (f", lr {args.lr:g}" if args.method == "gradient" else
+                                     f" of {args.popsize}") + f", seed {args.seed}")
     t0 = time.perf_counter()
-    res = tune(model, roads, space=space, objective=objective, n_roads=args.n_roads,
-               n_steps=n_steps, steps=args.steps, lr=args.lr, seed=args.seed,
-               fixed_roads=args.fixed_roads, checkpoint=ck, progress=not args.no_progress)
+    if args.method == "gradient":
+        res = tune(model, roads, steps=args.steps, lr=args.lr, fixed_roads=args.fixed_roads,
+                   checkpoint=ck, **common)
+    elif args.method == "cma-es":
+        res = cma_es(model, roads, generations=args.steps, popsize=args.popsize,
+                     fixed_roads=args.fixed_roads, **common)
+    else:  # random search: one fixed training set, so that scores compare
+        res = random_search(model, roads, evaluations=args.steps * args.popsize,
+                            batch=args.popsize, **common)
     train_s = time.perf_counter() - t0
 
     with open(ensure_parent(os.path.join(args.out, "vic_tuned.json")), "w") as fh:
         json.dump(res.vic.to_dict(), fh, indent=1)
     with open(os.path.join(args.out, "history.csv"), "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(res.history[0]))
+        names = list(dict.fromkeys(k for row in res.history for k in row))  # held-out: some rows
+        w = csv.DictWriter(fh, fieldnames=names, restval="")
         w.writeheader()
         w.writerows(res.history)
     _plot(res.history, os.path.join(args.out, "loss.png"))
 
     # Held-out roads: keys no training step used (one set per scenario).
-    n_held = js.n_steps_for(args.heldout_duration, args.dt)
     controllers = {"passive": js.Passive(), "lqr_paper": js.LQR.design(vehicle),
                    "vic_untuned": vic, "vic_tuned": res.vic}
     report = {"settings": {"classes": args.classes, "speeds_m_s": args.speeds,
                            "terrain": args.terrain, "soil": getattr(terrain, "name", "rigid"),
                            "n_roads": args.n_roads, "duration_s": args.duration,
-                           "steps": args.steps, "lr": args.lr, "seed": args.seed,
+                           "method": args.method, "steps": args.steps, "lr": args.lr,
+                           "popsize": args.popsize, "seed": args.seed,
+                           "train_road_seconds": res.history[-1]["road_s"],
                            "weights": args.weights, "rattle_m": args.rattle,
                            "power_budget_w": args.power_budget,
                            "fixed_impedance": args.fixed_impedance,
@@ -137,7 +156,8 @@ def run(args) -> int:
                   f"{cell('rms_susp_defl'):>24}{p['mean']:>10.1f} "
                   f"[{p['ci95'][0]:.0f}, {p['ci95'][1]:.0f}]"
                   f"{1e3 * s['max_peak_susp_defl_m']:>10.1f}")
-    print(f"\ntrained in {train_s:.1f} s; wrote {args.out}/vic_tuned.json (use it with "
+    print(f"\ntrained in {train_s:.1f} s ({res.history[-1]['road_s']:,.0f} training "
+          f"road-seconds simulated); wrote {args.out}/vic_tuned.json (use it with "
           f"--vic-params), history.csv, loss.png, heldout.json")
     return 0
 
@@ -156,8 +176,14 @@ def register(sub) -> None:
                    help="training roads per step and scenario (default 64)")
     t.add_argument("--duration", type=positive_float("--duration"), default=2.0,
                    help="training road length, s (default 2)")
+    t.add_argument("--method", choices=["gradient", "cma-es", "random"], default="gradient",
+                   help="gradient (Adam through the simulator, default); cma-es or random "
+                        "(derivative-free baselines, forward simulations only)")
     t.add_argument("--steps", type=positive_int("--steps"), default=100,
-                   help="optimiser steps (default 100)")
+                   help="optimiser steps; for cma-es generations, for random rounds of "
+                        "--popsize candidates (default 100)")
+    t.add_argument("--popsize", type=number("--popsize", int, lo=2, strict=False), default=10,
+                   help="candidates per cma-es generation / random-search round (default 10)")
     t.add_argument("--lr", type=positive_float("--lr"), default=0.05,
                    help="peak learning rate of Adam on the unconstrained vector (default 0.05)")
     t.add_argument("--seed", type=int, default=0)
@@ -178,6 +204,10 @@ def register(sub) -> None:
                    help="held-out roads per scenario (default 64)")
     t.add_argument("--heldout-duration", type=positive_float("--heldout-duration"),
                    default=HELDOUT_DURATION, help=f"s (default {HELDOUT_DURATION:g})")
+    t.add_argument("--heldout-every", type=number("--heldout-every", int, lo=0, strict=False),
+                   default=10, help="score the current parameters on the held-out roads every "
+                   "this many steps, shown on the progress bar and in history.csv (monitoring "
+                   "only; 0: never during training; the final report always runs; default 10)")
     t.add_argument("--out", default=DEFAULT_OUT, help=f"output folder (default {DEFAULT_OUT})")
     t.add_argument("--resume", action="store_true",
                    help="continue the run whose checkpoint is in --out")

@@ -10,6 +10,7 @@ passive on the same roads, constraint penalties). Both are thin layers over
 and `jax.grad` of it is the tuning gradient.
 """
 
+from .baselines import cma_es as cma_es, random_search as random_search
 from .loss import (
     DEFAULT_PENALTY as DEFAULT_PENALTY,
     DEFAULT_RATTLE as DEFAULT_RATTLE,
@@ -17,7 +18,9 @@ from .loss import (
     Objective as Objective,
 )
 from .optimise import (
+    HeldOut as HeldOut,
     TuneResult as TuneResult,
+    batched_terms as batched_terms,
     heldout_roads as heldout_roads,
     train_roads as train_roads,
     tune as tune,

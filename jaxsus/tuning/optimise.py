@@ -76,6 +76,48 @@ def _loss_fn(space: VICSpace, objective: Objective, model: Model):
     return loss
 
 
+def batched_terms(space: VICSpace, objective: Objective, model: Model):
+    """`f(U, road_sets)`: every loss term for each row of `U` (candidates x size), jitted.
+
+    One compiled batch over candidates and roads; passive, which does not depend
+    on `U`, is simulated once per call (vmap leaves it unbatched)."""
+    loss = _loss_fn(space, objective, model)
+    return jax.jit(jax.vmap(lambda u, roads: loss(u, roads)[1], in_axes=(0, None)))
+
+
+class HeldOut:
+    """The loss terms of a vector on the held-out roads of `seed` (keys training never uses).
+
+    `HeldOut(model, scenarios, space, objective, seed, n_roads, n_steps)(u)` returns a dict
+    of floats; `.road_seconds` is what one evaluation simulates (not counted in a budget:
+    it monitors, it never selects)."""
+
+    def __init__(self, model: Model, scenarios, space: VICSpace, objective: Objective,
+                 seed: int, n_roads: int, n_steps: int):
+        dt = float(model.dt)
+        self.roads = tuple(heldout_roads(seed, r, n_roads, n_steps, dt, i)
+                           for i, r in enumerate(scenarios))
+        self.road_seconds = len(scenarios) * n_roads * n_steps * dt
+        self._f = batched_terms(space, objective, model)
+
+    def __call__(self, u) -> dict:
+        terms = self._f(jnp.asarray(u)[None], self.roads)
+        return {k: float(v[0]) for k, v in terms.items()}
+
+
+def _scenarios(road) -> tuple[Road, ...]:
+    scenarios = tuple(road) if isinstance(road, (tuple, list)) else (road,)
+    if not scenarios or not all(isinstance(r, Road) for r in scenarios):
+        raise JaxsusError("road must be a Road or a non-empty tuple of Roads")
+    return scenarios
+
+
+def _check_counts(**counts) -> None:
+    for name, (v, lo) in counts.items():
+        if int(v) != v or v < lo:
+            raise JaxsusError(f"{name} must be an integer >= {lo}, got {v!r}")
+
+
 def _fingerprint(settings: dict) -> str:
     return hashlib.blake2b(json.dumps(settings, sort_keys=True).encode(),
                            digest_size=16).hexdigest()
@@ -119,6 +161,7 @@ def tune(model: Model, road: Road | tuple[Road, ...], *, space: VICSpace | None 
          objective: Objective | None = None, n_roads: int = 64, n_steps: int = 2000,
          steps: int = 100, lr: float = 0.05, seed: int = 0, fixed_roads: bool = False,
          checkpoint: str | None = None, checkpoint_every: int = 10, stop_after: int | None = None,
+         heldout: tuple[int, int] | None = None, heldout_every: int = 0,
          progress: bool = True) -> TuneResult:
     """Tune `model.controller` (a `VIC`) on roads of `road` by Adam on its unconstrained vector.
 
@@ -132,19 +175,20 @@ def tune(model: Model, road: Road | tuple[Road, ...], *, space: VICSpace | None 
     fresh roads each step; `checkpoint` an `.npz` written every `checkpoint_every` steps
     and at the end; an existing one (same settings) is resumed, reproducing the
     uninterrupted run; `stop_after` ends after that many steps of this call (to test
-    resuming).
+    resuming); `heldout` `(n_roads, n_steps)` with `heldout_every` k > 0 evaluates the
+    current vector on the held-out roads every k steps and at the end (monitoring only:
+    nothing is selected on them), into the history as `heldout_*` and on the progress bar.
+
+    Each history row has `road_s`, the controller road-seconds simulated for training so
+    far (the budget unit the baselines are compared in).
 
     **Returns:** `TuneResult` (the tuned `VIC`, its vector `u`, the per-step history).
     """
-    scenarios = tuple(road) if isinstance(road, (tuple, list)) else (road,)
-    if not scenarios or not all(isinstance(r, Road) for r in scenarios):
-        raise JaxsusError("road must be a Road or a non-empty tuple of Roads")
+    scenarios = _scenarios(road)
     if not isinstance(model.controller, VIC):
         raise JaxsusError("tune needs a model whose controller is a VIC")
-    for name, v, lo in (("n_roads", n_roads, 1), ("n_steps", n_steps, 2), ("steps", steps, 1),
-                        ("checkpoint_every", checkpoint_every, 1)):
-        if int(v) != v or v < lo:
-            raise JaxsusError(f"{name} must be an integer >= {lo}, got {v!r}")
+    _check_counts(n_roads=(n_roads, 1), n_steps=(n_steps, 2), steps=(steps, 1),
+                  checkpoint_every=(checkpoint_every, 1), heldout_every=(heldout_every, 0))
     if not (np.isfinite(lr) and lr > 0):
         raise JaxsusError(f"lr must be > 0, got {lr}")
     space = VICSpace.for_vic(model.controller, float(model.vehicle.m_s)) if space is None \
@@ -175,22 +219,35 @@ def tune(model: Model, road: Road | tuple[Road, ...], *, space: VICSpace | None 
     elif checkpoint:
         ensure_parent(checkpoint)
     dt = float(model.dt)
+    held = (HeldOut(model, scenarios, space, objective, seed, *heldout)
+            if heldout is not None and heldout_every > 0 else None)
+    per_step = len(scenarios) * n_roads * n_steps * dt  # controller road-seconds
     bar = Progress(steps, "tune", "steps", enabled=progress, start=start, every_s=5.0)
-    t0 = time.perf_counter()
+    t0, held_s = time.perf_counter(), 0.0
     last = steps if stop_after is None else min(steps, start + int(stop_after))
     try:
         for k in range(start, last):
             roads = tuple(train_roads(seed, 0 if fixed_roads else k, r, n_roads, n_steps, dt, i)
                           for i, r in enumerate(scenarios))
             u, opt_state, terms = update(u, opt_state, roads)
-            history.append({"step": k, "lr": float(schedule(k)),
-                            "wall_s": time.perf_counter() - t0,
-                            **{name: float(v) for name, v in terms.items()}})
-            if not np.isfinite(history[-1]["loss"]):
+            row = {"step": k, "lr": float(schedule(k)),
+                   "wall_s": time.perf_counter() - t0 - held_s,  # training only
+                   "road_s": (k + 1) * per_step,
+                   **{name: float(v) for name, v in terms.items()}}
+            if not np.isfinite(row["loss"]):
                 raise JaxsusError(f"tuning diverged at step {k} (non-finite loss): lower lr")
+            note = f"loss {row['loss']:.4f}"
+            if held is not None and ((k + 1) % heldout_every == 0 or k + 1 == steps):
+                t_held = time.perf_counter()
+                h = held(u)
+                held_s += time.perf_counter() - t_held
+                row.update({f"heldout_{name}": v for name, v in h.items()})
+                note += (f", held-out loss {h['loss']:.4f} (acc {100 * h['rel_rms_body_acc']:.1f} %"
+                         f", peak {1e3 * h['max_peak_susp_defl_m']:.0f} mm)")
+            history.append(row)
             if checkpoint and ((k + 1) % checkpoint_every == 0 or k + 1 == last):
                 _save(checkpoint, fp, k + 1, u, opt_state, history)
-            bar.update(k + 1)
+            bar.update(k + 1, note)
     finally:
         bar.close()
     return TuneResult(vic=space.to_vic(u, model.controller), u=np.asarray(u), history=history)

@@ -100,7 +100,12 @@ class VICSpace(eqx.Module):
     def from_vic(self, vic: VIC) -> np.ndarray:
         """The `u` whose `to_vic` reproduces `vic`'s tuned fields (values on or past a bound
         are moved just inside it)."""
-        x = np.array([float(getattr(vic, _field(k))) for k in self.keys])
+        return self.from_values([float(getattr(vic, _field(k))) for k in self.keys])
+
+    def from_values(self, x) -> np.ndarray:
+        """The `u` whose `values` are `x` (SI, shape `(size,)`; values on or past a bound are
+        moved just inside it)."""
+        x = np.asarray(x, np.float64)
         lo, hi = np.asarray(self.lo), np.asarray(self.hi)
         s = (np.clip((x - lo) / (hi - lo), 0.0, 1.0) - _EDGE) / (1.0 - 2.0 * _EDGE)
         s = np.clip(s, _EDGE, 1.0 - _EDGE)

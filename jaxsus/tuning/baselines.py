@@ -1,0 +1,171 @@
+"""Derivative-free baselines for the VIC tuning: random search and CMA-ES.
+
+Both minimise the same `Objective` over the same `VICSpace` as `tune`, on
+roads drawn from the same training keys, and count their budget in the same
+unit: controller road-seconds simulated for training (`road_s` in every
+history row). They only simulate forward: one compiled batch evaluates a whole
+population (candidates x roads, passive once).
+
+- `random_search`: candidates uniform in the admissible box (the start
+  included), all scored on one fixed training set so that scores are
+  comparable; the incumbent is the best score so far.
+- `cma_es`: CMA-ES (the maintained `cma` package, an optional dependency:
+  `pip install "jaxsus[tune]"`) on the unconstrained vector, a fresh road set
+  per generation shared by its population (noisy, as the gradient's steps
+  are); the incumbent is the distribution mean.
+"""
+
+from __future__ import annotations
+
+import time
+
+import jax.numpy as jnp
+import numpy as np
+
+from .._model import Model
+from .._progress import Progress
+from .._validate import JaxsusError
+from ..controllers import VIC
+from .loss import Objective
+from .optimise import HeldOut, TuneResult, _check_counts, _scenarios, batched_terms, train_roads
+from .space import VICSpace
+
+RANDOM_TAG = 2  # numpy stream of random search's candidates (training roads use fold_in tags)
+NAN_LOSS = 1e3  # score of a candidate whose simulation diverged (CMA-ES needs a number)
+
+
+def _setup(model, road, space, objective):
+    scenarios = _scenarios(road)
+    if not isinstance(model.controller, VIC):
+        raise JaxsusError("the tuning baselines need a model whose controller is a VIC")
+    space = VICSpace.for_vic(model.controller, float(model.vehicle.m_s)) if space is None \
+        else space
+    return scenarios, space, Objective() if objective is None else objective
+
+
+def _roads(seed, k, scenarios, n_roads, n_steps, dt):
+    return tuple(train_roads(seed, k, r, n_roads, n_steps, dt, i) for i, r in enumerate(scenarios))
+
+
+class _Log:
+    """History rows, held-out monitoring and the progress bar shared by both baselines."""
+
+    def __init__(self, label, total, held, heldout_every, progress):
+        self.rows, self.held, self.every = [], held, heldout_every
+        self.bar = Progress(total, label, "evaluations", enabled=progress, every_s=5.0)
+        self.t0, self.held_s = time.perf_counter(), 0.0
+
+    def add(self, k, evals, road_s, u, terms, last):
+        row = {"step": k, "evaluations": evals, "road_s": road_s,
+               "wall_s": time.perf_counter() - self.t0 - self.held_s, **terms}  # training only
+        note = f"incumbent loss {terms['loss']:.4f}"
+        if self.held is not None and ((k + 1) % self.every == 0 or last):
+            t = time.perf_counter()
+            h = self.held(u)
+            self.held_s += time.perf_counter() - t
+            row.update({f"heldout_{n}": v for n, v in h.items()})
+            note += f", held-out loss {h['loss']:.4f}"
+        self.rows.append(row)
+        self.bar.update(evals, note)
+
+
+def _terms_row(terms, i) -> dict:
+    return {k: float(v[i]) for k, v in terms.items()}
+
+
+def random_search(model: Model, road, *, space: VICSpace | None = None,
+                  objective: Objective | None = None, n_roads: int = 64, n_steps: int = 2000,
+                  evaluations: int = 1000, batch: int = 16, seed: int = 0,
+                  heldout: tuple[int, int] | None = None, heldout_every: int = 0,
+                  progress: bool = True) -> TuneResult:
+    """Random search in the admissible box of `space` (default: the full VIC space).
+
+    `evaluations` candidates in rounds of `batch` (the first candidate is the start,
+    `model.controller`), each scored on the same `n_roads` x `n_steps` training roads
+    of `seed`; the incumbent is the best score. History: one row per round.
+    """
+    scenarios, space, objective = _setup(model, road, space, objective)
+    _check_counts(n_roads=(n_roads, 1), n_steps=(n_steps, 2), evaluations=(evaluations, 1),
+                  batch=(batch, 1), heldout_every=(heldout_every, 0))
+    dt = float(model.dt)
+    f = batched_terms(space, objective, model)
+    roads = _roads(seed, 0, scenarios, n_roads, n_steps, dt)
+    per_eval = len(scenarios) * n_roads * n_steps * dt
+    held = (HeldOut(model, scenarios, space, objective, seed, *heldout)
+            if heldout is not None and heldout_every > 0 else None)
+    rng = np.random.default_rng([seed, RANDOM_TAG])
+    lo, hi = np.asarray(space.lo), np.asarray(space.hi)
+    log = _Log("random search", evaluations, held, heldout_every, progress)
+    best_u, best = None, None
+    done, k = 0, 0
+    try:
+        while done < evaluations:
+            m = min(batch, evaluations - done)
+            x = lo + (hi - lo) * rng.uniform(size=(m, space.size))
+            U = np.stack([space.from_values(xi) for xi in x])
+            if done == 0:
+                U[0] = space.from_vic(model.controller)
+            terms = f(jnp.asarray(U), roads)
+            loss = np.where(np.isfinite(terms["loss"]), np.asarray(terms["loss"]), np.inf)
+            i = int(np.argmin(loss))
+            if best is None or loss[i] < best["loss"]:
+                best_u, best = U[i], _terms_row(terms, i)
+            done += m
+            log.add(k, done, done * per_eval, best_u, best, done >= evaluations)
+            k += 1
+    finally:
+        log.bar.close()
+    return TuneResult(vic=space.to_vic(jnp.asarray(best_u), model.controller), u=best_u,
+                      history=log.rows)
+
+
+def cma_es(model: Model, road, *, space: VICSpace | None = None,
+           objective: Objective | None = None, n_roads: int = 64, n_steps: int = 2000,
+           generations: int = 100, popsize: int | None = None, sigma0: float = 1.0,
+           seed: int = 0, fixed_roads: bool = False, heldout: tuple[int, int] | None = None,
+           heldout_every: int = 0, progress: bool = True) -> TuneResult:
+    """CMA-ES (package `cma`) on the unconstrained vector of `space`, from `model.controller`.
+
+    `popsize` candidates per generation (default CMA-ES's 4 + 3 ln(size)), `sigma0` the
+    initial step in the unconstrained coordinates (1 = one logit unit), each generation
+    scored on the training roads of step k (or step 0 with `fixed_roads`), as `tune`
+    draws them. The incumbent is the distribution mean. History: one row per generation
+    (the mean's score is that generation's population mean's, not a new simulation).
+    """
+    try:
+        import cma
+    except ImportError:
+        raise JaxsusError("CMA-ES needs the `cma` package: pip install 'jaxsus[tune]' "
+                          "(or pip install cma)") from None
+    scenarios, space, objective = _setup(model, road, space, objective)
+    _check_counts(n_roads=(n_roads, 1), n_steps=(n_steps, 2), generations=(generations, 1),
+                  heldout_every=(heldout_every, 0))
+    if popsize is not None:
+        _check_counts(popsize=(popsize, 2))
+    if not (np.isfinite(sigma0) and sigma0 > 0):
+        raise JaxsusError(f"sigma0 must be > 0, got {sigma0}")
+    dt = float(model.dt)
+    f = batched_terms(space, objective, model)
+    per_eval = len(scenarios) * n_roads * n_steps * dt
+    held = (HeldOut(model, scenarios, space, objective, seed, *heldout)
+            if heldout is not None and heldout_every > 0 else None)
+    opts = {"seed": seed + 1, "verbose": -9, "maxiter": generations}  # cma: seed 0 = clock
+    if popsize is not None:
+        opts["popsize"] = popsize
+    es = cma.CMAEvolutionStrategy(space.from_vic(model.controller), sigma0, opts)
+    pop = es.popsize
+    log = _Log("cma-es", generations * pop, held, heldout_every, progress)
+    try:
+        for g in range(generations):
+            U = np.asarray(es.ask())
+            terms = f(jnp.asarray(U), _roads(seed, 0 if fixed_roads else g, scenarios, n_roads,
+                                             n_steps, dt))
+            loss = np.asarray(terms["loss"])
+            es.tell(list(U), list(np.where(np.isfinite(loss), loss, NAN_LOSS)))
+            mean_terms = {k: float(np.mean(v)) for k, v in terms.items()}
+            log.add(g, (g + 1) * pop, (g + 1) * pop * per_eval, np.asarray(es.mean),
+                    mean_terms, g + 1 == generations)
+    finally:
+        log.bar.close()
+    u = np.asarray(es.mean)
+    return TuneResult(vic=space.to_vic(jnp.asarray(u), model.controller), u=u, history=log.rows)
