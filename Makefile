@@ -3,7 +3,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.jaxsus-installed
 
-.PHONY: install compare lint test test-min bench bench-quick clean
+.PHONY: install compare lint test test-min bench bench-quick docs clean
 
 $(STAMP): pyproject.toml jaxsus/_version.py
 	python3 -m venv $(VENV)
@@ -42,6 +42,10 @@ test-min: $(VENV_MIN)/.jaxsus-installed
 	$(VENV_MIN)/bin/python -m pip list 2>/dev/null | grep -E "^(jax|jaxlib|equinox|numpy) "
 	$(VENV_MIN)/bin/python -m pytest -p no:cacheprovider -W ignore::DeprecationWarning $(MIN_TESTS)
 
+# The API reference, generated from the docstrings (a test checks it is current).
+docs: $(STAMP)
+	$(PY) docs/make_api.py
+
 bench: $(STAMP)
 	$(PY) benchmarks/bench.py
 
@@ -50,3 +54,16 @@ bench-quick: $(STAMP)
 
 clean:
 	rm -rf $(VENV) $(VENV_MIN) jaxsus_out .pytest_cache
+
+# The notebooks (notebooks/NN_*.py, jupytext py:percent sources): `notebooks` regenerates
+# every .ipynb from its source and executes it in full mode, writing the outputs in place
+# (a few minutes); `notebooks-smoke` executes each with SMOKE_TEST=1 (small sizes),
+# writes nothing and fails on any error (CI).
+.PHONY: notebooks notebooks-smoke
+NOTEBOOK_SOURCES := $(sort $(wildcard notebooks/[0-9][0-9]_*.py))
+
+notebooks: $(STAMP)
+	$(PY) notebooks/execute.py $(NOTEBOOK_SOURCES)
+
+notebooks-smoke: $(STAMP)
+	$(PY) notebooks/execute.py --smoke $(NOTEBOOK_SOURCES)

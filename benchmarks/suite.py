@@ -31,13 +31,15 @@ def _roads(tmp, name, n_roads, n_steps):
 
 def _agreement(fwd_metrics, nb_metrics, device_counts):
     names = jaxsus.METRIC_NAMES
+    # The numba peer computes section 6's metrics only (not the actuator's): compare those.
+    peer_names = tuple(k for k in names if k in nb_metrics)
 
     def f64(n):
         return {k: fwd_metrics[n][f"float64__{k}"] for k in names}
 
     agree = {}
     for n in device_counts:
-        worst, per = max_rel(f64(n), nb_metrics, names)
+        worst, per = max_rel(f64(n), nb_metrics, peer_names)
         agree[f"jaxsus_{n}dev_vs_numba"] = {"max_rel_diff": worst, "per_metric": per}
     base = f64(device_counts[0])
     for n in device_counts[1:]:

@@ -24,43 +24,22 @@ import sys
 import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+sys.path.insert(0, os.path.dirname(__file__))
 
 from jaxsus._sharding import use_host_devices  # noqa: E402
 
 use_host_devices()
 
-import equinox as eqx  # noqa: E402
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
+from common import (HELD_DURATION, HELD_ROADS, default_model, heldout, relative,  # noqa: E402
+                    tuned_vic, with_controller)
 
 import jaxsus as js  # noqa: E402
 from jaxsus._progress import Progress  # noqa: E402
-from jaxsus.tuning import DEFAULT_RATTLE, VICSpace, heldout_roads, tune  # noqa: E402
+from jaxsus.tuning import DEFAULT_RATTLE  # noqa: E402
 
 RATIO_RANGE = (1e-1, 1e7)  # q2/q1 and q3/q1, s^-4 (paper: 1000/0.8 = 1250 for both)
-HELD_ROADS, HELD_DURATION, SEED = 64, 10.0, 0
-TRAIN_ROADS, TRAIN_DURATION = 64, 2.0
-
-
-def tuned_vic(model, road, fixed: bool, out: str) -> js.VIC:
-    path = os.path.join(out, f"vic_tuned{'_fixed' if fixed else ''}.json")
-    if not os.path.exists(path):
-        space = VICSpace.for_vic(model.controller, float(model.vehicle.m_s),
-                                 fixed_impedance=fixed)
-        res = tune(model, road, space=space, n_roads=TRAIN_ROADS,
-                   n_steps=js.n_steps_for(TRAIN_DURATION, model.dt), seed=SEED)
-        with open(path, "w") as fh:
-            json.dump(res.vic.to_dict(), fh, indent=1)
-    return js.VIC.from_json(path)
-
-
-def relative(m, p) -> dict:
-    """Mean per-road ratios to passive, mean |power| (W) and the largest peak (m)."""
-    return {"rel_acc": float(np.mean(m.rms_body_acc / p.rms_body_acc)),
-            "rel_tire": float(np.mean(m.rms_tire_defl / p.rms_tire_defl)),
-            "rel_defl": float(np.mean(m.rms_susp_defl / p.rms_susp_defl)),
-            "power_w": float(np.mean(m.mean_abs_power)),
-            "max_peak_m": float(np.max(m.peak_susp_defl))}
 
 
 def front_2d(x, y):
@@ -80,16 +59,14 @@ def main(argv=None):
     p.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "out"))
     args = p.parse_args(argv)
     os.makedirs(args.out, exist_ok=True)
-    vehicle = js.Vehicle()
-    model = js.Model(vehicle=vehicle, terrain=js.load_soil(js.DEFAULT_SOIL), controller=js.VIC())
-    road = js.iso_road(js.DEFAULT_ROAD_CLASS, js.DEFAULT_SPEED)
-    held = heldout_roads(SEED, road, HELD_ROADS, js.n_steps_for(HELD_DURATION, model.dt),
-                         model.dt)
-    with_c = lambda c: eqx.tree_at(lambda m: m.controller, model, c)
+    model = default_model()
+    vehicle = model.vehicle
+    held = heldout(model)
+    with_c = lambda c: with_controller(model, c)
     passive = js.simulate(with_c(js.Passive()), held).metrics
 
-    points = {"VIC untuned": js.VIC(), "VIC tuned": tuned_vic(model, road, False, args.out),
-              "VIC fixed impedance (tuned)": tuned_vic(model, road, True, args.out),
+    points = {"VIC untuned": js.VIC(), "VIC tuned": tuned_vic(args.out),
+              "VIC fixed impedance (tuned)": tuned_vic(args.out, fixed=True),
               "LQR paper weights": js.LQR.design(vehicle)}
     marked = {name: relative(js.simulate(with_c(c), held).metrics, passive)
               for name, c in points.items()}
@@ -171,6 +148,11 @@ def main(argv=None):
                        lw=1.8, label=name, zorder=5)
         ax.set(xlabel="RMS body acceleration / passive", ylabel=ylab)
         ax.grid(alpha=0.3, which="both")
+    # Zoom on the region that beats passive on comfort (designs far worse are off-axis).
+    for ax in (ax1, ax2):
+        ax.set_xlim(0.0, 1.2)
+    ax1.set_ylim(0.4, 2.5)
+    ax2.set_ylim(10.0, 3000.0)
     ax1.axhline(1.0, color="grey", ls="--", lw=1)
     ax2.set_yscale("log")
     ax1.set_title("comfort against road holding")

@@ -15,6 +15,7 @@ if _os.environ.get("JAXSUS_NO_X64", "") != "1":
 
 from ._validate import JaxsusError as JaxsusError
 from ._params import G as G, Tire as Tire, Vehicle as Vehicle
+from ._actuator import Actuator as Actuator
 from ._soil import (
     AbstractTerrain as AbstractTerrain,
     DEFAULT_SOIL as DEFAULT_SOIL,
@@ -52,6 +53,10 @@ from ._road import (
     load_roads as load_roads,
     n_steps_for as n_steps_for,
     save_roads as save_roads,
+    RoadStream as RoadStream,
+    road_segment as road_segment,
+    road_stream as road_stream,
+    road_stream_next as road_stream_next,
 )
 from .controllers import (
     AbstractController as AbstractController,
@@ -70,6 +75,16 @@ from .controllers import (
 from ._riccati import RiccatiError as RiccatiError, solve_care as solve_care
 from ._metrics import METRIC_NAMES as METRIC_NAMES, METRIC_UNITS as METRIC_UNITS
 from ._metrics import Metrics as Metrics
+from ._comfort import (
+    COMFORT_BANDS as COMFORT_BANDS,
+    ComfortMetrics as ComfortMetrics,
+    comfort_band as comfort_band,
+    weighted_metrics as weighted_metrics,
+    wk_filter as wk_filter,
+    wk_gain as wk_gain,
+    wk_response as wk_response,
+    wk_sos as wk_sos,
+)
 from ._model import (
     CONTACT_MODES as CONTACT_MODES,
     DEFAULT_DT as DEFAULT_DT,
@@ -111,4 +126,10 @@ from .identification import (
     write_plate_test as write_plate_test,
 )
 from . import tuning as tuning
+from . import frf as frf  # the frequency response (linearisation and simulated H1)
+from .frf import Linearisation as Linearisation, linearise as linearise
+from . import sweep as sweep  # the module; the function is sweep.sweep
+from .sweep import SWEEP_PARAMS as SWEEP_PARAMS, SweepResult as SweepResult
+from . import montecarlo as montecarlo  # the module; the function is montecarlo.montecarlo
+from .montecarlo import MonteCarloResult as MonteCarloResult
 from ._version import __version__ as __version__

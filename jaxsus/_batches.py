@@ -29,7 +29,7 @@ from ._simulate import simulate
 from ._validate import JaxsusError
 
 DEFAULT_BATCH_SIZE = 4096  # roads; throughput is flat from ~1024 roads up (benchmarks/)
-CHECKPOINT_VERSION = 1
+CHECKPOINT_VERSION = 2  # 2: the ISO 2631-1 comfort metrics added
 
 
 def _source_digest() -> bytes:
@@ -76,11 +76,14 @@ def _load(path: str, fingerprint: str, n_roads: int) -> tuple[int, dict]:
     try:
         with np.load(path, allow_pickle=False) as z:
             fp, done = str(z["fingerprint"]), int(z["done"])
-            out = {k: np.array(z[k]) for k in METRIC_NAMES}
+            # Another run's file (e.g. from before a metric was added) may lack some metrics:
+            # that is "another run", not "unreadable".
+            out = ({k: np.array(z[k]) for k in METRIC_NAMES} if fp == fingerprint
+                   and all(k in z.files for k in METRIC_NAMES) else None)
     except Exception as e:  # noqa: BLE001 - numpy raises many types for a bad file
         raise JaxsusError(f"checkpoint {path} could not be read ({e}); delete it to start "
                           "over") from None
-    if fp != fingerprint or any(v.shape != (n_roads,) for v in out.values()):
+    if out is None or any(v.shape != (n_roads,) for v in out.values()):
         raise JaxsusError(f"checkpoint {path} belongs to another run (different model, roads "
                           "or jaxsus version); delete it or choose another checkpoint path")
     return done, out
@@ -89,7 +92,8 @@ def _load(path: str, fingerprint: str, n_roads: int) -> tuple[int, dict]:
 def simulate_batches(model: Model, roads, *, batch_size: int = DEFAULT_BATCH_SIZE,
                      checkpoint: str | None = None, progress: bool = True,
                      devices="auto") -> Metrics:
-    """The six metrics for every road of `roads` `(n_roads, n_steps)` (m), one batch at a time.
+    """Every metric of `METRIC_NAMES` for each road of `roads` `(n_roads, n_steps)` (m), one batch
+    at a time.
 
     **Arguments:**
     - `batch_size`: roads per `simulate` call (>= 1; default 4096). Memory per

@@ -3,7 +3,12 @@
 Per road, over periods k = 0..N-1 sampled at the start of each period:
 rms_body_acc (m/s^2), rms_susp_defl (m), peak_susp_defl (m), rms_tire_defl (m,
 dynamic: (W - W_s)/k_t), mean_abs_power (W, mean |F (v_s - v_u)|) and
-mean_pos_power (W, mean max(F (v_s - v_u), 0)).
+mean_pos_power (W, mean max(F (v_s - v_u), 0)); and for the actuator
+(section 10) rms_force (N, the applied force) and saturation_fraction (the
+share of periods whose command a force or power limit cut; 0 for the ideal
+actuator). F is always the applied force. And for ride comfort per ISO 2631-1
+(section 9, `_comfort.py`): wk_rms_body_acc (m/s^2, RMS of a_s weighted by Wk)
+and vdv_body_acc (m/s^1.75, the vibration dose value (sum a_w^4 dt)^(1/4)).
 """
 
 from __future__ import annotations
@@ -15,10 +20,15 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from ._comfort import ComfortSums, comfort_metrics
+
 METRIC_NAMES = ("rms_body_acc", "rms_susp_defl", "peak_susp_defl", "rms_tire_defl",
-                "mean_abs_power", "mean_pos_power")
+                "mean_abs_power", "mean_pos_power", "rms_force", "saturation_fraction",
+                "wk_rms_body_acc", "vdv_body_acc")
 METRIC_UNITS = {"rms_body_acc": "m/s^2", "rms_susp_defl": "m", "peak_susp_defl": "m",
-                "rms_tire_defl": "m", "mean_abs_power": "W", "mean_pos_power": "W"}
+                "rms_tire_defl": "m", "mean_abs_power": "W", "mean_pos_power": "W",
+                "rms_force": "N", "saturation_fraction": "1", "wk_rms_body_acc": "m/s^2",
+                "vdv_body_acc": "m/s^1.75"}
 
 
 class Sums(NamedTuple):
@@ -30,15 +40,21 @@ class Sums(NamedTuple):
     tire2: Array
     p_abs: Array
     p_pos: Array
+    force2: Array
+    saturated: Array  # periods whose command a limit cut
+    aw2: Array  # sum of the Wk-weighted a_w^2
+    aw4: Array  # sum of a_w^4
 
     @classmethod
     def zeros(cls, dtype):
         z = jnp.zeros((), dtype)
-        return cls(z, z, z, z, z, z)
+        return cls(z, z, z, z, z, z, z, z, z, z)
 
-    def add(self, a_s, defl, tire_defl, power, weight=1.0):
-        """Add one period (weight 0 masks a padded period)."""
+    def add(self, a_s, defl, tire_defl, power, force, saturated, a_w, weight=1.0):
+        """Add one period (weight 0 masks a padded period); `saturated` is a bool, `a_w`
+        the Wk-weighted body acceleration (m/s^2)."""
         w = weight
+        comfort = ComfortSums(self.aw2, self.aw4).add(a_w, w)
         return Sums(
             self.acc2 + w * a_s**2,
             self.defl2 + w * defl**2,
@@ -46,11 +62,16 @@ class Sums(NamedTuple):
             self.tire2 + w * tire_defl**2,
             self.p_abs + w * jnp.abs(power),
             self.p_pos + w * jnp.maximum(power, 0.0),
+            self.force2 + w * force**2,
+            self.saturated + w * saturated.astype(self.saturated.dtype),
+            comfort.aw2,
+            comfort.aw4,
         )
 
 
 class Metrics(eqx.Module):
-    """The six metrics of docs/model.md section 6 (arrays: one value per road when batched)."""
+    """The metrics of docs/model.md sections 6, 10 and 9, in `METRIC_NAMES` order (arrays: one
+    value per road when batched). Units: `METRIC_UNITS`."""
 
     rms_body_acc: Float[Array, "..."]
     rms_susp_defl: Float[Array, "..."]
@@ -58,16 +79,23 @@ class Metrics(eqx.Module):
     rms_tire_defl: Float[Array, "..."]
     mean_abs_power: Float[Array, "..."]
     mean_pos_power: Float[Array, "..."]
+    rms_force: Float[Array, "..."]
+    saturation_fraction: Float[Array, "..."]
+    wk_rms_body_acc: Float[Array, "..."]  # ISO 2631-1 Wk-weighted RMS of a_s, m/s^2
+    vdv_body_acc: Float[Array, "..."]  # vibration dose value of the weighted a_s, m/s^1.75
 
     @classmethod
-    def from_sums(cls, s: Sums, n_periods) -> "Metrics":
+    def from_sums(cls, s: Sums, n_periods, dt) -> "Metrics":
+        """The metrics from the sums of `n_periods` periods of `dt` s (dt: the dose's time)."""
         n = n_periods
         # sqrt has an infinite slope at 0 (a flat road): guard it so grads stay finite.
         def rms(x):
             zero = x == 0  # NaN/inf must pass through, not be masked to 0
             return jnp.where(zero, 0.0, jnp.sqrt(jnp.where(zero, 1.0, x) / n))
 
-        return cls(rms(s.acc2), rms(s.defl2), s.defl_max, rms(s.tire2), s.p_abs / n, s.p_pos / n)
+        comfort = comfort_metrics(ComfortSums(s.aw2, s.aw4), n, dt)
+        return cls(rms(s.acc2), rms(s.defl2), s.defl_max, rms(s.tire2), s.p_abs / n, s.p_pos / n,
+                   rms(s.force2), s.saturated / n, comfort.wk_rms_body_acc, comfort.vdv_body_acc)
 
     def as_dict(self) -> dict[str, np.ndarray]:
         return {k: np.asarray(getattr(self, k)) for k in METRIC_NAMES}

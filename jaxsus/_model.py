@@ -12,6 +12,8 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
+from ._actuator import Actuator
+from ._comfort import warn_if_dt_too_coarse
 from ._params import Vehicle
 from ._soil import AbstractTerrain, Rigid
 from ._validate import JaxsusError, check_positive, warn
@@ -47,12 +49,16 @@ class Model(eqx.Module):
     - `vehicle`: `Vehicle`.
     - `terrain`: `Rigid()` or a `Soil`.
     - `controller`: `Passive()`, `LQR`, `VIC`, `Skyhook` or any `AbstractController`.
-    - `dt`: control period, s (> 0). Default 1e-3 s (the ECU rate).
+    - `dt`: control period, s (> 0). Default 1e-3 s (the ECU rate). A dt >= 5 ms warns:
+      the ISO 2631-1 comfort metrics' 100 Hz band limit is then past Nyquist.
     - `substeps`: RK4 sub-steps per period (static int >= 1). Default 1.
     - `contact`: "exact" (default; the algebraic loop solved at every evaluation),
       "unit_delay" (the paper's ECU shortcut; warns when it diverges) or an
       `AbstractContact` instance; stored as the strategy (`model.contact.name`).
       On `Rigid()` ground every choice acts as `RigidContact`.
+    - `actuator`: `Actuator` (bandwidth, force and power limits between the controller's
+      command and the applied force, docs/model.md section 10). Default `Actuator()`,
+      the ideal actuator: the applied force is the command.
     """
 
     # default_factory: no arrays at import time (that would start JAX's backend too early)
@@ -62,6 +68,7 @@ class Model(eqx.Module):
     dt: Float[Array, ""] = eqx.field(converter=jnp.asarray, default=DEFAULT_DT)
     substeps: int = eqx.field(static=True, default=1, converter=_as_int)
     contact: AbstractContact = eqx.field(static=True, default="exact", converter=_as_contact)
+    actuator: Actuator = eqx.field(default_factory=Actuator)
 
     def __check_init__(self):
         check_positive("dt", self.dt, "s")
@@ -73,8 +80,13 @@ class Model(eqx.Module):
         if not isinstance(self.controller, AbstractController):
             raise JaxsusError("controller must be an AbstractController (Passive, LQR, VIC, "
                               f"Skyhook), got {type(self.controller).__name__}")
+        if not isinstance(self.actuator, Actuator):
+            raise JaxsusError("actuator must be an Actuator (jaxsus.Actuator(bandwidth_hz=..., "
+                              f"force_limit=..., power_limit=...)), got "
+                              f"{type(self.actuator).__name__}")
         self.contact_strategy.check(self.vehicle, self.terrain)
         _warn_if_step_too_large(self.vehicle, self.dt, self.substeps)
+        warn_if_dt_too_coarse(self.dt)  # the comfort metrics' Wk band limit (section 9)
         _warn_if_sinkage_too_deep(self.vehicle, self.terrain)
 
     @property

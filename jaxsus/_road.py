@@ -13,6 +13,11 @@ the continuous process's statistics at any dt:
 gain="iso" uses sigma = pi n0 sqrt(2 G_d(n0) v), which reproduces the ISO PSD
 above f_min; gain="paper" uses the paper's literal 2 pi n0 sqrt(G_d(n0) v),
 which doubles the PSD (kept only to reproduce the paper).
+
+Long runs draw a road segment by segment: `road_stream` / `road_stream_next`
+(an init/step pair carrying the key, the sample index and the last sample) and
+`road_segment` give samples k0..k1 of realisation i bit for bit as
+`generate_roads` does, in memory O(k1 - k0).
 """
 
 from __future__ import annotations
@@ -20,11 +25,13 @@ from __future__ import annotations
 import functools
 import math
 import os
+from typing import NamedTuple
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.extend.random import threefry2x32_p
 from jaxtyping import Array, Float
 
 from ._io import check_suffix, ensure_parent
@@ -93,21 +100,31 @@ def n_steps_for(duration: float, dt: float) -> int:
     return int(round(duration / dt))
 
 
-def _one_road(key, road: Road, n_steps: int, dt, dtype):
+def _ou_step(road: Road, dt):
+    """`(phi, step_sd)` of the exact OU step z_{k+1} = phi z_k + step_sd xi_k."""
     a = 2.0 * math.pi * road.f_min
     phi = jnp.exp(-a * dt)
-    step_sd = road.sigma * jnp.sqrt((1.0 - phi**2) / (2.0 * a))
-    # Draw and filter in the widest float available, then cast: float32 and float64
-    # runs of the same seed see the same road (to rounding).
-    wide = jnp.result_type(float)
-    xi = jax.random.normal(key, (n_steps - 1,), dtype=wide)
+    return phi, road.sigma * jnp.sqrt((1.0 - phi**2) / (2.0 * a))
+
+
+def _filter(phi, step_sd, z, xi):
+    """The OU recursion from z over the draws xi: `(last sample, the samples after z)`."""
 
     def body(z, x):
         z_next = phi * z + step_sd * x
         return z_next, z_next
 
+    return jax.lax.scan(body, z, xi)
+
+
+def _one_road(key, road: Road, n_steps: int, dt, dtype):
+    phi, step_sd = _ou_step(road, dt)
+    # Draw and filter in the widest float available, then cast: float32 and float64
+    # runs of the same seed see the same road (to rounding).
+    wide = jnp.result_type(float)
+    xi = jax.random.normal(key, (n_steps - 1,), dtype=wide)
     z0 = jnp.zeros((), wide)
-    _, rest = jax.lax.scan(body, z0, xi)
+    _, rest = _filter(phi, step_sd, z0, xi)
     return jnp.concatenate([z0[None], rest]).astype(dtype)
 
 
@@ -136,6 +153,122 @@ def _generate(key, road: Road, n_roads: int, n_steps: int, dt, dtype):
     keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(n_roads))
     return jax.vmap(_one_road, in_axes=(0, None, None, None, None))(keys, road, n_steps, dt,
                                                                      dtype)
+
+
+class RoadStream(NamedTuple):
+    """Where one realisation of `generate_roads` stands, for drawing it segment by segment.
+
+    **Fields:**
+    - `key`: the realisation's raw key, `fold_in(key, i)` as uint32 words, shape `(2,)`.
+    - `k`: index of the next sample.
+    - `z`: the last sample drawn (widest float), m; 0 before the first.
+    """
+
+    key: Array
+    k: Array
+    z: Float[Array, ""]
+
+
+def _raw_key(key):
+    """uint32 key words of a raw or typed threefry key, or of an int seed."""
+    if isinstance(key, (int, np.integer)):
+        return jax.random.PRNGKey(int(key))
+    key = jnp.asarray(key) if not isinstance(key, jax.Array) else key
+    if jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
+        if "threefry" not in str(jax.random.key_impl(key)):
+            raise JaxsusError("segment-wise roads need a threefry key (JAX's default), got "
+                              f"{jax.random.key_impl(key)}")
+        return jax.random.key_data(key)
+    if key.shape != (2,) or jax.config.jax_default_prng_impl != "threefry2x32":
+        raise JaxsusError("segment-wise roads need a threefry key (JAX's default): an int "
+                          f"seed, jax.random.PRNGKey or jax.random.key; got shape {key.shape}")
+    return key
+
+
+def _normals_at(key, idx, dtype):
+    """`jax.random.normal(key, (n,), dtype)[idx]` for any n > max(idx), computing only idx.
+
+    With threefry in partitionable mode (JAX's default since 0.5) element j of a draw
+    is a function of the key and j alone: the hash of the 64-bit counter j, its bits
+    made a uniform in (-1, 1) and then a normal exactly as `jax.random.normal` does
+    (tests/test_montecarlo.py checks bit equality), so a long road is never drawn whole.
+    """
+    if not jax.config.jax_threefry_partitionable:
+        raise JaxsusError("segment-wise roads need jax_threefry_partitionable=True (JAX's "
+                          "default)")
+    idx = jnp.asarray(idx, jnp.uint32)  # roads are far shorter than 2^32 samples
+    b1, b2 = threefry2x32_p.bind(key[0], key[1], jnp.zeros_like(idx), idx)
+    finfo = jnp.finfo(dtype)
+    nbits, nmant = finfo.bits, finfo.nmant
+    if nbits == 64:
+        ut = jnp.uint64
+        bits = (b1.astype(ut) << ut(32)) | b2.astype(ut)
+    elif nbits == 32:
+        ut = jnp.uint32
+        bits = b1 ^ b2
+    else:
+        raise JaxsusError(f"segment-wise roads are drawn in float32 or float64, got {dtype}")
+    one = jnp.asarray(np.array(1.0, dtype).view(ut), ut)
+    floats = jax.lax.bitcast_convert_type(
+        jax.lax.shift_right_logical(bits, jnp.asarray(nbits - nmant, ut)) | one, dtype) - 1.0
+    lo = np.nextafter(np.array(-1.0, dtype), np.array(0.0, dtype), dtype=dtype)
+    u = jax.lax.max(jnp.asarray(lo), floats * (np.array(1.0, dtype) - lo) + lo)
+    return np.array(np.sqrt(2), dtype) * jax.lax.erf_inv(u)
+
+
+def road_stream(key, i) -> RoadStream:
+    """Realisation `i` of `generate_roads(key, ...)`, at its first sample (jittable in `i`)."""
+    wide = jnp.result_type(float)
+    return RoadStream(key=jax.random.fold_in(_raw_key(key), i), k=jnp.zeros((), jnp.uint32),
+                      z=jnp.zeros((), wide))
+
+
+def road_stream_next(stream: RoadStream, road: Road, n: int,
+                     dt) -> tuple[RoadStream, Float[Array, " n"]]:
+    """The next `n` samples (m, widest float) of the stream's realisation, and the stream after.
+
+    Samples k..k+n-1 equal `generate_roads(key, road, N, n_steps, dt)[i, k:k+n]` bit for
+    bit, for any `N > i` and `n_steps >= k + n` (realisation i does not depend on N or
+    n_steps). Memory and work are O(n): a road of any length is drawn segment by segment.
+    Pure, so it can be scanned and vmapped over streams.
+    """
+    wide = stream.z.dtype
+    phi, step_sd = _ou_step(road, jnp.asarray(dt, wide))
+    idx = stream.k + jnp.arange(n, dtype=jnp.uint32)
+    # Sample k >= 1 is phi z_{k-1} + step_sd xi_{k-1}; sample 0 is 0 (= phi 0 + step_sd 0).
+    xi = jnp.where(idx == 0, 0.0, _normals_at(stream.key, idx - 1, wide))
+    z, out = _filter(phi, step_sd, stream.z, xi)
+    return RoadStream(key=stream.key, k=stream.k + n, z=z), out
+
+
+_SKIP_CHUNK = 4096  # samples drawn at a time while skipping to a segment's start
+
+
+def road_segment(key, road: Road, i: int, start: int, stop: int, dt: float,
+                 dtype=None) -> Float[Array, " samples"]:
+    """Samples `start..stop-1` of realisation `i`, m: `generate_roads(key, road, N, n_steps,
+    dt)[i, start:stop]` for any `N > i`, `n_steps >= stop`, in O(stop - start) memory."""
+    if int(i) < 0:
+        raise JaxsusError(f"road index must be >= 0, got {i}")
+    if not 0 <= int(start) < int(stop):
+        raise JaxsusError(f"need 0 <= start < stop, got start={start}, stop={stop}")
+    check_positive("dt", dt, "s")
+    dtype = jnp.result_type(float) if dtype is None else jnp.dtype(dtype)
+    return _segment(_raw_key(key), road, jnp.asarray(int(i), jnp.uint32), int(start),
+                    int(stop), jnp.asarray(dt, float), dtype)
+
+
+@functools.partial(jax.jit, static_argnums=(3, 4, 6))
+def _segment(key, road, i, start, stop, dt, dtype):
+    stream = road_stream(key, i)
+    n_chunks, rest = divmod(start, _SKIP_CHUNK)
+    if n_chunks:  # skip ahead carrying only the stream: memory of one chunk
+        stream, _ = jax.lax.scan(
+            lambda s, _: (road_stream_next(s, road, _SKIP_CHUNK, dt)[0], None), stream, None,
+            length=n_chunks)
+    if rest:
+        stream, _ = road_stream_next(stream, road, rest, dt)
+    return road_stream_next(stream, road, stop - start, dt)[1].astype(dtype)
 
 
 def load_roads(path: str) -> np.ndarray:

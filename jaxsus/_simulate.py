@@ -53,18 +53,29 @@ def _cast(model: Model, dtype) -> Model:
     return jax.tree.map(cast, model)
 
 
-def _scan_one(model: Model, z_r, trajectory: bool, segment: int | None):
-    n = z_r.shape[0]
-    state = init_state(model, z_r[0])
+def advance(model: Model, state, z_r, weights=None, trajectory: bool = False):
+    """The one loop: `step` over the road samples `z_r` (m, shape `(n,)`) from `state`.
 
+    `weights` (0/1 per period, default all 1) masks padded periods out of the sums.
+    Returns `(state, observations or None)`. `simulate` runs it over whole roads (or
+    checkpointed segments of them); `jaxsus.montecarlo` over streamed road segments.
+    """
     def body(st, x):
         zr, w = x
         st, obs = step(model, st, zr, w)
         return st, (obs if trajectory else None)
 
+    if weights is None:  # no padding, so no mask
+        return jax.lax.scan(lambda st, zr: body(st, (zr, 1.0)), state, z_r)
+    return jax.lax.scan(body, state, (z_r, weights))
+
+
+def _scan_one(model: Model, z_r, trajectory: bool, segment: int | None):
+    n = z_r.shape[0]
+    state = init_state(model, z_r[0])
+
     if segment is None or segment >= n:
-        # No padding, so no mask: every period has weight 1.
-        state, obs = jax.lax.scan(lambda st, zr: body(st, (zr, 1.0)), state, z_r)
+        state, obs = advance(model, state, z_r, trajectory=trajectory)
     else:
         # Segmented checkpointing: the gradient stores only segment boundaries
         # and recomputes each segment, so memory grows like n/segment + segment.
@@ -76,12 +87,12 @@ def _scan_one(model: Model, z_r, trajectory: bool, segment: int | None):
 
         @jax.checkpoint
         def seg_body(st, xs):
-            return jax.lax.scan(body, st, xs)
+            return advance(model, st, *xs, trajectory=trajectory)
 
         state, obs = jax.lax.scan(seg_body, state, (zr_p, w_p))
         if trajectory:
             obs = jax.tree.map(lambda a: a.reshape(-1)[:n], obs)
-    metrics = Metrics.from_sums(state.sums, n)
+    metrics = Metrics.from_sums(state.sums, n, model.dt)
     return metrics, obs
 
 

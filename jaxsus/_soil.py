@@ -132,6 +132,7 @@ def soil_names() -> list[str]:
 
 
 def soil_description(name: str) -> str:
+    """One line on where the built-in soil `name` comes from (its source and moisture)."""
     return _TABLE[name][5]
 
 

@@ -1,9 +1,13 @@
 """The one pure step (docs/model.md sections 2, 4, 5): `init_state` and `step`.
 
-`step(model, state, z_r)` advances one control period: the controller force
-and the road sample are computed at the period start and held; the state is
-advanced by classical RK4 (`substeps` equal sub-steps), the contact strategy
-giving the tire force at every evaluation of the dynamics. The loop over
+`step(model, state, z_r)` advances one control period: the controller's command
+and the road sample are computed at the period start and held; the actuator
+(`_actuator.py`, docs/model.md section 10) limits the command and gives the
+applied force at every RK4 stage time (constant for the ideal actuator); the
+state is advanced by classical RK4 (`substeps` equal sub-steps), the contact
+strategy giving the tire force at every evaluation of the dynamics. The ISO
+2631-1 Wk filter (`_comfort.py`, section 9) weights the period-start a_s as the
+state is carried, so the comfort metrics need no time history. The loop over
 periods lives in `_simulate.py`.
 """
 
@@ -15,6 +19,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
+from ._comfort import WkState, wk_init, wk_update
 from ._metrics import Sums
 from ._model import Model
 from ._params import Vehicle
@@ -27,11 +32,13 @@ class State(NamedTuple):
     # (z_s, v_s, z_u, v_u), m and m/s: four arrays, not one stacked vector, so a
     # batched scan never slices a strided column (or pads one in the gradient).
     y: tuple[Array, Array, Array, Array]
+    F_a: Float[Array, ""]  # applied actuator force at the period start, N (0 at k = 0)
     memory: Any  # the controller's memory (e.g. VIC's delayed |a_s|)
     contact: Any  # the contact strategy's carry (e.g. the exact solve's warm start)
     z_s0: Float[Array, ""]  # static equilibrium of body and wheel, m
     z_r0: Float[Array, ""]  # road elevation at k = 0, m
     sums: Sums
+    wk: WkState  # the ISO 2631-1 Wk filter of a_s (coefficients and delays), at rest at k = 0
 
 
 class Observation(NamedTuple):
@@ -44,8 +51,10 @@ class Observation(NamedTuple):
     z_r: Array  # m
     sinkage: Array  # z_0, m
     W: Array  # tire force, N
-    F: Array  # actuator force, N
+    F: Array  # applied actuator force, N (in the equations of motion and the power)
     a_s: Array  # body acceleration, m/s^2
+    u: Array  # the controller's command, N (F = u for the ideal actuator)
+    a_w: Array  # a_s weighted by ISO 2631-1 Wk (filter started at rest at k = 0), m/s^2
 
     @property
     def susp_defl(self):
@@ -66,8 +75,10 @@ def init_state(model: Model, z_r0) -> State:
     y = (z_s0, jnp.zeros_like(z_s0), z_s0, jnp.zeros_like(z_s0))
     q_static = model.vehicle.static_tire_deflection.astype(dtype) + z_static
     carry = contact.init(model.vehicle, model.terrain, z_static, q_static)
-    return State(y=y, memory=model.controller.init_memory(dtype), contact=carry, z_s0=z_s0,
-                 z_r0=z_r0, sums=Sums.zeros(dtype))
+    return State(y=y, F_a=jnp.zeros_like(z_s0), memory=model.controller.init_memory(dtype),
+                 contact=carry, z_s0=z_s0, z_r0=z_r0, sums=Sums.zeros(dtype),
+                 # Model already warned about a coarse dt: no second warning here
+                 wk=wk_init(model.dt, dtype, check_dt=False))
 
 
 def _tire_compression(vehicle: Vehicle, z_u, z_r):
@@ -82,14 +93,17 @@ def _accelerations(vehicle: Vehicle, y, F, W):
     return a_s, a_u
 
 
-def _rk4(model: Model, y, F, z_r, stage, W_start):
-    """Advance y over one period with F and z_r held; W from the contact at every stage."""
+def _rk4(model: Model, y, force_at, z_r, stage, W_start):
+    """Advance y over one period with z_r held; W from the contact at every stage.
+
+    `force_at(t)`: the applied force t s after the period start (the actuator's).
+    """
     veh, terrain, contact = model.vehicle, model.terrain, model.contact_strategy
 
-    def f(y, W=None):
+    def f(y, t, W=None):
         if W is None:
             W = contact.stage(veh, terrain, _tire_compression(veh, y[2], z_r), stage)
-        a_s, a_u = _accelerations(veh, y, F, W)
+        a_s, a_u = _accelerations(veh, y, force_at(t), W)
         return (y[1], a_s, y[3], a_u)
 
     h = model.dt / model.substeps
@@ -98,10 +112,11 @@ def _rk4(model: Model, y, F, z_r, stage, W_start):
         return tuple(yi + a * ki for yi, ki in zip(y, k, strict=True))
 
     def rk4(i, y, W0=None):
-        k1 = f(y, W0)
-        k2 = f(ahead(y, 0.5 * h, k1))
-        k3 = f(ahead(y, 0.5 * h, k2))
-        k4 = f(ahead(y, h, k3))
+        t0 = h * i  # the sub-step's start, from the period start
+        k1 = f(y, t0, W0)
+        k2 = f(ahead(y, 0.5 * h, k1), t0 + 0.5 * h)
+        k3 = f(ahead(y, 0.5 * h, k2), t0 + 0.5 * h)
+        k4 = f(ahead(y, h, k3), t0 + h)
         return tuple(yi + (h / 6.0) * (a + 2.0 * b + 2.0 * c + d)
                      for yi, a, b, c, d in zip(y, k1, k2, k3, k4, strict=True))
 
@@ -119,15 +134,23 @@ def step(model: Model, state: State, z_r, weight=1.0) -> tuple[State, Observatio
     veh = model.vehicle
     dev = Deviation(z_s=y[0] - state.z_s0, v_s=y[1], z_u=y[2] - state.z_s0, v_u=y[3],
                     z_r=z_r - state.z_r0)
-    F = model.controller.force(veh, dev, state.memory)
+    u = model.controller.force(veh, dev, state.memory)
+    act = model.actuator
+    u_s, saturated = act.limit(u, y[1] - y[3])
+
+    def force_at(t):
+        return act.force_at(state.F_a, u_s, t)
+
+    F = force_at(0.0)  # applied at the period start
     W, z0, stage, carry = model.contact_strategy.start(
         veh, model.terrain, _tire_compression(veh, y[2], z_r), state.contact)
     a_s, _ = _accelerations(veh, y, F, W)
+    wk, a_w = wk_update(state.wk, a_s)
     obs = Observation(z_s=y[0], v_s=y[1], z_u=y[2], v_u=y[3], z_r=z_r, sinkage=z0, W=W, F=F,
-                      a_s=a_s)
+                      a_s=a_s, u=u, a_w=a_w)
     sums = state.sums.add(a_s, obs.susp_defl, (W - veh.static_load) / veh.tire.k_t, obs.power,
-                          weight)
-    y_next = _rk4(model, y, F, z_r, stage, W)
-    new = State(y=y_next, memory=model.controller.update_memory(state.memory, a_s),
-                contact=carry, z_s0=state.z_s0, z_r0=state.z_r0, sums=sums)
+                          F, saturated, a_w, weight)
+    y_next = _rk4(model, y, force_at, z_r, stage, W)
+    new = State(y=y_next, F_a=force_at(model.dt), memory=model.controller.update_memory(
+        state.memory, a_s), contact=carry, z_s0=state.z_s0, z_r0=state.z_r0, sums=sums, wk=wk)
     return new, obs

@@ -23,3 +23,15 @@ def soil():
 def iso_c_roads():
     """4 ISO C roads at 20 m/s, 2 s at dt = 1 ms (independent of any simulator)."""
     return jaxsus.generate_roads(7, jaxsus.iso_road("C", 20.0), 4, 2000, 1e-3)
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _fresh_compilation_caches():
+    """Drop compiled programs after each test module.
+
+    One process compiles thousands of XLA programs over the suite, and every loaded
+    executable holds memory mappings. Near the kernel's vm.max_map_count (65530 by
+    default), XLA's CPU compiler crashed with a segmentation fault. Later modules
+    recompile what they need."""
+    yield
+    jax.clear_caches()

@@ -1,4 +1,4 @@
-"""Independent reference implementation of docs/model.md sections 1-6 (one road).
+"""Independent reference implementation of docs/model.md sections 1-6, 9 and 10 (one road).
 
 Pure numpy + scipy, written plainly for correctness, not speed. It is the test
 oracle for the JAX library and deliberately shares no code with ``jaxsus``.
@@ -10,7 +10,13 @@ Conventions (see docs/model.md):
     solved exactly with ``scipy.optimize.brentq`` at every evaluation of the
     dynamics;
   * controller force and road sample held (zero-order hold) over each control
-    period; metrics sampled at the start of every period.
+    period; metrics sampled at the start of every period;
+  * optional actuator (section 10): the command limited at the period start, then
+    the applied force F_a either in closed form at each RK4 stage time or, with
+    solve_ivp, as a fifth ODE state F_a' = (u_s - F_a) / tau;
+  * ISO 2631-1 comfort (section 9): the period-start a_s weighted by Wk, either with
+    scipy's bilinear transform of each analog factor (prewarped at its corner) and
+    ``sosfilt`` (the scheme the in-scan filter documents), or exactly by FFT.
 """
 
 from __future__ import annotations
@@ -21,6 +27,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.linalg import solve_continuous_are
 from scipy.optimize import brentq
+from scipy.signal import bilinear, freqs, sosfilt
 
 G = 9.81
 
@@ -32,8 +39,11 @@ DEFAULT_VIC = {"M_base": 900.0, "C_base": 2500.0, "K_base": 3000.0, "alpha": 1e5
                "M_range": (420.0, 3000.0), "C_range": (0.0, 8000.0), "K_range": (0.0, 30000.0)}
 DEFAULT_SKYHOOK_C = 5000.0  # N s/m, ideal skyhook F = -c_sky * v_s
 
+# Section 6's six: what the compiled peers in benchmarks/ compute (they import this name).
 METRIC_NAMES = ("rms_body_acc", "rms_susp_defl", "peak_susp_defl", "rms_tire_defl",
                 "mean_abs_power", "mean_pos_power")
+ACTUATOR_METRIC_NAMES = ("rms_force", "saturation_fraction")  # section 10; simulate_ref only
+COMFORT_METRIC_NAMES = ("wk_rms_body_acc", "vdv_body_acc")  # section 9; simulate_ref only
 
 ISO_CLASS_GD = {c: 16e-6 * 4.0 ** i for i, c in enumerate("ABCDEFGH")}  # G_d(n0), m^3
 
@@ -148,6 +158,60 @@ def iso8608_roads_ref(n_roads, n_steps, dt, road_class="C", v=20.0, f_min=0.01, 
 # ----------------------------------------------------------------------------
 # Simulation
 # ----------------------------------------------------------------------------
+# ----------------------------------------------------------------------------
+# ISO 2631-1 Wk weighting (section 9)
+# ----------------------------------------------------------------------------
+def _wk_factors():
+    """The four analog factors of section 9: (num, den) polynomials in s, and the Hz each
+    is prewarped at (its corner; the upward step at the geometric mean of f5 and f6)."""
+    w1, w2, w3, w4, w5, w6 = (2.0 * math.pi * f for f in (0.4, 100.0, 12.5, 12.5, 2.37, 3.35))
+    q4, q5, q6 = 0.63, 0.91, 0.91
+    r2 = math.sqrt(2.0)
+    return [([1.0, 0.0, 0.0], [1.0, r2 * w1, w1 ** 2], 0.4),
+            ([w2 ** 2], [1.0, r2 * w2, w2 ** 2], 100.0),
+            ([1.0 / w3, 1.0], [1.0 / w4 ** 2, 1.0 / (q4 * w4), 1.0], 12.5),
+            ([1.0, w5 / q5, w5 ** 2], [1.0, w6 / q6, w6 ** 2], math.sqrt(2.37 * 3.35))]
+
+
+def wk_analog_ref(f_hz):
+    """The complex analog Wk at f_hz (Hz), via scipy.signal.freqs (its abs is the gain)."""
+    w = 2.0 * np.pi * np.asarray(f_hz, float)
+    h = np.ones_like(w, dtype=complex)
+    for b, a, _ in _wk_factors():
+        h = h * freqs(b, a, worN=w)[1]
+    return h
+
+
+def wk_filter_ref(a_s, dt):
+    """a_s (samples every dt s) weighted by the discrete Wk, from rest: scipy's bilinear
+    transform of each factor with the sample rate chosen to prewarp it at its corner
+    (capped at 1/(4 dt), where the tan stays finite), then sosfilt."""
+    rows = []
+    for b, a, f_p in _wk_factors():
+        w_p = 2.0 * math.pi * min(f_p, 0.25 / dt)
+        bz, az = bilinear(b, a, fs=w_p / (2.0 * math.tan(0.5 * w_p * dt)))
+        bz = np.concatenate([bz, np.zeros(3 - len(bz))])  # in powers of 1/z: pad the tail
+        rows.append(np.concatenate([bz / az[0], az / az[0]]))
+    return sosfilt(np.array(rows), np.asarray(a_s, float))
+
+
+def wk_exact_ref(a_s, dt):
+    """a_s weighted by the exact analog Wk, from rest: FFT with 30 s of zero padding
+    (a linear convolution: the slowest Wk mode, 1.78 /s, has decayed by e^-53)."""
+    a = np.asarray(a_s, float)
+    n = a.size
+    n_fft = n + int(math.ceil(30.0 / dt))
+    f = np.fft.rfftfreq(n_fft, dt)
+    return np.fft.irfft(np.fft.rfft(a, n_fft) * wk_analog_ref(f), n_fft)[:n]
+
+
+def comfort_ref(a_s, dt, exact=False) -> dict:
+    """wk_rms_body_acc (m/s^2) and vdv_body_acc (m/s^1.75) of a_s sampled every dt s."""
+    a_w = wk_exact_ref(a_s, dt) if exact else wk_filter_ref(a_s, dt)
+    return {"wk_rms_body_acc": float(np.sqrt(np.mean(a_w ** 2))),
+            "vdv_body_acc": float(np.sum(a_w ** 4 * dt) ** 0.25)}
+
+
 def _clip(x, rng):
     lo, hi = rng
     return min(max(x, lo), hi)
@@ -156,12 +220,15 @@ def _clip(x, rng):
 def simulate_ref(road, dt, controller, terrain, vehicle=DEFAULT_VEHICLE, soil=DEFAULT_SOIL,
                  vic=DEFAULT_VIC, lqr_weights=(0.8, 1000.0, 1000.0), skyhook_c=DEFAULT_SKYHOOK_C,
                  method="rk4", substeps=1, return_trajectory=False, *, ivp_method="DOP853",
-                 lqr_K=None) -> dict:
+                 lqr_K=None, actuator=None, command=None) -> dict:
     """Simulate one road (one sample per control period, ZOH) and return metrics.
 
     controller in {"passive", "lqr", "vic", "skyhook"}; terrain in {"rigid", "soft"};
     method "rk4" (classical RK4, ``substeps`` per period) or "solve_ivp"
     (per period, ``ivp_method`` DOP853/Radau, rtol 1e-10, atol 1e-13).
+    ``actuator``: None (ideal) or a dict with any of ``bandwidth_hz``, ``force_limit``,
+    ``power_limit`` (None = absent). ``command``: a function k -> command (N) used
+    instead of the controller (e.g. a step).
     """
     road = np.asarray(road, dtype=float).ravel()
     N = road.size
@@ -226,11 +293,56 @@ def simulate_ref(road, dt, controller, terrain, vehicle=DEFAULT_VEHICLE, soil=DE
         y = sol.y[:, -1]
         return (float(y[0]), float(y[1]), float(y[2]), float(y[3]))
 
-    step = rk4_period if method == "rk4" else ivp_period
+    act = dict(actuator or {})
+    bw, F_max, P_max = (act.get(key) for key in ("bandwidth_hz", "force_limit", "power_limit"))
+    tau = None if bw is None else 1.0 / (2.0 * math.pi * bw)
 
-    traj = {key: np.empty(N) for key in ("z_s", "v_s", "z_u", "v_u", "a_s", "F", "W", "z0")}
+    def limited(u, v_rel):
+        """(u_s, saturated): the force limit, then the positive-power limit."""
+        u_s, sat = u, False
+        if F_max is not None and abs(u) > F_max:
+            u_s, sat = math.copysign(F_max, u), True
+        if P_max is not None and u_s * v_rel > P_max:
+            u_s, sat = math.copysign(P_max / abs(v_rel), u_s), True
+        return u_s, sat
+
+    def rk4_lagged(x, Fa0, u_s, zr):
+        """RK4 with F_a in closed form at each stage time (exact for the held u_s)."""
+        h = dt / substeps
+        y = np.array(x, float)
+
+        def Fa(t):
+            return u_s + (Fa0 - u_s) * math.exp(-t / tau)
+
+        for i in range(substeps):
+            t0 = i * h
+            k1 = np.array(deriv(*y, Fa(t0), zr))
+            k2 = np.array(deriv(*(y + 0.5 * h * k1), Fa(t0 + 0.5 * h), zr))
+            k3 = np.array(deriv(*(y + 0.5 * h * k2), Fa(t0 + 0.5 * h), zr))
+            k4 = np.array(deriv(*(y + h * k3), Fa(t0 + h), zr))
+            y = y + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        return tuple(float(v) for v in y), Fa(dt)
+
+    def ivp_lagged(x, Fa0, u_s, zr):
+        """The lag as a fifth ODE state, not its closed form."""
+        def rhs(t, y):
+            return (*deriv(y[0], y[1], y[2], y[3], y[4], zr), (u_s - y[4]) / tau)
+
+        sol = solve_ivp(rhs, (0.0, dt), np.array([*x, Fa0], float), method=ivp_method,
+                        rtol=1e-10, atol=1e-13)
+        if not sol.success:
+            raise RuntimeError(f"solve_ivp failed: {sol.message}")
+        y = sol.y[:, -1]
+        return (float(y[0]), float(y[1]), float(y[2]), float(y[3])), float(y[4])
+
+    step = rk4_period if method == "rk4" else ivp_period
+    lagged_step = rk4_lagged if method == "rk4" else ivp_lagged
+
+    traj = {key: np.empty(N) for key in ("z_s", "v_s", "z_u", "v_u", "a_s", "F", "W", "z0",
+                                         "u", "saturated")}
     x = (z_eq, 0.0, z_eq, 0.0)
     a_prev = 0.0  # |a_s| of the previous period (VIC unit delay)
+    Fa = 0.0  # applied force at the period start (only used with a lag)
     for k in range(N):
         zs, vs, zu, vu = x
         zr = float(road[k])
@@ -253,12 +365,21 @@ def simulate_ref(road, dt, controller, terrain, vehicle=DEFAULT_VEHICLE, soil=DE
                         + vic["epsilon"] * (a - vic["a_ref"]), vic["C_range"])
             x_e = zs - z_s0
             F = (1.0 - m_s / M_d) * fe - (m_s / M_d) * (C_d * vs + K_d * x_e)
+        if command is not None:
+            F = float(command(k))
+        u = F
+        u_s, sat = limited(u, vs - vu)
+        F = Fa if tau is not None else u_s  # applied at the period start
         a_s = (F - fe) / m_s
         W, z0 = contact(q_s + zr - zu)
         traj["z_s"][k], traj["v_s"][k], traj["z_u"][k], traj["v_u"][k] = zs, vs, zu, vu
         traj["a_s"][k], traj["F"][k], traj["W"][k], traj["z0"][k] = a_s, F, W, z0
+        traj["u"][k], traj["saturated"][k] = u, sat
         a_prev = abs(a_s)
-        x = step(x, F, zr)
+        if tau is None:
+            x = step(x, u_s, zr)
+        else:
+            x, Fa = lagged_step(x, Fa, u_s, zr)
 
     defl = traj["z_s"] - traj["z_u"]
     power = traj["F"] * (traj["v_s"] - traj["v_u"])
@@ -269,6 +390,9 @@ def simulate_ref(road, dt, controller, terrain, vehicle=DEFAULT_VEHICLE, soil=DE
         "rms_tire_defl": float(np.sqrt(np.mean(((traj["W"] - W_s) / k_t) ** 2))),
         "mean_abs_power": float(np.mean(np.abs(power))),
         "mean_pos_power": float(np.mean(np.maximum(power, 0.0))),
+        "rms_force": float(np.sqrt(np.mean(traj["F"] ** 2))),
+        "saturation_fraction": float(np.mean(traj["saturated"])),
+        **comfort_ref(traj["a_s"], dt),
     }
     if return_trajectory:
         out["trajectory"] = traj

@@ -22,10 +22,13 @@ def model(soil):
     return jaxsus.Model(terrain=soil, controller=jaxsus.VIC())
 
 
-def _assert_same(a, b, rtol=1e-14):  # batches against one call: measured 1.3e-15 worst
+def _assert_same(a, b, rtol=1e-14, comfort_rtol=1e-13):
+    """Batches against one call: measured 1.3e-15 worst; the ISO 2631-1 comfort metrics 1.9e-14
+    (the Wk filter's 0.4 Hz high pass, poles 1.8e-3 from z = 1, amplifies round-off)."""
     for k in jaxsus.METRIC_NAMES:
+        tol = max(rtol, comfort_rtol) if k in ("wk_rms_body_acc", "vdv_body_acc") else rtol
         np.testing.assert_allclose(np.asarray(getattr(a, k)), np.asarray(getattr(b, k)),
-                                   rtol=rtol, atol=0, err_msg=k)
+                                   rtol=tol, atol=0, err_msg=k)
 
 
 @pytest.mark.parametrize("batch_size", [1, 3, 7, 100])
@@ -108,8 +111,9 @@ def test_diverged_road_does_not_stop_the_others(model, roads):
 def test_float32_roads_give_float32_metrics(model, roads):
     got = jaxsus.simulate_batches(model, roads.astype(np.float32), batch_size=4, progress=False)
     assert got.rms_body_acc.dtype == np.float32
-    # float32 against float64: measured 1.5e-6 worst, asserted 2e-5.
-    _assert_same(got, jaxsus.simulate(model, roads).metrics, rtol=2e-5)
+    # float32 against float64: measured 1.5e-6 worst, asserted 2e-5; the comfort metrics
+    # 4.7e-5 (the float32 Wk filter, tests/test_dynamics.py), asserted 3e-4.
+    _assert_same(got, jaxsus.simulate(model, roads).metrics, rtol=2e-5, comfort_rtol=3e-4)
 
 
 def test_checkpoint_of_another_run_is_refused(model, roads, tmp_path):

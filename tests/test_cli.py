@@ -38,7 +38,7 @@ def _sinkage(n, k_c, k_phi, W=W_S, b=WIDTH, D=DIAMETER):
 
 
 def _parse_metrics_table(out):
-    """Rows of `jaxsus simulate`'s table: {'0': [...6 floats], ..., 'mean': [...]}."""
+    """Rows of `jaxsus simulate`'s table: {'0': [one float per metric], ..., 'mean': [...]}."""
     lines = out.splitlines()
     head = next(i for i, line in enumerate(lines) if line.split()[:1] == ["road"])
     assert lines[head].split() == ["road", *jaxsus.METRIC_NAMES]
@@ -46,7 +46,8 @@ def _parse_metrics_table(out):
     rows = {}
     for line in lines[head + 2:]:
         parts = line.split()
-        if len(parts) == 7 and (parts[0].isdigit() or parts[0] == "mean"):
+        if len(parts) == 1 + len(jaxsus.METRIC_NAMES) and (parts[0].isdigit()
+                                                            or parts[0] == "mean"):
             rows[parts[0]] = [float(x) for x in parts[1:]]
     return rows
 
@@ -100,14 +101,16 @@ def test_simulate_json(capsys, road_file, controller, terrain):
                        "--terrain", terrain, "--json")
     assert code == 0
     d = json.loads(out)
-    assert list(d) == list(jaxsus.METRIC_NAMES)
-    assert all(len(v) == 2 and all(isinstance(x, float) for x in v) for v in d.values())
+    assert list(d) == [*jaxsus.METRIC_NAMES, "actuator"]  # the metrics, then the actuator echo
+    assert d["actuator"] == {"bandwidth_hz": None, "force_limit": None, "power_limit": None}
+    assert all(len(d[k]) == 2 and all(isinstance(x, float) for x in d[k])
+               for k in jaxsus.METRIC_NAMES)
     # Same numbers as the library on the same roads.
     model = jaxsus.Model(terrain=jaxsus.Rigid() if terrain == "rigid" else jaxsus.get_soil(),
                          controller={"passive": jaxsus.Passive(), "lqr": jaxsus.LQR.design(),
                                      "vic": jaxsus.VIC(), "skyhook": jaxsus.Skyhook()}[controller])
     lib = jaxsus.simulate(model, np.load(road_file)).metrics.as_dict()
-    for k in d:  # JSON floats round-trip: the same numbers (measured: bitwise equal)
+    for k in jaxsus.METRIC_NAMES:  # JSON floats round-trip: the same numbers (bitwise)
         np.testing.assert_allclose(d[k], lib[k], rtol=1e-14, atol=0)
 
 
@@ -134,6 +137,8 @@ def test_vic_params_take_effect(capsys, road_file, tmp_path):
     default = jaxsus.simulate(jaxsus.Model(terrain=soil, controller=jaxsus.VIC()),
                               roads).metrics.as_dict()
     for k in jaxsus.METRIC_NAMES:  # the two VICs are told apart at the printed precision
+        if k == "saturation_fraction":  # 0 for both: the ideal actuator never saturates
+            continue
         assert np.all(np.abs(np.asarray(lib[k]) / np.asarray(default[k]) - 1) > 100 * PRINTED), k
     code, out, _ = run(capsys, "simulate", "--road", str(road_file), "--controller", "vic",
                        "--vic-params", str(p), "--no-progress")

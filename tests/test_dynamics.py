@@ -152,12 +152,21 @@ def test_static_equilibrium_is_kept(vehicle, soil, terrain, name, level):
     assert np.max(np.abs(np.asarray(tr.z_s) - z_eq)) < 1e-15
     assert np.max(np.abs(np.asarray(tr.z_u) - z_eq)) < 1e-15
     assert np.max(np.abs(np.asarray(tr.F))) < 1e-9
-    for k, val in res.metrics.as_dict().items():
-        assert abs(float(val)) < 5e-13, k
+    for k, val in res.metrics.as_dict().items():  # rms_force is F's RMS: F's bound
+        assert abs(float(val)) < (1e-9 if k == "rms_force" else 5e-13), k
+
+
+# The ISO 2631-1 comfort metrics in float32: the Wk filter's 0.4 Hz high pass has poles
+# 1.8e-3 from z = 1 at dt = 1 ms, so float32 rounding of its coefficients and delays shifts
+# the weighted RMS by up to 1.3e-4 (measured, passive; the simulated a_s itself agrees to
+# 1.2e-6). Well within docs/model.md's 0.1 % float32 bar.
+FLOAT32_COMFORT_RTOL = 3e-4
+COMFORT_METRICS = ("wk_rms_body_acc", "vdv_body_acc")
 
 
 def test_float32_matches_float64(vehicle, soil, iso_c_roads):
-    # Measured worst relative difference 1.8e-6 (VIC peak deflection): asserted at 2e-5.
+    # Measured worst relative difference 1.8e-6 (VIC peak deflection): asserted at 2e-5;
+    # the comfort metrics: see FLOAT32_COMFORT_RTOL.
     for name in ("passive", "lqr", "vic"):
         model = jaxsus.Model(vehicle=vehicle, terrain=soil, controller=CONTROLLERS[name](vehicle))
         m64 = jaxsus.simulate(model, iso_c_roads).metrics
@@ -165,7 +174,8 @@ def test_float32_matches_float64(vehicle, soil, iso_c_roads):
         assert m32.rms_body_acc.dtype == jnp.float32
         for k in jaxsus.METRIC_NAMES:
             a, b = np.asarray(getattr(m64, k)), np.asarray(getattr(m32, k))
-            np.testing.assert_allclose(b, a, rtol=2e-5, atol=0, err_msg=f"{name} {k}")
+            rtol = FLOAT32_COMFORT_RTOL if k in COMFORT_METRICS else 2e-5
+            np.testing.assert_allclose(b, a, rtol=rtol, atol=0, err_msg=f"{name} {k}")
 
 
 def test_batch_equals_single_road(vehicle, soil, iso_c_roads):
@@ -173,8 +183,11 @@ def test_batch_equals_single_road(vehicle, soil, iso_c_roads):
     batch = jaxsus.simulate(model, iso_c_roads).metrics
     one = jaxsus.simulate(model, iso_c_roads[2]).metrics
     for k in jaxsus.METRIC_NAMES:
-        # measured 5.6e-16
-        assert float(getattr(batch, k)[2]) == pytest.approx(float(getattr(one, k)), rel=1e-14,
+        # measured 5.6e-16; the comfort metrics 2.0e-13 (VDV; the Wk filter's 0.4 Hz high
+        # pass, poles 1.8e-3 from z = 1, amplifies its own round-off, which differs between the
+        # batched and the one-road code)
+        rel = 1e-12 if k in COMFORT_METRICS else 1e-14
+        assert float(getattr(batch, k)[2]) == pytest.approx(float(getattr(one, k)), rel=rel,
                                                             abs=0)
 
 

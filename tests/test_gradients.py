@@ -1,6 +1,6 @@
 """Reverse-mode gradients of every metric against central finite differences (float64).
 
-One jacrev over the six metrics per parameter group; finite differences of the
+One jacrev over every metric per parameter group; finite differences of the
 same forward function (one compile, then cached). Relative step 1e-5: at 1e-6 the
 differences' round-off dominates (1.3e-5 worst), at 1e-5 the worst disagreement
 measured is 9.4e-7 (vehicle and soil), 8.0e-8 (VIC), 8.3e-10 (through the LQR
@@ -16,6 +16,9 @@ import pytest
 import jaxsus
 
 
+COMFORT_METRICS = ("wk_rms_body_acc", "vdv_body_acc")
+
+
 def _metric_vector(m):
     return jnp.stack([jnp.mean(getattr(m, k)) for k in jaxsus.METRIC_NAMES])
 
@@ -25,12 +28,17 @@ def _check(f, theta, rtol, rel_step=1e-5):
     J = np.asarray(jax.jit(jax.jacrev(f))(theta))
     f_jit = jax.jit(f)
     assert np.all(np.isfinite(J))
+    f0 = np.abs(np.asarray(f_jit(theta)))
     for i in range(theta.shape[0]):
         h = rel_step * max(abs(float(theta[i])), 1e-3)
         e = jnp.zeros_like(theta).at[i].set(h)
         fd = (np.asarray(f_jit(theta + e)) - np.asarray(f_jit(theta - e))) / (2 * h)
         for j, k in enumerate(jaxsus.METRIC_NAMES):
             scale = abs(fd[j]) + 1e-6 * np.max(np.abs(fd)) + 1e-12
+            if k in COMFORT_METRICS:
+                # The Wk filter's 0.4 Hz high pass amplifies round-off to ~1e-14 of the value
+                # (tests/test_batches.py): the differences' own error, where the slope is ~0.
+                scale += 5e-14 * f0[j] / h / rtol
             assert abs(J[j, i] - fd[j]) <= rtol * scale, (i, k, J[j, i], fd[j])
 
 
@@ -92,15 +100,17 @@ def test_gradient_on_a_flat_road_is_exactly_zero():
     theta = jnp.array([2500.0, 40e3, 0.7])
     J = np.asarray(jax.jacrev(f)(theta))
     # 0 up to the round-off of the soft-soil equilibrium (the contact's exp(m log z) and
-    # the static sinkage's pow round differently: measured 8.6e-16 m/s^2).
-    assert np.all(np.abs(np.asarray(f(theta))) < 1e-14), np.asarray(f(theta))
+    # the static sinkage's pow round differently: measured 8.6e-16 m/s^2). rms_force is in
+    # N: the same round-off times m_s (measured 5.4e-13 N; d/dn 2.5e-12 N).
+    tol = np.where(np.array(jaxsus.METRIC_NAMES) == "rms_force", 1e-11, 1e-14)[:, None]
+    assert np.all(np.abs(np.asarray(f(theta))) < tol[:, 0]), np.asarray(f(theta))  # per metric
     for i in range(3):  # the function is flat: 0, or round-off of the equilibrium (soil n)
         e = jnp.zeros(3).at[i].set(1e-3 * float(theta[i]))
         for th in (theta + e, theta - e):
-            assert np.all(np.abs(np.asarray(f(th))) < 1e-14), (i, np.asarray(f(th)))
+            assert np.all(np.abs(np.asarray(f(th))) < tol[:, 0]), (i, np.asarray(f(th)))
     # 0 up to the round-off of the soft-soil equilibrium (measured 1.4e-15 in
     # d rms_body_acc / d n, where rms_body_acc itself is the 8.6e-16 round-off above).
-    np.testing.assert_allclose(J, 0.0, rtol=0, atol=1e-14)
+    assert np.all(np.abs(J) <= tol), J
 
 
 def test_gradient_on_a_nearly_flat_road():

@@ -228,7 +228,11 @@ def test_rigid_road_metrics_scale_with_amplitude(lift_off_margin, name, scale, o
     for k in jaxsus.METRIC_NAMES:
         if a == 0:  # a flat road at level c: at rest, up to round-off of the level
             # (LQR at c = 1 m: K eps c ~ 2e-11 N, a_s 1.6e-14 m/s^2 measured)
-            assert abs(float(got[k][0])) <= 1e-12 * (1 + abs(offset)), k
+            tol = 1e-12 * (1 + abs(offset))
+            if k == "rms_force":  # N: F = -K x, x off by a few eps (|c| + q_s) per entry
+                K = getattr(model.controller, "K", np.zeros(4))
+                tol = 100 * np.finfo(float).eps * float(np.abs(K).sum()) * (abs(offset) + q_s)
+            assert abs(float(got[k][0])) <= tol, k  # measured 2.3e-12 N at c = 0.02 m
             continue
         want = (a * a if k.endswith("power") else abs(a)) * float(base[k][0])
         rel = 1e-13 * (1 + (abs(offset) + q_s) / (abs(a) * rms))

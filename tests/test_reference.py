@@ -47,7 +47,9 @@ def test_metrics_match_independent_reference(vehicle, soil, roads, terrain, name
         rk4 = ref.simulate_ref(road, 1e-3, name, terrain, method="rk4")
         ivp = ref.simulate_ref(road, 1e-3, name, terrain, method="solve_ivp") if i == 0 else None
         for k in jaxsus.METRIC_NAMES:
-            if name == "passive" and k.endswith("power"):
+            # Zero by construction: passive applies no force; the ideal actuator never saturates.
+            if (name == "passive" and (k.endswith("power") or k == "rms_force")
+                    or k == "saturation_fraction"):
                 assert ours[k][i] == 0 and rk4[k] == 0
                 continue
             assert rk4[k] > 0, (k, i)

@@ -289,6 +289,7 @@ def test_cli_tune_writes_its_files_and_the_tuned_file_simulates(tmp_path, capsys
 @pytest.mark.parametrize("extra,match", [
     (["--weights", "-1", "0", "0", "0"], "--weights must be >= 0"),
     (["--weights", "0", "0", "0", "0"], "must not all be 0"),
+    (["--weights", "1", "0", "0"], "--weights takes 4 or 5 numbers"),
     (["--classes", "Q"], "road class must be one of A-H"),
     (["--rattle", "0"], "--rattle must be > 0"),
     (["--power-budget", "-3"], "--power-budget must be > 0"),
@@ -327,3 +328,26 @@ def test_cli_tune_baseline_methods_write_the_same_files(tmp_path, capsys, method
     assert not (out / "checkpoint.npz").exists()  # baselines are not checkpointed ...
     assert main(argv + ["--resume"]) == 2  # ... so --resume is refused
     assert "not checkpointed" in capsys.readouterr().err
+
+
+def test_cli_tune_with_a_real_actuator_echoes_it_and_tunes_on_it(tmp_path, capsys):
+    import json
+
+    from jaxsus.cli import main
+    from jaxsus.tuning import heldout_roads
+
+    out = tmp_path / "act"
+    assert main(["tune", "--actuator-bandwidth", "10", "--force-limit", "1500", "--n-roads", "2",
+                 "--duration", "0.2", "--steps", "1", "--n-heldout", "2", "--heldout-duration",
+                 "0.2", "--out", str(out), "--no-progress"]) == 0
+    assert "bandwidth 10 Hz, force limit 1500 N" in capsys.readouterr().out
+    held = json.loads((out / "heldout.json").read_text())
+    assert held["settings"]["actuator"]["bandwidth_hz"] == 10.0
+    # The held-out rows are simulated with that actuator: recompute the tuned row directly.
+    tuned = jaxsus.VIC.from_json(str(out / "vic_tuned.json"))
+    model = jaxsus.Model(terrain=jaxsus.get_soil(), controller=tuned,
+                         actuator=jaxsus.Actuator(bandwidth_hz=10.0, force_limit=1500.0))
+    roads = heldout_roads(0, jaxsus.iso_road("C", 20.0), 2, 200, 1e-3)
+    m = jaxsus.simulate(model, roads).metrics
+    ctrl = held["scenarios"][0]["controllers"]["vic_tuned"]
+    assert float(np.mean(m.rms_force)) == pytest.approx(ctrl["rms_force"]["mean"], rel=1e-10)

@@ -112,13 +112,25 @@ def test_vic_default_mass_range_follows_the_vehicle():
 
 
 def test_large_step_warns():
-    with pytest.warns(RuntimeWarning, match="stability limit"):
+    # dt = 50 ms also puts the comfort metrics' Wk band limit past Nyquist.
+    with pytest.warns(RuntimeWarning, match="stability limit"), \
+            pytest.warns(RuntimeWarning, match="Wk band limit"):
         jaxsus.Model(dt=0.05)
     import warnings
+    # Substeps make the RK4 step small: only the comfort warning is left (dt is unchanged).
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        jaxsus.Model(dt=0.05, substeps=5)
+    assert len(caught) == 1 and "Wk band limit" in str(caught[0].message), caught
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        jaxsus.Model(dt=0.05, substeps=5)
         jaxsus.Model(dt=1e-3)
+        jaxsus.Model(dt=4.9e-3)  # below 5 ms: the band limit is below Nyquist
+
+
+def test_coarse_dt_warns_about_the_comfort_weighting():
+    with pytest.warns(RuntimeWarning, match="Wk band limit"):
+        jaxsus.Model(dt=5e-3)
 
 
 def test_deep_sinkage_warns():

@@ -1,5 +1,6 @@
 """What every subcommand shares: the parser class, number types that name their flag,
-and the model options (vehicle, terrain, controller) with their defaults from the library."""
+and the model options (vehicle, terrain, controller, actuator) with their defaults from
+the library."""
 
 from __future__ import annotations
 
@@ -62,13 +63,42 @@ def add_soil(p) -> None:
                         f"(default {DEFAULT_SOIL})")
 
 
+def add_actuator_options(p) -> None:
+    """--actuator-bandwidth --force-limit --power-limit: what `actuator_from_args` reads
+    (docs/model.md section 10; each absent by default: the ideal actuator)."""
+    g = p.add_argument_group("actuator (docs/model.md section 10; default: ideal)")
+    g.add_argument("--actuator-bandwidth", type=positive_float("--actuator-bandwidth"),
+                   metavar="HZ", help="first-order lag bandwidth, Hz (default: no lag)")
+    g.add_argument("--force-limit", type=positive_float("--force-limit"), metavar="N",
+                   help="actuator force limit, N (default: none)")
+    g.add_argument("--power-limit", type=positive_float("--power-limit"), metavar="W",
+                   help="positive-power limit at each period start, W (default: none)")
+
+
+def actuator_from_args(args):
+    """The `Actuator` the actuator options describe (the ideal one where none are given,
+    or where the parser has no such options)."""
+    import jaxsus as js
+
+    return js.Actuator(bandwidth_hz=getattr(args, "actuator_bandwidth", None),
+                       force_limit=getattr(args, "force_limit", None),
+                       power_limit=getattr(args, "power_limit", None))
+
+
 def add_model_options(p, *, controller_default: str = "passive") -> None:
     """--controller --terrain --dt --soil --vic-params --lqr-weights --skyhook-c --contact
-    --substeps: everything `model_from_args` needs."""
+    --substeps and the actuator options: everything `model_from_args` needs."""
     p.add_argument("--controller", default=controller_default, choices=list(CONTROLLERS))
     p.add_argument("--terrain", default="soft", choices=list(TERRAINS))
     add_dt(p)
     add_soil(p)
+    add_controller_options(p)
+
+
+def add_controller_options(p) -> None:
+    """--vic-params --lqr-weights --skyhook-c --contact --substeps and the actuator options:
+    how each controller and the step are set up (shared by commands that pick the
+    controllers and terrains their own way, e.g. `jaxsus montecarlo`)."""
     p.add_argument("--vic-params", help="VIC parameter JSON (keys M_base ... K_range, SI units; "
                    "see docs/model.md section 4)")
     p.add_argument("--lqr-weights", type=float, nargs=3, default=list(PAPER_WEIGHTS),
@@ -79,6 +109,7 @@ def add_model_options(p, *, controller_default: str = "passive") -> None:
     p.add_argument("--contact", default=CONTACT_MODES[0], choices=list(CONTACT_MODES))
     p.add_argument("--substeps", type=positive_int("--substeps"), default=1,
                    help="RK4 sub-steps per period (default 1)")
+    add_actuator_options(p)
 
 
 def model_from_args(args):
@@ -96,7 +127,8 @@ def model_from_args(args):
         "skyhook": lambda: js.Skyhook(c_sky=args.skyhook_c),
     }[args.controller]()
     return js.Model(vehicle=vehicle, terrain=terrain, controller=controller, dt=args.dt,
-                    substeps=args.substeps, contact=args.contact)
+                    substeps=args.substeps, contact=args.contact,
+                    actuator=actuator_from_args(args))
 
 
 def describe_devices() -> str:

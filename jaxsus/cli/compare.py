@@ -8,7 +8,14 @@ import time
 
 from .._io import ensure_parent
 from ..paper.compare import DEFAULT_DURATION, DEFAULT_N_ROADS
-from ._args import add_dt, add_soil, positive_float, positive_int
+from ._args import (
+    actuator_from_args,
+    add_actuator_options,
+    add_dt,
+    add_soil,
+    positive_float,
+    positive_int,
+)
 
 DEFAULT_OUT_DIR = "jaxsus_out"
 
@@ -20,7 +27,7 @@ def run(args) -> int:
     soil = js.load_soil(args.soil)
     t0 = time.perf_counter()
     res = run_compare(n_roads=args.n_roads, duration=args.duration, dt=args.dt, seed=args.seed,
-                      soil=soil, progress=True)
+                      soil=soil, actuator=actuator_from_args(args), progress=True)
     print(compare_table(res))
     jpath = ensure_parent(os.path.join(args.out_dir, "compare.json"))
     with open(jpath, "w") as fh:
@@ -41,6 +48,7 @@ def register(sub) -> None:
     add_dt(c)
     c.add_argument("--seed", type=int, default=0)
     add_soil(c)
+    add_actuator_options(c)
     c.add_argument("--out-dir", default=DEFAULT_OUT_DIR,
                    help=f"folder for compare.json and compare.png (default {DEFAULT_OUT_DIR}; "
                         "created if missing)")

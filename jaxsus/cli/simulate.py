@@ -16,14 +16,22 @@ from ._args import add_model_options, describe_devices, model_from_args, positiv
 METRICS_SUFFIXES = (".csv", ".json")
 
 
-def write_metrics(path, metrics) -> None:
-    """Per-road metrics to .csv (a header row naming each metric and its unit) or .json."""
+def _col(k: str) -> int:
+    """Width of a metric's table column: 17, or wider for a long name."""
+    return max(17, len(k) + 2)
+
+
+def write_metrics(path, metrics, actuator=None) -> None:
+    """Per-road metrics to .csv (a header row naming each metric and its unit) or .json
+    (with the units and, when given, the actuator: `Actuator.to_dict()`)."""
     ext = check_suffix(path, METRICS_SUFFIXES)
     ensure_parent(path)
     if ext == ".json":
+        extra = {} if actuator is None else {"actuator": actuator.to_dict()}
         with open(path, "w") as fh:
-            json.dump({"units": METRIC_UNITS, **{k: np.asarray(metrics[k], np.float64).tolist()
-                                                 for k in METRIC_NAMES}}, fh)
+            json.dump({"units": METRIC_UNITS, **extra,
+                       **{k: np.asarray(metrics[k], np.float64).tolist() for k in METRIC_NAMES}},
+                      fh)
         return
     cols = np.column_stack([np.arange(len(metrics[METRIC_NAMES[0]]))]
                            + [np.asarray(metrics[k], np.float64) for k in METRIC_NAMES])
@@ -54,21 +62,23 @@ def run(args) -> int:
     for w in caught:  # e.g. some roads diverged: the results still follow
         warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     if args.out:
-        write_metrics(args.out, metrics)
+        write_metrics(args.out, metrics, model.actuator)
     if args.json:
-        print(json.dumps({k: np.asarray(metrics[k], dtype=np.float64).tolist()
-                          for k in METRIC_NAMES}))
+        print(json.dumps({**{k: np.asarray(metrics[k], dtype=np.float64).tolist()
+                             for k in METRIC_NAMES}, "actuator": model.actuator.to_dict()}))
         return 0
     soil = f" ({model.terrain.name})" if args.terrain == "soft" else ""
     print(f"{args.controller} on {args.terrain} ground{soil}: {n_roads} road(s) x {n_steps} "
           f"periods of {args.dt:g} s ({n_steps * args.dt:g} s), {elapsed:.2f} s wall on "
           f"{describe_devices()}")
-    print(f"{'road':>5}" + "".join(f"{k:>17}" for k in METRIC_NAMES))
-    print(f"{'':>5}" + "".join(f"{'[' + METRIC_UNITS[k] + ']':>17}" for k in METRIC_NAMES))
+    print(model.actuator.describe())
+    print(f"{'road':>5}" + "".join(f"{k:>{_col(k)}}" for k in METRIC_NAMES))
+    print(f"{'':>5}" + "".join(f"{'[' + METRIC_UNITS[k] + ']':>{_col(k)}}" for k in METRIC_NAMES))
     for i in range(n_roads) if args.out is None else ():
-        print(f"{i:>5}" + "".join(f"{metrics[k][i]:>17.6g}" for k in METRIC_NAMES))
+        print(f"{i:>5}" + "".join(f"{metrics[k][i]:>{_col(k)}.6g}" for k in METRIC_NAMES))
     if n_roads > 1 or args.out:
-        print(f"{'mean':>5}" + "".join(f"{np.mean(metrics[k]):>17.6g}" for k in METRIC_NAMES))
+        print(f"{'mean':>5}" + "".join(f"{np.mean(metrics[k]):>{_col(k)}.6g}"
+                                       for k in METRIC_NAMES))
     if args.out:
         print(f"wrote {args.out} (one row per road)")
     return 0

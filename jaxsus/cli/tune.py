@@ -13,11 +13,12 @@ from .._io import ensure_parent
 from .._metrics import METRIC_NAMES
 from .._road import DEFAULT_ROAD_CLASS, DEFAULT_SPEED
 from ..tuning.loss import DEFAULT_RATTLE
-from ._args import (add_dt, add_soil, nonnegative_float, number, positive_float,
-                    positive_int)
+from ._args import (actuator_from_args, add_actuator_options, add_dt, add_soil,
+                    nonnegative_float, number, positive_float, positive_int)
 
 DEFAULT_OUT = os.path.join("jaxsus_out", "tune")
 HELDOUT_DURATION = 10.0  # s
+TRAIN_DURATION = HELDOUT_DURATION  # s: peaks trained on shorter roads do not generalise
 
 
 def _summary(metrics: dict, passive: dict) -> dict:
@@ -49,6 +50,10 @@ def _plot(history, path):
     ax.plot(steps, [h["loss"] for h in history], label="loss (with penalties)")
     ax.plot(steps, [h["rel_rms_body_acc"] for h in history], label="RMS body acc. / passive")
     ax.plot(steps, [h["rel_rms_tire_defl"] for h in history], label="RMS tire defl. / passive")
+    if any("heldout_loss" in h for h in history):
+        held = [h for h in history if "heldout_loss" in h]
+        ax.plot([h["step"] for h in held], [h["heldout_loss"] for h in held], "o-",
+                label="held-out loss (monitoring only)")
     ax.set(xlabel="step", ylabel="dimensionless (training roads of the step)",
            title="jaxsus tune: training loss and its terms")
     ax.grid(alpha=0.3)
@@ -62,14 +67,18 @@ def run(args) -> int:
     import jaxsus as js
     from ..tuning import Objective, VICSpace, cma_es, heldout_roads, random_search, tune
 
-    w_acc, w_defl, w_tire, w_power = args.weights
-    objective = Objective(w_acc=w_acc, w_defl=w_defl, w_tire=w_tire, w_power=w_power,
+    if len(args.weights) not in (4, 5):
+        raise js.JaxsusError(f"--weights takes 4 or 5 numbers (ACC DEFL TIRE POWER [WK]), got "
+                             f"{len(args.weights)}")
+    w_acc, w_defl, w_tire, w_power, w_wk = (list(args.weights) + [0.0])[:5]
+    objective = Objective(w_acc=w_acc, w_defl=w_defl, w_tire=w_tire, w_power=w_power, w_wk=w_wk,
                           rattle=args.rattle, power_budget=args.power_budget)
     roads = tuple(js.iso_road(c, v) for c in args.classes for v in args.speeds)
     vehicle = js.Vehicle()
     terrain = js.Rigid() if args.terrain == "rigid" else js.load_soil(args.soil)
     vic = js.VIC.from_json(args.init) if args.init else js.VIC()
-    model = js.Model(vehicle=vehicle, terrain=terrain, controller=vic, dt=args.dt)
+    model = js.Model(vehicle=vehicle, terrain=terrain, controller=vic, dt=args.dt,
+                     actuator=actuator_from_args(args))
     space = VICSpace.for_vic(vic, float(vehicle.m_s), fixed_impedance=args.fixed_impedance)
     n_steps = js.n_steps_for(args.duration, args.dt)
     ck = os.path.join(args.out, "checkpoint.npz")
@@ -92,6 +101,7 @@ def run(args) -> int:
           f"{args.duration:g} s per {'candidate' if args.method != 'gradient' else 'step'}, "
           f"{args.steps} {unit}" + (f", lr {args.lr:g}" if args.method == "gradient" else
                                      f" of {args.popsize}") + f", seed {args.seed}")
+    print(model.actuator.describe())
     t0 = time.perf_counter()
     if args.method == "gradient":
         res = tune(model, roads, steps=args.steps, lr=args.lr, fixed_roads=args.fixed_roads,
@@ -125,6 +135,7 @@ def run(args) -> int:
                            "weights": args.weights, "rattle_m": args.rattle,
                            "power_budget_w": args.power_budget,
                            "fixed_impedance": args.fixed_impedance,
+                           "actuator": model.actuator.to_dict(),
                            "heldout_roads": args.n_heldout,
                            "heldout_duration_s": args.heldout_duration,
                            "train_wall_s": train_s}, "scenarios": []}
@@ -172,10 +183,14 @@ def register(sub) -> None:
     t.add_argument("--terrain", default="soft", choices=["rigid", "soft"])
     add_soil(t)
     add_dt(t)
+    add_actuator_options(t)
     t.add_argument("--n-roads", type=positive_int("--n-roads"), default=64,
                    help="training roads per step and scenario (default 64)")
-    t.add_argument("--duration", type=positive_float("--duration"), default=2.0,
-                   help="training road length, s (default 2)")
+    t.add_argument("--duration", type=positive_float("--duration"), default=TRAIN_DURATION,
+                   help="training road length, s (default the held-out length, "
+                        f"{TRAIN_DURATION:g}: the VIC's stiffness acts on the absolute body "
+                        "height, so road drift, and with it the peak deflection, grows with "
+                        "road length)")
     t.add_argument("--method", choices=["gradient", "cma-es", "random"], default="gradient",
                    help="gradient (Adam through the simulator, default); cma-es or random "
                         "(derivative-free baselines, forward simulations only)")
@@ -190,9 +205,12 @@ def register(sub) -> None:
     t.add_argument("--rattle", type=positive_float("--rattle"), default=DEFAULT_RATTLE,
                    help=f"rattle space, m: the largest training peak within it (default "
                         f"{DEFAULT_RATTLE:g})")
-    t.add_argument("--weights", type=nonnegative_float("--weights"), nargs=4,
-                   default=[1.0, 0.0, 0.0, 0.0], metavar=("ACC", "DEFL", "TIRE", "POWER"),
-                   help="loss weights (default comfort only: 1 0 0 0)")
+    t.add_argument("--weights", type=nonnegative_float("--weights"), nargs="+",
+                   default=[1.0, 0.0, 0.0, 0.0],
+                   metavar="W", help="loss weights ACC DEFL TIRE POWER [WK]: relative RMS "
+                   "body acceleration, suspension and tire deflection, power / 100 W, and "
+                   "optionally the relative ISO 2631 Wk-weighted RMS acceleration (default "
+                   "comfort only: 1 0 0 0)")
     t.add_argument("--power-budget", type=positive_float("--power-budget"), default=None,
                    help="mean |power| budget, W (default none)")
     t.add_argument("--fixed-impedance", action="store_true",

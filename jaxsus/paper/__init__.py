@@ -1,8 +1,9 @@
 """The paper's reproduction, apart from the library: its reported numbers, `jaxsus compare`
-(Figs 11-15 for one scenario) and the figures. Everything here calls the public
-simulator; no physics lives here."""
+(Figs 11-15 for one scenario), `jaxsus paper` (every figure and table) and the figures.
+Everything here calls the public simulator; no physics lives here."""
 
 from .compare import (
+    comfort_summary as comfort_summary,
     compare_json as compare_json,
     compare_table as compare_table,
     run_compare as run_compare,
@@ -14,3 +15,4 @@ from .numbers import (
     PAPER_RELATIVE_TO_PASSIVE as PAPER_RELATIVE_TO_PASSIVE,
 )
 from .plots import plot_compare as plot_compare
+from .report import run_paper as run_paper

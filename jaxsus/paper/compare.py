@@ -1,8 +1,11 @@
 """`jaxsus compare`: passive, LQR and VIC on the default scenario, rigid and soft.
 
-A thin layer over `simulate`: builds the models, runs the batch, tabulates
-absolute and relative metrics beside the paper's (docs/model.md section 8),
-and keeps the time history of road 0 only (the one that is plotted).
+A thin layer over `simulate`: builds the models (every controller behind the
+same actuator, ideal by default), runs the batch, tabulates absolute and
+relative metrics beside the paper's (docs/model.md section 8), reports the ISO
+2631-1 ride comfort (section 9: Wk-weighted RMS, VDV and the standard's comfort
+band per controller), and keeps the time history of road 0 only (the one that
+is plotted).
 """
 
 from __future__ import annotations
@@ -12,6 +15,8 @@ import sys
 import jax
 import numpy as np
 
+from .._actuator import Actuator
+from .._comfort import COMFORT_BANDS, comfort_band
 from .._metrics import METRIC_NAMES, METRIC_UNITS
 from .._model import DEFAULT_DT, Model
 from .._params import Vehicle
@@ -29,8 +34,10 @@ DEFAULT_DURATION = 10.0  # s
 def run_compare(*, n_roads: int = DEFAULT_N_ROADS, duration: float = DEFAULT_DURATION,
                 dt: float = DEFAULT_DT, seed: int = 0, road_class: str = DEFAULT_ROAD_CLASS,
                 speed: float = DEFAULT_SPEED, soil=None, vehicle=None, vic=None,
-                progress=True) -> dict:
+                actuator: Actuator | None = None, progress=True) -> dict:
     """Run the comparison. Returns a dict of per-road metrics, trajectories of road 0, and t.
+
+    `actuator` (default the ideal `Actuator()`) is the same for every controller.
 
     Keys: `metrics[terrain][controller]` -> dict of arrays `(n_roads,)`;
     `traj[terrain][controller]` -> `Observation` of road 0 (numpy arrays `(n_steps,)`);
@@ -39,20 +46,22 @@ def run_compare(*, n_roads: int = DEFAULT_N_ROADS, duration: float = DEFAULT_DUR
     vehicle = Vehicle() if vehicle is None else vehicle
     soil = get_soil(DEFAULT_SOIL) if soil is None else soil
     vic = VIC() if vic is None else vic
+    actuator = Actuator() if actuator is None else actuator
     n_steps = n_steps_for(duration, dt)
     roads = generate_roads(seed, iso_road(road_class, speed), n_roads, n_steps, dt)
     controllers = {"passive": Passive(), "lqr": LQR.design(vehicle), "vic": vic}
     out = {"metrics": {}, "traj": {}, "config": dict(
         n_roads=n_roads, duration_s=duration, dt_s=dt, seed=seed, road_class=road_class,
         speed_m_s=speed, soil=soil.name, lqr_K=np.asarray(controllers["lqr"].K).tolist(),
-        k_t=float(vehicle.tire.k_t), W_s=float(vehicle.static_load))}
+        k_t=float(vehicle.tire.k_t), W_s=float(vehicle.static_load),
+        actuator=actuator.to_dict())}
     jobs = [(t, c) for t in ("rigid", "soft") for c in CONTROLLER_ORDER]
     for i, (terr, name) in enumerate(jobs, 1):
         if progress:
             print(f"[{i}/{len(jobs)}] {terr:5s} {name:7s} {n_roads} roads x {duration:g} s",
                   file=sys.stderr, flush=True)
         model = Model(vehicle=vehicle, terrain=Rigid() if terr == "rigid" else soil,
-                      controller=controllers[name], dt=dt)
+                      controller=controllers[name], dt=dt, actuator=actuator)
         out["metrics"].setdefault(terr, {})[name] = simulate(model, roads).metrics.as_dict()
         one = simulate(model, roads[0], trajectory=True)  # the plotted road only
         out["traj"].setdefault(terr, {})[name] = jax.tree.map(np.asarray, one.trajectory)
@@ -69,16 +78,34 @@ def peak_summary(peaks, bound: float = PAPER_PEAK_SUSP_DEFL_BOUND_M) -> dict:
             "bound_m": bound}
 
 
+def comfort_summary(result: dict) -> list[tuple[str, str, dict]]:
+    """Per terrain and controller: the mean Wk-weighted RMS (m/s^2) and VDV (m/s^1.75) over
+    roads, the mean per-road ratio of the Wk RMS to passive, and the ISO 2631-1 comfort band
+    of the mean Wk RMS. Rows `(terrain, controller, summary)` in table order."""
+    rows = []
+    for terr in ("rigid", "soft"):
+        by_c = result["metrics"][terr]
+        for c in CONTROLLER_ORDER:
+            wk = np.asarray(by_c[c]["wk_rms_body_acc"])
+            rel = np.mean(wk / np.asarray(by_c["passive"]["wk_rms_body_acc"]))
+            rows.append((terr, c, {"wk_rms_body_acc": float(np.mean(wk)),
+                                   "vdv_body_acc": float(np.mean(by_c[c]["vdv_body_acc"])),
+                                   "relative_to_passive": float(rel),
+                                   "comfort_band": comfort_band(np.mean(wk))}))
+    return rows
+
+
 def compare_table(result: dict) -> str:
     """Plain-text tables: absolute metrics (mean +- sd over roads) and ratios to passive."""
-    lines = []
     n = result["config"]["n_roads"]
+    lines = [Actuator(**result["config"].get("actuator", {})).describe()]
+    w = max(16, max(len(k) for k in METRIC_NAMES) + 1)  # the metric name column
     for terr in ("rigid", "soft"):
         m = result["metrics"][terr]
         lines.append(f"\n{terr.upper()} ground: mean over {n} roads (+- standard deviation)")
-        lines.append(f"{'metric':<16}{'unit':<7}" + "".join(f"{c:>22}" for c in CONTROLLER_ORDER))
+        lines.append(f"{'metric':<{w}}{'unit':<7}" + "".join(f"{c:>22}" for c in CONTROLLER_ORDER))
         for k in METRIC_NAMES:
-            row = f"{k:<16}{METRIC_UNITS[k]:<7}"
+            row = f"{k:<{w}}{METRIC_UNITS[k]:<7}"
             for c in CONTROLLER_ORDER:
                 v = m[c][k]
                 row += f"{np.mean(v):>13.4g} +-{np.std(v):<7.2g}"
@@ -88,7 +115,7 @@ def compare_table(result: dict) -> str:
                  " beside the paper (docs/model.md section 8)")
     lines.append(f"{'metric':<16}{'LQR ours':>10}{'LQR paper':>11}{'VIC ours':>10}"
                  f"{'VIC paper':>11}")
-    for k in ("rms_body_acc", "rms_susp_defl", "rms_tire_defl"):
+    for k in ("rms_body_acc", "rms_susp_defl", "rms_tire_defl", "wk_rms_body_acc"):
         row = f"{k:<16}"
         for c in ("lqr", "vic"):
             ratio = np.mean(soft[c][k] / soft["passive"][k])
@@ -108,6 +135,19 @@ def compare_table(result: dict) -> str:
         lines.append(f"{c:<12}{1e3 * s['max_m']:>7.1f} mm"
                      f"{1e3 * s['mean_of_road_peaks_m']:>17.1f} mm"
                      f"{s['n_roads_over_bound']:>14d} of {s['n_roads']}")
+    lines.append(f"\nRIDE COMFORT per ISO 2631-1 (docs/model.md section 9): body acceleration "
+                 f"weighted by Wk, mean over {n} roads")
+    lines.append(f"{'terrain':<8}{'controller':<12}{'Wk RMS':>10}{'VDV':>13}{'vs passive':>12}"
+                 "  comfort band (ISO 2631-1, of the mean Wk RMS)")
+    lines.append(f"{'':<20}{'[m/s^2]':>10}{'[m/s^1.75]':>13}")
+    for terr, c, cs in comfort_summary(result):
+        rel = "" if c == "passive" else f"{100 * cs['relative_to_passive']:.1f}%"
+        lines.append(f"{terr:<8}{c:<12}{cs['wk_rms_body_acc']:>10.3f}{cs['vdv_body_acc']:>13.3f}"
+                     f"{rel:>12}  {cs['comfort_band']}")
+    lines.append("The bands are the standard's likely reactions in public transport to the total "
+                 "weighted vibration at a seat; a quarter car's vertical body acceleration is an "
+                 "indication only (no seat, no other axes). VDV is a dose: it grows with the "
+                 "record length (as T^(1/4) for steady vibration).")
     lines.append("The paper's vehicle, soil and VIC parameters (its Tables 1, 3, 4) are missing: "
                  "ours are the documented defaults, untuned, so the numbers are not expected to "
                  "match.")
@@ -127,6 +167,13 @@ def compare_json(result: dict) -> dict:
             for c, d in by_c.items() if c != "passive"}
         out["peak_susp_defl"][terr] = {c: peak_summary(d["peak_susp_defl"])
                                        for c, d in by_c.items()}
+    out["comfort"] = {"note": "ISO 2631-1 (docs/model.md section 9): means over roads of the "
+                      "Wk-weighted RMS (m/s^2) and VDV (m/s^1.75); comfort_band is the "
+                      "standard's reaction to the mean Wk RMS (indicative for a quarter car)",
+                      "bands_m_s2": [[lo, None if np.isinf(hi) else hi, label]
+                                     for lo, hi, label in COMFORT_BANDS]}
+    for terr, c, summary in comfort_summary(result):
+        out["comfort"].setdefault(terr, {})[c] = summary
     out["paper"] = {"relative_to_passive_soft": PAPER_RELATIVE_TO_PASSIVE,
                     "mean_power_W": PAPER_MEAN_POWER_W,
                     "peak_susp_defl_bound_m": PAPER_PEAK_SUSP_DEFL_BOUND_M}

@@ -54,7 +54,7 @@ def plot_compare(result: dict, path: str, window_s: float = 5.0) -> str:
 
     ax = axes[2, 1]
     m = result["metrics"]["soft"]
-    keys = ("rms_body_acc", "rms_susp_defl", "rms_tire_defl")
+    keys = ("rms_body_acc", "rms_susp_defl", "rms_tire_defl", "wk_rms_body_acc")
     x = np.arange(len(keys))
     w = 0.2
     for j, c in enumerate(("lqr", "vic")):
@@ -64,7 +64,8 @@ def plot_compare(result: dict, path: str, window_s: float = 5.0) -> str:
         ax.bar(x + (2 * j - 0.5) * w, paper, w, color=COLORS[c], alpha=0.35,
                label=f"{LABELS[c]} (paper)")
     ax.axhline(100, color="k", lw=0.8)
-    ax.set_xticks(x, ["RMS body acc.", "RMS susp. defl.", "RMS tire defl."])
+    # The paper reports no ISO 2631-1 figure: its Wk bars are NaN, so not drawn.
+    ax.set_xticks(x, ["RMS body acc.", "RMS susp. defl.", "RMS tire defl.", "Wk RMS body acc."])
     ax.set(title="Soft soil: relative to passive (mean over roads)", ylabel="% of passive")
     ax.legend(fontsize=8)
     cfg = result["config"]

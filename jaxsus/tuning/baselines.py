@@ -74,7 +74,7 @@ def _terms_row(terms, i) -> dict:
 
 
 def random_search(model: Model, road, *, space: VICSpace | None = None,
-                  objective: Objective | None = None, n_roads: int = 64, n_steps: int = 2000,
+                  objective: Objective | None = None, n_roads: int = 64, n_steps: int = 10000,
                   evaluations: int = 1000, batch: int = 16, seed: int = 0,
                   heldout: tuple[int, int] | None = None, heldout_every: int = 0,
                   progress: bool = True) -> TuneResult:
@@ -120,7 +120,7 @@ def random_search(model: Model, road, *, space: VICSpace | None = None,
 
 
 def cma_es(model: Model, road, *, space: VICSpace | None = None,
-           objective: Objective | None = None, n_roads: int = 64, n_steps: int = 2000,
+           objective: Objective | None = None, n_roads: int = 64, n_steps: int = 10000,
            generations: int = 100, popsize: int | None = None, sigma0: float = 1.0,
            seed: int = 0, fixed_roads: bool = False, heldout: tuple[int, int] | None = None,
            heldout_every: int = 0, progress: bool = True) -> TuneResult:

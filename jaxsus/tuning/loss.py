@@ -2,10 +2,12 @@
 
 For a batch of roads (docs/model.md section 12):
 
-    L = w_acc J_acc + w_defl J_defl + w_tire J_tire + w_power P / P_ref + penalties,
+    L = w_acc J_acc + w_defl J_defl + w_tire J_tire + w_power P / P_ref [+ w_wk J_wk] + penalties,
 
 J_x the mean over roads of the per-road ratio of RMS metric x to the passive
-suspension on the same road, P the mean |power| in W (passive has none, so it
+suspension on the same road (J_wk: the ISO 2631-1 Wk-weighted RMS body
+acceleration, docs/model.md section 9; its term is left out when w_wk = 0, so
+the loss is then exactly the four-weight one), P the mean |power| in W (passive has none, so it
 is scaled by `POWER_REF_W`). Constraints enter as quadratic penalties
 mu relu(g)^2 on the relative violation g:
 
@@ -33,8 +35,9 @@ DEFAULT_PENALTY = 100.0  # mu: a 10 % violation costs as much as 1 unit of relat
 class Objective(eqx.Module):
     """Weights and constraints of the tuning loss (static configuration, SI units).
 
-    **Fields:** `w_acc`, `w_defl`, `w_tire`, `w_power` (>= 0, not all 0; default comfort
-    only: 1, 0, 0, 0); `rattle` m (> 0, default 0.075); `road_holding` (keep J_tire <= 1,
+    **Fields:** `w_acc`, `w_defl`, `w_tire`, `w_power`, `w_wk` (>= 0, not all 0; default
+    comfort only: 1, 0, 0, 0, 0; `w_wk` weighs the relative Wk-weighted RMS body acceleration
+    of ISO 2631-1); `rattle` m (> 0, default 0.075); `road_holding` (keep J_tire <= 1,
     default True); `power_budget` W (> 0) or None; `penalty` mu (> 0).
     """
 
@@ -42,14 +45,15 @@ class Objective(eqx.Module):
     w_defl: float = eqx.field(static=True, default=0.0)
     w_tire: float = eqx.field(static=True, default=0.0)
     w_power: float = eqx.field(static=True, default=0.0)
+    w_wk: float = eqx.field(static=True, default=0.0)  # after the others: positional calls hold
     rattle: float = eqx.field(static=True, default=DEFAULT_RATTLE)
     road_holding: bool = eqx.field(static=True, default=True)
     power_budget: float | None = eqx.field(static=True, default=None)
     penalty: float = eqx.field(static=True, default=DEFAULT_PENALTY)
 
     def __check_init__(self):
-        ws = (self.w_acc, self.w_defl, self.w_tire, self.w_power)
-        for name, w in zip(("w_acc", "w_defl", "w_tire", "w_power"), ws):
+        ws = (self.w_acc, self.w_defl, self.w_tire, self.w_power, self.w_wk)
+        for name, w in zip(("w_acc", "w_defl", "w_tire", "w_power", "w_wk"), ws):
             if not (math.isfinite(w) and w >= 0):
                 raise JaxsusError(f"tuning weight {name} must be a finite number >= 0, got {w}")
         if not any(w > 0 for w in ws):
@@ -67,7 +71,7 @@ class Objective(eqx.Module):
         from per-road metrics of the controller and of passive on the same roads."""
         rel = lambda k: jnp.mean(getattr(metrics, k) / getattr(passive, k))
         J = {"acc": rel("rms_body_acc"), "defl": rel("rms_susp_defl"),
-             "tire": rel("rms_tire_defl")}
+             "tire": rel("rms_tire_defl"), "wk": rel("wk_rms_body_acc")}
         power = jnp.mean(metrics.mean_abs_power)
         peak = jnp.max(metrics.peak_susp_defl)
         relu2 = lambda g: jnp.maximum(g, 0.0) ** 2
@@ -77,9 +81,12 @@ class Objective(eqx.Module):
                      if self.power_budget is not None else 0.0 * power)
         objective = (self.w_acc * J["acc"] + self.w_defl * J["defl"] + self.w_tire * J["tire"]
                      + self.w_power * power / POWER_REF_W)
+        if self.w_wk:  # static: with w_wk = 0 the loss (and its gradient) is bitwise as before
+            objective = objective + self.w_wk * J["wk"]
         return {"loss": objective + pen_rattle + pen_tire + pen_power, "objective": objective,
                 "rel_rms_body_acc": J["acc"], "rel_rms_susp_defl": J["defl"],
-                "rel_rms_tire_defl": J["tire"], "mean_abs_power_w": power,
+                "rel_rms_tire_defl": J["tire"], "rel_wk_rms_body_acc": J["wk"],
+                "mean_abs_power_w": power,
                 "max_peak_susp_defl_m": peak, "penalty_rattle": pen_rattle,
                 "penalty_road_holding": pen_tire, "penalty_power": pen_power}
 

@@ -158,7 +158,7 @@ def _load(path, fp, opt_state):
 
 
 def tune(model: Model, road: Road | tuple[Road, ...], *, space: VICSpace | None = None,
-         objective: Objective | None = None, n_roads: int = 64, n_steps: int = 2000,
+         objective: Objective | None = None, n_roads: int = 64, n_steps: int = 10000,
          steps: int = 100, lr: float = 0.05, seed: int = 0, fixed_roads: bool = False,
          checkpoint: str | None = None, checkpoint_every: int = 10, stop_after: int | None = None,
          heldout: tuple[int, int] | None = None, heldout_every: int = 0,

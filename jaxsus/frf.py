@@ -1,0 +1,345 @@
+"""Frequency response road -> body acceleration (docs/model.md section 11, the paper's Fig. 10).
+
+Two estimates of H(f) = a_s / z_r, both transformations of the library's physics:
+
+- `linearise`: `jax.jacfwd` of the continuous-time right-hand side (`rhs`) about the
+  static equilibrium on the terrain in use. The contact is the exact solve, so the
+  soil's tangent stiffness enters by itself, in series with the tire
+  (k_eq = k_t k_soil / (k_t + k_soil), docs/model.md section 2.4).
+- `simulated_frf`: the H1 estimate (Welch cross spectrum over auto spectrum,
+  `jax.scipy.signal`) from random roads of small amplitude run through `simulate`.
+
+Controllers enter through `controller.force`, evaluated continuously (the
+simulator holds it over each control period dt; at 1 ms that is a delay of
+dt/2, a phase lag of 2 degrees at 11 Hz). A controller's memory is held at its
+value at rest. For VIC that is a = |a_s| = 0, and with d = |z_s - z_u| = 0 the
+adaptation laws enter the force only through products with F_e, v_s and x_e,
+which all vanish at rest: the linearisation is the fixed impedance the laws
+give at d = 0, a = 0 (M_d = M_base + gamma delta_ref, C_d = C_base + lambda
+delta_ref - epsilon a_ref, K_d = K_base, each clipped). The kinks of |.| at 0
+do not matter for the same reason.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Complex, Float
+
+from ._model import Model
+from ._progress import Progress
+from ._road import DEFAULT_F_MIN, DEFAULT_SPEED, Road, generate_roads, n_steps_for
+from ._simulate import simulate
+from ._step import State, _accelerations, _tire_compression, init_state
+from ._validate import JaxsusError, is_concrete
+from .contacts import contact
+from .controllers import Deviation
+
+PEAK_BAND_HZ = (0.5, 30.0)  # docs/model.md section 11: peaks are local maxima in this band
+DEFAULT_F_HZ = (0.1, 50.0)  # the linearisation's grid, Hz (log-spaced)
+DEFAULT_N_F = 2000  # grid points: 0.3 % spacing, refined further by `find_peaks`
+
+# The simulated estimate: roads small enough that the motion stays linear (the dynamic tire
+# load stays within about 1 % of W_s for the default car). Welch segments of 32.8 s
+# (0.03 Hz bins): with 8 s segments the estimate's own resolution bias lowers the body
+# peak (half-power bandwidth about 0.5 Hz) by 0.3 dB.
+DEFAULT_ROUGHNESS = 1e-8  # G_d(n0), m^3: 1/1600 of ISO class A's PSD (1/40 of its amplitude)
+DEFAULT_N_ROADS = 8
+DEFAULT_SEGMENT_S = 32.768  # s per Welch segment (32768 periods at 1 ms)
+DEFAULT_DURATION = 4 * DEFAULT_SEGMENT_S  # s per road: 7 half-overlapping segments
+DEFAULT_F_MAX_SIM = 50.0  # Hz: the simulated estimate is kept up to here
+EQUILIBRIUM_TOL = 1e-6  # m/s^2: largest acceleration accepted as "at rest"
+
+
+# --- the continuous-time right-hand side and its linearisation -----------------------------
+
+def rhs(model: Model, rest: State, y, z_r):
+    """Continuous-time right-hand side d(z_s, v_s, z_u, v_u)/dt at state `y` and road `z_r`.
+
+    The same pieces as the step (docs/model.md section 2): the controller force from the
+    deviations from `rest` (evaluated here, not held over a period), with the controller's
+    memory held at `rest.memory`; the tire force from the exact contact solve, whatever
+    `model.contact` says (the unit delay is a discrete-time shortcut with no
+    continuous-time counterpart); the accelerations of `_step`.
+
+    **Arguments:** `rest` the `State` at rest (`init_state`), `y` a 4-tuple in m and m/s,
+    `z_r` the road elevation, m. **Returns:** a 4-tuple (v_s, a_s, v_u, a_u), SI.
+    """
+    veh = model.vehicle
+    dev = Deviation(z_s=y[0] - rest.z_s0, v_s=y[1], z_u=y[2] - rest.z_s0, v_u=y[3],
+                    z_r=z_r - rest.z_r0)
+    F = model.controller.force(veh, dev, rest.memory)
+    W, _ = contact(_tire_compression(veh, y[2], z_r), veh.tire, model.terrain)
+    a_s, a_u = _accelerations(veh, y, F, W)
+    return (y[1], a_s, y[3], a_u)
+
+
+class Linearisation(eqx.Module):
+    """The linearised quarter car about its static equilibrium (SI units).
+
+    y' = A y + B z_r and a_s = C y + D z_r, with y the deviations of (z_s, v_s, z_u, v_u)
+    from rest and z_r the road elevation's deviation, m.
+
+    **Fields:** `A` (4, 4) 1/s and 1/s^2; `B` (4,); `C` (4,) (the a_s row of A); `D` ()
+    (the a_s entry of B: non-zero when the controller feeds the road through, as the
+    LQR's tire-deflection state does); `k_eq` dW/dq at rest, N/m (k_t on a rigid road).
+    """
+
+    A: Float[Array, "4 4"]
+    B: Float[Array, "4"]
+    C: Float[Array, "4"]
+    D: Float[Array, ""]
+    k_eq: Float[Array, ""]
+
+    def response(self, f_hz) -> Complex[Array, "..."]:
+        """H(j 2 pi f) = a_s / z_r, 1/s^2, at frequencies `f_hz` in Hz."""
+        return _response(self.A, self.B, self.C, self.D,
+                         jnp.asarray(f_hz, dtype=jnp.result_type(float)))
+
+    def gain_db(self, f_hz) -> Float[Array, "..."]:
+        """|H| in dB re 1 s^-2 (20 log10)."""
+        return 20.0 * jnp.log10(jnp.abs(self.response(f_hz)))
+
+    def modes(self) -> list[dict]:
+        """Oscillatory modes (eigenvalue pairs of A), by frequency: `f_hz` (the modulus of
+        the eigenvalue over 2 pi) and `damping_ratio` (-Re/|lambda|)."""
+        lam = np.linalg.eigvals(np.asarray(self.A))
+        lam = lam[lam.imag > 0]
+        lam = lam[np.argsort(np.abs(lam))]
+        return [{"f_hz": float(abs(x) / (2 * np.pi)), "damping_ratio": float(-x.real / abs(x))}
+                for x in lam]
+
+
+@jax.jit
+def _response(A, B, C, D, f_hz):
+    # C (sI - A)^-1 B + D at s = j 2 pi f: one 4x4 solve per frequency.
+    s = 2j * math.pi * f_hz
+    M = s[..., None, None] * jnp.eye(4, dtype=s.dtype) - A.astype(s.dtype)
+    rhs_ = jnp.broadcast_to(B.astype(s.dtype), s.shape + (4,))[..., None]
+    return jnp.linalg.solve(M, rhs_)[..., 0] @ C.astype(s.dtype) + D
+
+
+def rest_state(model: Model) -> State:
+    """The static equilibrium on the terrain in use, road at 0 (where a simulation starts)."""
+    return init_state(model, jnp.zeros((), jnp.result_type(float)))
+
+
+def linearise(model: Model) -> Linearisation:
+    """`jax.jacfwd` of `rhs` about the static equilibrium of `model` (docs/model.md section 11).
+
+    Differentiable in the model's parameters. Raises `JaxsusError` when the equilibrium
+    is not one (a controller that pushes at rest) or when the controller's force at rest
+    depends on its memory (dynamics this linearisation would miss).
+    """
+    actuator = getattr(model, "actuator", None)
+    if getattr(actuator, "bandwidth_hz", None) is not None:
+        # A lag is a fifth state the right-hand side does not carry. Force and power
+        # limits are inactive about rest (the slope of a clip inside its range is 1).
+        raise JaxsusError("the frequency response covers an actuator without a bandwidth "
+                          "limit (Actuator(bandwidth_hz=None))")
+    A, B, k_eq, ydot0, d_memory = _jacobians(model)
+    if is_concrete(ydot0):  # inside a trace (e.g. a gradient over parameters): no checks
+        name = type(model.controller).__name__
+        worst = float(jnp.max(jnp.abs(ydot0)))
+        if not worst <= EQUILIBRIUM_TOL:
+            raise JaxsusError(f"the static equilibrium is not at rest under {name} "
+                              f"(|acceleration| {worst:.3g} m/s^2): the frequency response "
+                              "needs a controller with F = 0 at rest")
+        if any(bool(jnp.any(x != 0)) for x in jax.tree.leaves(d_memory)):
+            raise JaxsusError(f"{name}'s force at rest depends on its memory: the "
+                              "continuous-time linearisation would miss that delay")
+    return Linearisation(A=A, B=B, C=A[1], D=B[1], k_eq=k_eq)
+
+
+@eqx.filter_jit
+def _jacobians(model: Model):
+    rest = rest_state(model)
+    y0 = jnp.stack(rest.y)
+    # The memory is differentiated too, only to check that the force at rest ignores it.
+    leaves = jax.tree.leaves(rest.memory)
+    with_memory = bool(leaves) and all(eqx.is_inexact_array(x) for x in leaves)
+
+    def f(y, z_r, memory):
+        return jnp.stack(rhs(model, rest._replace(memory=memory), tuple(y), z_r))
+
+    if with_memory:
+        A, B, d_memory = jax.jacfwd(f, argnums=(0, 1, 2))(y0, rest.z_r0, rest.memory)
+    else:
+        A, B = jax.jacfwd(f, argnums=(0, 1))(y0, rest.z_r0, rest.memory)
+        d_memory = None
+    veh = model.vehicle
+    q0 = _tire_compression(veh, rest.y[2], rest.z_r0)
+    k_eq = jax.grad(lambda q: contact(q, veh.tire, model.terrain)[0])(q0)
+    return A, B, k_eq, f(y0, rest.z_r0, rest.memory), d_memory
+
+
+def frequency_grid(lo: float = DEFAULT_F_HZ[0], hi: float = DEFAULT_F_HZ[1],
+                   n: int = DEFAULT_N_F) -> np.ndarray:
+    """Log-spaced frequencies, Hz."""
+    return np.geomspace(lo, hi, int(n))
+
+
+def find_peaks(f_hz, gain_db, band=PEAK_BAND_HZ) -> tuple[np.ndarray, np.ndarray]:
+    """Local maxima of `gain_db` with `band[0] <= f <= band[1]` (Hz), each refined by a
+    parabola through it and its neighbours in (log f, dB). Returns `(peaks_hz, peaks_db)`."""
+    f = np.asarray(f_hz, dtype=float)
+    g = np.asarray(gain_db, dtype=float)
+    i = np.nonzero((g[1:-1] > g[:-2]) & (g[1:-1] >= g[2:]))[0] + 1
+    x = np.log(f)
+    out_f, out_g = [], []
+    for k in i:
+        x0, x1, x2 = x[k - 1:k + 2]
+        g0, g1, g2 = g[k - 1:k + 2]
+        # Vertex of the parabola through the three points.
+        d0, d2 = (g1 - g0) / (x1 - x0), (g2 - g1) / (x2 - x1)
+        curv = (d2 - d0) / (x2 - x0)
+        xv = float(np.clip(0.5 * (x0 + x1) - d0 / (2 * curv), x0, x2)) if curv < 0 else x1
+        gv = g0 + d0 * (xv - x0) + curv * (xv - x0) * (xv - x1)
+        fv = math.exp(xv)
+        if band[0] <= fv <= band[1]:
+            out_f.append(fv)
+            out_g.append(gv)
+    return np.array(out_f), np.array(out_g)
+
+
+# --- the simulated (H1) estimate -----------------------------------------------------------
+
+class SimulatedFRF(NamedTuple):
+    """H1 estimate from simulation (numpy arrays, SI units).
+
+    **Fields:** `f_hz` (Hz), `H` (complex, 1/s^2), `coherence` (|S_xy|^2 / (S_xx S_yy),
+    1 for a linear noise-free system), `n_roads`, `duration_s` (per road), `nperseg`
+    (periods per Welch segment), `road` (the `Road` the roads were drawn from).
+    """
+
+    f_hz: np.ndarray
+    H: np.ndarray
+    coherence: np.ndarray
+    n_roads: int
+    duration_s: float
+    nperseg: int
+    road: Road
+
+    @property
+    def gain_db(self) -> np.ndarray:
+        return 20.0 * np.log10(np.abs(self.H))
+
+
+def small_amplitude_road(roughness: float = DEFAULT_ROUGHNESS,
+                         speed: float = DEFAULT_SPEED) -> Road:
+    """The random road of the simulated estimate: ISO 8608 shape, tiny roughness."""
+    return Road(roughness=roughness, speed=speed, f_min=DEFAULT_F_MIN)
+
+
+def simulated_frf(model: Model, *, n_roads: int = DEFAULT_N_ROADS,
+                  duration: float = DEFAULT_DURATION, seed: int = 0, road: Road | None = None,
+                  nperseg: int | None = None, f_max: float = DEFAULT_F_MAX_SIM,
+                  batch_size: int = 4, progress: bool = False,
+                  label: str = "frf") -> SimulatedFRF:
+    """H1 = S_{z_r a_s} / S_{z_r z_r} from `n_roads` random roads of `duration` s each.
+
+    The roads are `generate_roads(seed, road, ...)` (default `small_amplitude_road()`),
+    run through `simulate` with trajectories; the spectra are Welch's (Hann window,
+    `nperseg` periods per segment, default 32.768 s worth, at most the road length), from
+    `jax.scipy.signal`, averaged over roads. Batches of `batch_size` roads, all of one
+    shape (the last padded), with a progress bar on stderr when `progress`.
+    """
+    road = small_amplitude_road() if road is None else road
+    dt = float(model.dt)
+    n_steps = n_steps_for(duration, dt)
+    if int(n_roads) < 1:
+        raise JaxsusError(f"n_roads must be >= 1, got {n_roads}")
+    if n_steps < 256:
+        raise JaxsusError(f"duration {duration:g} s is too short for a spectrum "
+                          f"(at least 256 periods of {dt:g} s)")
+    if nperseg is None:
+        nperseg = int(round(DEFAULT_SEGMENT_S / dt))
+    nperseg = min(int(nperseg), n_steps)
+    roads = np.asarray(generate_roads(seed, road, int(n_roads), n_steps, dt))
+    batch = max(1, min(int(batch_size), len(roads)))
+    bar = Progress(len(roads), label, "roads", enabled=progress)
+    Sxy = Sxx = Syy = 0.0
+    for i in range(0, len(roads), batch):
+        chunk = roads[i:i + batch]
+        n_real = len(chunk)
+        if n_real < batch:  # one shape for every batch: one compilation
+            chunk = np.concatenate([chunk, np.repeat(chunk[-1:], batch - n_real, axis=0)])
+        obs = simulate(model, chunk, trajectory=True).trajectory
+        f, xy, xx, yy = _spectra(obs.z_r, obs.a_s, 1.0 / dt, nperseg)
+        Sxy = Sxy + np.asarray(xy)[:n_real].sum(0)
+        Sxx = Sxx + np.asarray(xx)[:n_real].sum(0)
+        Syy = Syy + np.asarray(yy)[:n_real].sum(0)
+        bar.update(i + n_real)
+    bar.close()
+    f = np.asarray(f)
+    keep = (f > 0) & (f <= f_max)
+    H = Sxy[keep] / Sxx[keep]
+    coh = np.abs(Sxy[keep]) ** 2 / (Sxx[keep] * Syy[keep])
+    return SimulatedFRF(f_hz=f[keep], H=H, coherence=coh, n_roads=int(n_roads),
+                        duration_s=n_steps * dt, nperseg=nperseg, road=road)
+
+
+@functools.partial(jax.jit, static_argnums=(2, 3))
+def _spectra(x, y, fs, nperseg):
+    from jax.scipy.signal import csd, welch
+
+    f, Sxy = csd(x, y, fs=fs, nperseg=nperseg)
+    _, Sxx = welch(x, fs=fs, nperseg=nperseg)
+    _, Syy = welch(y, fs=fs, nperseg=nperseg)
+    return f, Sxy, Sxx, Syy
+
+
+# --- what `jaxsus frf` computes, per terrain ----------------------------------------------
+
+def run_frf(models: dict[str, Model], *, simulate_estimate: bool = True, seed: int = 0,
+            n_roads: int = DEFAULT_N_ROADS, duration: float = DEFAULT_DURATION,
+            f_hz=None, progress: bool = False, passive_reference: bool = True) -> dict:
+    """Linearisation (and simulated estimate) for each model, keyed by terrain name.
+
+    `models`: terrain name ("rigid", "soft") -> `Model`. Returns terrain ->
+    {"model", "lin", "f_hz", "H", "peaks_hz", "peaks_db", "sim" (a `SimulatedFRF` or None),
+    "passive" (the passive car's linearisation on that terrain, for reference, when the
+    model's controller is not passive and `passive_reference`)}.
+    """
+    from .controllers import Passive
+
+    f = frequency_grid() if f_hz is None else np.asarray(f_hz, dtype=float)
+    out = {}
+    for name, model in models.items():
+        lin = linearise(model)
+        H = np.asarray(lin.response(f))
+        pk_f, pk_g = find_peaks(f, 20 * np.log10(np.abs(H)))
+        entry = {"model": model, "lin": lin, "f_hz": f, "H": H, "peaks_hz": pk_f,
+                 "peaks_db": pk_g, "sim": None, "passive": None}
+        if passive_reference and not isinstance(model.controller, Passive):
+            entry["passive"] = linearise(eqx.tree_at(lambda m: m.controller, model, Passive()))
+        if simulate_estimate:
+            entry["sim"] = simulated_frf(model, n_roads=n_roads, duration=duration, seed=seed,
+                                         progress=progress, label=f"frf {name}")
+        out[name] = entry
+    return out
+
+
+def body_and_wheel_peaks(entry: dict) -> dict:
+    """The largest peak below and above the split frequency sqrt(f_body f_wheel), with the
+    uncoupled undamped frequencies f_body = sqrt(k_s k_eq / (k_s + k_eq) / m_s) / 2 pi and
+    f_wheel = sqrt((k_s + k_eq) / m_u) / 2 pi: `{"body": (Hz, dB) | None, "wheel": ...}`."""
+    veh, k_eq = entry["model"].vehicle, float(entry["lin"].k_eq)
+    k_s, m_s, m_u = float(veh.k_s), float(veh.m_s), float(veh.m_u)
+    f_b = math.sqrt(k_s * k_eq / (k_s + k_eq) / m_s) / (2 * math.pi)
+    f_w = math.sqrt((k_s + k_eq) / m_u) / (2 * math.pi)
+    split = math.sqrt(f_b * f_w)
+    res = {}
+    for key, sel in (("body", entry["peaks_hz"] < split), ("wheel", entry["peaks_hz"] >= split)):
+        if not sel.any():
+            res[key] = None
+            continue
+        j = np.argmax(np.where(sel, entry["peaks_db"], -np.inf))
+        res[key] = (float(entry["peaks_hz"][j]), float(entry["peaks_db"][j]))
+    return res

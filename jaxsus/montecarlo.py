@@ -1,0 +1,430 @@
+"""Monte Carlo over road classes, speeds, terrains and controllers (`jaxsus montecarlo`).
+
+Every combination runs on the same N road realisations (common random numbers):
+realisation i of every class and speed is drawn from `fold_in(PRNGKey(seed), i)`,
+so it is road i of `generate_roads(seed, iso_road(class, speed), ...)`, and since
+the road is sigma(G_d, v) times one normalised Ornstein-Uhlenbeck path
+(docs/model.md section 3.2), classes and speeds differ by a scale factor only.
+Passive is always run (rows are emitted only when asked for): relative metrics
+are the mean of per-road ratios to passive on the same road and terrain
+(docs/model.md section 12.1).
+
+**Memory.** Roads are never stored. Each batch of roads is simulated segment by
+segment: a segment's samples come from `road_stream_next` (bit for bit those of
+`generate_roads`) and `_simulate.advance` (simulate's own loop) runs over them,
+carrying the simulation state and the road stream from one segment to the next.
+Memory is one batch x one segment, whatever the road length or count (plus the
+per-road metrics, a few floats per road and combination).
+
+**Reuse.** The physics is the one `init_state`/`step` and `Metrics.from_sums`;
+the loop is `_simulate.advance`, the one `simulate` runs, fed from the road stream
+instead of an array (a test checks each row against `simulate` on `generate_roads`). Batches
+shard over local devices with `_sharding.run_sharded`, and the checkpoint is
+`_batches`'s (atomic `.npz`, fingerprint of models, roads and code).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import math
+import os
+import sys
+import warnings
+from collections.abc import Sequence
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._actuator import Actuator
+from ._batches import DEFAULT_BATCH_SIZE, _fingerprint, _load, _save
+from ._io import ensure_parent
+from ._metrics import METRIC_NAMES, Metrics
+from ._model import DEFAULT_DT, TERRAINS, Model
+from ._params import Vehicle
+from ._progress import Progress
+from ._road import (
+    DEFAULT_F_MIN,
+    ISO_CLASSES,
+    _raw_key,
+    iso_road,
+    n_steps_for,
+    road_stream,
+    road_stream_next,
+)
+from ._sharding import resolve_devices, road_mesh, run_sharded
+from ._simulate import _cast, advance as advance_periods
+from ._soil import DEFAULT_SOIL, AbstractTerrain, Rigid, get_soil
+from ._step import init_state
+from ._validate import JaxsusError
+from .controllers import CONTROLLERS, DEFAULT_C_SKY, LQR, PAPER_WEIGHTS, VIC, Passive, Skyhook
+
+DEFAULT_CLASSES = ("A", "B", "C", "D", "E")
+DEFAULT_SPEEDS = (10.0, 20.0, 30.0)  # m/s
+DEFAULT_TERRAINS = ("rigid", "soft")
+DEFAULT_CONTROLLERS = ("passive", "lqr", "vic")
+DEFAULT_SEGMENT = 1000  # periods per road segment: memory ~ batch x segment
+REFERENCE = "passive"
+
+# Student t quantiles t_{0.975}(df) for df = 1..9 (scipy.stats.t.ppf); above, the
+# Cornish-Fisher series in 1/df is within 1e-5 (tests/test_montecarlo.py checks both).
+_T975 = (12.706205, 4.302653, 3.182446, 2.776445, 2.570582, 2.446912, 2.364624, 2.306004,
+         2.262157)
+_Z975 = 1.959963984540054
+
+
+def t975(df: int) -> float:
+    """The 97.5 % quantile of Student's t with `df` degrees of freedom (df >= 1)."""
+    if df < 1:
+        raise JaxsusError(f"degrees of freedom must be >= 1, got {df}")
+    if df <= len(_T975):
+        return _T975[df - 1]
+    z, v = _Z975, float(df)
+    return (z + (z**3 + z) / (4 * v) + (5 * z**5 + 16 * z**3 + 3 * z) / (96 * v**2)
+            + (3 * z**7 + 19 * z**5 + 17 * z**3 - 15 * z) / (384 * v**3)
+            + (79 * z**9 + 776 * z**7 + 1482 * z**5 - 1920 * z**3 - 945 * z) / (92160 * v**4))
+
+
+@dataclasses.dataclass(frozen=True)
+class MonteCarloResult:
+    """Output of `montecarlo`.
+
+    **Fields:**
+    - `rows`: one dict per (class, speed, terrain, controller) asked for, in that nesting
+      order: `class`, `speed` (m/s), `terrain`, `controller`, `n_roads` (roads with
+      finite metrics for this controller and passive), `mean` (metric -> SI value),
+      `ci95` (metric -> [lo, hi], Student-t interval of the mean; None for one road),
+      `relative_to_passive` (metric -> mean of per-road ratios; None where passive is
+      0 on some road, e.g. power and force).
+    - `metrics`: `(class, speed, terrain, controller)` -> metric -> per-road numpy array
+      `(n_roads,)` (passive included even when not asked for).
+    - `config`: the run's settings (JSON-ready).
+    """
+
+    rows: list
+    metrics: dict
+    config: dict
+
+    def to_json(self) -> dict:
+        """`{"rows": [...], "config": {...}}` with NaN as None (valid JSON)."""
+        return {"rows": _clean(self.rows), "config": self.config}
+
+
+def _clean(x):
+    if isinstance(x, dict):
+        return {k: _clean(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_clean(v) for v in x]
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
+
+
+def _scan_stream(args, idx, n_steps: int, segment: int):
+    """Metrics of roads `idx` (uint32 realisation indices): `_scan_one` over a road stream.
+
+    The signature is `run_sharded`'s `scan_batch(model, roads, trajectory, segment)`:
+    `args` is replicated on every device, `idx` sharded; `n_steps` and `segment` static.
+    """
+    model, road, key, dt = args
+    dtype = dt.dtype
+
+    def one(i):
+        def advance(carry, length):
+            stream, st = carry
+            stream, z = road_stream_next(stream, road, length, dt)
+            st, _ = advance_periods(model, st, z.astype(dtype))  # simulate's loop
+            return stream, st
+
+        carry = (road_stream(key, i), init_state(model, jnp.zeros((), dtype)))  # z_r[0] = 0
+        n_seg, rest = divmod(n_steps, segment)
+        if n_seg:
+            carry, _ = jax.lax.scan(lambda c, _: (advance(c, segment), None), carry, None,
+                                    length=n_seg)
+        if rest:  # the last, shorter segment: no padding, so no mask
+            carry = advance(carry, rest)
+        return Metrics.from_sums(carry[1].sums, n_steps, model.dt)  # as `_scan_one`
+
+    return jax.vmap(one)(idx)
+
+
+_run_stream = eqx.filter_jit(_scan_stream)
+
+
+def _run_batch(model, road, key, dt, idx, n_steps, segment, mesh) -> dict:
+    args = (model, road, key, dt)
+    if mesh is None:
+        m = _run_stream(args, idx, n_steps, segment)
+    else:
+        m = run_sharded(_scan_stream, args, idx, n_steps, segment, mesh)
+    return m.as_dict()
+
+
+def _unique(name, values) -> list:
+    vals = list(values)
+    if not vals:
+        raise JaxsusError(f"{name}: need at least one value")
+    if len(set(vals)) != len(vals):
+        raise JaxsusError(f"{name}: duplicate values in {vals}")
+    return vals
+
+
+def _controller(name, vehicle, vic, lqr_weights, skyhook_c):
+    return {"passive": lambda: Passive(), "lqr": lambda: LQR.design(vehicle, *lqr_weights),
+            "vic": lambda: VIC() if vic is None else vic,
+            "skyhook": lambda: Skyhook(c_sky=skyhook_c)}[name]()
+
+
+def _row_stats(x: np.ndarray, p: np.ndarray, ok: np.ndarray) -> tuple[float, list, object]:
+    x, p = x[ok], p[ok]
+    n = x.size
+    if n == 0:
+        return float("nan"), [None, None], None
+    mean = float(np.mean(x))
+    if n > 1:
+        half = t975(n - 1) * float(np.std(x, ddof=1)) / math.sqrt(n)
+        ci = [mean - half, mean + half]
+    else:
+        ci = [None, None]
+    rel = float(np.mean(x / p)) if np.all(p != 0) else None
+    return mean, ci, rel
+
+
+def montecarlo(classes: Sequence[str], speeds: Sequence[float], terrains: Sequence[str],
+               controllers: Sequence[str], *, n_roads: int, duration: float, seed: int,
+               dt: float = DEFAULT_DT, vehicle: Vehicle | None = None, vic: VIC | None = None,
+               soil: AbstractTerrain | str | None = None, actuator: Actuator | None = None,
+               lqr_weights=PAPER_WEIGHTS, skyhook_c: float = DEFAULT_C_SKY,
+               f_min: float = DEFAULT_F_MIN, gain: str = "iso", contact: str = "exact",
+               substeps: int = 1, batch_size: int = DEFAULT_BATCH_SIZE,
+               segment: int = DEFAULT_SEGMENT, checkpoint: str | None = None,
+               progress: bool = True, devices="auto") -> MonteCarloResult:
+    """Every (class, speed, terrain, controller) on the same `n_roads` ISO 8608 realisations.
+
+    **Arguments:**
+    - `classes`: ISO 8608 classes (A-H); `speeds`: m/s; `terrains`: "rigid" and/or "soft";
+      `controllers`: names from `jaxsus.CONTROLLERS` (passive is run in any case).
+    - `n_roads`, `duration` (s), `seed`: realisation i of every combination is road i of
+      `generate_roads(seed, iso_road(class, speed, f_min, gain), n_roads, n_steps, dt)`,
+      `n_steps = round(duration / dt)`.
+    - `vehicle`, `vic` (the VIC used for "vic"), `soil` (the soft terrain: a `Soil` or a
+      built-in name; default the library's), `actuator` (every controller's; default
+      ideal), `lqr_weights`, `skyhook_c`, `contact`, `substeps`: as in `Model`.
+    - `batch_size`: roads per compiled call; `segment`: periods per road segment. Memory
+      ~ batch_size x segment; neither changes the results.
+    - `checkpoint`: optional `.npz` path, written after every batch; an existing one of
+      the same run is resumed (whatever the batch size), another run's is refused.
+    - `progress`: a progress bar on stderr.
+    - `devices`: as in `simulate`.
+
+    **Returns:** a `MonteCarloResult`. A diverged road keeps its non-finite metrics in
+    `metrics`, is left out of its rows, and a `RuntimeWarning` says how many.
+    """
+    classes = [str(c).upper() for c in _unique("classes", classes)]
+    for c in classes:
+        if c not in ISO_CLASSES:
+            raise JaxsusError(f"road class must be one of A-H, got {c!r}")
+    try:
+        speeds = [float(v) for v in speeds]
+    except (TypeError, ValueError):
+        raise JaxsusError(f"speeds must be numbers, got {list(speeds)}") from None
+    speeds = _unique("speeds", speeds)
+    for v in speeds:
+        if not (math.isfinite(v) and v > 0):
+            raise JaxsusError(f"speeds must be > 0 m/s, got {v:g}")
+    terrains = _unique("terrains", terrains)
+    for t in terrains:
+        if t not in TERRAINS:
+            raise JaxsusError(f"terrain must be one of {list(TERRAINS)}, got {t!r}")
+    controllers = _unique("controllers", controllers)
+    for c in controllers:
+        if c not in CONTROLLERS:
+            raise JaxsusError(f"controller must be one of {list(CONTROLLERS)}, got {c!r}")
+    if vic is not None and "vic" not in controllers:
+        raise JaxsusError("vic parameters given but 'vic' is not among the controllers")
+    for name, val in (("n_roads", n_roads), ("batch_size", batch_size), ("segment", segment)):
+        if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or val < 1:
+            raise JaxsusError(f"{name} must be an integer >= 1, got {val!r}")
+    n_steps = n_steps_for(duration, dt)
+    if n_steps < 2:
+        raise JaxsusError(f"duration {duration:g} s is under two periods of {dt:g} s")
+    if checkpoint is not None and not str(checkpoint).endswith(".npz"):
+        raise JaxsusError(f"checkpoint must be a .npz file, got {checkpoint}")
+
+    vehicle = Vehicle() if vehicle is None else vehicle
+    if soil is None or isinstance(soil, str):
+        soil = get_soil(DEFAULT_SOIL if soil is None else soil)
+    actuator = Actuator() if actuator is None else actuator
+    run_ctrls = [REFERENCE] + [c for c in controllers if c != REFERENCE]
+    models = {}
+    for terr in terrains:
+        ground = Rigid() if terr == "rigid" else soil
+        for c in run_ctrls:
+            ctrl = _controller(c, vehicle, vic, lqr_weights, skyhook_c)
+            models[terr, c] = Model(vehicle=vehicle, terrain=ground, controller=ctrl, dt=dt,
+                                    substeps=substeps, contact=contact, actuator=actuator)
+    roads = {(c, v): iso_road(c, v, f_min=f_min, gain=gain) for c in classes for v in speeds}
+
+    wide = jnp.result_type(float)
+    key = _raw_key(int(seed))
+    dt_w = jnp.asarray(dt, wide)
+    # Grouped by model, so each model compiles once (class and speed are traced leaves).
+    jobs = [(c, v, terr, ctrl) for terr in terrains for ctrl in run_ctrls
+            for c in classes for v in speeds]
+    n_total = len(jobs) * n_roads
+    fp = ""
+    if checkpoint:
+        h = hashlib.blake2b(digest_size=16)
+        for c, v, terr, ctrl in jobs:
+            r = roads[c, v]
+            spec = np.array([float(r.roughness), float(r.speed), float(r.f_min),
+                             float(r.gain == "paper"), *np.asarray(key, np.float64),
+                             n_roads, n_steps, float(dt)], np.float64)
+            h.update(_fingerprint(_cast(models[terr, ctrl], wide), spec).encode())
+        fp = h.hexdigest()
+    if checkpoint and os.path.exists(checkpoint):
+        done, out = _load(checkpoint, fp, n_total)
+        if progress:
+            print(f"resuming from {checkpoint}: {done}/{n_total} road runs already done",
+                  file=sys.stderr, flush=True)
+    else:
+        done, out = 0, {k: np.full(n_total, np.nan, wide) for k in METRIC_NAMES}
+        if checkpoint:
+            ensure_parent(checkpoint)
+
+    devs = resolve_devices(devices)
+    mesh = road_mesh(devs) if devs is not None and len(devs) > 1 else None
+    bs = min(int(batch_size), n_roads)
+    cast = {mk: _cast(m, wide) for mk, m in models.items()}
+    bar = Progress(n_total, "montecarlo", "road runs", enabled=progress, rate_scale=n_steps,
+                   rate_unit="road-steps", start=done)
+    bar.update(done)
+    try:
+        while done < n_total:
+            j, lo = divmod(done, n_roads)
+            c, v, terr, ctrl = jobs[j]
+            hi = min(lo + bs, n_roads)
+            # Same shape every call (one compilation per model): pad with the last index.
+            idx = np.minimum(np.arange(lo, lo + bs), hi - 1).astype(np.uint32)
+            m = _run_batch(cast[terr, ctrl], roads[c, v], key, dt_w, jnp.asarray(idx),
+                           n_steps, int(segment), mesh)
+            for k in METRIC_NAMES:
+                out[k][done:done + hi - lo] = np.asarray(m[k])[:hi - lo]
+            done += hi - lo
+            if checkpoint:
+                _save(checkpoint, fp, done, out)
+            bar.update(done, note=f"{c} {v:g} m/s {terr} {ctrl}")
+    finally:
+        bar.close()
+
+    per_road = {}
+    for j, job in enumerate(jobs):
+        per_road[job] = {k: out[k][j * n_roads:(j + 1) * n_roads].copy() for k in METRIC_NAMES}
+    rows, n_bad = [], 0
+    for c in classes:
+        for v in speeds:
+            for terr in terrains:
+                ref = per_road[c, v, terr, REFERENCE]
+                ref_ok = np.all([np.isfinite(ref[k]) for k in METRIC_NAMES], axis=0)
+                for ctrl in controllers:
+                    m = per_road[c, v, terr, ctrl]
+                    fin = np.all([np.isfinite(m[k]) for k in METRIC_NAMES], axis=0)
+                    n_bad += int(np.sum(~fin))
+                    ok = fin & ref_ok
+                    row = {"class": c, "speed": v, "terrain": terr, "controller": ctrl,
+                           "n_roads": int(ok.sum()), "mean": {}, "ci95": {},
+                           "relative_to_passive": {}}
+                    for k in METRIC_NAMES:
+                        row["mean"][k], row["ci95"][k], row["relative_to_passive"][k] = (
+                            _row_stats(m[k], ref[k], ok))
+                    rows.append(row)
+    if n_bad:
+        warnings.warn(f"{n_bad} road run(s) diverged (non-finite metrics) and are left out of "
+                      "their rows. Check dt, gains and ranges.", RuntimeWarning, stacklevel=2)
+    config = {"classes": classes, "speeds_m_s": speeds, "terrains": terrains,
+              "controllers": list(controllers), "n_roads": int(n_roads),
+              "duration_s": float(duration), "n_steps": int(n_steps), "dt_s": float(dt),
+              "seed": int(seed), "f_min_hz": float(f_min), "gain": gain,
+              "soil": getattr(soil, "name", str(soil)), "contact": contact,
+              "substeps": int(substeps), "actuator": actuator.to_dict()}
+    return MonteCarloResult(rows=rows, metrics=per_road, config=config)
+
+
+# The figures' metrics (those present in METRIC_NAMES): title, display scale and unit.
+MAIN_METRICS = {"rms_body_acc": ("RMS body acceleration", 1.0, "m/s$^2$"),
+                "wk_rms_body_acc": ("Wk-weighted RMS body acc. (ISO 2631)", 1.0, "m/s$^2$"),
+                "rms_susp_defl": ("RMS suspension deflection", 1e3, "mm"),
+                "rms_tire_defl": ("RMS dynamic tire deflection", 1e3, "mm"),
+                "mean_abs_power": ("mean |actuator power|", 1.0, "W")}
+
+
+def _reference(values, preferred):
+    """The preferred value if present, else the middle one: what the other axis is held at."""
+    return preferred if preferred in values else values[len(values) // 2]
+
+
+def plot_montecarlo(result: MonteCarloResult, out_dir: str) -> list[str]:
+    """One PNG per terrain: each main metric against class (at the middle speed, log scale)
+    and against speed (at the middle class), one line per controller, error bars the 95 %
+    interval of the mean. Returns the paths written."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from matplotlib.ticker import LogLocator, NullFormatter, ScalarFormatter
+
+    from ._road import DEFAULT_ROAD_CLASS, DEFAULT_SPEED
+    from .paper.plots import COLORS, LABELS
+
+    rows = result.rows
+    classes = list(dict.fromkeys(r["class"] for r in rows))
+    speeds = sorted(dict.fromkeys(r["speed"] for r in rows))
+    terrains = list(dict.fromkeys(r["terrain"] for r in rows))
+    ctrls = list(dict.fromkeys(r["controller"] for r in rows))
+    c_ref, v_ref = _reference(classes, DEFAULT_ROAD_CLASS), _reference(speeds, DEFAULT_SPEED)
+    keys = [k for k in MAIN_METRICS if k in METRIC_NAMES]
+    cfg = result.config
+    index = {(r["class"], r["speed"], r["terrain"], r["controller"]): r for r in rows}
+    paths = []
+    for terr in terrains:
+        fig = Figure(figsize=(11, 2.6 * len(keys) + 0.6), layout="constrained")
+        FigureCanvasAgg(fig)
+        axes = fig.subplots(len(keys), 2, squeeze=False)
+        for i, k in enumerate(keys):
+            name, scale, unit = MAIN_METRICS[k]
+            for j, (xs, pick, xlabel) in enumerate((
+                    (classes, lambda x, c, t=terr: (x, v_ref, t, c),
+                     f"ISO 8608 class, G_d(n0) in 1e-6 m$^3$ (at {v_ref:g} m/s)"),
+                    (speeds, lambda x, c, t=terr: (c_ref, x, t, c),
+                     f"speed v [m/s] (ISO class {c_ref})"))):
+                ax = axes[i, j]
+                pos = np.arange(len(xs)) if j == 0 else np.asarray(xs, float)
+                for c in ctrls:
+                    if k.endswith("power") and c == REFERENCE:
+                        continue  # the passive car does no work: 0 W everywhere
+                    rs = [index[pick(x, c)] for x in xs]
+                    y = np.array([r["mean"][k] for r in rs], float) * scale
+                    ci = np.array([[np.nan if b is None else b for b in r["ci95"][k]]
+                                   for r in rs], float) * scale
+                    err = np.abs(np.stack([y - ci[:, 0], ci[:, 1] - y]))
+                    ax.errorbar(pos, y, yerr=np.nan_to_num(err), marker="o", ms=4, capsize=3,
+                                color=COLORS.get(c), label=LABELS.get(c, c))
+                if j == 0:
+                    ax.set_xticks(pos, [f"{x} ({ISO_CLASSES[x] * 1e6:g})" for x in classes])
+                    # Log scale: G_d x4 per class, so a linear car's RMS is x2 (power x4) per
+                    # class, a straight line.
+                    ax.set_yscale("log")
+                    ax.yaxis.set_major_locator(LogLocator(subs=(1.0, 2.0, 5.0)))
+                    ax.yaxis.set_major_formatter(ScalarFormatter())
+                    ax.yaxis.set_minor_formatter(NullFormatter())
+                ax.set(xlabel=xlabel, ylabel=f"{k} [{unit}]",
+                       title=f"{name} vs {'class' if j == 0 else 'speed'} ({terr})")
+                ax.grid(True, alpha=0.3)
+                ax.legend(fontsize=8)
+        soil = f", soil {cfg['soil']}" if terr == "soft" else ""
+        fig.suptitle(f"jaxsus montecarlo: {terr} ground{soil}, mean and 95 % interval over "
+                     f"{cfg['n_roads']} roads x {cfg['duration_s']:g} s (seed {cfg['seed']})")
+        path = ensure_parent(os.path.join(out_dir, f"montecarlo_{terr}.png"))
+        fig.savefig(path, dpi=100)
+        paths.append(path)
+    return paths

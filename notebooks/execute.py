@@ -1,0 +1,73 @@
+"""Regenerate and execute the notebooks (`make notebooks`, `make notebooks-smoke`).
+
+    python notebooks/execute.py [--smoke] [notebooks/NN_name.py ...]
+
+Each `NN_name.py` (a jupytext `py:percent` source) is read by jupytext and executed by
+nbclient in a fresh kernel, working directory `notebooks/` (as Jupyter would). In full
+mode the executed notebook, outputs and figures included, is written to `NN_name.ipynb`.
+With `--smoke` the notebook runs with `SMOKE_TEST=1` (small sizes) and nothing is
+written. Any error in any cell fails the run (exit status 1).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import pathlib
+import sys
+import time
+
+import jupytext
+import nbclient
+
+HERE = pathlib.Path(__file__).resolve().parent
+
+
+def sources() -> list[pathlib.Path]:
+    """The notebook sources, in order."""
+    return sorted(HERE.glob("[0-9][0-9]_*.py"))
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("paths", nargs="*", type=pathlib.Path)
+    parser.add_argument("--smoke", action="store_true",
+                        help="SMOKE_TEST=1 (small sizes), write nothing")
+    parser.add_argument("--timeout", type=int, default=600, help="per cell, s")
+    args = parser.parse_args(argv)
+    os.environ.pop("JAXSUS_SMOKE", None)
+    if args.smoke:
+        os.environ["SMOKE_TEST"] = "1"
+    else:
+        os.environ.pop("SMOKE_TEST", None)
+    failed = []
+    t_all = time.perf_counter()
+    for py in args.paths or sources():
+        py = py.resolve()
+        nb = jupytext.read(py)
+        t0 = time.perf_counter()
+        client = nbclient.NotebookClient(nb, timeout=args.timeout, kernel_name="python3",
+                                         record_timing=False,
+                                         resources={"metadata": {"path": str(py.parent)}})
+        try:
+            client.execute()
+        except Exception as exc:  # a cell's error: report it, go on with the others
+            failed.append(py.name)
+            print(f"{py.name}: FAILED\n{exc}", file=sys.stderr)
+            continue
+        wrote = ""
+        if not args.smoke:
+            out = py.with_suffix(".ipynb")
+            jupytext.write(nb, out)
+            wrote = f", wrote {out.relative_to(HERE.parent)}"
+        print(f"{py.name}: ok in {time.perf_counter() - t0:.1f} s"
+              f"{' (smoke)' if args.smoke else ''}{wrote}", flush=True)
+    print(f"total {time.perf_counter() - t_all:.1f} s")
+    if failed:
+        print("failed: " + ", ".join(failed), file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
