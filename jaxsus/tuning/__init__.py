@@ -1,4 +1,4 @@
-"""Gain tuning of the VIC (in progress): the search space, the objective and the loop.
+"""Gain tuning of the VIC: the search space, the objective, the gradient loop and baselines.
 
 `VICSpace` maps any real vector inside the admissible box of the VIC's fields;
 `Objective` is the loss of docs/model.md section 12 (metrics relative to
@@ -7,7 +7,10 @@ passive on the same roads, constraint penalties). Both are thin layers over
 
     objective(simulate(model_with(space.to_vic(u, vic)), roads).metrics, passive_metrics)
 
-and `jax.grad` of it is the tuning gradient.
+and `jax.grad` of it is the tuning gradient (`tune`: Adam, fresh roads per step,
+held-out roads from a separate key, checkpoints). `random_search` and `cma_es`
+minimise the same loss without gradients, in the same budget unit (controller
+road-seconds simulated for training).
 """
 
 from .baselines import cma_es as cma_es, random_search as random_search

@@ -10,9 +10,10 @@ population (candidates x roads, passive once).
   included), all scored on one fixed training set so that scores are
   comparable; the incumbent is the best score so far.
 - `cma_es`: CMA-ES (the maintained `cma` package, an optional dependency:
-  `pip install "jaxsus[tune]"`) on the unconstrained vector, a fresh road set
-  per generation shared by its population (noisy, as the gradient's steps
-  are); the incumbent is the distribution mean.
+  `pip install cma`, or `pip install -e ".[tune]"` in a checkout) on the
+  unconstrained vector, a fresh road set per generation shared by its
+  population (noisy, as the gradient's steps are); the incumbent is the
+  distribution mean.
 """
 
 from __future__ import annotations
@@ -135,8 +136,8 @@ def cma_es(model: Model, road, *, space: VICSpace | None = None,
     try:
         import cma
     except ImportError:
-        raise JaxsusError("CMA-ES needs the `cma` package: pip install 'jaxsus[tune]' "
-                          "(or pip install cma)") from None
+        raise JaxsusError("CMA-ES needs the `cma` package: pip install cma (in a jaxsus "
+                          "checkout: pip install -e '.[tune]')") from None
     scenarios, space, objective = _setup(model, road, space, objective)
     _check_counts(n_roads=(n_roads, 1), n_steps=(n_steps, 2), generations=(generations, 1),
                   heldout_every=(heldout_every, 0))
