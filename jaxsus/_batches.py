@@ -89,6 +89,20 @@ def _load(path: str, fingerprint: str, n_roads: int) -> tuple[int, dict]:
     return done, out
 
 
+def _resume_or_start(checkpoint, fp, n: int, dtype, progress: bool, what: str = "roads"):
+    """`(done, per-road metric arrays)`: from `checkpoint` (fingerprint `fp`) if it exists,
+    else nothing done and NaN arrays of length `n` (the checkpoint's folder created)."""
+    if checkpoint and os.path.exists(checkpoint):
+        done, out = _load(checkpoint, fp, n)
+        if progress:
+            print(f"resuming from {checkpoint}: {done}/{n} {what} already done",
+                  file=sys.stderr, flush=True)
+        return done, out
+    if checkpoint:
+        ensure_parent(checkpoint)
+    return 0, {k: np.full(n, np.nan, dtype) for k in METRIC_NAMES}
+
+
 def simulate_batches(model: Model, roads, *, batch_size: int = DEFAULT_BATCH_SIZE,
                      checkpoint: str | None = None, progress: bool = True,
                      devices="auto") -> Metrics:
@@ -130,15 +144,7 @@ def simulate_batches(model: Model, roads, *, batch_size: int = DEFAULT_BATCH_SIZ
     bs = min(bs, n_roads)
 
     fp = _fingerprint(model, roads) if checkpoint else ""
-    if checkpoint and os.path.exists(checkpoint):
-        done, out = _load(checkpoint, fp, n_roads)
-        if progress:
-            print(f"resuming from {checkpoint}: {done}/{n_roads} roads already done",
-                  file=sys.stderr, flush=True)
-    else:
-        done, out = 0, {k: np.full(n_roads, np.nan, roads.dtype) for k in METRIC_NAMES}
-        if checkpoint:
-            ensure_parent(checkpoint)
+    done, out = _resume_or_start(checkpoint, fp, n_roads, roads.dtype, progress)
 
     n_batches = -(-n_roads // bs)
     bar = Progress(n_roads, "simulate", "roads", enabled=progress and n_batches > 1,

@@ -29,7 +29,6 @@ import dataclasses
 import hashlib
 import math
 import os
-import sys
 import warnings
 from collections.abc import Sequence
 
@@ -39,7 +38,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._actuator import Actuator
-from ._batches import DEFAULT_BATCH_SIZE, _fingerprint, _load, _save
+from ._batches import DEFAULT_BATCH_SIZE, _fingerprint, _resume_or_start, _save
 from ._io import ensure_parent
 from ._metrics import METRIC_NAMES, Metrics
 from ._model import DEFAULT_DT, TERRAINS, Model
@@ -284,15 +283,7 @@ def montecarlo(classes: Sequence[str], speeds: Sequence[float], terrains: Sequen
                              n_roads, n_steps, float(dt)], np.float64)
             h.update(_fingerprint(_cast(models[terr, ctrl], wide), spec).encode())
         fp = h.hexdigest()
-    if checkpoint and os.path.exists(checkpoint):
-        done, out = _load(checkpoint, fp, n_total)
-        if progress:
-            print(f"resuming from {checkpoint}: {done}/{n_total} road runs already done",
-                  file=sys.stderr, flush=True)
-    else:
-        done, out = 0, {k: np.full(n_total, np.nan, wide) for k in METRIC_NAMES}
-        if checkpoint:
-            ensure_parent(checkpoint)
+    done, out = _resume_or_start(checkpoint, fp, n_total, wide, progress, "road runs")
 
     devs = resolve_devices(devices)
     mesh = road_mesh(devs) if devs is not None and len(devs) > 1 else None
