@@ -17,6 +17,7 @@ zero gradient (double-where, so the untaken branch never sees q <= 0).
 
 from __future__ import annotations
 
+from functools import partial
 from typing import ClassVar, NamedTuple
 
 import jax
@@ -26,6 +27,8 @@ from jaxtyping import Array
 
 from .._params import Tire
 from .._soil import Soil, wheel_coefficient
+from .._validate import JaxsusError
+from . import native as _native
 from ._base import AbstractContact
 
 MAX_ITERS = 60  # bisection fallback halves the bracket: 60 covers float64
@@ -97,23 +100,59 @@ def _halley_root(q, k_t, C, m, z_guess):
     return carry[0], carry[4], carry[5]
 
 
-@jax.custom_jvp
-def _contact_solve(q, k_t, C, m, z_guess):
-    """`(W, z_0, (dz_0/dq, d2z_0/dq2))` for any q; q <= 0 is lift-off (all 0)."""
+SOLVERS = ("auto", "jax")
+
+
+def _predict(guess, q):
+    """The warm start at compression q from a `Predictor`-like `(z0, q0, dz/dq, d2z/dq2)`."""
+    z0, q0, s1, s2 = guess
+    dq = q - q0
+    return z0 + dq * (s1 + 0.5 * s2 * dq)
+
+
+def _jax_solve(q, k_t, C, m, guess):
+    """`(W, z_0, (dz_0/dq, d2z_0/dq2))` by `_halley_root`; q <= 0 is lift-off (all 0)."""
     pos = q > 0
     q_safe = jnp.where(pos, q, 1.0)  # the untaken branch never sees q <= 0
+    z_guess = _predict(guess, q)
     z, dzdq, d2zdq2 = _halley_root(q_safe, k_t, C, m, jnp.where(pos, z_guess, q_safe))
     return (jnp.where(pos, k_t * (q_safe - z), 0.0), jnp.where(pos, z, 0.0),
             (jnp.where(pos, dzdq, 0.0), jnp.where(pos, d2zdq2, 0.0)))
 
 
-def _contact_solve_jvp(primals, tangents):
+def _native_solve(q, k_t, C, m, guess):
+    W, z, dzdq, d2zdq2 = _native.solve(q, k_t, C, m, *guess)
+    # The kernel already zeroes lift-off; the select ties W and z to q's type, which
+    # older JAX (0.6) does not give a custom call's outputs inside shard_map (its
+    # varying-axes check then rejects the JVP rule's tangents).
+    pos = q > 0
+    return jnp.where(pos, W, 0.0), jnp.where(pos, z, 0.0), (dzdq, d2zdq2)
+
+
+@partial(jax.custom_jvp, nondiff_argnums=(5,))
+def _contact_solve(q, k_t, C, m, guess, solver="auto"):
+    """`(W, z_0, (dz_0/dq, d2z_0/dq2))` for any q; q <= 0 is lift-off (all 0).
+
+    `guess`: `(z0, q0, dz/dq, d2z/dq2)`, the warm start's Taylor predictor (not
+    differentiated). `solver` "auto": on CPU the native kernel (`native/`, the
+    same iteration, lift-off and predictor included), where it is built; "jax":
+    `_halley_root` everywhere.
+    """
+    if (solver == "auto" and jnp.dtype(jnp.result_type(q)).name in _native.TARGETS
+            and _native.available()):
+        # Lowered per platform: CPU runs the kernel, any other backend the JAX solver.
+        return jax.lax.platform_dependent(q, k_t, C, m, guess, cpu=_native_solve,
+                                          default=_jax_solve)
+    return _jax_solve(q, k_t, C, m, guess)
+
+
+def _contact_solve_jvp(solver, primals, tangents):
     # Implicit derivative of the root of r = C z^m + k_t (z - q): dz = -dr / r'(z).
     # symbolic_zeros: a simulation differentiated only in controller gains carries
     # no soil or tire tangents, so their terms (a log among them) are skipped.
-    q, k_t, C, m, z_guess = primals
+    q, k_t, C, m, guess = primals
     dq, dk_t, dC, dm, _ = tangents
-    W, z, dzdq = _contact_solve(q, k_t, C, m, z_guess)
+    W, z, dzdq = _contact_solve(q, k_t, C, m, guess, solver)
     pos = q > 0
     zs = jnp.maximum(z, _tiny(z))
     # At the root C z^m = W, so r' = C m z^(m-1) + k_t needs no power (the costly op).
@@ -145,14 +184,16 @@ def _contact_solve_jvp(primals, tangents):
 _contact_solve.defjvp(_contact_solve_jvp, symbolic_zeros=True)
 
 
-def soft_contact(q, tire: Tire, soil: Soil, z_guess=None, *, with_slope: bool = False):
+def soft_contact(q, tire: Tire, soil: Soil, z_guess=None, *, with_slope: bool = False,
+                 solver: str = "auto"):
     """Exact tire force and sinkage on soft soil.
 
     **Arguments:** `q` tire compression against the undisturbed surface, m;
     `z_guess` optional warm start for the sinkage, m (any value is safe; it
     changes the iteration count, not the answer); `with_slope` also return
     `(dz_0/dq, d2z_0/dq2)` (1 and 1/m, not differentiated), the predictor the
-    step uses.
+    step uses; `solver` "auto" (the native kernel on CPU where it is built, else
+    the JAX solver) or "jax" (always the JAX solver); both agree to a few ulp.
 
     **Returns:** `(W, z_0)`: tire force, N (>= 0) and sinkage, m (>= 0)
     (and the slopes when `with_slope`).
@@ -160,7 +201,15 @@ def soft_contact(q, tire: Tire, soil: Soil, z_guess=None, *, with_slope: bool = 
     q = jnp.asarray(q)
     C, m = wheel_coefficient(soil, tire.width, tire.diameter)
     guess = q if z_guess is None else jax.lax.stop_gradient(jnp.asarray(z_guess))
-    W, z0, dzdq = _contact_solve(q, tire.k_t, C, m, guess)
+    zero = jnp.zeros((), q.dtype)
+    return _soft_contact(q, tire, C, m, (guess, jax.lax.stop_gradient(q), zero, zero),
+                         with_slope, solver)
+
+
+def _soft_contact(q, tire: Tire, C, m, predictor, with_slope, solver):
+    if solver not in SOLVERS:
+        raise JaxsusError(f"solver must be one of {SOLVERS}, got {solver!r}")
+    W, z0, dzdq = _contact_solve(q, tire.k_t, C, m, predictor, solver)
     if with_slope:
         return W, z0, jax.lax.stop_gradient(dzdq)
     return W, z0
@@ -185,17 +234,33 @@ class ExactContact(AbstractContact):
     Carry: a `Predictor` from the last period-start root. The stages of a period
     predict from that period's start; the answer never depends on the guess,
     only the iteration count does.
+
+    **Field:** `solver`: "auto" (default: on CPU the native kernel of
+    `contacts/native/`, where it could be built, else the JAX solver) or "jax"
+    (the pure-JAX solver everywhere). The two run the same iteration and agree
+    to a few ulp (docs/performance.md).
     """
 
     name: ClassVar[str] = "exact"
+    solver: str = "auto"
+
+    def __check_init__(self):
+        if self.solver not in SOLVERS:
+            raise JaxsusError(f"ExactContact solver must be one of {SOLVERS}, "
+                              f"got {self.solver!r}")
 
     def init(self, vehicle, terrain, z_static, q_static):
         zero = jnp.zeros_like(z_static)
         return Predictor(z0=z_static, q0=q_static, dzdq=zero, d2zdq2=zero)
 
+    def _solve(self, vehicle, terrain, q, predictor: Predictor, with_slope):
+        C, m = wheel_coefficient(terrain, vehicle.tire.width, vehicle.tire.diameter)
+        # The predictor goes to the solve whole (the native kernel evaluates it per lane).
+        return _soft_contact(jnp.asarray(q), vehicle.tire, C, m,
+                             jax.lax.stop_gradient(tuple(predictor)), with_slope, self.solver)
+
     def start(self, vehicle, terrain, q, carry: Predictor):
-        W, z0, (dzdq, d2zdq2) = soft_contact(q, vehicle.tire, terrain, z_guess=carry.guess(q),
-                                             with_slope=True)
+        W, z0, (dzdq, d2zdq2) = self._solve(vehicle, terrain, q, carry, True)
         stage = Predictor(z0=z0, q0=q, dzdq=dzdq, d2zdq2=d2zdq2)
         # Only a warm start from here on (the answer does not depend on it): carrying
         # no tangent for it keeps it out of the gradient's work.
@@ -203,4 +268,4 @@ class ExactContact(AbstractContact):
         return W, z0, stage, Predictor(z0=sg(z0), q0=sg(q), dzdq=dzdq, d2zdq2=d2zdq2)
 
     def stage(self, vehicle, terrain, q, stage: Predictor):
-        return soft_contact(q, vehicle.tire, terrain, z_guess=stage.guess(q))[0]
+        return self._solve(vehicle, terrain, q, stage, False)[0]

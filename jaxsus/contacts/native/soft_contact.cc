@@ -1,0 +1,282 @@
+// The exact contact (exact.py's `_jax_solve`) as an XLA CPU custom call, float64: per lane,
+// the warm start from the step's Taylor predictor, the root of
+// r(z) = C z^m + k_t z - k_t q on (0, q), the tire force W = k_t (q - z) and the slopes
+// dz/dq, d2z/dq2; q <= 0 is lift-off (all zero). docs/performance.md says why it exists.
+//
+// The same safeguarded Halley iteration as `_halley_root` in exact.py, lane by lane:
+// one update for every lane in a vectorisable loop (the common case: from the step's
+// predicted warm start one update is at machine precision), then the full loop (bracket,
+// bisection fallback, convergence test, at most MAX_ITERS updates) for any lane that did
+// not converge. XLA's CPU backend cannot do this itself: it cuts the update into many
+// small loops (it never duplicates an exp, log or divide into two consumers) and its
+// float64 log is a scalar libm call per element.
+//
+// Determinism: compiled without fast-math, with exp and log written here in plain
+// arithmetic, and with every lane's first update in the same full-width vector loop
+// (`solve`), a root does not depend on how the batch is split (sharded and unsharded
+// runs stay bit-identical). The arithmetic is in double whatever T is; only float64 is
+// registered (for float32 the JAX solver is faster).
+
+#include <cmath>
+#include <cstdint>
+#include <cstring>
+#include <limits>
+
+#include "xla/ffi/api/ffi.h"
+
+namespace ffi = xla::ffi;
+
+namespace {
+
+constexpr int kMaxIters = 60;  // as exact.py: the bisection fallback halves the bracket
+
+inline int64_t bits_of(double x) {
+  int64_t i;
+  std::memcpy(&i, &x, sizeof i);
+  return i;
+}
+
+inline double from_bits(int64_t i) {
+  double x;
+  std::memcpy(&x, &i, sizeof x);
+  return x;
+}
+
+// fdlibm's __ieee754_log (error < 1 ulp) for positive normal x, without branches.
+inline double log_pos(double x) {
+  constexpr double ln2_hi = 6.93147180369123816490e-01, ln2_lo = 1.90821492927058770002e-10;
+  constexpr double Lg1 = 6.666666666666735130e-01, Lg2 = 3.999999999940941908e-01,
+                   Lg3 = 2.857142874366239149e-01, Lg4 = 2.222219843214978396e-01,
+                   Lg5 = 1.818357216161805012e-01, Lg6 = 1.531383769920937332e-01,
+                   Lg7 = 1.479819860511658591e-01;
+  const int64_t b = bits_of(x);
+  const int64_t hx = b >> 32;
+  const int64_t frac = hx & 0x000fffff;
+  const int64_t i = (frac + 0x95f64) & 0x100000;  // mantissa >= sqrt(2): halve it
+  const int64_t k = ((hx >> 20) - 1023) + (i >> 20);
+  const int64_t mb = ((frac | (i ^ 0x3ff00000)) << 32) | (b & 0xffffffffLL);
+  const double f = from_bits(mb) - 1.0;  // in [sqrt(2)/2 - 1, sqrt(2) - 1)
+  // k as a double without an int64 -> double conversion (not a vector op before AVX-512)
+  const double dk = from_bits(k + 0x4338000000000000LL) - 6755399441055744.0;
+  const double s = f / (2.0 + f);
+  const double z = s * s, w = z * z;
+  const double t1 = w * (Lg2 + w * (Lg4 + w * Lg6));
+  const double t2 = z * (Lg1 + w * (Lg3 + w * (Lg5 + w * Lg7)));
+  const double R = t2 + t1;
+  const double hfsq = 0.5 * f * f;
+  return dk * ln2_hi - ((hfsq - (s * (hfsq + R) + dk * ln2_lo)) - f);
+}
+
+// exp after fdlibm's argument reduction (error about 1 ulp), without branches; x is clamped to
+// [-746, 709.78] (results 0 to DBL_MAX; NaN stays NaN through the arithmetic).
+inline double exp_clamped(double x) {
+  constexpr double ln2_hi = 6.93147180369123816490e-01, ln2_lo = 1.90821492927058770002e-10;
+  constexpr double inv_ln2 = 1.44269504088896338700e+00;
+  constexpr double shifter = 6755399441055744.0;  // 1.5 * 2^52: rounds to an integer
+  x = x < -746.0 ? -746.0 : x;
+  x = x > 709.78 ? 709.78 : x;
+  const double kd = (x * inv_ln2 + shifter) - shifter;  // round to nearest
+  const int64_t k = bits_of(kd + shifter) - bits_of(shifter);
+  const double hi = x - kd * ln2_hi, lo = kd * ln2_lo;
+  const double r = hi - lo;
+  // exp(r) = 1 + r + r^2 p(r), p the Taylor series to degree 13 (|r| <= ln2/2: the
+  // remainder is below 1e-17); no division, unlike fdlibm's rational form.
+  double p = 1.0 / 6227020800.0;
+  p = p * r + 1.0 / 479001600.0;
+  p = p * r + 1.0 / 39916800.0;
+  p = p * r + 1.0 / 3628800.0;
+  p = p * r + 1.0 / 362880.0;
+  p = p * r + 1.0 / 40320.0;
+  p = p * r + 1.0 / 5040.0;
+  p = p * r + 1.0 / 720.0;
+  p = p * r + 1.0 / 120.0;
+  p = p * r + 1.0 / 24.0;
+  p = p * r + 1.0 / 6.0;
+  p = p * r + 0.5;
+  const double y = 1.0 + (hi - (lo - r * r * p));
+  // 2^k in two factors: k reaches -1075 (subnormal results), below one double's exponent
+  const int64_t k1 = k >> 1, k2 = k - k1;
+  return y * from_bits((k1 + 1023) << 52) * from_bits((k2 + 1023) << 52);
+}
+
+struct Iterate {
+  double z, lo, hi, err, dzdq, d2zdq2;
+};
+
+// One safeguarded Halley update of a lane (exact.py's `update`, same operations).
+inline Iterate update(const Iterate& c, double q, double k_t, double C, double m, double tol,
+                      double tiny) {
+  const bool active = !(c.err <= tol);  // NaN counts as not converged
+  const double zs = c.z > tiny ? c.z : tiny;
+  const double Czm = C * exp_clamped(m * log_pos(zs));
+  const double r = Czm + k_t * (c.z - q);
+  // Two reciprocals instead of six divisions (a division costs several multiplies here);
+  // the rounding differs from exact.py's by an ulp or so, the iteration is the same.
+  const double inv_z = 1.0 / zs;
+  const double t = m * Czm * inv_z;
+  const double r1 = t + k_t;
+  const double inv_r1 = 1.0 / r1;
+  const double a2 = (0.5 * (m - 1.0)) * (t * inv_r1) * inv_z;
+  const double a3 = ((m - 2.0) / 3.0) * a2 * inv_z;
+  const double lo = r < 0 ? c.z : c.lo;
+  const double hi = r >= 0 ? c.z : c.hi;
+  const double newton = -r * inv_r1;
+  const double d = 1.0 + a2 * newton;
+  const bool halley = (d > 0.5) && (d < 2.0);
+  const double dz = halley ? newton / d : newton;
+  double z_new = c.z + dz;
+  const bool inside = (z_new >= lo) && (z_new <= hi);
+  z_new = inside ? z_new : 0.5 * (lo + hi);
+  const double adz = std::fabs(dz);
+  double err_new = (halley ? (a2 * a2 + std::fabs(a3)) * adz : std::fabs(a2)) * adz * adz;
+  if (adz > 0.25 * zs) err_new = (err_new != err_new || err_new >= adz) ? err_new : adz;
+  err_new = inside ? err_new : hi - lo;
+  const double dzdq = k_t * inv_r1;
+  Iterate out;
+  out.z = active ? z_new : c.z;
+  out.lo = lo;
+  out.hi = hi;
+  out.err = active ? err_new : 0.0;
+  out.dzdq = dzdq;
+  out.d2zdq2 = -2.0 * a2 * dzdq * dzdq;
+  return out;
+}
+
+inline Iterate start(double q, double guess) {
+  Iterate c;
+  c.z = (guess > 0 && guess < q) ? guess : q;  // exact.py: clip, then from the right
+  c.lo = 0.0;
+  c.hi = q;
+  c.err = std::numeric_limits<double>::infinity();
+  c.dzdq = 1.0;
+  c.d2zdq2 = 0.0;
+  return c;
+}
+
+struct Lanes {  // the kernel's operands (native/__init__.py): one value per lane ...
+  size_t n;
+  const void *q, *z0, *q0, *s1, *s2;  // compression and the warm start's predictor
+  const void *k_t, *C, *m;  // ... except these, one value for all when kScalarParams
+  void *W, *z, *dzdq, *d2zdq2;
+};
+
+template <typename T, bool kScalarParams>
+void solve(const Lanes& a) {
+  constexpr double eps = std::numeric_limits<T>::epsilon();
+  constexpr double tiny = std::numeric_limits<T>::min();
+  const T *q = static_cast<const T*>(a.q), *z0 = static_cast<const T*>(a.z0),
+          *q0 = static_cast<const T*>(a.q0), *s1 = static_cast<const T*>(a.s1),
+          *s2 = static_cast<const T*>(a.s2), *k_t = static_cast<const T*>(a.k_t),
+          *C = static_cast<const T*>(a.C), *m = static_cast<const T*>(a.m);
+  T *W = static_cast<T*>(a.W), *z = static_cast<T*>(a.z), *dzdq = static_cast<T*>(a.dzdq),
+    *d2zdq2 = static_cast<T*>(a.d2zdq2);
+  // Lanes go through the vectorised update in blocks of exactly kBlock (the last block
+  // padded with a harmless problem): every lane then runs the very same instructions
+  // wherever it sits in the batch, so a result does not depend on the batch's size or
+  // split, even where the compiler fuses multiply-adds.
+  constexpr size_t kBlock = 64;
+  alignas(64) double bq[kBlock], bg[kBlock], bk[kBlock], bC[kBlock], bm[kBlock];
+  alignas(64) double bz[kBlock], bd[kBlock], bd2[kBlock];
+  unsigned char again[kBlock];
+  const double k0 = static_cast<double>(k_t[0]), C0 = static_cast<double>(C[0]),
+               m0 = static_cast<double>(m[0]);
+  for (size_t b0 = 0; b0 < a.n; b0 += kBlock) {
+    const size_t nb = a.n - b0 < kBlock ? a.n - b0 : kBlock;
+    for (size_t j = 0; j < kBlock; ++j) {
+      const bool real = j < nb;
+      const size_t i = b0 + (real ? j : 0);
+      const double qi = q[i];
+      // exact.py's predictor, then lift-off: q <= 0 solves a stand-in problem (q = 1)
+      const double dq = qi - static_cast<double>(q0[i]);
+      const double g = static_cast<double>(z0[i]) +
+                       dq * (static_cast<double>(s1[i]) + 0.5 * static_cast<double>(s2[i]) * dq);
+      const bool pos = real && qi > 0;
+      bq[j] = pos ? qi : 1.0;
+      bg[j] = pos ? g : 1.0;
+      if (!kScalarParams) {
+        bk[j] = static_cast<double>(k_t[i]);
+        bC[j] = static_cast<double>(C[i]);
+        bm[j] = static_cast<double>(m[i]);
+      }
+    }
+    // Every lane: one update, in a loop the compiler vectorises.
+#pragma omp simd
+    for (size_t j = 0; j < kBlock; ++j) {
+      const double kt = kScalarParams ? k0 : bk[j], Ci = kScalarParams ? C0 : bC[j],
+                   mi = kScalarParams ? m0 : bm[j];
+      const double tol = 8.0 * eps * bq[j];
+      const Iterate c = update(start(bq[j], bg[j]), bq[j], kt, Ci, mi, tol, tiny);
+      bz[j] = c.z;
+      bd[j] = c.dzdq;
+      bd2[j] = c.d2zdq2;
+      again[j] = !(c.err <= tol);
+    }
+    for (size_t j = 0; j < nb; ++j) {
+      const size_t i = b0 + j;
+      const double kt = kScalarParams ? k0 : bk[j];
+      if (again[j]) {
+        // A straggler: the whole iteration, lane by lane (bracket, bisection fallback,
+        // convergence test), from the same start.
+        const double Ci = kScalarParams ? C0 : bC[j], mi = kScalarParams ? m0 : bm[j];
+        const double tol = 8.0 * eps * bq[j];
+        Iterate c = update(start(bq[j], bg[j]), bq[j], kt, Ci, mi, tol, tiny);
+        for (int it = 1; it < kMaxIters && !(c.err <= tol); ++it)
+          c = update(c, bq[j], kt, Ci, mi, tol, tiny);
+        bz[j] = c.z;
+        bd[j] = c.dzdq;
+        bd2[j] = c.d2zdq2;
+      }
+      const bool pos = static_cast<double>(q[i]) > 0;
+      z[i] = pos ? static_cast<T>(bz[j]) : T(0);
+      W[i] = pos ? static_cast<T>(kt * (bq[j] - bz[j])) : T(0);
+      dzdq[i] = pos ? static_cast<T>(bd[j]) : T(0);
+      d2zdq2[i] = pos ? static_cast<T>(bd2[j]) : T(0);
+    }
+  }
+}
+
+template <ffi::DataType DT>
+ffi::Error SoftContactImpl(ffi::Buffer<DT> q, ffi::Buffer<DT> k_t, ffi::Buffer<DT> C,
+                           ffi::Buffer<DT> m, ffi::Buffer<DT> z0, ffi::Buffer<DT> q0,
+                           ffi::Buffer<DT> s1, ffi::Buffer<DT> s2, ffi::ResultBuffer<DT> W,
+                           ffi::ResultBuffer<DT> z, ffi::ResultBuffer<DT> dzdq,
+                           ffi::ResultBuffer<DT> d2zdq2) {
+  using T = ffi::NativeType<DT>;
+  const size_t n = q.element_count();
+  const size_t np = k_t.element_count();
+  // k_t, C and m: one value for every lane, or one per lane (native/__init__.py sees to it)
+  if (z0.element_count() != n || q0.element_count() != n || s1.element_count() != n ||
+      s2.element_count() != n || C.element_count() != np || m.element_count() != np ||
+      (np != 1 && np != n))
+    return ffi::Error(ffi::ErrorCode::kInvalidArgument,
+                      "jaxsus soft_contact kernel: k_t, C and m must all have one element or "
+                      "q's count, and the predictor q's count");
+  const Lanes a{n, q.typed_data(), z0.typed_data(), q0.typed_data(), s1.typed_data(),
+                s2.typed_data(), k_t.typed_data(), C.typed_data(), m.typed_data(),
+                W->typed_data(), z->typed_data(), dzdq->typed_data(), d2zdq2->typed_data()};
+  if (np == 1 && n != 1)
+    solve<T, true>(a);
+  else
+    solve<T, false>(a);
+  return ffi::Error::Success();
+}
+
+}  // namespace
+
+#define JAXSUS_BIND(DT)                       \
+  ffi::Ffi::Bind()                            \
+      .Arg<ffi::Buffer<DT>>()   /* q */       \
+      .Arg<ffi::Buffer<DT>>()   /* k_t */     \
+      .Arg<ffi::Buffer<DT>>()   /* C */       \
+      .Arg<ffi::Buffer<DT>>()   /* m */       \
+      .Arg<ffi::Buffer<DT>>()   /* z0 */      \
+      .Arg<ffi::Buffer<DT>>()   /* q0 */      \
+      .Arg<ffi::Buffer<DT>>()   /* dz/dq */   \
+      .Arg<ffi::Buffer<DT>>()   /* d2z/dq2 */ \
+      .Ret<ffi::Buffer<DT>>()   /* W */       \
+      .Ret<ffi::Buffer<DT>>()   /* z */       \
+      .Ret<ffi::Buffer<DT>>()   /* dz/dq */   \
+      .Ret<ffi::Buffer<DT>>()   /* d2z/dq2 */
+
+XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxsusSoftContactF64, SoftContactImpl<ffi::DataType::F64>,
+                              JAXSUS_BIND(ffi::DataType::F64));
