@@ -224,8 +224,8 @@ class Predictor(NamedTuple):
     d2zdq2: Array  # d2z0/dq2 there, 1/m
 
     def guess(self, q):
-        dq = q - self.q0
-        return self.z0 + dq * (self.dzdq + 0.5 * self.d2zdq2 * dq)
+        """The warm start at compression q, m (what the solve evaluates per lane)."""
+        return _predict(self, q)
 
 
 class ExactContact(AbstractContact):
