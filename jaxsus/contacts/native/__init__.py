@@ -137,9 +137,6 @@ def status() -> dict:
             "flags": " ".join(FLAGS)}
 
 
-N_LANE_ARGS = 5  # q and the predictor (z0, q0, dz/dq, d2z/dq2): one value per lane
-
-
 def _ffi(q, k_t, C, m, *predictor):
     dtype = q.dtype
     out = jax.ShapeDtypeStruct(q.shape, dtype)
