@@ -30,7 +30,8 @@ VENV_MIN ?= .venv-min
 MIN_PINS := jax==0.6.1 jaxlib==0.6.1 equinox==0.12.2 numpy==1.26.4 jaxtyping==0.2.36 \
 	matplotlib==3.7.5 scipy==1.11.4 optax==0.2.4
 MIN_TESTS := tests/test_dynamics.py tests/test_sharding.py tests/test_contact.py tests/test_native_contact.py \
-	tests/test_architecture.py tests/test_gradients.py tests/test_lqr.py tests/test_tuning.py
+	tests/test_architecture.py tests/test_gradients.py tests/test_lqr.py tests/test_tuning.py \
+	tests/test_metric_selection.py
 
 $(VENV_MIN)/.jaxsus-installed: pyproject.toml jaxsus/_version.py
 	python3 -m venv $(VENV_MIN)

@@ -15,10 +15,17 @@ from config import TARGETS, VIC_PARAMS
 M = 1e6  # throughputs are shown in M road-steps/s
 # the issue-13 peers (workers._PeersInterleaved): key in R, label in the report
 NEW_PEERS = (("soa_numba", "SoA numba"), ("simd_c", "SIMD C"))
+# Judged like-for-like: jaxsus computing the peers' six metrics (metrics=CORE_METRICS).
 T13 = {"soa_numba": ("forward_speedup_vs_soa_numba", "forward >= 1.5x SoA numba (float64, "
-                     "all cores)"),
-       "simd_c": ("forward_ratio_vs_simd_c", "forward >= 0.7x SIMD C (float64, all cores)")}
+                     "all cores, the peers' six metrics)"),
+       "simd_c": ("forward_ratio_vs_simd_c", "forward >= 0.7x SIMD C (float64, all cores, "
+                  "the peers' six metrics)")}
 T13_F32 = "float32 >= 1.5x float64 (issue 13)"
+
+
+def _core(f):
+    """The forward with the six core metrics (an older bench.json lacks it: the full run)."""
+    return f.get("float64_core", f["float64"])
 
 
 def _new_peers(R, n):
@@ -38,6 +45,8 @@ def summarize(R, device_counts):
     S["numba_threads"] = R["numba"]["threads"]
     S["forward_f64"] = {n: fw[n]["float64"]["throughput"] for n in fw}
     S["forward_f32"] = {n: fw[n]["float32"]["throughput"] for n in fw}
+    S["forward_f64_core"] = {n: _core(fw[n])["throughput"] for n in fw}
+    S["core_speedup"] = {n: S["forward_f64_core"][n] / S["forward_f64"][n] for n in fw}
     # headline: jaxsus against the numba calls interleaved with it in the same process
     nbi = {n: fw[n]["numba_interleaved"]["throughput"] for n in fw}
     S["numba_interleaved"] = nbi
@@ -59,7 +68,9 @@ def summarize(R, device_counts):
         q = _new_peers(R, top).get(key)
         ok = q is not None and "skipped" not in q
         S[key] = {"throughput": q["throughput"] if ok else None,
-                  "ratio": fw[top]["float64"]["throughput"] / q["throughput"] if ok else None,
+                  "ratio": _core(fw[top])["throughput"] / q["throughput"] if ok else None,
+                  "ratio_all_metrics": (fw[top]["float64"]["throughput"] / q["throughput"]
+                                        if ok else None),
                   "rel_diff_vs_numba": max((_new_peers(R, n)[key]["rel_diff_vs_numba"]
                                             for n in fw if "rel_diff_vs_numba"
                                             in _new_peers(R, n).get(key, {})), default=None),
@@ -72,10 +83,13 @@ def summarize(R, device_counts):
     head = head[0] if head else (gr[0] if gr else None)
     S["grad_headline"] = None if head is None else {
         "K": head["K"], "grad_over_forward": head["grad_over_forward"],
+        "grad_over_forward_core": head.get("grad_over_forward_core"),
         "grad_throughput": head["grad"]["throughput"], "compile_s": head["grad"]["compile_s"],
         "rss_peak_mb": head["rss_peak_mb"]}
     S["compile_grad_s"] = None if head is None else head["grad"]["compile_s"]
     S["grad_over_forward"] = {f"{g['n_dev']}dev_K={g['K']}": g["grad_over_forward"] for g in gr}
+    S["grad_over_forward_core"] = {f"{g['n_dev']}dev_K={g['K']}": g["grad_over_forward_core"]
+                                   for g in gr if "grad_over_forward_core" in g}
     if gr:  # remat and sharding must not change the gradient
         g0 = gr[0]
         S["grad_agreement_max_rel_diff"] = max(
@@ -83,12 +97,12 @@ def summarize(R, device_counts):
                 for k in g0["grads"]) for g in gr)
     recompiled = []
     for n in fw:
-        for d in ("float64", "float32", "float64_unsharded"):
+        for d in ("float64", "float32", "float64_core", "float64_unsharded"):
             if d in fw[n] and fw[n][d]["recompiled_on_later_calls"]:
                 recompiled.append(f"forward {d} {n} dev")
     for g in gr:
-        for part in ("forward", "grad"):
-            if g[part]["recompiled_on_later_calls"]:
+        for part in ("forward", "grad", "forward_core", "grad_core"):
+            if part in g and g[part]["recompiled_on_later_calls"]:
                 recompiled.append(f"{part} K={g['K']} {g['n_dev']} dev")
     for n, sc in R["scaling"].items():
         for p in sc["points"]:
@@ -107,6 +121,9 @@ def summarize(R, device_counts):
         >= T["forward_speedup_vs_numba"],
         "gradient <= 3x forward (headline K)": bool(gh and gh["grad_over_forward"]
                                                     <= T["grad_over_forward"]),
+        "gradient <= 3x forward, six metrics (headline K)": bool(
+            gh and gh["grad_over_forward_core"] is not None
+            and gh["grad_over_forward_core"] <= T["grad_over_forward"]),
         "first-call compile <= 10 s (forward)": S["compile_forward_s"] <= T["compile_s"],
         "first-call compile <= 10 s (gradient)": bool(S["compile_grad_s"] is not None
                                                       and S["compile_grad_s"] <= T["compile_s"]),
@@ -230,15 +247,24 @@ def _headline(R):
                      f"{f64_top / M:.2f}",
                      f"numba prange {S['numba_threads']} thr: {S['numba_jaxsus_algo'] / M:.2f}",
                      f"{S['speedup_vs_numba_jaxsus_algo']:.2f} x", "", ""))
+    if "float64_core" in fw[top]:
+        rows.append((f"forward float64, {_devs(top)}, six metrics (metrics=CORE_METRICS)",
+                     f"{_core(fw[top])['throughput'] / M:.2f}", f"all ten: {f64_top / M:.2f}",
+                     f"{S['core_speedup'][top]:.2f} x", "", ""))
     for key, name in NEW_PEERS:
         q, (tkey, label) = S.get(key), T13[key]
         if q is None:  # a summary from before issue 13
             continue
         peer = (f"{name} {S['numba_threads']} thr: {q['throughput'] / M:.2f}"
                 if q["ratio"] is not None else q["skipped"])
-        rows.append((f"forward float64, {_devs(top)} vs {name} (issue 13)", f"{f64_top / M:.2f}",
+        which = "six metrics" if "float64_core" in fw[top] else "all metrics"  # older json
+        rows.append((f"forward float64, {_devs(top)}, {which}, vs {name} (issue 13)",
+                     f"{_core(fw[top])['throughput'] / M:.2f}",
                      peer, "" if q["ratio"] is None else f"{q['ratio']:.2f} x",
                      f">= {_g(T[tkey])} x", _status(ok[label])))
+        if q.get("ratio_all_metrics") is not None and "float64_core" in fw[top]:
+            rows.append((f"forward float64, {_devs(top)}, all ten metrics, vs {name}",
+                         f"{f64_top / M:.2f}", peer, f"{q['ratio_all_metrics']:.2f} x", "", ""))
     for key in ("numpy_loop", "solve_ivp_road"):
         q = R["numba"].get(key)
         if q:
@@ -275,6 +301,13 @@ def _headline(R):
                      f"{g['grad']['best_s']:.2f} s", f"forward {g['forward']['best_s']:.2f} s",
                      f"{g['grad_over_forward']:.2f} x", f"<= {_g(T['grad_over_forward'])} x",
                      _status(g["grad_over_forward"] <= T["grad_over_forward"])))
+        if "grad_over_forward_core" in g:
+            r = g["grad_over_forward_core"]
+            rows.append((f"  the same, six metrics (metrics=CORE_METRICS), {_devs(g['n_dev'])}",
+                         f"{g['grad_core']['best_s']:.2f} s",
+                         f"forward {g['forward_core']['best_s']:.2f} s", f"{r:.2f} x",
+                         f"<= {_g(T['grad_over_forward'])} x",
+                         _status(r <= T["grad_over_forward"])))
     rows.append((f"first call - steady call, simulate ({_devs(one)}, fresh process)",
                  f"{S['compile_forward_s']:.1f} s", "", "", f"<= {_g(T['compile_s'])} s",
                  _status(ok["first-call compile <= 10 s (forward)"])))
@@ -320,6 +353,10 @@ def _forward(R):
                    for q in [_new_peers(R, n).get(key, {"skipped": True})] if "skipped" not in q],
                  row(f"jaxsus.simulate float32, {_devs(n)}", f["float32"]["best_s"],
                      f["float32"]["throughput"], ref["throughput"], _busy(f["float32"]))]
+        if "float64_core" in f:
+            rows.append(row(f"jaxsus.simulate float64, six metrics, {_devs(n)}",
+                            f["float64_core"]["best_s"], f["float64_core"]["throughput"],
+                            ref["throughput"], _busy(f["float64_core"])))
     rows.append(row(f"numba_batch prange, {thr_n} thr (own process)", nb["best_s"],
                     nb["throughput"], nb["throughput"], _busy(nb)))
     nb1 = R["numba_1thread"]["batch"]
@@ -350,7 +387,7 @@ def _forward(R):
             f"{_devs(n)} {d}: " + ", ".join(f"{size / t / 1e6:.1f}"
                                             for t in f["processes_best_s"][d])
             for n, f in _by_count(R["forward"]) if "processes_best_s" in f
-            for d in ("float64", "float32"))
+            for d in ("float64", "float32", "float64_core") if d in f["processes_best_s"])
         notes.append(f"each jaxsus and interleaved-peer row: the best of {n_proc} fresh processes "
                      f"(this machine makes whole processes fast or slow); jaxsus per process, "
                      f"M road-steps/s: {spread}")
@@ -377,7 +414,8 @@ def _compile(R):
                 f"{_xla_s(q):.2f}")
 
     rows = [row(f"simulate {d}, {_devs(n)}", f[d])
-            for n, f in _by_count(R["forward"]) for d in ("float64", "float32")]
+            for n, f in _by_count(R["forward"]) for d in ("float64", "float32", "float64_core")
+            if d in f]
     rows += [row(f"value_and_grad remat_segment={g['K']}, {_devs(g['n_dev'])}", g["grad"])
              for g in R["grad"] if "skipped" not in g]
     notes = []
@@ -420,7 +458,19 @@ def _gradient(R):
                      f"{g['grad']['best_s']:.3f}", f"{g['grad_over_forward']:.2f} x",
                      f"{g['grad']['throughput'] / M:.3f}", f"{g['rss_after_forward_mb']:.0f}",
                      f"{g['rss_peak_mb']:.0f}"))
+        if "grad_core" in g:
+            rows.append((f"{g['K']}, six metrics", str(g["n_dev"]),
+                         f"{g['forward_core']['best_s']:.3f}", f"{g['grad_core']['best_s']:.3f}",
+                         f"{g['grad_over_forward_core']:.2f} x",
+                         f"{g['grad_core']['throughput'] / M:.3f}", "", ""))
     notes = []
+    core = [g for g in R["grad"] if "grads_core" in g]
+    if core:
+        worst = max(abs(g["grads_core"][k] - g["grads"][k]) / max(abs(g["grads"][k]), 1e-300)
+                    for g in core for k in g["grads"])
+        notes.append("six metrics: simulate(..., metrics=CORE_METRICS) in the forward and in the "
+                     "loss (the Wk filter and four sums compiled out); its gradient equals the "
+                     f"full run's to {worst:.1e} (relative)")
     if "grad_agreement_max_rel_diff" in S:
         notes.append(f"the gradient is the same in every row to "
                      f"{S['grad_agreement_max_rel_diff']:.1e} (max. relative difference over the "

@@ -103,10 +103,12 @@ def run_benchmark(quick, device_counts, out_dir):
             runs = [run.run(
                 "forward", {"roads": fwd_path, "n_dev": n, "repeats": cfg["repeats"],
                             "metrics_out": mp, "interleave_numba": True},
-                f"forward float64+float32, {n} device(s), {cfg['n_roads']} x {cfg['n_steps']}"
+                f"forward float64 (all metrics, core), float32, {n} device(s), "
+                f"{cfg['n_roads']} x {cfg['n_steps']}"
                 f" (process {i + 1}/{cfg['processes']})", n_dev=n)
                 for i in range(cfg["processes"])]
-            R["forward"][str(n)] = _best_of_processes(runs, ("float64", "float32"))
+            R["forward"][str(n)] = _best_of_processes(runs, ("float64", "float32",
+                                                             "float64_core"))
             fwd_metrics[n] = load_npz(mp)  # every process computes the same metrics
 
         # --- numba (all threads, with per-road peers and scaling) and numba 1 thread
@@ -137,17 +139,22 @@ def run_benchmark(quick, device_counts, out_dir):
                     f"no-remat gradient needs ~{need_gb:.1f} GB, {avail:.1f} GB available")})
                 log(f"skipping no-remat gradient: {R['grad'][-1]['skipped']}")
                 continue
-            n_proc = cfg["processes"] if K == cfg["grad_headline_K"] else 1
+            head = K == cfg["grad_headline_K"]  # also with metrics=CORE_METRICS
+            n_proc = cfg["processes"] if head else 1
             runs = [run.run("grad", {"roads": grad_path, "n_dev": n, "K": K,
                                      "n_roads": cfg["grad_n_roads"],
                                      "n_steps": cfg["grad_n_steps"],
-                                     "repeats": cfg["grad_repeats"]},
+                                     "repeats": cfg["grad_repeats"], "core": head},
                             f"gradient remat_segment={K}, {n} device(s), "
                             f"{cfg['grad_n_roads']} x {cfg['grad_n_steps']}"
+                            f"{' (all metrics, core)' if head else ''}"
                             f" (process {i + 1}/{n_proc})", n_dev=n)
                     for i in range(n_proc)]
-            res = _best_of_processes(runs, ("forward", "grad"))
-            res["grad_over_forward"] = res["grad"]["best_s"] / res["forward"]["best_s"]
+            suffixes = ("", "_core") if head else ("",)
+            res = _best_of_processes(runs, [p + s for s in suffixes for p in ("forward", "grad")])
+            for s in suffixes:
+                res["grad_over_forward" + s] = (res["grad" + s]["best_s"]
+                                                / res["forward" + s]["best_s"])
             res["n_dev"] = n
             R["grad"].append(res)
 

@@ -44,9 +44,7 @@ def _jax_calls(fn, n_calls, label, comp, size, between=None):
 def _metrics_dict(res):
     import numpy as np
 
-    import jaxsus
-
-    return {k: np.asarray(getattr(res.metrics, k)) for k in jaxsus.METRIC_NAMES}
+    return {k: np.asarray(getattr(res.metrics, k)) for k in res.metrics.names}
 
 
 class _PeersInterleaved:
@@ -140,18 +138,31 @@ def worker_forward(a):
     size = roads.size
     out = {"info": info, "shape": list(roads.shape), "rss_before_mb": maxrss_mb()}
     saved = {}
-    for dtype in ("float64", "float32"):
+    nb = (_PeersInterleaved(roads_np, f"forward float64 {a['n_dev']} dev")
+          if a.get("interleave_numba") else None)
+    # "float64_core": the six metrics the compiled peers compute (metrics=CORE_METRICS),
+    # like-for-like with them; the full run adds the actuator and ISO 2631 comfort metrics.
+    runs = (("float64", "float64", None), ("float32", "float32", None),
+            ("float64_core", "float64", jaxsus.CORE_METRICS))
+    for key, dtype, sel in runs:
         r = jax.block_until_ready(roads.astype(dtype))
-        label = f"forward {dtype} {a['n_dev']} dev"
-        # the compiled peers interleaved with the float64 calls only: the headline
-        nb = (_PeersInterleaved(roads_np, label)
-              if dtype == "float64" and a.get("interleave_numba") else None)
-        res, out[dtype] = _jax_calls(lambda r=r: jaxsus.simulate(model, r, devices=devices),
-                                     1 + a["repeats"], label, comp, size, between=nb)
-        saved[dtype] = _metrics_dict(res)
-        if nb is not None:
-            out["numba_interleaved"] = nb.summary()
-            out["peers_interleaved"] = nb.summary_new_peers()
+        label = f"forward {key} {a['n_dev']} dev"
+        # the compiled peers interleaved with the float64 calls only (the same peers for
+        # both float64 runs: their best is over all these calls)
+        res, out[key] = _jax_calls(
+            lambda r=r, sel=sel: jaxsus.simulate(model, r, metrics=sel, devices=devices),
+            1 + a["repeats"], label, comp, size, between=nb if dtype == "float64" else None)
+        if sel is None:
+            saved[dtype] = _metrics_dict(res)
+        else:
+            core = _metrics_dict(res)
+            out["core_vs_full"] = {"bit_identical": bit_identical(core, saved["float64"], sel),
+                                   "max_rel_diff": max_rel(core, saved["float64"], sel)[0]}
+            log(f"  core metrics vs the full run: bit-identical "
+                f"{out['core_vs_full']['bit_identical']}")
+    if nb is not None:
+        out["numba_interleaved"] = nb.summary()
+        out["peers_interleaved"] = nb.summary_new_peers()
     if a["n_dev"] > 1:  # the same process, unsharded (one device): must not change results
         res, out["float64_unsharded"] = _jax_calls(
             lambda: jaxsus.simulate(model, roads, devices=None), 1 + a["repeats"],
@@ -181,29 +192,39 @@ def worker_grad(a):
     K = a["K"]
     out = {"info": info, "K": K, "shape": list(roads.shape), "rss_before_mb": maxrss_mb()}
 
-    _, fwd = _jax_calls(lambda: jaxsus.simulate(model, roads, devices=devices),
-                        1 + a["repeats"], f"forward (for the ratio) {a['n_dev']} dev", comp, size)
-    out["forward"] = fwd
-    out["rss_after_forward_mb"] = maxrss_mb()
-
     p0 = tuple(getattr(model.controller, n) for n in VIC_PARAMS)
 
-    def loss(p):
+    def loss(p, sel):
         m = eqx.tree_at(lambda m: tuple(getattr(m.controller, n) for n in VIC_PARAMS), model,
                         tuple(p))
-        res = jaxsus.simulate(m, roads, remat_segment=K, devices=devices)
+        res = jaxsus.simulate(m, roads, metrics=sel, remat_segment=K, devices=devices)
         return jnp.mean(res.metrics.rms_body_acc)
 
-    vg = jax.value_and_grad(loss)  # as a user would write it (README); not wrapped in jit
-    (val, grads), g = _jax_calls(lambda: vg(p0), 1 + a["repeats"],
-                                 f"value_and_grad remat_segment={K} {a['n_dev']} dev", comp, size)
-    out["grad"] = g
-    out["grad_over_forward"] = g["best_s"] / fwd["best_s"]
+    # The forward and the gradient with all metrics (the default), and with the six of the
+    # compiled peers (metrics=CORE_METRICS, `a["core"]`): each ratio within one selection.
+    for suffix, sel in (("", None), ("_core", jaxsus.CORE_METRICS)):
+        if suffix and not a.get("core"):
+            continue
+        _, fwd = _jax_calls(lambda sel=sel: jaxsus.simulate(model, roads, metrics=sel,
+                                                            devices=devices),
+                            1 + a["repeats"], f"forward{suffix} (for the ratio) {a['n_dev']} dev",
+                            comp, size)
+        out["forward" + suffix] = fwd
+        if not suffix:
+            out["rss_after_forward_mb"] = maxrss_mb()
+        # as a user would write it (README); not wrapped in jit
+        vg = jax.value_and_grad(lambda p, sel=sel: loss(p, sel))
+        (val, grads), g = _jax_calls(lambda vg=vg: vg(p0), 1 + a["repeats"],
+                                     f"value_and_grad{suffix} remat_segment={K} "
+                                     f"{a['n_dev']} dev", comp, size)
+        out["grad" + suffix] = g
+        out["grad_over_forward" + suffix] = g["best_s"] / fwd["best_s"]
+        out["value" + suffix] = float(val)
+        out["grads" + suffix] = {n: float(x) for n, x in zip(VIC_PARAMS, grads, strict=True)}
+        log(f"  grad/forward{suffix} = {out['grad_over_forward' + suffix]:.2f}")
     out["rss_peak_mb"] = maxrss_mb()
-    out["value"] = float(val)
-    out["grads"] = {n: float(x) for n, x in zip(VIC_PARAMS, grads, strict=True)}
-    log(f"  grad/forward = {out['grad_over_forward']:.2f}, peak RSS {out['rss_peak_mb']:.0f} MB "
-        f"(after forward {out['rss_after_forward_mb']:.0f} MB)")
+    log(f"  peak RSS {out['rss_peak_mb']:.0f} MB (after forward {out['rss_after_forward_mb']:.0f} "
+        "MB)")
     return out
 
 

@@ -73,7 +73,8 @@ from .controllers import (
     rigid_state_space as rigid_state_space,
 )
 from ._riccati import RiccatiError as RiccatiError, solve_care as solve_care
-from ._metrics import METRIC_NAMES as METRIC_NAMES, METRIC_UNITS as METRIC_UNITS
+from ._metrics import (CORE_METRICS as CORE_METRICS, METRIC_NAMES as METRIC_NAMES,
+                       METRIC_UNITS as METRIC_UNITS)
 from ._metrics import Metrics as Metrics
 from ._comfort import (
     COMFORT_BANDS as COMFORT_BANDS,

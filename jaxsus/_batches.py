@@ -22,7 +22,7 @@ import jax
 import numpy as np
 
 from ._io import ensure_parent
-from ._metrics import METRIC_NAMES, Metrics
+from ._metrics import METRIC_NAMES, Metrics, check_metric_names
 from ._model import Model
 from ._progress import Progress
 from ._simulate import simulate
@@ -40,8 +40,9 @@ def _source_digest() -> bytes:
     return h.digest()
 
 
-def _fingerprint(model: Model, roads: np.ndarray) -> str:
-    """Digest of everything the results depend on: model (values and structure), roads, code."""
+def _fingerprint(model: Model, roads: np.ndarray, names=METRIC_NAMES) -> str:
+    """Digest of everything the results depend on: model (values and structure), roads, code,
+    and the metrics computed (all: the digest of earlier versions)."""
     h = hashlib.blake2b(digest_size=16)
     h.update(_source_digest())
     h.update(str(bool(jax.config.jax_enable_x64)).encode())
@@ -53,6 +54,8 @@ def _fingerprint(model: Model, roads: np.ndarray) -> str:
         h.update(np.ascontiguousarray(a).tobytes())
     h.update(str((roads.dtype, roads.shape, CHECKPOINT_VERSION)).encode())
     h.update(np.ascontiguousarray(roads))
+    if tuple(names) != METRIC_NAMES:
+        h.update(",".join(names).encode())
     return h.hexdigest()
 
 
@@ -72,14 +75,14 @@ def _save(path: str, fingerprint: str, done: int, out: dict) -> None:
         raise
 
 
-def _load(path: str, fingerprint: str, n_roads: int) -> tuple[int, dict]:
+def _load(path: str, fingerprint: str, n_roads: int, names=METRIC_NAMES) -> tuple[int, dict]:
     try:
         with np.load(path, allow_pickle=False) as z:
             fp, done = str(z["fingerprint"]), int(z["done"])
             # Another run's file (e.g. from before a metric was added) may lack some metrics:
             # that is "another run", not "unreadable".
-            out = ({k: np.array(z[k]) for k in METRIC_NAMES} if fp == fingerprint
-                   and all(k in z.files for k in METRIC_NAMES) else None)
+            out = ({k: np.array(z[k]) for k in names} if fp == fingerprint
+                   and all(k in z.files for k in names) else None)
     except Exception as e:  # noqa: BLE001 - numpy raises many types for a bad file
         raise JaxsusError(f"checkpoint {path} could not be read ({e}); delete it to start "
                           "over") from None
@@ -89,27 +92,30 @@ def _load(path: str, fingerprint: str, n_roads: int) -> tuple[int, dict]:
     return done, out
 
 
-def _resume_or_start(checkpoint, fp, n: int, dtype, progress: bool, what: str = "roads"):
-    """`(done, per-road metric arrays)`: from `checkpoint` (fingerprint `fp`) if it exists,
-    else nothing done and NaN arrays of length `n` (the checkpoint's folder created)."""
+def _resume_or_start(checkpoint, fp, n: int, dtype, progress: bool, what: str = "roads",
+                     names=METRIC_NAMES):
+    """`(done, per-road arrays of the metrics `names`)`: from `checkpoint` (fingerprint `fp`)
+    if it exists, else nothing done and NaN arrays of length `n` (the checkpoint's folder
+    created)."""
     if checkpoint and os.path.exists(checkpoint):
-        done, out = _load(checkpoint, fp, n)
+        done, out = _load(checkpoint, fp, n, names)
         if progress:
             print(f"resuming from {checkpoint}: {done}/{n} {what} already done",
                   file=sys.stderr, flush=True)
         return done, out
     if checkpoint:
         ensure_parent(checkpoint)
-    return 0, {k: np.full(n, np.nan, dtype) for k in METRIC_NAMES}
+    return 0, {k: np.full(n, np.nan, dtype) for k in names}
 
 
-def simulate_batches(model: Model, roads, *, batch_size: int = DEFAULT_BATCH_SIZE,
+def simulate_batches(model: Model, roads, *, metrics=None, batch_size: int = DEFAULT_BATCH_SIZE,
                      checkpoint: str | None = None, progress: bool = True,
                      devices="auto") -> Metrics:
-    """Every metric of `METRIC_NAMES` for each road of `roads` `(n_roads, n_steps)` (m), one batch
-    at a time.
+    """Every metric of `METRIC_NAMES` (or of the selection `metrics`) for each road of `roads`
+    `(n_roads, n_steps)` (m), one batch at a time.
 
     **Arguments:**
+    - `metrics`: as in `simulate` (None: all; e.g. `CORE_METRICS`, about 1.4 x faster).
     - `batch_size`: roads per `simulate` call (>= 1; default 4096). Memory per
       call grows with it; throughput does not, past about a thousand roads.
     - `checkpoint`: optional `.npz` path. Written after every batch; if it
@@ -143,8 +149,10 @@ def simulate_batches(model: Model, roads, *, batch_size: int = DEFAULT_BATCH_SIZ
     n_roads, n_steps = roads.shape
     bs = min(bs, n_roads)
 
-    fp = _fingerprint(model, roads) if checkpoint else ""
-    done, out = _resume_or_start(checkpoint, fp, n_roads, roads.dtype, progress)
+    names = check_metric_names(metrics)
+    # the selection is part of the run: a checkpoint of another selection is another run's
+    fp = _fingerprint(model, roads, names) if checkpoint else ""
+    done, out = _resume_or_start(checkpoint, fp, n_roads, roads.dtype, progress, names=names)
 
     n_batches = -(-n_roads // bs)
     bar = Progress(n_roads, "simulate", "roads", enabled=progress and n_batches > 1,
@@ -158,8 +166,9 @@ def simulate_batches(model: Model, roads, *, batch_size: int = DEFAULT_BATCH_SIZ
             if len(batch) < bs:  # same shape every call: one compilation for the whole run
                 batch = np.concatenate([batch, np.repeat(batch[-1:], bs - len(batch), axis=0)])
             # throw=False: one diverged road must not stop (or, resumed, block) the rest
-            m = simulate(model, batch, devices=devices, throw=False).metrics.as_dict()
-            for k in METRIC_NAMES:
+            m = simulate(model, batch, metrics=names, devices=devices,
+                         throw=False).metrics.as_dict()
+            for k in names:
                 out[k][done:stop] = np.asarray(m[k])[:stop - done]
             done = stop
             if checkpoint:
@@ -167,9 +176,9 @@ def simulate_batches(model: Model, roads, *, batch_size: int = DEFAULT_BATCH_SIZ
             bar.update(done)
     finally:
         bar.close()
-    bad = np.flatnonzero(~np.all([np.isfinite(out[k]) for k in METRIC_NAMES], axis=0))
+    bad = np.flatnonzero(~np.all([np.isfinite(out[k]) for k in names], axis=0))
     if bad.size:
         shown = ", ".join(str(i) for i in bad[:10]) + (", ..." if bad.size > 10 else "")
         warnings.warn(f"{bad.size} of {n_roads} road(s) diverged (non-finite metrics): "
                       f"road {shown}. Check dt, gains and ranges.", RuntimeWarning, stacklevel=2)
-    return Metrics(**{k: out[k] for k in METRIC_NAMES})
+    return Metrics(**{k: out.get(k) for k in METRIC_NAMES})

@@ -21,6 +21,7 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from ._comfort import ComfortSums, comfort_metrics
+from ._validate import JaxsusError
 
 METRIC_NAMES = ("rms_body_acc", "rms_susp_defl", "peak_susp_defl", "rms_tire_defl",
                 "mean_abs_power", "mean_pos_power", "rms_force", "saturation_fraction",
@@ -29,6 +30,26 @@ METRIC_UNITS = {"rms_body_acc": "m/s^2", "rms_susp_defl": "m", "peak_susp_defl":
                 "rms_tire_defl": "m", "mean_abs_power": "W", "mean_pos_power": "W",
                 "rms_force": "N", "saturation_fraction": "1", "wk_rms_body_acc": "m/s^2",
                 "vdv_body_acc": "m/s^1.75"}
+# The six of docs/model.md section 6 (the paper's): what the compiled peers of the benchmark
+# compute. `simulate(..., metrics=CORE_METRICS)` leaves out the actuator and comfort metrics.
+CORE_METRICS = METRIC_NAMES[:6]
+
+
+def check_metric_names(metrics) -> tuple[str, ...]:
+    """The `metrics=` argument of `simulate` as a tuple in `METRIC_NAMES` order.
+
+    None means all; a string is one name. Canonical order (and no repeats) so that the
+    same selection always hits the same compiled program.
+    """
+    if metrics is None:
+        return METRIC_NAMES
+    names = (metrics,) if isinstance(metrics, str) else tuple(metrics)
+    bad = [k for k in names if k not in METRIC_NAMES]
+    if bad or not names:
+        got = f"unknown name(s) {bad}" if bad else "an empty selection"
+        raise JaxsusError(f"metrics must be None (all) or a non-empty selection of "
+                          f"{', '.join(METRIC_NAMES)}; got {got}")
+    return tuple(k for k in METRIC_NAMES if k in names)
 
 
 class Sums(NamedTuple):
@@ -71,7 +92,10 @@ class Sums(NamedTuple):
 
 class Metrics(eqx.Module):
     """The metrics of docs/model.md sections 6, 10 and 9, in `METRIC_NAMES` order (arrays: one
-    value per road when batched). Units: `METRIC_UNITS`."""
+    value per road when batched). Units: `METRIC_UNITS`.
+
+    A metric left out by `simulate(..., metrics=...)` is None; `names` lists those present.
+    """
 
     rms_body_acc: Float[Array, "..."]
     rms_susp_defl: Float[Array, "..."]
@@ -97,16 +121,36 @@ class Metrics(eqx.Module):
         return cls(rms(s.acc2), rms(s.defl2), s.defl_max, rms(s.tire2), s.p_abs / n, s.p_pos / n,
                    rms(s.force2), s.saturated / n, comfort.wk_rms_body_acc, comfort.vdv_body_acc)
 
+    @property
+    def names(self) -> tuple[str, ...]:
+        """The metrics present (not None), in `METRIC_NAMES` order."""
+        return tuple(k for k in METRIC_NAMES if getattr(self, k) is not None)
+
+    def select(self, names) -> "Metrics":
+        """Only the metrics `names` (see `check_metric_names`); the others None."""
+        keep = check_metric_names(names)
+        return Metrics(*(getattr(self, k) if k in keep else None for k in METRIC_NAMES))
+
+    def _map(self, fn, *others) -> "Metrics":
+        """`fn` over every metric present in self and in all of `others`; None elsewhere."""
+        def one(k):
+            xs = (getattr(self, k), *(getattr(o, k) for o in others))
+            return None if any(x is None for x in xs) else fn(*xs)
+        return Metrics(*(one(k) for k in METRIC_NAMES))
+
     def as_dict(self) -> dict[str, np.ndarray]:
-        return {k: np.asarray(getattr(self, k)) for k in METRIC_NAMES}
+        """The metrics present, as numpy arrays."""
+        return {k: np.asarray(getattr(self, k)) for k in self.names}
 
     def relative_to(self, reference: "Metrics") -> "Metrics":
-        """Ratios to a reference run on the same roads (e.g. passive), dimensionless."""
-        return Metrics(*(getattr(self, k) / getattr(reference, k) for k in METRIC_NAMES))
+        """Ratios to a reference run on the same roads (e.g. passive), dimensionless; None
+        where either lacks the metric."""
+        return self._map(lambda a, b: a / b, reference)
 
     def mean(self) -> "Metrics":
         """Average over the road axis."""
-        return Metrics(*(jnp.mean(getattr(self, k)) for k in METRIC_NAMES))
+        return self._map(jnp.mean)
 
     def all_finite(self) -> Array:
-        return jnp.all(jnp.stack([jnp.all(jnp.isfinite(getattr(self, k))) for k in METRIC_NAMES]))
+        """True when every metric present is finite (for every road)."""
+        return jnp.all(jnp.stack([jnp.all(jnp.isfinite(getattr(self, k))) for k in self.names]))

@@ -47,7 +47,7 @@ def road_mesh(devices=None) -> Mesh:
 
 
 @eqx.filter_jit
-def _run_sharded(scan_batch, model, roads, trajectory, segment, mesh):
+def _run_sharded(scan_batch, model, roads, trajectory, segment, mesh, *extra):
     """`scan_batch` (the vmapped scan), one block of roads per device (shard_map).
 
     No `eqx.error_if` in here: a host callback that raises on one device would
@@ -60,7 +60,7 @@ def _run_sharded(scan_batch, model, roads, trajectory, segment, mesh):
         roads = jnp.concatenate([roads, jnp.repeat(roads[-1:], pad, axis=0)])
 
     def block(model, r):
-        return scan_batch(model, r, trajectory, segment)
+        return scan_batch(model, r, trajectory, segment, *extra)
 
     spec = P(ROAD_AXIS)
     out = jax.shard_map(block, mesh=mesh, in_specs=(P(), spec), out_specs=spec,
@@ -73,9 +73,11 @@ def is_traced(*trees) -> bool:
     return any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(trees))
 
 
-def run_sharded(scan_batch, model, roads, trajectory, segment, mesh):
-    """The sharded run; on a multi-host mesh every process gets the whole answer."""
-    out = _run_sharded(scan_batch, model, roads, trajectory, segment, mesh)
+def run_sharded(scan_batch, model, roads, trajectory, segment, mesh, *extra):
+    """The sharded run; on a multi-host mesh every process gets the whole answer.
+
+    `extra`: more static arguments of `scan_batch`, after `segment`."""
+    out = _run_sharded(scan_batch, model, roads, trajectory, segment, mesh, *extra)
     multihost = any(d.process_index != jax.process_index() for d in mesh.devices.flat)
     if multihost and not is_traced(out):
         # Every process passed the same roads. Inside the caller's grad/jit the result

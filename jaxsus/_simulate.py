@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from ._metrics import Metrics
+from ._metrics import METRIC_NAMES, Metrics, check_metric_names
 from ._model import Model
 from ._step import Observation, init_state, step
 from ._sharding import is_traced, resolve_devices, road_mesh, run_sharded
@@ -70,7 +70,7 @@ def advance(model: Model, state, z_r, weights=None, trajectory: bool = False):
     return jax.lax.scan(body, state, (z_r, weights))
 
 
-def _scan_one(model: Model, z_r, trajectory: bool, segment: int | None):
+def _scan_one(model: Model, z_r, trajectory: bool, segment: int | None, names=None):
     n = z_r.shape[0]
     state = init_state(model, z_r[0])
 
@@ -93,6 +93,10 @@ def _scan_one(model: Model, z_r, trajectory: bool, segment: int | None):
         if trajectory:
             obs = jax.tree.map(lambda a: a.reshape(-1)[:n], obs)
     metrics = Metrics.from_sums(state.sums, n, model.dt)
+    if names is not None:
+        # A left-out metric is not an output of the compiled program, so dead-code
+        # elimination drops its work from the scan (e.g. the whole Wk filter).
+        metrics = metrics.select(names)
     return metrics, obs
 
 
@@ -104,26 +108,33 @@ def _check_finite(metrics):
     return eqx.error_if(metrics, ~metrics.all_finite(), NONFINITE_MESSAGE)
 
 
-def _scan_batch(model, roads, trajectory, segment):
+def _scan_batch(model, roads, trajectory, segment, names=None):
     """`_scan_one` vmapped over the leading (road) axis."""
-    return jax.vmap(lambda r: _scan_one(model, r, trajectory, segment))(roads)
+    return jax.vmap(lambda r: _scan_one(model, r, trajectory, segment, names))(roads)
 
 
 @eqx.filter_jit
-def _simulate(model, roads, trajectory, segment):
+def _simulate(model, roads, trajectory, segment, names):
     if roads.ndim == 1:
-        return _scan_one(model, roads, trajectory, segment)
-    return _scan_batch(model, roads, trajectory, segment)
+        return _scan_one(model, roads, trajectory, segment, names)
+    return _scan_batch(model, roads, trajectory, segment, names)
 
 
-def simulate(model: Model, roads, *, trajectory: bool = False, remat_segment: int | None = None,
-             throw: bool = True, devices="auto") -> SimResult:
+def simulate(model: Model, roads, *, metrics=None, trajectory: bool = False,
+             remat_segment: int | None = None, throw: bool = True,
+             devices="auto") -> SimResult:
     """Simulate one road `(n_steps,)` or a batch `(n_roads, n_steps)` of road elevations, m.
 
     One road sample per control period `model.dt`. The computation runs in the
     roads' floating dtype (float64 or float32); the model is cast to it.
 
     **Arguments:**
+    - `metrics`: which metrics to compute: None (default: all of `METRIC_NAMES`), or
+      a selection of them, e.g. `CORE_METRICS` (the six of docs/model.md section 6).
+      The others come back as None and their work is compiled out: without the
+      comfort metrics the ISO 2631-1 Wk filter does not run (on CPU 1.2-1.4 x
+      faster). The selected metrics equal a full run's to rounding (XLA may fuse
+      the smaller program differently; bitwise for `CORE_METRICS` in our tests).
     - `trajectory`: also return the signals at every period start (memory ~ roads x steps).
     - `remat_segment`: checkpoint every this many periods, bounding reverse-mode
       memory (gradients recompute each segment once). None: no checkpointing.
@@ -152,6 +163,8 @@ def simulate(model: Model, roads, *, trajectory: bool = False, remat_segment: in
         raise JaxsusError("roads must hold at least one sample per road")
     if remat_segment is not None and int(remat_segment) < 1:
         raise JaxsusError(f"remat_segment must be >= 1 or None, got {remat_segment}")
+    names = check_metric_names(metrics)
+    names = None if len(names) == len(METRIC_NAMES) else names  # all: nothing to drop
     model = _cast(model, roads.dtype)
     seg = None if remat_segment is None else int(remat_segment)
     devs = resolve_devices(devices)
@@ -162,9 +175,9 @@ def simulate(model: Model, roads, *, trajectory: bool = False, remat_segment: in
         elif not isinstance(devices, str):
             roads = jax.device_put(roads, devs[0])  # the computation follows its input
     if mesh is None:
-        metrics, obs = _simulate(model, roads, bool(trajectory), seg)
+        metrics, obs = _simulate(model, roads, bool(trajectory), seg, names)
     else:
-        metrics, obs = run_sharded(_scan_batch, model, roads, bool(trajectory), seg, mesh)
+        metrics, obs = run_sharded(_scan_batch, model, roads, bool(trajectory), seg, mesh, names)
     if throw:
         if is_traced(metrics):
             # Inside the caller's jit/grad/vmap: an in-graph check. Not on the sharded

@@ -21,23 +21,42 @@ def _col(k: str) -> int:
     return max(17, len(k) + 2)
 
 
+def parse_metrics(text: str) -> tuple[str, ...]:
+    """`--metrics`: "all", "core" (the six of docs/model.md section 6) or comma-separated
+    names."""
+    from .._metrics import CORE_METRICS, check_metric_names
+    from .._validate import JaxsusError
+
+    t = text.strip()
+    if t == "all":
+        return METRIC_NAMES
+    if t == "core":
+        return CORE_METRICS
+    try:
+        return check_metric_names([k.strip() for k in t.split(",") if k.strip()])
+    except JaxsusError as e:
+        raise JaxsusError(f"--metrics must be all, core or comma-separated names "
+                          f"({', '.join(METRIC_NAMES)}); got {text!r}") from e
+
+
 def write_metrics(path, metrics, actuator=None) -> None:
     """Per-road metrics to .csv (a header row naming each metric and its unit) or .json
-    (with the units and, when given, the actuator: `Actuator.to_dict()`)."""
+    (with the units and, when given, the actuator: `Actuator.to_dict()`). `metrics`: a dict
+    of the metrics computed, each an array of one value per road."""
+    names = [k for k in METRIC_NAMES if k in metrics]
     ext = check_suffix(path, METRICS_SUFFIXES)
     ensure_parent(path)
     if ext == ".json":
         extra = {} if actuator is None else {"actuator": actuator.to_dict()}
         with open(path, "w") as fh:
-            json.dump({"units": METRIC_UNITS, **extra,
-                       **{k: np.asarray(metrics[k], np.float64).tolist() for k in METRIC_NAMES}},
-                      fh)
+            json.dump({"units": {k: METRIC_UNITS[k] for k in names}, **extra,
+                       **{k: np.asarray(metrics[k], np.float64).tolist() for k in names}}, fh)
         return
-    cols = np.column_stack([np.arange(len(metrics[METRIC_NAMES[0]]))]
-                           + [np.asarray(metrics[k], np.float64) for k in METRIC_NAMES])
-    header = ",".join(["road"] + [f"{k} [{METRIC_UNITS[k]}]" for k in METRIC_NAMES])
+    cols = np.column_stack([np.arange(len(metrics[names[0]]))]
+                           + [np.asarray(metrics[k], np.float64) for k in names])
+    header = ",".join(["road"] + [f"{k} [{METRIC_UNITS[k]}]" for k in names])
     np.savetxt(path, cols, delimiter=",", header=header, comments="",
-               fmt=["%d"] + ["%.17g"] * len(METRIC_NAMES))
+               fmt=["%d"] + ["%.17g"] * len(names))
 
 
 def run(args) -> int:
@@ -45,17 +64,18 @@ def run(args) -> int:
 
     if args.out is not None:
         check_suffix(args.out, METRICS_SUFFIXES)  # before the run, not after it
+    names = parse_metrics(args.metrics)  # before loading anything: a typo fails at once
     roads = js.load_roads(args.road)
     model = model_from_args(args)
     n_roads, n_steps = roads.shape
     t0 = time.perf_counter()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        metrics = js.simulate_batches(model, roads, batch_size=args.batch_size,
+        metrics = js.simulate_batches(model, roads, metrics=names, batch_size=args.batch_size,
                                       checkpoint=args.checkpoint,
                                       progress=not args.no_progress and not args.json).as_dict()
     elapsed = time.perf_counter() - t0
-    finite = np.all([np.isfinite(metrics[k]) for k in METRIC_NAMES], axis=0)
+    finite = np.all([np.isfinite(metrics[k]) for k in names], axis=0)
     if not finite.any():  # one error line, not the per-road warning as well
         raise js.JaxsusError("non-finite metrics on every road (the run diverged: check dt, "
                              "gains and ranges)")
@@ -65,20 +85,19 @@ def run(args) -> int:
         write_metrics(args.out, metrics, model.actuator)
     if args.json:
         print(json.dumps({**{k: np.asarray(metrics[k], dtype=np.float64).tolist()
-                             for k in METRIC_NAMES}, "actuator": model.actuator.to_dict()}))
+                             for k in names}, "actuator": model.actuator.to_dict()}))
         return 0
     soil = f" ({model.terrain.name})" if args.terrain == "soft" else ""
     print(f"{args.controller} on {args.terrain} ground{soil}: {n_roads} road(s) x {n_steps} "
           f"periods of {args.dt:g} s ({n_steps * args.dt:g} s), {elapsed:.2f} s wall on "
           f"{describe_devices()}")
     print(model.actuator.describe())
-    print(f"{'road':>5}" + "".join(f"{k:>{_col(k)}}" for k in METRIC_NAMES))
-    print(f"{'':>5}" + "".join(f"{'[' + METRIC_UNITS[k] + ']':>{_col(k)}}" for k in METRIC_NAMES))
+    print(f"{'road':>5}" + "".join(f"{k:>{_col(k)}}" for k in names))
+    print(f"{'':>5}" + "".join(f"{'[' + METRIC_UNITS[k] + ']':>{_col(k)}}" for k in names))
     for i in range(n_roads) if args.out is None else ():
-        print(f"{i:>5}" + "".join(f"{metrics[k][i]:>{_col(k)}.6g}" for k in METRIC_NAMES))
+        print(f"{i:>5}" + "".join(f"{metrics[k][i]:>{_col(k)}.6g}" for k in names))
     if n_roads > 1 or args.out:
-        print(f"{'mean':>5}" + "".join(f"{np.mean(metrics[k]):>{_col(k)}.6g}"
-                                       for k in METRIC_NAMES))
+        print(f"{'mean':>5}" + "".join(f"{np.mean(metrics[k]):>{_col(k)}.6g}" for k in names))
     if args.out:
         print(f"wrote {args.out} (one row per road)")
     return 0
@@ -89,6 +108,9 @@ def register(sub) -> None:
     s.add_argument("--road", required=True, help="road file .npy/.csv, (n_roads, n_steps) or "
                    "(n_steps,), elevation in m, one sample per period")
     add_model_options(s)
+    s.add_argument("--metrics", default="all", help="which metrics: all (default), core (the "
+                   "six of docs/model.md section 6, without the actuator and ISO 2631 ones: "
+                   "about 1.4 x faster) or comma-separated names of jaxsus.METRIC_NAMES")
     s.add_argument("--json", action="store_true", help="print one JSON object of metric lists")
     s.add_argument("--out", help="also write the per-road metrics to a .csv or .json file "
                    "(the table then shows only the mean)")
