@@ -281,39 +281,51 @@ void solve(const Lanes& a) {
   // Lanes go through the vectorised first update in blocks of exactly kBlock (the last block
   // padded with lift-off lanes): every lane then runs the very same instructions wherever it
   // sits in the batch, so a result does not depend on the batch's size or split, even where
-  // the compiler fuses multiply-adds. All arithmetic is in that one loop; the loops around
-  // it only copy (contiguous, so they vectorise too), and the rare straggler gets its own pass.
+  // the compiler fuses multiply-adds. All arithmetic is in that one loop, the rare straggler
+  // gets its own pass. A full block is read and written in place; only the last, partial
+  // block is staged (copied into padded local arrays and its outputs back), because copies
+  // of a run-time length become library memmove calls, which cost more than the block's
+  // arithmetic in profiles.
   constexpr size_t kBlock = 64;
   constexpr size_t kIn = 8;  // q, z0, q0, s1, s2, k_t, C, m
-  alignas(64) T in[kIn][kBlock];
-  alignas(64) T out[4][kBlock];
+  alignas(64) T stage_in[kIn][kBlock];
+  alignas(64) T stage_out[4][kBlock];
   unsigned char again[kBlock];
   if (a.n == 0) return;  // nothing to solve (and k_t[0] may not exist)
   const T k0 = k_t[0], C0 = C[0], m0 = m[0];
   const T* src[kIn] = {q, z0, q0, s1, s2, k_t, C, m};
   T* dst[4] = {W, z, dzdq, d2zdq2};
   const size_t n_in = kScalarParams ? 5 : kIn;
-  const auto put = [&out](size_t j, const LaneOut<T>& o) {
-    out[0][j] = o.W;
-    out[1][j] = o.z;
-    out[2][j] = o.dzdq;
-    out[3][j] = o.d2zdq2;
-  };
   for (size_t b0 = 0; b0 < a.n; b0 += kBlock) {
     const size_t nb = a.n - b0 < kBlock ? a.n - b0 : kBlock;
-    for (size_t v = 0; v < n_in; ++v) {
-      for (size_t j = 0; j < nb; ++j) in[v][j] = src[v][b0 + j];
-      // padding: q = 0 (a lift-off lane), with well-posed parameters (1) for its stand-in
-      for (size_t j = nb; j < kBlock; ++j) in[v][j] = v < 5 ? T(0) : T(1);
+    const bool staged = nb < kBlock;
+    const T* in[kIn];
+    T* out[4];
+    for (size_t v = 0; v < kIn; ++v) in[v] = v < n_in ? src[v] + b0 : src[v];
+    for (size_t v = 0; v < 4; ++v) out[v] = staged ? stage_out[v] : dst[v] + b0;
+    if (staged) {
+      for (size_t v = 0; v < n_in; ++v) {
+        for (size_t j = 0; j < nb; ++j) stage_in[v][j] = src[v][b0 + j];
+        // padding: q = 0 (a lift-off lane), with well-posed parameters (1) for its stand-in
+        for (size_t j = nb; j < kBlock; ++j) stage_in[v][j] = v < 5 ? T(0) : T(1);
+        in[v] = stage_in[v];
+      }
     }
+    const auto put = [&out](size_t j, const LaneOut<T>& o) {
+      out[0][j] = o.W;
+      out[1][j] = o.z;
+      out[2][j] = o.dzdq;
+      out[3][j] = o.d2zdq2;
+    };
+    const T *iq = in[0], *iz0 = in[1], *iq0 = in[2], *is1 = in[3], *is2 = in[4],
+            *ikt = in[5], *iC = in[6], *im = in[7];
     // Every lane: one update, in a loop the compiler vectorises.
     unsigned char any = 0;
 #pragma omp simd reduction(| : any)
     for (size_t j = 0; j < kBlock; ++j) {
-      const T kt = kScalarParams ? k0 : in[5][j], Ci = kScalarParams ? C0 : in[6][j],
-              mi = kScalarParams ? m0 : in[7][j];
-      const LaneOut<T> o =
-          first_update(in[0][j], in[1][j], in[2][j], in[3][j], in[4][j], kt, Ci, mi);
+      const T kt = kScalarParams ? k0 : ikt[j], Ci = kScalarParams ? C0 : iC[j],
+              mi = kScalarParams ? m0 : im[j];
+      const LaneOut<T> o = first_update(iq[j], iz0[j], iq0[j], is1[j], is2[j], kt, Ci, mi);
       put(j, o);
       again[j] = o.again;
       any |= o.again;
@@ -321,13 +333,14 @@ void solve(const Lanes& a) {
     if (any) {
       for (size_t j = 0; j < nb; ++j) {
         if (!again[j]) continue;
-        const T kt = kScalarParams ? k0 : in[5][j], Ci = kScalarParams ? C0 : in[6][j],
-                mi = kScalarParams ? m0 : in[7][j];
-        put(j, straggler(in[0][j], in[1][j], in[2][j], in[3][j], in[4][j], kt, Ci, mi));
+        const T kt = kScalarParams ? k0 : ikt[j], Ci = kScalarParams ? C0 : iC[j],
+                mi = kScalarParams ? m0 : im[j];
+        put(j, straggler(iq[j], iz0[j], iq0[j], is1[j], is2[j], kt, Ci, mi));
       }
     }
-    for (size_t v = 0; v < 4; ++v)
-      for (size_t j = 0; j < nb; ++j) dst[v][b0 + j] = out[v][j];
+    if (staged)
+      for (size_t v = 0; v < 4; ++v)
+        for (size_t j = 0; j < nb; ++j) dst[v][b0 + j] = stage_out[v][j];
   }
 }
 
