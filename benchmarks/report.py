@@ -212,6 +212,9 @@ def _header(R):
                     if src["changed_during_run"] else ""))
     notes.append(f"versions: jax {v['jax']}, jaxlib {v['jaxlib']}, numba {v['numba']}, numpy "
                  f"{v['numpy']}, equinox {v['equinox']}, python {m['python']}")
+    flags = {f["info"].get("xla_flags") for f in R["forward"].values()} - {None}
+    if flags:  # the forward workers' XLA_FLAGS (device count and jaxsus's option)
+        notes.append("XLA_FLAGS in the workers: " + "; ".join(sorted(flags)))
     size = cfg["n_roads"] * cfg["n_steps"]
     notes.append(f"setup: VIC() on {st['soil']}, {st['road']} at {st['speed_m_s']:g} m/s, seed "
                  f"{st['seed']}, dt {st['dt'] * 1e3:g} ms, {cfg['n_roads']} roads x "

@@ -29,8 +29,11 @@ def _jax_setup(n_dev):
     devices = "auto" if n_dev == len(local) else (None if n_dev == 1 else local[:n_dev])
     model = jaxsus.Model(terrain=jaxsus.get_soil(jaxsus.DEFAULT_SOIL), controller=jaxsus.VIC(),
                          dt=DT)
+    import os
+
     info = {"n_devices": n_dev, "local_devices": len(local), "platform": local[0].platform,
-            "device_kind": local[0].device_kind, "jax": jax.__version__}
+            "device_kind": local[0].device_kind, "jax": jax.__version__,
+            "xla_flags": os.environ.get("XLA_FLAGS", "")}  # jaxsus adds an option on import
     return jax, jaxsus, model, devices, info, Compiles()
 
 

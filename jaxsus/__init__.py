@@ -4,6 +4,11 @@ Importing jaxsus turns on float64 in JAX (`jax_enable_x64`): the physics is
 checked in float64. float32 is still available: pass float32 roads (or
 `dtype=jnp.float32` where offered) and the simulation runs in float32.
 Set the environment variable JAXSUS_NO_X64=1 to leave JAX's setting alone.
+
+Importing jaxsus before JAX's backend starts also adds one XLA option to
+`XLA_FLAGS`, a more precise alias analysis on CPU that makes the simulation
+faster with bit-identical results (`_xla_flags.py`); JAXSUS_NO_XLA_FLAGS=1
+leaves `XLA_FLAGS` alone.
 """
 
 import os as _os
@@ -12,6 +17,8 @@ import jax as _jax
 
 if _os.environ.get("JAXSUS_NO_X64", "") != "1":
     _jax.config.update("jax_enable_x64", True)
+
+from . import _xla_flags as _xla_flags  # adds its XLA option to XLA_FLAGS when imported
 
 from ._validate import JaxsusError as JaxsusError
 from ._params import G as G, Tire as Tire, Vehicle as Vehicle
