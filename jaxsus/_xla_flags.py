@@ -2,10 +2,10 @@
 
 `--xla_cpu_copy_insertion_use_region_analysis=true` makes XLA's CPU compiler use
 its more precise alias analysis when it decides which loop-carried buffers need a
-copy. The simulation's loop body then copies 19 buffers per period instead of
-23 (35 instead of 47 with all metrics), and the forward and the gradient run
-1.04-1.12 x faster on CPU. The arithmetic is unchanged, and so are the results,
-bit for bit (tests/test_xla_flags.py, benchmarks/).
+copy. The simulation's loop body then copies 9 buffers per period instead of 21
+(5 instead of 9 with `CORE_METRICS`), and the forward runs 1.04-1.07 x faster on CPU
+(in-process A/B; the gradient is unchanged). The arithmetic is unchanged, and so
+are the results, bit for bit (tests/test_xla_flags.py, docs/performance.md).
 
 The flag is added to `XLA_FLAGS` only when:
 - the backend has not started yet (XLA reads `XLA_FLAGS` once, when it starts);

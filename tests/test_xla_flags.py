@@ -68,5 +68,5 @@ def test_the_flag_removes_loop_copies_and_changes_no_result():
     on = json.loads(_run(PROBE))
     off = json.loads(_run(PROBE, **{OPT_OUT: "1"}))
     assert FLAG in on["flags"] and FLAG not in off["flags"]
-    assert on["copies"] < off["copies"]  # measured: 35 against 47 per period
+    assert on["copies"] < off["copies"]  # measured: 9 against 21 per period
     assert on["metrics"] == off["metrics"]  # every metric of every road, bit for bit
