@@ -22,6 +22,8 @@ import mmap
 import os
 from pathlib import Path
 
+from ._sharding import _backend_started
+
 FLAGS = {"xla_cpu_copy_insertion_use_region_analysis": "true"}
 OPT_OUT = "JAXSUS_NO_XLA_FLAGS"
 
@@ -47,8 +49,6 @@ def _jaxlib_knows(name: str) -> bool:
 
 def apply_xla_flags() -> list[str]:
     """Add `FLAGS` to `XLA_FLAGS` where allowed (see the module docstring); returns those added."""
-    from ._sharding import _backend_started
-
     if os.environ.get(OPT_OUT, "") == "1" or _backend_started():
         return []
     current = os.environ.get("XLA_FLAGS", "")

@@ -10,7 +10,8 @@ import numpy as np
 
 from .._batches import DEFAULT_BATCH_SIZE
 from .._io import check_suffix, ensure_parent
-from .._metrics import METRIC_NAMES, METRIC_UNITS
+from .._metrics import CORE_METRICS, METRIC_NAMES, METRIC_UNITS, check_metric_names
+from .._validate import JaxsusError
 from ._args import add_model_options, describe_devices, model_from_args, positive_int
 
 METRICS_SUFFIXES = (".csv", ".json")
@@ -24,9 +25,6 @@ def _col(k: str) -> int:
 def parse_metrics(text: str) -> tuple[str, ...]:
     """`--metrics`: "all", "core" (the six of docs/model.md section 6) or comma-separated
     names."""
-    from .._metrics import CORE_METRICS, check_metric_names
-    from .._validate import JaxsusError
-
     t = text.strip()
     if t == "all":
         return METRIC_NAMES
