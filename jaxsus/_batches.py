@@ -115,7 +115,8 @@ def simulate_batches(model: Model, roads, *, metrics=None, batch_size: int = DEF
     `(n_roads, n_steps)` (m), one batch at a time.
 
     **Arguments:**
-    - `metrics`: as in `simulate` (None: all; e.g. `CORE_METRICS`, about 1.4 x faster).
+    - `metrics`: as in `simulate` (None: all; e.g. `CORE_METRICS`, 1.2-1.4 x faster on
+      one CPU device).
     - `batch_size`: roads per `simulate` call (>= 1; default 4096). Memory per
       call grows with it; throughput does not, past about a thousand roads.
     - `checkpoint`: optional `.npz` path. Written after every batch; if it

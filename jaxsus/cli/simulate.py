@@ -108,7 +108,8 @@ def register(sub) -> None:
     add_model_options(s)
     s.add_argument("--metrics", default="all", help="which metrics: all (default), core (the "
                    "six of docs/model.md section 6, without the actuator and ISO 2631 ones: "
-                   "about 1.4 x faster) or comma-separated names of jaxsus.METRIC_NAMES")
+                   "1.2-1.4 x faster on one CPU device) or comma-separated names of "
+                   "jaxsus.METRIC_NAMES")
     s.add_argument("--json", action="store_true", help="print one JSON object of metric lists")
     s.add_argument("--out", help="also write the per-road metrics to a .csv or .json file "
                    "(the table then shows only the mean)")
