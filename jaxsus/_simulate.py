@@ -70,26 +70,45 @@ def advance(model: Model, state, z_r, weights=None, trajectory: bool = False):
     return jax.lax.scan(body, state, (z_r, weights))
 
 
+# Block length of the forward scan when no remat segment is given: a divisor of the road
+# length in this range (else one plain scan). See `_scan_one`.
+BLOCK_RANGE = (50, 200)
+
+
+def _block_length(n: int) -> int | None:
+    """The largest divisor of n in `BLOCK_RANGE` (None if there is none)."""
+    lo, hi = BLOCK_RANGE
+    return next((b for b in range(min(hi, n - 1), lo - 1, -1) if n % b == 0), None)
+
+
 def _scan_one(model: Model, z_r, trajectory: bool, segment: int | None, names=None):
     n = z_r.shape[0]
     state = init_state(model, z_r[0])
+    remat = segment is not None and segment < n
+    block = segment if remat else _block_length(n)
 
-    if segment is None or segment >= n:
+    if block is None:
         state, obs = advance(model, state, z_r, trajectory=trajectory)
     else:
-        # Segmented checkpointing: the gradient stores only segment boundaries
-        # and recomputes each segment, so memory grows like n/segment + segment.
-        # The last segment is padded; weight 0 keeps padded periods out of the sums.
-        n_seg = math.ceil(n / segment)
-        pad = n_seg * segment - n
-        zr_p = jnp.concatenate([z_r, jnp.full((pad,), z_r[-1], z_r.dtype)]).reshape(n_seg, segment)
-        w_p = (jnp.arange(n_seg * segment) < n).astype(z_r.dtype).reshape(n_seg, segment)
+        # The road in blocks of `block` periods, each read by index from the road itself.
+        # Scanning the road directly would make a batched (vmapped) scan transpose the
+        # whole batch into a fresh (steps, roads) array first; a block's transposed copy
+        # is small and reused. Remat (`segment`): each block is checkpointed, so the
+        # gradient stores only block boundaries and recomputes each block, and memory
+        # grows like n/segment + segment. A padded last block (remat only: forward
+        # blocks divide n) gets weight 0 in the sums.
+        n_blk = math.ceil(n / block)
+        pad = n_blk * block - n
+        zr_p = z_r if not pad else jnp.concatenate([z_r, jnp.full((pad,), z_r[-1], z_r.dtype)])
 
-        @jax.checkpoint
-        def seg_body(st, xs):
-            return advance(model, st, *xs, trajectory=trajectory)
+        def blk_body(st, i):
+            zr = jax.lax.dynamic_slice_in_dim(zr_p, i * block, block)
+            w = None if not pad else (i * block + jnp.arange(block) < n).astype(z_r.dtype)
+            return advance(model, st, zr, w, trajectory=trajectory)
 
-        state, obs = jax.lax.scan(seg_body, state, (zr_p, w_p))
+        if remat:
+            blk_body = jax.checkpoint(blk_body)
+        state, obs = jax.lax.scan(blk_body, state, jnp.arange(n_blk))
         if trajectory:
             obs = jax.tree.map(lambda a: a.reshape(-1)[:n], obs)
     metrics = Metrics.from_sums(state.sums, n, model.dt)

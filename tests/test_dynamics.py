@@ -202,6 +202,35 @@ def test_checkpointed_segments_match(vehicle, soil, iso_c_roads):
                                rtol=1e-14, atol=1e-15)
 
 
+def test_block_length_divides_the_road():
+    """The forward scan runs in blocks of a divisor of n in BLOCK_RANGE, or in one scan."""
+    from jaxsus._simulate import BLOCK_RANGE, _block_length
+
+    lo, hi = BLOCK_RANGE
+    for n in (2000, 10_000, 600, 7 * 53, 997, 101, 2, 1):
+        b = _block_length(n)
+        divisors = [d for d in range(lo, min(hi, n - 1) + 1) if n % d == 0]
+        assert b == (max(divisors) if divisors else None), n
+
+
+@pytest.mark.parametrize("n", [2000, 1500])  # blocks of 200 and of 150 periods
+def test_blocked_scan_equals_one_scan(vehicle, soil, iso_c_roads, monkeypatch, n):
+    """Reading the road in blocks changes the loop, not one operation of a step."""
+    from jaxsus import _simulate
+
+    model = jaxsus.Model(vehicle=vehicle, terrain=soil, controller=jaxsus.VIC())
+    roads = iso_c_roads[:, :n]
+    a = jaxsus.simulate(model, roads, trajectory=True)
+    monkeypatch.setattr(_simulate, "BLOCK_RANGE", (n + 1, n + 1))  # no divisor: one scan
+    b = jaxsus.simulate(model, roads, trajectory=True)
+    for k in jaxsus.METRIC_NAMES:
+        np.testing.assert_array_equal(np.asarray(getattr(a.metrics, k)),
+                                      np.asarray(getattr(b.metrics, k)))
+    for x, y in zip(jax.tree.leaves(a.trajectory), jax.tree.leaves(b.trajectory), strict=True):
+        assert x.shape == y.shape == (roads.shape[0], n)
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
 def test_vmap_over_parameter_sets(soil, iso_c_roads):
     # A batch of VIC damping values through one vmapped simulate equals one run per value.
     import equinox as eqx

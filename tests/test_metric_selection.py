@@ -60,14 +60,15 @@ def test_the_left_out_work_is_compiled_out(model, iso_c_roads):
     (its coefficients and delays) nor the four sums behind them."""
     m = _simulate._cast(model, iso_c_roads.dtype)
 
-    def carried(names):  # the values the lowered scan's while loop carries
+    def carried(names):  # the values each while loop of the lowered scan carries
         txt = jax.jit(lambda m, r: _simulate._scan_batch(m, r, False, None, names)).lower(
             m, iso_c_roads).as_text()
-        (line,) = [ln for ln in txt.splitlines() if "stablehlo.while" in ln]
-        return line.count("tensor<")
+        return [ln.count("tensor<") for ln in txt.splitlines() if "stablehlo.while" in ln]
 
     n_wk = len(jax.tree.leaves(wk_init(model.dt, iso_c_roads.dtype, check_dt=False)))
-    assert carried(None) - carried(jaxsus.CORE_METRICS) >= n_wk + 4
+    full, core = carried(None), carried(jaxsus.CORE_METRICS)
+    assert len(full) == len(core) >= 1  # the period loop (inside a loop over blocks)
+    assert all(a - b >= n_wk + 4 for a, b in zip(full, core, strict=True))
 
 
 def test_gradient_of_a_selection_is_the_full_runs(model, iso_c_roads):

@@ -254,7 +254,7 @@ def _avx512():
 def test_the_lane_loop_is_vectorised():
     """gcc silently runs the lane loop scalar (several times slower) when it cannot
     if-convert the update (soft_contact.cc, "Vectorisation"). Each solve routine must hold
-    hundreds of 512-bit instructions (measured: about 1 700 in float64, 700 in float32;
+    hundreds of 512-bit instructions (measured: about 850 in float64, 750 in float32;
     under 10 when the loop fell back to scalar)."""
     path = native.status()["path"]
     dump = subprocess.run(["objdump", "-d", "--no-show-raw-insn", "-C", path],

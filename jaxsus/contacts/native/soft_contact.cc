@@ -21,13 +21,14 @@
 // gives up on any conditional operation it counts as possibly trapping (an int -> float
 // conversion, hence the bit tricks for k in log_pos) or on small changes of form (`&` for
 // `&&` in `update`, an `&&` in the lane loop). It then runs the loop scalar, several times
-// slower, with no error: check a changed kernel with `objdump -d` (about 1 700 zmm
-// instructions in each float64 `solve`, 700 in each float32 one).
+// slower, with no error: check a changed kernel with `objdump -d` (about 850 zmm
+// instructions in each float64 `solve`, 750 in each float32 one).
 
 #include <cmath>
 #include <cstdint>
 #include <cstring>
 #include <limits>
+#include <type_traits>
 
 #include "xla/ffi/api/ffi.h"
 
@@ -290,7 +291,12 @@ void solve(const Lanes& a) {
   constexpr size_t kIn = 8;  // q, z0, q0, s1, s2, k_t, C, m
   alignas(64) T stage_in[kIn][kBlock];
   alignas(64) T stage_out[4][kBlock];
-  unsigned char again[kBlock];
+  // The lane flags' width sets how many lanes the vectoriser takes per iteration (the
+  // narrowest type in the loop decides): 32 doubles or 64 floats, 4 AVX-512 vectors, whose
+  // independent chains hide the update's latency. Bytes for doubles (64 lanes, 8 vectors)
+  // spill registers; one vector per iteration waits on its own chain (both slower).
+  using Flag = std::conditional_t<sizeof(T) == 8, int16_t, int8_t>;
+  Flag again[kBlock];
   if (a.n == 0) return;  // nothing to solve (and k_t[0] may not exist)
   const T k0 = k_t[0], C0 = C[0], m0 = m[0];
   const T* src[kIn] = {q, z0, q0, s1, s2, k_t, C, m};
@@ -320,7 +326,7 @@ void solve(const Lanes& a) {
     const T *iq = in[0], *iz0 = in[1], *iq0 = in[2], *is1 = in[3], *is2 = in[4],
             *ikt = in[5], *iC = in[6], *im = in[7];
     // Every lane: one update, in a loop the compiler vectorises.
-    unsigned char any = 0;
+    Flag any = 0;
 #pragma omp simd reduction(| : any)
     for (size_t j = 0; j < kBlock; ++j) {
       const T kt = kScalarParams ? k0 : ikt[j], Ci = kScalarParams ? C0 : iC[j],
