@@ -203,14 +203,14 @@ def test_checkpointed_segments_match(vehicle, soil, iso_c_roads):
 
 
 def test_block_length_divides_the_road():
-    """The forward scan runs in blocks of a divisor of n in BLOCK_RANGE, or in one scan."""
-    from jaxsus._simulate import BLOCK_RANGE, _block_length
+    """The forward scan runs in blocks of the largest divisor of n in 50-200 that is
+    below n, or in one scan (None). Expected values worked out by hand."""
+    from jaxsus._simulate import _block_length
 
-    lo, hi = BLOCK_RANGE
-    for n in (2000, 10_000, 600, 7 * 53, 997, 101, 2, 1):
-        b = _block_length(n)
-        divisors = [d for d in range(lo, min(hi, n - 1) + 1) if n % d == 0]
-        assert b == (max(divisors) if divisors else None), n
+    expected = {10_000: 200, 2000: 200, 1500: 150, 600: 200, 371: 53,  # 371 = 7 x 53
+                150: 75, 100: 50, 997: None, 101: None, 60: None, 2: None, 1: None}
+    for n, b in expected.items():
+        assert _block_length(n) == b, n
 
 
 @pytest.mark.parametrize("n", [2000, 1500])  # blocks of 200 and of 150 periods
