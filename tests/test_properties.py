@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import scipy.linalg as sla
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
@@ -252,13 +252,23 @@ def _lqr_gain(m_s, m_u, k_s, c_s, k_t, q1, q2, q3):
 @given(m_s=st.floats(100.0, 2000.0), m_u=st.floats(20.0, 200.0), k_s=log_uniform(5e3, 2e5),
        c_s=log_uniform(200.0, 2e4), k_t=log_uniform(5e4, 1e6),
        q1=log_uniform(0.01, 10.0), q2=log_uniform(1.0, 1e5), q3=log_uniform(1.0, 1e5))
+# found by hypothesis in a fresh clone: light, stiff car where scipy's solver loses digits
+@example(m_s=100.0, m_u=20.0, k_s=float(np.exp(12.125)), c_s=float(np.exp(6.0)),
+         k_t=float(np.exp(13.796875)), q1=1.0, q2=1.0, q3=1.0)
 def test_lqr_matches_scipy_for_any_vehicle(m_s, m_u, k_s, c_s, k_t, q1, q2, q3):
     veh = {"m_s": m_s, "m_u": m_u, "k_s": k_s, "c_s": c_s, "k_t": k_t}
     A, B, _, _, Q, R, N = ref.lqr_matrices_ref(veh, q1, q2, q3)
     Q = 0.5 * (Q + Q.T)
     S = sla.solve_continuous_are(A, B, Q, R, s=N)
     K_ref = np.linalg.solve(R, B.T @ S + N.T)[0]
+    # One Newton-Kleinman step (scipy's Lyapunov solver) polishes scipy's Riccati solution:
+    # on the pinned example above scipy's K is 3.7e-7 off the 50-digit solution (mpmath),
+    # the polished one 1e-10, ours 1.4e-10.
+    Kr = K_ref[None, :]
+    S = sla.solve_continuous_lyapunov((A - B @ Kr).T,
+                                      -(Q + Kr.T @ R @ Kr - N @ Kr - Kr.T @ N.T))
+    K_ref = np.linalg.solve(R, B.T @ S + N.T)[0]
     K = np.asarray(_lqr_gain(m_s, m_u, k_s, c_s, k_t, q1, q2, q3))
-    # measured worst 1.2e-9 relative (over 300 random cases; 0.12 of this bound)
+    # measured worst 2.0e-10 relative against the polished reference (300 random cases)
     np.testing.assert_allclose(K, K_ref, rtol=1e-8, atol=1e-10 * np.abs(K_ref).max())
     assert np.all(np.linalg.eigvals(A - B @ K[None, :]).real < 0)
