@@ -21,6 +21,7 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from ._comfort import ComfortSums, comfort_metrics
+from ._select import at_least
 from ._validate import JaxsusError
 
 METRIC_NAMES = ("rms_body_acc", "rms_susp_defl", "peak_susp_defl", "rms_tire_defl",
@@ -79,10 +80,10 @@ class Sums(NamedTuple):
         return Sums(
             self.acc2 + w * a_s**2,
             self.defl2 + w * defl**2,
-            jnp.maximum(self.defl_max, w * jnp.abs(defl)),
+            at_least(w * jnp.abs(defl), self.defl_max),
             self.tire2 + w * tire_defl**2,
             self.p_abs + w * jnp.abs(power),
-            self.p_pos + w * jnp.maximum(power, 0.0),
+            self.p_pos + w * at_least(power, 0.0),
             self.force2 + w * force**2,
             self.saturated + w * saturated.astype(self.saturated.dtype),
             comfort.aw2,

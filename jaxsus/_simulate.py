@@ -7,6 +7,7 @@ transformation of this function, not a copy of it.
 from __future__ import annotations
 
 import math
+from functools import partial
 
 import equinox as eqx
 import jax
@@ -42,15 +43,28 @@ def _cast(model: Model, dtype) -> Model:
     static to `filter_jit`, recompiling for every new value.
     """
 
-    def cast(x):
+    def needs_cast(x):
         if isinstance(x, (bool, np.bool_)):
-            return x
-        if isinstance(x, (float, int, np.number)) or eqx.is_inexact_array(x) or (
-                isinstance(x, (np.ndarray, jax.Array)) and jnp.issubdtype(x.dtype, jnp.integer)):
-            return jnp.asarray(x).astype(dtype)
-        return x
+            return False
+        if isinstance(x, jax.Array) and x.dtype == dtype and not x.weak_type:
+            return False  # already right
+        return isinstance(x, (float, int, np.number)) or eqx.is_inexact_array(x) or (
+            isinstance(x, (np.ndarray, jax.Array)) and jnp.issubdtype(x.dtype, jnp.integer))
 
-    return jax.tree.map(cast, model)
+    leaves, treedef = jax.tree.flatten(model)
+    todo = [i for i, x in enumerate(leaves) if needs_cast(x)]
+    if todo:
+        # One jitted call for all of them: outside jit (e.g. under an unjitted `jax.grad`)
+        # each cast would be dispatched on its own, about 20 ms a call for the 25 leaves.
+        for i, x in zip(todo, _astype_all(tuple(leaves[i] for i in todo), jnp.dtype(dtype)),
+                        strict=True):
+            leaves[i] = x
+    return jax.tree.unflatten(treedef, leaves)
+
+
+@partial(jax.jit, static_argnums=1)
+def _astype_all(arrays, dtype):
+    return tuple(jnp.asarray(a).astype(dtype) for a in arrays)
 
 
 def advance(model: Model, state, z_r, weights=None, trajectory: bool = False):
@@ -121,6 +135,9 @@ def _scan_one(model: Model, z_r, trajectory: bool, segment: int | None, names=No
 
 NONFINITE_MESSAGE = ("jaxsus.simulate: non-finite metrics (the run diverged: check dt, gains "
                      "and ranges)")
+
+
+_all_finite = jax.jit(Metrics.all_finite)  # one dispatch, not one per metric
 
 
 def _check_finite(metrics):
@@ -203,7 +220,7 @@ def simulate(model: Model, roads, *, metrics=None, trajectory: bool = False,
             # path, where a host callback raising on one device deadlocks the others.
             if mesh is None:
                 metrics = _check_finite(metrics)
-        elif not bool(metrics.all_finite()):
+        elif not bool(_all_finite(metrics)):
             raise JaxsusError(NONFINITE_MESSAGE)
     t = model.dt * jnp.arange(roads.shape[-1], dtype=roads.dtype)
     return SimResult(metrics=metrics, trajectory=obs, t=t)

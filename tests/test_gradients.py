@@ -125,3 +125,61 @@ def test_gradient_on_a_nearly_flat_road():
         return _metric_vector(jaxsus.simulate(m, road).metrics)
 
     _check(f, [2500.0, 40e3], rtol=1e-5, rel_step=3e-3)
+
+
+# --- the step's clipping (jaxsus/_select.py) --------------------------------------------
+
+_EDGES = [np.nan, -np.inf, -2.0, -0.0, 0.0, 0.3, 0.5, 1.0, 1.5, np.inf]
+
+
+def test_select_clipping_has_jnps_values():
+    """clip / at_most / at_least give jnp.clip / minimum / maximum's values, NaN and inf
+    included, in both float widths."""
+    from jaxsus._select import at_least, at_most, clip
+
+    for dtype in (jnp.float64, jnp.float32):
+        big = float(jnp.finfo(dtype).max)
+        x = jnp.asarray(_EDGES + [-big, big], dtype)
+        for ours, ref in ((clip(x, 0.0, 1.0), jnp.clip(x, 0.0, 1.0)),
+                          (at_most(x, 0.5), jnp.minimum(x, 0.5)),
+                          (at_least(x, 0.5), jnp.maximum(x, 0.5))):
+            assert ours.dtype == dtype
+            np.testing.assert_array_equal(np.asarray(ours), np.asarray(ref))
+
+
+def test_select_clipping_gradients_match_finite_differences():
+    """Away from the limits the derivative is 1 inside and 0 outside (central differences);
+    bounds that are arrays get theirs where they are the answer."""
+    from jaxsus._select import at_least, at_most, clip
+
+    x = jnp.array([-2.0, 0.3, 0.7, 1.5])
+    lo, hi = jnp.float64(0.0), jnp.float64(1.0)
+    for f in (lambda x, lo, hi: clip(x, lo, hi), lambda x, lo, hi: at_most(x, hi),
+              lambda x, lo, hi: at_least(x, lo)):
+        g = jax.vmap(jax.grad(f, argnums=(0, 1, 2)), in_axes=(0, None, None))(x, lo, hi)
+        h = 1e-6
+        for k in range(3):
+            def shifted(s, k=k, f=f):
+                a = [x, lo, hi]
+                a[k] = a[k] + s
+                return np.asarray(f(*a))
+            fd = (shifted(h) - shifted(-h)) / (2 * h)
+            np.testing.assert_allclose(np.asarray(g[k]), fd, atol=1e-9)
+
+
+def test_clip_gradient_stores_one_mask():
+    """Reverse mode through a clip of a per-lane scalar (as in the step) stores one boolean
+    mask (lo < x < hi), where jnp.clip stores its tie weights as float arrays."""
+    from jax._src.ad_checkpoint import saved_residuals
+
+    from jaxsus._select import clip
+
+    def computed(f):  # residuals computed by the function (not its inputs or constants)
+        return [r for r, why in saved_residuals(f, 0.7, 2.0)
+                if not why.startswith(("from the argument", "from a literal", "from a constant"))
+                and r.shape == ()]
+
+    ours = computed(lambda x, s: clip(s * x, 0.0, 1.0) * s)
+    ref = computed(lambda x, s: jnp.clip(s * x, 0.0, 1.0) * s)
+    assert [r.dtype for r in ours if r.dtype == jnp.bool_] == [jnp.bool_]
+    assert sum(r.dtype != jnp.bool_ for r in ours) < sum(r.dtype != jnp.bool_ for r in ref)

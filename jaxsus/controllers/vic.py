@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from .._select import at_most, clip
 from .._validate import JaxsusError, check_nonnegative, check_positive, is_concrete, read_json
 from ._base import AbstractController, Deviation
 
@@ -88,15 +89,17 @@ class VIC(AbstractController):
         and body mass m_s (kg, the lower end of the default M_range)."""
         # Bound the inputs far beyond any physical run (1 km, 1e6 m/s^2): the products
         # with the gains then stay finite, so inf - inf never turns an impedance into NaN.
-        d = jnp.minimum(d, MAX_DEFLECTION)
-        a = jnp.minimum(a, MAX_ACCELERATION)
+        d = at_most(d, MAX_DEFLECTION)
+        a = at_most(a, MAX_ACCELERATION)
+        dd = d - self.delta_ref  # once: the gradient stores each difference it sees
         K_d = self.K_base + self.alpha * d
-        M_d = self.M_base + self.beta * a - self.gamma * (d - self.delta_ref)
-        C_d = self.C_base - self.lambda_ * (d - self.delta_ref) + self.epsilon * (a - self.a_ref)
+        M_d = self.M_base + self.beta * a - self.gamma * dd
+        C_d = self.C_base - self.lambda_ * dd + self.epsilon * (a - self.a_ref)
         M_lo, M_hi = (m_s, DEFAULT_M_MAX) if self.M_range is None else self.M_range
-        M_d = jnp.clip(M_d, M_lo, M_hi)
-        C_d = jnp.clip(C_d, self.C_range[0], self.C_range[1])
-        K_d = jnp.clip(K_d, self.K_range[0], self.K_range[1])
+        # One select per limit (`_select.py`): the gradient stores a mask, not tie weights.
+        M_d = clip(M_d, M_lo, M_hi)
+        C_d = clip(C_d, self.C_range[0], self.C_range[1])
+        K_d = clip(K_d, self.K_range[0], self.K_range[1])
         return M_d, C_d, K_d
 
     def force(self, vehicle, x: Deviation, memory):
