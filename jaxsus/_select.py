@@ -2,10 +2,10 @@
 
 `jnp.minimum`, `jnp.maximum` and `jnp.clip` differentiate by splitting the
 derivative evenly at a tie, and for that the reverse pass stores several arrays
-per operation (equality masks, the tie weights). In the simulation's step these
-were 12 of the 28 values the gradient stored per road and period. A select
-stores one mask. Values are identical; only the derivative at an exact tie
-differs (it goes to one side whole), a set of measure zero.
+per operation (equality masks, the tie weights) and computes the weights with
+divisions. A select stores one mask and needs no weights. Values are identical;
+only the derivative at an exact tie differs (it goes to one side whole), a set
+of measure zero.
 """
 
 from __future__ import annotations

@@ -134,9 +134,17 @@ def step(model: Model, state: State, z_r, weight=1.0) -> tuple[State, Observatio
     veh = model.vehicle
     dev = Deviation(z_s=y[0] - state.z_s0, v_s=y[1], z_u=y[2] - state.z_s0, v_u=y[3],
                     z_r=z_r - state.z_r0)
-    u = model.controller.force(veh, dev, state.memory)
     act = model.actuator
-    u_s, saturated = act.limit(u, y[1] - y[3])
+
+    def command(dev, memory, v_rel):  # the controller's command and the actuator's limits
+        u = model.controller.force(veh, dev, memory)
+        return (u, *act.limit(u, v_rel))
+
+    # Checkpointed: reverse mode keeps the command's few inputs and recomputes the rest
+    # (cheap) instead of storing every intermediate per road and period (VIC: 19 of
+    # them). No effect on the forward pass; inside the scan CSE cannot undo it.
+    u, u_s, saturated = jax.checkpoint(command, prevent_cse=False)(dev, state.memory,
+                                                                   y[1] - y[3])
 
     def force_at(t):
         return act.force_at(state.F_a, u_s, t)
