@@ -183,3 +183,30 @@ def test_clip_gradient_stores_one_mask():
     ref = computed(lambda x, s: jnp.clip(s * x, 0.0, 1.0) * s)
     assert [r.dtype for r in ours if r.dtype == jnp.bool_] == [jnp.bool_]
     assert sum(r.dtype != jnp.bool_ for r in ours) < sum(r.dtype != jnp.bool_ for r in ref)
+
+
+def test_gradient_recomputes_the_command_rather_than_storing_it():
+    """The step checkpoints the controller's command: reverse mode keeps its inputs and
+    recomputes it, so no intermediate of the command (VIC: its impedances, limits and
+    ratios) is among the values stored per period; the gradient itself is checked
+    against finite differences above."""
+    from jax._src.ad_checkpoint import saved_residuals
+
+    from jaxsus._simulate import _cast
+    from jaxsus._step import init_state, step
+
+    model = _cast(jaxsus.Model(controller=jaxsus.VIC()), jnp.float64)
+    names = ("C_base", "M_base", "K_base", "alpha", "beta", "gamma", "lambda_", "epsilon")
+    p0 = tuple(getattr(model.controller, n) for n in names)
+    state = init_state(model, jnp.zeros(()))
+
+    def one_period(p, st):
+        m = eqx.tree_at(lambda m: tuple(getattr(m.controller, n) for n in names), model,
+                        tuple(p))
+        new, _ = step(m, st, jnp.asarray(0.01))
+        return new.y, new.memory, new.sums.acc2
+
+    stored = [why for _, why in saved_residuals(one_period, p0, state)]
+    assert stored  # the period does store something (its contact gains, say)
+    command = ("(VIC.force)", "(VIC.impedance)", "_select.py")
+    assert not [why for why in stored if any(c in why for c in command)], stored
