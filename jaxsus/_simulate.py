@@ -55,7 +55,7 @@ def _cast(model: Model, dtype) -> Model:
     todo = [i for i, x in enumerate(leaves) if needs_cast(x)]
     if todo:
         # One jitted call for all of them: outside jit (e.g. under an unjitted `jax.grad`)
-        # each cast would be dispatched on its own, about 20 ms a call for the 25 leaves.
+        # each cast would be dispatched on its own, about 17 ms a call for the 25 leaves.
         for i, x in zip(todo, _astype_all(tuple(leaves[i] for i in todo), jnp.dtype(dtype)),
                         strict=True):
             leaves[i] = x

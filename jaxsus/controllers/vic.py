@@ -91,12 +91,12 @@ class VIC(AbstractController):
         # with the gains then stay finite, so inf - inf never turns an impedance into NaN.
         d = at_most(d, MAX_DEFLECTION)
         a = at_most(a, MAX_ACCELERATION)
-        dd = d - self.delta_ref  # once: the gradient stores each difference it sees
+        dd = d - self.delta_ref  # once, for M_d and C_d
         K_d = self.K_base + self.alpha * d
         M_d = self.M_base + self.beta * a - self.gamma * dd
         C_d = self.C_base - self.lambda_ * dd + self.epsilon * (a - self.a_ref)
         M_lo, M_hi = (m_s, DEFAULT_M_MAX) if self.M_range is None else self.M_range
-        # One select per limit (`_select.py`): the gradient stores a mask, not tie weights.
+        # One select per limit (`_select.py`): its derivative is a mask, not tie weights.
         M_d = clip(M_d, M_lo, M_hi)
         C_d = clip(C_d, self.C_range[0], self.C_range[1])
         K_d = clip(K_d, self.K_range[0], self.K_range[1])
