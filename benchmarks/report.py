@@ -298,8 +298,8 @@ def _headline(R):
             rows.append((f"{name} vs numba_batch, max rel. metric difference (float64)", "",
                          f"{q['rel_diff_vs_numba']:.1e}", "", "", ""))
     for g in R["grad"]:
-        if "skipped" in g or g["K"] != cfg["grad_headline_K"]:
-            continue
+        if "skipped" in g or g["K"] not in (cfg["grad_headline_K"], None):
+            continue  # the headline K, and the default (no remat, as in the README)
         rows.append((f"gradient / forward time, remat_segment={g['K']}, {_devs(g['n_dev'])}",
                      f"{g['grad']['best_s']:.2f} s", f"forward {g['forward']['best_s']:.2f} s",
                      f"{g['grad_over_forward']:.2f} x", f"<= {_g(T['grad_over_forward'])} x",

@@ -139,18 +139,20 @@ def run_benchmark(quick, device_counts, out_dir):
                     f"no-remat gradient needs ~{need_gb:.1f} GB, {avail:.1f} GB available")})
                 log(f"skipping no-remat gradient: {R['grad'][-1]['skipped']}")
                 continue
-            head = K == cfg["grad_headline_K"]  # also with metrics=CORE_METRICS
+            head = K == cfg["grad_headline_K"]
+            # the headline and the default (no remat) also with metrics=CORE_METRICS
             n_proc = cfg["processes"] if head else 1
             runs = [run.run("grad", {"roads": grad_path, "n_dev": n, "K": K,
                                      "n_roads": cfg["grad_n_roads"],
                                      "n_steps": cfg["grad_n_steps"],
-                                     "repeats": cfg["grad_repeats"], "core": head},
+                                     "repeats": cfg["grad_repeats"],
+                                     "core": head or K is None},
                             f"gradient remat_segment={K}, {n} device(s), "
                             f"{cfg['grad_n_roads']} x {cfg['grad_n_steps']}"
-                            f"{' (all metrics, core)' if head else ''}"
+                            f"{' (all metrics, core)' if head or K is None else ''}"
                             f" (process {i + 1}/{n_proc})", n_dev=n)
                     for i in range(n_proc)]
-            suffixes = ("", "_core") if head else ("",)
+            suffixes = ("", "_core") if head or K is None else ("",)
             res = _best_of_processes(runs, [p + s for s in suffixes for p in ("forward", "grad")])
             for s in suffixes:
                 res["grad_over_forward" + s] = (res["grad" + s]["best_s"]

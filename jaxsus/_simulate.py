@@ -95,42 +95,95 @@ def _block_length(n: int) -> int | None:
     return next((b for b in range(min(hi, n - 1), lo - 1, -1) if n % b == 0), None)
 
 
-def _scan_one(model: Model, z_r, trajectory: bool, segment: int | None, names=None):
+def _periods(model: Model, z_r, trajectory: bool, block: int | None, remat: bool):
+    """The state after every period of one road, and the observations (or None).
+
+    `block` None: one plain scan. Else the road in blocks of `block` periods, each read
+    by index from the road itself: scanning the road directly would make a batched
+    (vmapped) scan transpose the whole batch into a fresh (steps, roads) array first; a
+    block's transposed copy is small and reused. `remat`: each block is checkpointed,
+    so the gradient stores only block boundaries and recomputes each block, and memory
+    grows like n/block + block. A padded last block (remat only: forward blocks divide
+    n) gets weight 0 in the sums.
+    """
     n = z_r.shape[0]
     state = init_state(model, z_r[0])
-    remat = segment is not None and segment < n
-    block = segment if remat else _block_length(n)
-
     if block is None:
-        state, obs = advance(model, state, z_r, trajectory=trajectory)
-    else:
-        # The road in blocks of `block` periods, each read by index from the road itself.
-        # Scanning the road directly would make a batched (vmapped) scan transpose the
-        # whole batch into a fresh (steps, roads) array first; a block's transposed copy
-        # is small and reused. Remat (`segment`): each block is checkpointed, so the
-        # gradient stores only block boundaries and recomputes each block, and memory
-        # grows like n/segment + segment. A padded last block (remat only: forward
-        # blocks divide n) gets weight 0 in the sums.
-        n_blk = math.ceil(n / block)
-        pad = n_blk * block - n
-        zr_p = z_r if not pad else jnp.concatenate([z_r, jnp.full((pad,), z_r[-1], z_r.dtype)])
+        return advance(model, state, z_r, trajectory=trajectory)
+    n_blk = math.ceil(n / block)
+    pad = n_blk * block - n
+    zr_p = z_r if not pad else jnp.concatenate([z_r, jnp.full((pad,), z_r[-1], z_r.dtype)])
 
-        def blk_body(st, i):
-            zr = jax.lax.dynamic_slice_in_dim(zr_p, i * block, block)
-            w = None if not pad else (i * block + jnp.arange(block) < n).astype(z_r.dtype)
-            return advance(model, st, zr, w, trajectory=trajectory)
+    def blk_body(st, i):
+        zr = jax.lax.dynamic_slice_in_dim(zr_p, i * block, block)
+        w = None if not pad else (i * block + jnp.arange(block) < n).astype(z_r.dtype)
+        return advance(model, st, zr, w, trajectory=trajectory)
 
-        if remat:
-            blk_body = jax.checkpoint(blk_body)
-        state, obs = jax.lax.scan(blk_body, state, jnp.arange(n_blk))
-        if trajectory:
-            obs = jax.tree.map(lambda a: a.reshape(-1)[:n], obs)
-    metrics = Metrics.from_sums(state.sums, n, model.dt)
+    if remat:
+        blk_body = jax.checkpoint(blk_body)
+    state, obs = jax.lax.scan(blk_body, state, jnp.arange(n_blk))
+    if trajectory:
+        obs = jax.tree.map(lambda a: a.reshape(-1)[:n], obs)
+    return state, obs
+
+
+def _metrics_of_road(model: Model, z_r, trajectory: bool, block: int | None, remat: bool,
+                     names):
+    state, obs = _periods(model, z_r, trajectory, block, remat)
+    metrics = Metrics.from_sums(state.sums, z_r.shape[0], model.dt)
     if names is not None:
         # A left-out metric is not an output of the compiled program, so dead-code
         # elimination drops its work from the scan (e.g. the whole Wk filter).
         metrics = metrics.select(names)
     return metrics, obs
+
+
+@eqx.filter_custom_jvp
+def _blocks_forward(model, z_r, *, trajectory, block, names):
+    """The forward in blocks of `block` periods; its derivatives through one plain scan.
+
+    The two compute the same values, operation for operation (tests/test_dynamics.py).
+    Blocks speed up the forward, but they slow reverse mode without remat: every block's
+    stored values would be copied into the whole run's arrays and back out again
+    (1.4 x slower at 1024 roads x 10 s; docs/performance.md). A plain scan writes them
+    in place.
+    """
+    return _metrics_of_road(model, z_r, trajectory, block, False, names)
+
+
+@_blocks_forward.def_jvp
+def _blocks_forward_jvp(primals, tangents, *, trajectory, block, names):
+    # Differentiate only the leaves that have a tangent (None: a symbolic zero), so no
+    # zero tangent is propagated through the scan.
+    is_none = lambda x: x is None  # noqa: E731
+    p_leaves, treedef = jax.tree.flatten(primals, is_leaf=is_none)
+    t_leaves = jax.tree.leaves(tangents, is_leaf=is_none)
+    live = [i for i, t in enumerate(t_leaves) if t is not None]
+
+    def plain(*x):
+        leaves = list(p_leaves)
+        for i, xi in zip(live, x, strict=True):
+            leaves[i] = xi
+        model, z_r = jax.tree.unflatten(treedef, leaves)
+        metrics, obs = _metrics_of_road(model, z_r, trajectory, None, False, names)
+        if trajectory:
+            # The blocked forward's reshape, a no-op on the values: under jit(vmap), JAX
+            # (0.10) returns the observations with the batch axis misplaced when the
+            # rule's outputs are batched along another axis than the function's.
+            obs = jax.tree.map(lambda a: a.reshape(-1, block).reshape(-1), obs)
+        return metrics, obs
+
+    return jax.jvp(plain, [p_leaves[i] for i in live], [t_leaves[i] for i in live])
+
+
+def _scan_one(model: Model, z_r, trajectory: bool, segment: int | None, names=None):
+    n = z_r.shape[0]
+    if segment is not None and segment < n:
+        return _metrics_of_road(model, z_r, trajectory, segment, True, names)
+    block = _block_length(n)
+    if block is None:
+        return _metrics_of_road(model, z_r, trajectory, None, False, names)
+    return _blocks_forward(model, z_r, trajectory=trajectory, block=block, names=names)
 
 
 NONFINITE_MESSAGE = ("jaxsus.simulate: non-finite metrics (the run diverged: check dt, gains "

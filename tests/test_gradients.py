@@ -210,3 +210,60 @@ def test_gradient_recomputes_the_command_rather_than_storing_it():
     assert stored  # the period does store something (its contact gains, say)
     command = ("(VIC.force)", "(VIC.impedance)", "_select.py")
     assert not [why for why in stored if any(c in why for c in command)], stored
+
+
+def _scan_depth(jaxpr) -> int:
+    """The deepest nesting of `scan`s in a jaxpr (through jit, custom rules, loops, conds)."""
+    def subs(v):
+        if isinstance(v, jax.extend.core.ClosedJaxpr):
+            yield v.jaxpr
+        elif isinstance(v, jax.extend.core.Jaxpr):
+            yield v
+        elif isinstance(v, (tuple, list)):
+            for x in v:
+                yield from subs(x)
+
+    best = 0
+    for eqn in jaxpr.eqns:
+        inner = max((_scan_depth(j) for v in eqn.params.values() for j in subs(v)), default=0)
+        best = max(best, inner + (eqn.primitive.name == "scan"))
+    return best
+
+
+def test_derivatives_of_the_blocked_forward_go_through_one_plain_scan(iso_c_roads):
+    """Without remat the forward reads the road in blocks (a scan of scans), but its
+    derivatives (jvp, and so grad) run one plain scan: blocks would copy every stored
+    value twice in reverse mode. Values, trajectories and tangents are those of the
+    blocked run and of the checkpointed (remat) path, which has no custom rule."""
+    model = jaxsus.Model(terrain=jaxsus.get_soil("sandy_loam_15"), controller=jaxsus.VIC())
+    roads = iso_c_roads[:3, :1000]  # blocks of 200 periods
+
+    def run(c, **kw):
+        m = eqx.tree_at(lambda m: m.controller.C_base, model, c)
+        return jaxsus.simulate(m, roads, trajectory=True, **kw)
+
+    c0, t0 = jnp.float64(2500.0), jnp.float64(1.0)
+    assert _scan_depth(jax.make_jaxpr(run)(c0).jaxpr) == 2
+    assert _scan_depth(jax.make_jaxpr(lambda c, t: jax.jvp(run, (c,), (t,)))(c0, t0).jaxpr) == 1
+
+    ref = run(c0)
+    out, tan = jax.jit(lambda c, t: jax.jvp(run, (c,), (t,)))(c0, t0)
+    for k in ref.metrics.names:  # rounding: XLA fuses the jvp program differently (the Wk
+        # high pass amplifies it to ~4e-14 in the comfort metrics)
+        np.testing.assert_allclose(np.asarray(getattr(out.metrics, k)),
+                                   np.asarray(getattr(ref.metrics, k)), rtol=2e-13)
+    for x, y in zip(jax.tree.leaves(out.trajectory), jax.tree.leaves(ref.trajectory),
+                    strict=True):
+        assert x.shape == y.shape == roads.shape  # under jit(vmap): see _blocks_forward_jvp
+        # rounding only (the Wk-weighted a_w: ~3e-12 of its largest value)
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-12,
+                                   atol=1e-11 * float(np.max(np.abs(y))))
+    _, tan_remat = jax.jit(lambda c, t: jax.jvp(lambda c: run(c, remat_segment=300),
+                                                (c,), (t,)))(c0, t0)
+    for k in ref.metrics.names:
+        np.testing.assert_allclose(np.asarray(getattr(tan.metrics, k)),
+                                   np.asarray(getattr(tan_remat.metrics, k)), rtol=1e-10,
+                                   atol=1e-300)
+    np.testing.assert_allclose(np.asarray(tan.trajectory.a_s),
+                               np.asarray(tan_remat.trajectory.a_s), rtol=1e-10,
+                               atol=1e-14 * float(np.max(np.abs(tan_remat.trajectory.a_s))))
