@@ -267,3 +267,18 @@ def test_derivatives_of_the_blocked_forward_go_through_one_plain_scan(iso_c_road
     np.testing.assert_allclose(np.asarray(tan.trajectory.a_s),
                                np.asarray(tan_remat.trajectory.a_s), rtol=1e-10,
                                atol=1e-14 * float(np.max(np.abs(tan_remat.trajectory.a_s))))
+
+
+def test_no_second_derivative_on_soft_soil():
+    """README: first derivatives only; on soft soil a second derivative fails with a clear
+    error (the contact solve's derivative rule is not differentiable), not a wrong number."""
+    roads = jaxsus.generate_roads(0, jaxsus.iso_road(), 2, 400, 1e-3)
+
+    def f(c):
+        m = jaxsus.Model(terrain=jaxsus.get_soil("sandy_loam_15"), controller=jaxsus.VIC())
+        m = eqx.tree_at(lambda m: m.controller.C_base, m, c)
+        return jnp.mean(jaxsus.simulate(m, roads).metrics.rms_body_acc)
+
+    assert np.isfinite(float(jax.grad(f)(2500.0)))
+    with pytest.raises(ValueError, match="differentiat"):
+        jax.grad(jax.grad(f))(2500.0)
