@@ -140,19 +140,20 @@ def run_benchmark(quick, device_counts, out_dir):
                 log(f"skipping no-remat gradient: {R['grad'][-1]['skipped']}")
                 continue
             head = K == cfg["grad_headline_K"]
-            # the headline and the default (no remat) also with metrics=CORE_METRICS
+            core = head or K is None  # the headline and the default (no remat) also with
+            # metrics=CORE_METRICS
             n_proc = cfg["processes"] if head else 1
             runs = [run.run("grad", {"roads": grad_path, "n_dev": n, "K": K,
                                      "n_roads": cfg["grad_n_roads"],
                                      "n_steps": cfg["grad_n_steps"],
                                      "repeats": cfg["grad_repeats"],
-                                     "core": head or K is None},
+                                     "core": core},
                             f"gradient remat_segment={K}, {n} device(s), "
                             f"{cfg['grad_n_roads']} x {cfg['grad_n_steps']}"
-                            f"{' (all metrics, core)' if head or K is None else ''}"
+                            f"{' (all metrics, core)' if core else ''}"
                             f" (process {i + 1}/{n_proc})", n_dev=n)
                     for i in range(n_proc)]
-            suffixes = ("", "_core") if head or K is None else ("",)
+            suffixes = ("", "_core") if core else ("",)
             res = _best_of_processes(runs, [p + s for s in suffixes for p in ("forward", "grad")])
             for s in suffixes:
                 res["grad_over_forward" + s] = (res["grad" + s]["best_s"]
