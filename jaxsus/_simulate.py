@@ -145,8 +145,8 @@ def _blocks_forward(model, z_r, *, trajectory, block, names):
     The two compute the same values, operation for operation (tests/test_dynamics.py).
     Blocks speed up the forward, but they slow reverse mode without remat: every block's
     stored values would be copied into the whole run's arrays and back out again
-    (1.4 x slower at 1024 roads x 10 s; docs/performance.md). A plain scan writes them
-    in place.
+    (1024 roads x 10 s: 1.4-1.7 x slower under jit, about 1.1 x unjitted;
+    docs/performance.md, Update 7). A plain scan writes them in place.
     """
     return _metrics_of_road(model, z_r, trajectory, block, False, names)
 
