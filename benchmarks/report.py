@@ -97,7 +97,7 @@ def summarize(R, device_counts):
                 for k in g0["grads"]) for g in gr)
     recompiled = []
     for n in fw:
-        for d in ("float64", "float32", "float64_core", "float64_unsharded"):
+        for d in ("float64", "float32", "float64_core", "float64_unsharded", "float64_unplaced"):
             if d in fw[n] and fw[n][d]["recompiled_on_later_calls"]:
                 recompiled.append(f"forward {d} {n} dev")
     for g in gr:
@@ -324,6 +324,11 @@ def _headline(R):
         ss = S["sharded_vs_unsharded"]["in_process"]
         rows.append((f"scale-out: {_devs(top)} / {_devs(one)}, main batch",
                      f"{S['scaleout_speedup']:.2f} x", "", "", "", ""))
+        if "float64_unplaced" in fw[top]:  # older json: the roads were copied every call
+            un = fw[top]["float64_unplaced"]["throughput"]
+            rows.append((f"forward float64, {_devs(top)}, roads passed on one device (copied "
+                         "onto the devices every call; M road-steps/s)", f"{un / M:.2f}",
+                         f"placed once: {f64_top / M:.2f}", f"{un / f64_top:.2f} x", "", ""))
         bits = "bit-identical" if ss["bit_identical"] else "not bit-identical"
         rows.append(("sharded vs unsharded, max rel. metric difference",
                      f"{ss['max_rel_diff']:.1e} ({bits})", "", "", "~1e-15",
@@ -384,6 +389,10 @@ def _forward(R):
                  f"same process (same machine conditions); other rows against numba_batch {thr_n} "
                  "thr in its own process. numpy_loop / solve_ivp 'best s' = extrapolated to the "
                  "whole batch.")
+    notes.append("jaxsus's roads are placed on its devices once, before timing "
+                 "(`jaxsus.shard_roads`; the 1-device runs' roads lie on their device from the "
+                 "start), as the peers' arrays lie in memory; the 'roads passed on one device' "
+                 "row times the copy onto the devices that simulate then makes on every call.")
     n_proc = cfg.get("processes", 1)
     if n_proc > 1:
         spread = "; ".join(

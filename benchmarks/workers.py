@@ -148,7 +148,9 @@ def worker_forward(a):
     runs = (("float64", "float64", None), ("float32", "float32", None),
             ("float64_core", "float64", jaxsus.CORE_METRICS))
     for key, dtype, sel in runs:
-        r = jax.block_until_ready(roads.astype(dtype))
+        # placed on the devices once, before timing, as the 1-device runs' roads are (and
+        # as the peers' arrays lie in memory); see "float64_unplaced" for the copy per call
+        r = jax.block_until_ready(jaxsus.shard_roads(roads.astype(dtype), devices))
         label = f"forward {key} {a['n_dev']} dev"
         # the compiled peers interleaved with the float64 calls only (the same peers for
         # both float64 runs: their best is over all these calls)
@@ -166,7 +168,13 @@ def worker_forward(a):
     if nb is not None:
         out["numba_interleaved"] = nb.summary()
         out["peers_interleaved"] = nb.summary_new_peers()
-    if a["n_dev"] > 1:  # the same process, unsharded (one device): must not change results
+    if a["n_dev"] > 1:
+        # roads on one device, so every sharded call first copies them onto the devices
+        _, out["float64_unplaced"] = _jax_calls(
+            lambda: jaxsus.simulate(model, roads, devices=devices), 1 + a["repeats"],
+            f"forward float64, roads on device 0 (copied every call) {a['n_dev']} dev", comp,
+            size)
+        # the same process, unsharded (one device): must not change results
         res, out["float64_unsharded"] = _jax_calls(
             lambda: jaxsus.simulate(model, roads, devices=None), 1 + a["repeats"],
             "forward float64 unsharded (devices=None)", comp, size)
@@ -190,7 +198,7 @@ def worker_grad(a):
     import equinox as eqx
     import jax.numpy as jnp
 
-    roads = jnp.asarray(np.load(a["roads"])[:a["n_roads"], :a["n_steps"]])
+    roads = jaxsus.shard_roads(np.load(a["roads"])[:a["n_roads"], :a["n_steps"]], devices)
     size = roads.size
     K = a["K"]
     out = {"info": info, "K": K, "shape": list(roads.shape), "rss_before_mb": maxrss_mb()}
@@ -241,6 +249,8 @@ def worker_scaling(a):
     out = {"info": info, "n_steps": int(all_roads.shape[1]), "points": []}
     for b in a["batches"]:
         r = jnp.asarray(all_roads[:b])
+        if b % a["n_dev"] == 0:  # placed once, like the forward's roads
+            r = jaxsus.shard_roads(r, devices)
         _, s = _jax_calls(lambda r=r: jaxsus.simulate(model, r, devices=devices),
                           1 + a["repeats"], f"scaling {a['n_dev']} dev batch {b}", comp, r.size)
         out["points"].append({"batch": b, **s})

@@ -106,7 +106,11 @@ from ._step import (
     step as step,
 )
 from ._simulate import SimResult as SimResult, simulate as simulate
-from ._sharding import road_mesh as road_mesh, use_host_devices as use_host_devices
+from ._sharding import (
+    road_mesh as road_mesh,
+    shard_roads as shard_roads,
+    use_host_devices as use_host_devices,
+)
 from ._batches import (
     DEFAULT_BATCH_SIZE as DEFAULT_BATCH_SIZE,
     simulate_batches as simulate_batches,

@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
-from ._validate import JaxsusError
+from ._validate import JaxsusError, float_roads
 
 ROAD_AXIS = "roads"
 
@@ -46,6 +46,31 @@ def road_mesh(devices=None) -> Mesh:
     return Mesh(np.array(devs), (ROAD_AXIS,))
 
 
+def road_sharding(mesh: Mesh) -> NamedSharding:
+    """One block of roads per device of `mesh` (the batch axis split, time kept whole)."""
+    return NamedSharding(mesh, P(ROAD_AXIS))
+
+
+def place_roads(roads, mesh: Mesh):
+    """`roads` laid out one block per device of `mesh`, as `_run_sharded` reads them.
+
+    Roads already laid out so are used in place; others are copied once, here (numpy
+    straight from host memory). Left as they are: traced roads (the caller's jit places
+    them), a batch the device count does not divide (`_run_sharded` pads it first), and
+    any batch on a mesh over several hosts.
+    Placing them here rather than inside the compiled run is cheaper: 1024 roads x 10 s
+    on 2 CPU devices, 25 ms from numpy and 50 ms from one device, against 110-120 ms
+    through device 0 and the program's own resharding (docs/performance.md, Update 9).
+    """
+    if (is_traced(roads) or roads.shape[0] % mesh.devices.size
+            or any(d.process_index != jax.process_index() for d in mesh.devices.flat)):
+        return roads  # several hosts: each passes the whole batch, the program splits it
+    sharding = road_sharding(mesh)
+    if isinstance(roads, jax.Array) and roads.sharding.is_equivalent_to(sharding, roads.ndim):
+        return roads
+    return jax.device_put(roads, sharding)
+
+
 @eqx.filter_jit
 def _run_sharded(scan_batch, model, roads, trajectory, segment, mesh, *extra):
     """`scan_batch` (the vmapped scan), one block of roads per device (shard_map).
@@ -65,8 +90,33 @@ def _run_sharded(scan_batch, model, roads, trajectory, segment, mesh, *extra):
     spec = P(ROAD_AXIS)
     out = jax.shard_map(block, mesh=mesh, in_specs=(P(), spec), out_specs=spec,
                         check_vma=False)(
-        model, jax.lax.with_sharding_constraint(roads, NamedSharding(mesh, spec)))
+        model, roads)
     return jax.tree.map(lambda a: a[:n], out)
+
+
+def shard_roads(roads, devices="auto") -> jax.Array:
+    """Roads `(n_roads, n_steps)`, m, placed once where `simulate(..., devices=devices)` runs
+    them: for runs that reuse one batch (timing, tuning on fixed roads, several models).
+
+    `simulate` copies roads that lie elsewhere onto its devices on every call; on 2 CPU
+    devices, 1024 roads x 10 s, that copy is about a sixth of the forward's time. Roads
+    from here are used in place. `devices` as in `simulate`: "auto" (default; every local
+    device), None (the default device) or a list. Over several devices each holds one
+    block of roads, so `n_roads` must be a multiple of their number. Same values and
+    dtype as `jnp.asarray(roads)` (integer roads become the default float).
+    """
+    roads = float_roads(roads)
+    if roads.ndim != 2:
+        raise JaxsusError(f"roads must have shape (n_roads, n_steps), got {roads.shape}")
+    devs = resolve_devices(devices)
+    if devs is None or len(devs) == 1:
+        return jax.device_put(roads, None if devs is None else devs[0])
+    mesh = road_mesh(devs)
+    if roads.shape[0] % len(devs):
+        raise JaxsusError(f"n_roads ({roads.shape[0]}) must be a multiple of the number of "
+                          f"devices ({len(devs)}) to place the roads in blocks; simulate "
+                          "takes any count (it pads the batch on every call)")
+    return jnp.asarray(place_roads(roads, mesh))
 
 
 def is_traced(*trees) -> bool:

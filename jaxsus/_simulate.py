@@ -18,8 +18,8 @@ from jaxtyping import Array, Float
 from ._metrics import METRIC_NAMES, Metrics, check_metric_names
 from ._model import Model
 from ._step import Observation, init_state, step
-from ._sharding import is_traced, resolve_devices, road_mesh, run_sharded
-from ._validate import JaxsusError
+from ._sharding import is_traced, place_roads, resolve_devices, road_mesh, run_sharded
+from ._validate import JaxsusError, float_roads
 
 
 class SimResult(eqx.Module):
@@ -234,17 +234,14 @@ def simulate(model: Model, roads, *, metrics=None, trajectory: bool = False,
     - `devices`: where a batch runs. "auto" (default): sharded over all local
       devices when there are several (GPUs, or CPU devices made with
       `jaxsus.use_host_devices()`), else on the default device; None: never
-      shard; or a list of devices. Results do not depend on the choice.
+      shard; or a list of devices. Results do not depend on the choice. Roads
+      that lie elsewhere are copied onto the devices on every call (numpy roads
+      straight from host memory); for repeated runs on one batch, place it once
+      with `jaxsus.shard_roads(roads, devices)`.
 
     jit-compiled; differentiate with `jax.grad`, batch models with `jax.vmap`.
     """
-    if not isinstance(roads, jax.Array):
-        roads = np.asarray(roads)
-    if not jnp.issubdtype(roads.dtype, jnp.floating):
-        roads = roads.astype(jnp.result_type(float))
-    if isinstance(roads, np.ndarray) and not np.all(np.isfinite(roads)):
-        raise JaxsusError("roads contain NaN or inf")  # cheap host-side check
-    roads = jnp.asarray(roads)
+    roads = float_roads(roads)
     if roads.ndim not in (1, 2):
         raise JaxsusError(f"roads must have shape (n_steps,) or (n_roads, n_steps), "
                           f"got {roads.shape}")
@@ -254,15 +251,17 @@ def simulate(model: Model, roads, *, metrics=None, trajectory: bool = False,
         raise JaxsusError(f"remat_segment must be >= 1 or None, got {remat_segment}")
     names = check_metric_names(metrics)
     names = None if len(names) == len(METRIC_NAMES) else names  # all: nothing to drop
-    model = _cast(model, roads.dtype)
     seg = None if remat_segment is None else int(remat_segment)
     devs = resolve_devices(devices)
     mesh = None
     if roads.ndim == 2 and devs is not None:
         if len(devs) > 1:
             mesh = road_mesh(devs)
+            roads = place_roads(roads, mesh)  # numpy roads go straight to their devices
         elif not isinstance(devices, str):
             roads = jax.device_put(roads, devs[0])  # the computation follows its input
+    roads = jnp.asarray(roads)
+    model = _cast(model, roads.dtype)
     if mesh is None:
         metrics, obs = _simulate(model, roads, bool(trajectory), seg, names)
     else:

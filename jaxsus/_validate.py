@@ -23,6 +23,21 @@ def is_concrete(x) -> bool:
     return not isinstance(x, jax.core.Tracer)
 
 
+def float_roads(roads):
+    """Road elevations as numpy or a JAX array of a floating dtype (integers become the
+    default float). Numpy roads are checked for NaN and inf here, on the host, where it
+    is cheap; JAX arrays stay where they are (the run's finite check covers them)."""
+    import jax.numpy as jnp
+
+    if not isinstance(roads, jax.Array):
+        roads = np.asarray(roads)
+    if not jnp.issubdtype(roads.dtype, jnp.floating):
+        roads = roads.astype(jnp.result_type(float))
+    if isinstance(roads, np.ndarray) and not np.all(np.isfinite(roads)):
+        raise JaxsusError("roads contain NaN or inf")
+    return roads
+
+
 def _as_float(name: str, value) -> float | None:
     if not is_concrete(value):
         return None

@@ -71,3 +71,49 @@ def test_second_call_does_not_recompile(caplog, soil, devices):
     model2 = eqx.tree_at(lambda m: (m.controller.C_base, m.vehicle.k_s), model, (3000.0, 35e3))
     assert _count_compiles(caplog, lambda: jaxsus.simulate(model2, other, devices=devices)
                            .metrics) == 0
+
+
+def test_shard_roads_places_blocks_and_changes_no_result(soil):
+    roads = np.asarray(jaxsus.generate_roads(3, jaxsus.iso_road("D", 15.0), 4, 500, 1e-3))
+    model = jaxsus.Model(terrain=soil, controller=jaxsus.VIC())
+    placed = jaxsus.shard_roads(roads)
+    assert len(placed.sharding.device_set) == 2 and placed.dtype == roads.dtype
+    np.testing.assert_array_equal(np.asarray(placed), roads)
+    # one block of roads per device: each device holds 2 whole roads
+    assert [s.data.shape for s in placed.addressable_shards] == [(2, 500), (2, 500)]
+    # already placed: used in place, not copied again
+    from jaxsus._sharding import place_roads, road_mesh
+    assert place_roads(placed, road_mesh()) is placed
+    ref = jaxsus.simulate(model, roads, devices=None).metrics
+    for r in (placed, roads, jnp.asarray(roads)):  # placed; numpy; on one device
+        got = jaxsus.simulate(model, r).metrics
+        for k in jaxsus.METRIC_NAMES:  # measured: bitwise equal
+            np.testing.assert_allclose(np.asarray(getattr(got, k)),
+                                       np.asarray(getattr(ref, k)), rtol=1e-14, atol=0)
+    one = jaxsus.shard_roads(roads, devices=None)
+    assert len(one.sharding.device_set) == 1
+    assert jaxsus.shard_roads(roads.astype(np.int64)).dtype == jnp.result_type(float)
+
+
+def test_shard_roads_rejects_what_it_cannot_place():
+    roads = np.zeros((3, 10))
+    with pytest.raises(jaxsus.JaxsusError, match=r"n_roads \(3\) must be a multiple of the "
+                                                 r"number of devices \(2\)"):
+        jaxsus.shard_roads(roads)
+    with pytest.raises(jaxsus.JaxsusError, match="shape"):
+        jaxsus.shard_roads(np.zeros(10))
+    with pytest.raises(jaxsus.JaxsusError, match="NaN or inf"):
+        jaxsus.shard_roads(np.full((2, 10), np.nan))
+
+
+@pytest.mark.parametrize("n_roads", [4, 5])
+def test_roads_traced_in_the_callers_jit_are_sharded(soil, n_roads):
+    # Inside the caller's jit the roads are tracers: the compiled run places them itself.
+    roads = jaxsus.generate_roads(5, jaxsus.iso_road("C"), n_roads, 300, 1e-3)
+    model = jaxsus.Model(terrain=soil, controller=jaxsus.VIC())
+    f = jax.jit(lambda r: jaxsus.simulate(model, r).metrics.rms_body_acc)
+    ref = jaxsus.simulate(model, roads, devices=None).metrics.rms_body_acc
+    np.testing.assert_allclose(np.asarray(f(roads)), np.asarray(ref), rtol=1e-14, atol=0)
+    if n_roads % 2 == 0:
+        np.testing.assert_allclose(np.asarray(f(jaxsus.shard_roads(roads))), np.asarray(ref),
+                                   rtol=1e-14, atol=0)
