@@ -62,9 +62,9 @@ def place_roads(roads, mesh: Mesh):
     on 2 CPU devices, 25 ms from numpy and 50 ms from one device, against 110-120 ms
     through device 0 and the program's own resharding (docs/performance.md, Update 9).
     """
-    if (is_traced(roads) or roads.shape[0] % mesh.devices.size
-            or any(d.process_index != jax.process_index() for d in mesh.devices.flat)):
-        return roads  # several hosts: each passes the whole batch, the program splits it
+    several_hosts = any(d.process_index != jax.process_index() for d in mesh.devices.flat)
+    if is_traced(roads) or roads.shape[0] % mesh.devices.size or several_hosts:
+        return roads  # the compiled run places these itself
     sharding = road_sharding(mesh)
     if isinstance(roads, jax.Array) and roads.sharding.is_equivalent_to(sharding, roads.ndim):
         return roads

@@ -12,6 +12,7 @@ import json
 import math
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 
@@ -27,8 +28,6 @@ def float_roads(roads):
     """Road elevations as numpy or a JAX array of a floating dtype (integers become the
     default float). Numpy roads are checked for NaN and inf here, on the host, where it
     is cheap; JAX arrays stay where they are (the run's finite check covers them)."""
-    import jax.numpy as jnp
-
     if not isinstance(roads, jax.Array):
         roads = np.asarray(roads)
     if not jnp.issubdtype(roads.dtype, jnp.floating):
