@@ -21,6 +21,15 @@ T13 = {"soa_numba": ("forward_speedup_vs_soa_numba", "forward >= 1.5x SoA numba 
        "simd_c": ("forward_ratio_vs_simd_c", "forward >= 0.7x SIMD C (float64, all cores, "
                   "the peers' six metrics)")}
 T13_F32 = "float32 >= 1.5x float64 (issue 13)"
+T13_GRAD = "gradient <= 3x forward, all cores, the peers' six metrics (headline K; issue 13)"
+
+
+def _t13_grad_run(g, top, headline_K):
+    """Is gradient run g the one issue 13's gradient condition is judged on (all cores,
+    the headline remat_segment, six metrics)? The other six-metric ratios are shown only
+    (docs/performance.md, Update 10)."""
+    return (str(g["n_dev"]) == str(top) and g["K"] == headline_K
+            and "grad_over_forward_core" in g)
 
 
 def _core(f):
@@ -87,6 +96,8 @@ def summarize(R, device_counts):
         "grad_throughput": head["grad"]["throughput"], "compile_s": head["grad"]["compile_s"],
         "rss_peak_mb": head["rss_peak_mb"]}
     S["compile_grad_s"] = None if head is None else head["grad"]["compile_s"]
+    t13 = [g for g in gr if _t13_grad_run(g, top, R["config"]["grad_headline_K"])]
+    S["grad_headline_all_cores_core"] = t13[0]["grad_over_forward_core"] if t13 else None
     S["grad_over_forward"] = {f"{g['n_dev']}dev_K={g['K']}": g["grad_over_forward"] for g in gr}
     S["grad_over_forward_core"] = {f"{g['n_dev']}dev_K={g['K']}": g["grad_over_forward_core"]
                                    for g in gr if "grad_over_forward_core" in g}
@@ -121,9 +132,8 @@ def summarize(R, device_counts):
         >= T["forward_speedup_vs_numba"],
         "gradient <= 3x forward (headline K)": bool(gh and gh["grad_over_forward"]
                                                     <= T["grad_over_forward"]),
-        "gradient <= 3x forward, six metrics (headline K)": bool(
-            gh and gh["grad_over_forward_core"] is not None
-            and gh["grad_over_forward_core"] <= T["grad_over_forward"]),
+        T13_GRAD: (None if S["grad_headline_all_cores_core"] is None  # not measured
+                   else S["grad_headline_all_cores_core"] <= T["grad_over_forward"]),
         "first-call compile <= 10 s (forward)": S["compile_forward_s"] <= T["compile_s"],
         "first-call compile <= 10 s (gradient)": bool(S["compile_grad_s"] is not None
                                                       and S["compile_grad_s"] <= T["compile_s"]),
@@ -306,11 +316,13 @@ def _headline(R):
                      _status(g["grad_over_forward"] <= T["grad_over_forward"])))
         if "grad_over_forward_core" in g:
             r = g["grad_over_forward_core"]
-            rows.append((f"  the same, six metrics (metrics=CORE_METRICS), {_devs(g['n_dev'])}",
+            judged = _t13_grad_run(g, top, cfg["grad_headline_K"])
+            rows.append((f"  the same, six metrics (metrics=CORE_METRICS), {_devs(g['n_dev'])}"
+                         + ("; issue 13" if judged else ""),
                          f"{g['grad_core']['best_s']:.2f} s",
                          f"forward {g['forward_core']['best_s']:.2f} s", f"{r:.2f} x",
-                         f"<= {_g(T['grad_over_forward'])} x",
-                         _status(r <= T["grad_over_forward"])))
+                         f"<= {_g(T['grad_over_forward'])} x" if judged else "",
+                         _status(r <= T["grad_over_forward"]) if judged else ""))
     rows.append((f"first call - steady call, simulate ({_devs(one)}, fresh process)",
                  f"{S['compile_forward_s']:.1f} s", "", "", f"<= {_g(T['compile_s'])} s",
                  _status(ok["first-call compile <= 10 s (forward)"])))
@@ -336,8 +348,18 @@ def _headline(R):
     rows.append(("recompilation on 2nd and later calls",
                  ", ".join(S["recompiled_on_later_calls"]) or "none", "", "", "none",
                  _status(ok["no recompilation on later calls"])))
+    notes = []
+    over = [(g["n_dev"], g["K"], g["grad_over_forward_core"]) for g in R["grad"]
+            if "grad_over_forward_core" in g and not _t13_grad_run(g, top, cfg["grad_headline_K"])
+            and g["grad_over_forward_core"] > T["grad_over_forward"]]
+    if over:
+        notes.append("not judged, above 3 x: the six-metric gradient / forward on "
+                     + ", ".join(f"{_devs(n)} (remat_segment={k}): {r:.2f} x" for n, k, r in over)
+                     + ". Issue 13 judges its gradient condition as its forward targets, on "
+                     "all cores (docs/performance.md, Update 10)")
     return Section("Headline figures (targets of issues 4 and 13: measured, not asserted)",
-                   ("figure", "jaxsus", "peer (same run)", "ratio", "target", "status"), rows)
+                   ("figure", "jaxsus", "peer (same run)", "ratio", "target", "status"), rows,
+                   notes)
 
 
 def _forward(R):
@@ -468,12 +490,14 @@ def _gradient(R):
             continue
         rows.append((str(g["K"]), str(g["n_dev"]), f"{g['forward']['best_s']:.3f}",
                      f"{g['grad']['best_s']:.3f}", f"{g['grad_over_forward']:.2f} x",
+                     f"{_busy(g['forward'])} / {_busy(g['grad'])}",
                      f"{g['grad']['throughput'] / M:.3f}", f"{g['rss_after_forward_mb']:.0f}",
                      f"{g['rss_peak_mb']:.0f}"))
         if "grad_core" in g:
             rows.append((f"{g['K']}, six metrics", str(g["n_dev"]),
                          f"{g['forward_core']['best_s']:.3f}", f"{g['grad_core']['best_s']:.3f}",
                          f"{g['grad_over_forward_core']:.2f} x",
+                         f"{_busy(g['forward_core'])} / {_busy(g['grad_core'])}",
                          f"{g['grad_core']['throughput'] / M:.3f}", "", ""))
     notes = []
     core = [g for g in R["grad"] if "grads_core" in g]
@@ -492,8 +516,8 @@ def _gradient(R):
                    "a fresh process, the headline remat_segment's the best of "
                    f"{R['config'].get('processes', 1)} (peak RSS = ru_maxrss, whole process)",
                    ("remat_segment", "devices", "forward s", "gradient s", "gradient / forward",
-                    "gradient M road-steps/s", "peak RSS, forward only (MB)",
-                    "peak RSS with gradient (MB)"), rows, notes)
+                    "cores busy, forward / gradient", "gradient M road-steps/s",
+                    "peak RSS, forward only (MB)", "peak RSS with gradient (MB)"), rows, notes)
 
 
 def _agreement(R):
