@@ -201,6 +201,30 @@ def _xla_s(q):
     return q["calls"][0]["compile_phase_s"].get("backend_compile_duration", 0.0)
 
 
+SLOWDOWN_FLAG = 0.15  # the same peer this much slower in one device count's phase: noisy run
+
+
+def _machine_speed(R):
+    """The same compiled peer, timed beside every device count's jaxsus runs: the machine's
+    speed through the run. A drop the probes miss (another guest on the host) shows here."""
+    key, name = "simd_c", "SIMD C"
+    speed = {n: _new_peers(R, n).get(key, {}).get("throughput") for n in R["forward"]}
+    if None in speed.values():  # no compiler (or an older json): the straightforward numba
+        key, name = "numba_batch", "numba_batch"
+        speed = {n: f["numba_interleaved"]["throughput"] for n, f in R["forward"].items()}
+    if len(speed) < 2:
+        return []
+    lo, hi = min(speed.values()), max(speed.values())
+    drop = 1.0 - lo / hi
+    phases = sorted(speed.items(), key=lambda x: int(x[0]))
+    return [f"machine speed through the run ({name}, the same peer, interleaved): "
+            + ", ".join(f"beside {_devs(n)} {v / M:.1f}" for n, v in phases)
+            + f" M road-steps/s ({100 * drop:.0f} % apart)"
+            + ("  -> NOISY RUN: the machine slowed down during the run; the slower phase's "
+               "figures and ratios, and ratios between device counts, are not representative"
+               if drop > SLOWDOWN_FLAG else "")]
+
+
 def _header(R):
     cfg, m, v, st, src = R["config"], R["machine"], R["versions"], R["setup"], R["source"]
     load = {k: ", ".join(f"{x:.2f}" for x in m[f"loadavg_at_{k}"]) for k in ("start", "end")}
@@ -216,6 +240,7 @@ def _header(R):
         notes.append(f"other processes' CPU use during the workers: mean "
                      f"{sum(x[1] for x in noise) / len(noise):.2f} cores, worst {worst[1]:.2f} "
                      f"({worst[0]})" + ("  -> NOISY RUN" if worst[1] > 0.25 else ""))
+    notes += _machine_speed(R)
     notes.append(f"jaxsus sources: fingerprint {src['fingerprint_start']} (git {src.get('commit')}"
                  f"{', uncommitted changes' if src.get('jaxsus_uncommitted_changes') else ''})"
                  + ("; WARNING: CHANGED DURING THE RUN -> " + src["fingerprint_end"]
