@@ -207,10 +207,10 @@ SLOWDOWN_FLAG = 0.15  # the same peer this much slower in one device count's pha
 def _machine_speed(R):
     """The same compiled peer, timed beside every device count's jaxsus runs: the machine's
     speed through the run. A drop the probes miss (another guest on the host) shows here."""
-    key, name = "simd_c", "SIMD C"
-    speed = {n: _new_peers(R, n).get(key, {}).get("throughput") for n in R["forward"]}
+    name = "SIMD C"
+    speed = {n: _new_peers(R, n).get("simd_c", {}).get("throughput") for n in R["forward"]}
     if None in speed.values():  # no compiler (or an older json): the straightforward numba
-        key, name = "numba_batch", "numba_batch"
+        name = "numba_batch"
         speed = {n: f["numba_interleaved"]["throughput"] for n, f in R["forward"].items()}
     if len(speed) < 2:
         return []
