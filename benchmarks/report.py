@@ -378,7 +378,8 @@ def _headline(R):
             if "grad_over_forward_core" in g and not _t13_grad_run(g, top, cfg["grad_headline_K"])
             and g["grad_over_forward_core"] > T["grad_over_forward"]]
     if over:
-        notes.append("not judged, above 3 x: the six-metric gradient / forward on "
+        notes.append(f"not judged, above {_g(T['grad_over_forward'])} x: the six-metric "
+                     "gradient / forward on "
                      + ", ".join(f"{_devs(n)} (remat_segment={k}): {r:.2f} x" for n, k, r in over)
                      + ". Issue 13 judges its gradient condition as its forward targets, on "
                      "all cores (docs/performance.md, Update 10)")
