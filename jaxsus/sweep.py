@@ -25,7 +25,9 @@ from ._simulate import simulate
 from ._soil import Soil
 from ._validate import JaxsusError, warn
 from .controllers import VIC, Passive
-from .controllers.vic import _KEYS as _VIC_FIELDS, _UNITS as _VIC_UNITS
+# Aliased: not this module's own API (docs/api.md lists every public module constant).
+from .controllers.vic import DEFAULT_M_MAX as _M_MAX, VIC_KEYS as _VIC_FIELDS
+from .controllers.vic import VIC_UNITS as _VIC_UNITS
 
 DEFAULT_SWEEP_BATCH = 4096  # (value, road) runs per compiled call; past ~1000 throughput is flat
 
@@ -269,7 +271,7 @@ def _warn_if_clipped(model: Model, param: str, vals: np.ndarray) -> None:
     derivative 0 there. Say so rather than let it look like physics."""
     vic = model.controller
     lo, hi = {"K_base": lambda: vic.K_range, "C_base": lambda: vic.C_range,
-              "M_base": lambda: (model.vehicle.m_s, 3000.0) if vic.M_range is None
+              "M_base": lambda: (model.vehicle.m_s, _M_MAX) if vic.M_range is None
               else vic.M_range}[param]()
     lo, hi = float(lo), float(hi)
     out = vals[(vals < lo) | (vals > hi)]

@@ -27,14 +27,15 @@ from .._validate import JaxsusError, check_nonnegative, check_positive, is_concr
 from ._base import AbstractController, Deviation
 
 # JSON keys (docs/model.md) -> field names ("lambda" is a Python keyword).
-_KEYS = {"M_base": "M_base", "C_base": "C_base", "K_base": "K_base", "alpha": "alpha",
-         "beta": "beta", "gamma": "gamma", "lambda": "lambda_", "epsilon": "epsilon",
-         "delta_ref": "delta_ref", "a_ref": "a_ref", "M_range": "M_range",
-         "C_range": "C_range", "K_range": "K_range"}
-_UNITS = {"M_base": "kg", "C_base": "N s/m", "K_base": "N/m", "alpha": "N/m^2",
-          "beta": "kg s^2/m", "gamma": "kg/m", "lambda": "N s/m^2", "epsilon": "kg s/m",
-          "delta_ref": "m", "a_ref": "m/s^2", "M_range": "kg", "C_range": "N s/m",
-          "K_range": "N/m"}
+VIC_KEYS = {"M_base": "M_base", "C_base": "C_base", "K_base": "K_base", "alpha": "alpha",
+            "beta": "beta", "gamma": "gamma", "lambda": "lambda_", "epsilon": "epsilon",
+            "delta_ref": "delta_ref", "a_ref": "a_ref", "M_range": "M_range",
+            "C_range": "C_range", "K_range": "K_range"}
+# Their units (SI), the same keys.
+VIC_UNITS = {"M_base": "kg", "C_base": "N s/m", "K_base": "N/m", "alpha": "N/m^2",
+             "beta": "kg s^2/m", "gamma": "kg/m", "lambda": "N s/m^2", "epsilon": "kg s/m",
+             "delta_ref": "m", "a_ref": "m/s^2", "M_range": "kg", "C_range": "N s/m",
+             "K_range": "N/m"}
 
 
 DEFAULT_M_MAX = 3000.0  # kg: upper end of the default M_range [m_s, 3000]
@@ -71,16 +72,16 @@ class VIC(AbstractController):
     K_range: Float[Array, "2"] = eqx.field(converter=_range, default=(0.0, 30000.0))
 
     def __check_init__(self):
-        for key, field in _KEYS.items():
+        for key, field in VIC_KEYS.items():
             v = getattr(self, field)
             if key.endswith("_range"):
                 if v is None:
                     continue
-                _check_range_pair(key, v, _UNITS[key], positive=(key == "M_range"))
+                _check_range_pair(key, v, VIC_UNITS[key], positive=(key == "M_range"))
             elif key in ("M_base",):
-                check_positive(f"vic.{key}", v, _UNITS[key])
+                check_positive(f"vic.{key}", v, VIC_UNITS[key])
             elif key in ("delta_ref", "a_ref", "C_base", "K_base"):
-                check_nonnegative(f"vic.{key}", v, _UNITS[key])
+                check_nonnegative(f"vic.{key}", v, VIC_UNITS[key])
             else:
                 _check_finite(f"vic.{key}", v)
 
@@ -119,7 +120,7 @@ class VIC(AbstractController):
     def to_dict(self) -> dict:
         """The JSON layout of docs/model.md (keys M_base ... K_range, SI units)."""
         out = {}
-        for key, field in _KEYS.items():
+        for key, field in VIC_KEYS.items():
             v = getattr(self, field)
             out[key] = None if v is None else np.asarray(v).tolist()
         return out
@@ -127,11 +128,12 @@ class VIC(AbstractController):
     @classmethod
     def from_dict(cls, d: dict, *, source: str = "VIC parameters") -> "VIC":
         if not isinstance(d, dict):
-            raise JaxsusError(f"{source}: expected a JSON object with keys {', '.join(_KEYS)}")
-        unknown = sorted(set(d) - set(_KEYS))
+            raise JaxsusError(f"{source}: expected a JSON object with keys "
+                              f"{', '.join(VIC_KEYS)}")
+        unknown = sorted(set(d) - set(VIC_KEYS))
         if unknown:
             raise JaxsusError(f"{source}: unknown key(s) {', '.join(unknown)}; "
-                              f"valid keys: {', '.join(_KEYS)}")
+                              f"valid keys: {', '.join(VIC_KEYS)}")
         kwargs = {}
         for key, val in d.items():
             if val is None and key == "M_range":
@@ -145,8 +147,8 @@ class VIC(AbstractController):
             if arr.shape != want:
                 raise JaxsusError(f"{source}: {key} must be "
                                   + ("[lo, hi]" if want else "a single number")
-                                  + f" ({_UNITS[key]}), got {val!r}")
-            kwargs[_KEYS[key]] = arr
+                                  + f" ({VIC_UNITS[key]}), got {val!r}")
+            kwargs[VIC_KEYS[key]] = arr
         return cls(**kwargs)
 
     @classmethod
