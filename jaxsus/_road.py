@@ -79,10 +79,6 @@ class Road(eqx.Module):
             return math.pi * N0 * jnp.sqrt(2.0 * self.roughness * self.speed)
         return 2.0 * math.pi * N0 * jnp.sqrt(self.roughness * self.speed)
 
-    def spatial_psd(self, n) -> Float[Array, "..."]:
-        """The ISO 8608 target G_d(n), m^3, at spatial frequencies n in cycles/m."""
-        return self.roughness * (jnp.asarray(n) / N0) ** -2.0
-
 
 def iso_road(road_class: str = DEFAULT_ROAD_CLASS, speed: float = DEFAULT_SPEED,
              f_min: float = DEFAULT_F_MIN, gain: str = "iso") -> Road:

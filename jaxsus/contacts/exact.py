@@ -223,10 +223,6 @@ class Predictor(NamedTuple):
     dzdq: Array  # dz0/dq there, 1
     d2zdq2: Array  # d2z0/dq2 there, 1/m
 
-    def guess(self, q):
-        """The warm start at compression q, m (what the solve evaluates per lane)."""
-        return _predict(self, q)
-
 
 class ExactContact(AbstractContact):
     """The algebraic loop solved to machine precision at every evaluation (the default).

@@ -143,10 +143,6 @@ class PlateTest:
         sel = self.plate_index == j
         return self.sinkage[sel], self.pressure[sel]
 
-    def to_csv(self, path: str, comment: str | None = None) -> None:
-        """Write the readings to `path` (see `write_plate_test`)."""
-        write_plate_test(self, path, comment=comment)
-
 
 def read_plate_test(path: str) -> PlateTest:
     """Read a plate-test CSV (columns `plate_radius_m, sinkage_m, pressure_pa`, SI units).

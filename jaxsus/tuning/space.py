@@ -23,7 +23,6 @@ from ..controllers.vic import DEFAULT_M_MAX
 
 BASE_KEYS = ("M_base", "C_base", "K_base")
 GAIN_KEYS = ("alpha", "beta", "gamma", "lambda", "epsilon")
-REF_KEYS = ("delta_ref", "a_ref")
 _FIELD = {"lambda": "lambda_"}  # VIC field names where a JSON key is a Python keyword
 
 # Upper bounds of the adaptation gains (SI, docs/model.md section 4): 10x the defaults.
