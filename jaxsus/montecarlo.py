@@ -56,6 +56,7 @@ from ._road import (
 from ._sharding import resolve_devices, road_mesh, run_sharded
 from ._simulate import _cast, advance as advance_periods
 from ._soil import DEFAULT_SOIL, AbstractTerrain, Rigid, get_soil
+from ._stats import mean_ci, t975 as t975  # t975: this module's API before _stats existed
 from ._step import init_state
 from ._validate import JaxsusError
 from .controllers import CONTROLLERS, DEFAULT_C_SKY, LQR, PAPER_WEIGHTS, VIC, Passive, Skyhook
@@ -66,25 +67,6 @@ DEFAULT_TERRAINS = ("rigid", "soft")
 DEFAULT_CONTROLLERS = ("passive", "lqr", "vic")
 DEFAULT_SEGMENT = 1000  # periods per road segment: memory ~ batch x segment
 REFERENCE = "passive"
-
-# Student t quantiles t_{0.975}(df) for df = 1..9 (scipy.stats.t.ppf); above, the
-# Cornish-Fisher series in 1/df is within 1e-5 (tests/test_montecarlo.py checks both).
-_T975 = (12.706205, 4.302653, 3.182446, 2.776445, 2.570582, 2.446912, 2.364624, 2.306004,
-         2.262157)
-_Z975 = 1.959963984540054
-
-
-def t975(df: int) -> float:
-    """The 97.5 % quantile of Student's t with `df` degrees of freedom (df >= 1)."""
-    if df < 1:
-        raise JaxsusError(f"degrees of freedom must be >= 1, got {df}")
-    if df <= len(_T975):
-        return _T975[df - 1]
-    z, v = _Z975, float(df)
-    return (z + (z**3 + z) / (4 * v) + (5 * z**5 + 16 * z**3 + 3 * z) / (96 * v**2)
-            + (3 * z**7 + 19 * z**5 + 17 * z**3 - 15 * z) / (384 * v**3)
-            + (79 * z**9 + 776 * z**7 + 1482 * z**5 - 1920 * z**3 - 945 * z) / (92160 * v**4))
-
 
 @dataclasses.dataclass(frozen=True)
 class MonteCarloResult:
@@ -178,15 +160,10 @@ def _controller(name, vehicle, vic, lqr_weights, skyhook_c):
 
 def _row_stats(x: np.ndarray, p: np.ndarray, ok: np.ndarray) -> tuple[float, list, object]:
     x, p = x[ok], p[ok]
-    n = x.size
-    if n == 0:
+    if x.size == 0:
         return float("nan"), [None, None], None
-    mean = float(np.mean(x))
-    if n > 1:
-        half = t975(n - 1) * float(np.std(x, ddof=1)) / math.sqrt(n)
-        ci = [mean - half, mean + half]
-    else:
-        ci = [None, None]
+    mean, lo, hi = mean_ci(x)
+    ci = [lo, hi] if x.size > 1 else [None, None]
     rel = float(np.mean(x / p)) if np.all(p != 0) else None
     return mean, ci, rel
 

@@ -12,6 +12,7 @@ import numpy as np
 from .._io import ensure_parent
 from .._metrics import METRIC_NAMES
 from .._road import DEFAULT_ROAD_CLASS, DEFAULT_SPEED
+from .._stats import mean_ci
 from ..tuning.loss import DEFAULT_RATTLE
 from ._args import (actuator_from_args, add_actuator_options, add_dt, add_soil,
                     nonnegative_float, number, positive_float, positive_int)
@@ -22,19 +23,18 @@ TRAIN_DURATION = HELDOUT_DURATION  # s: peaks trained on shorter roads do not ge
 
 
 def _summary(metrics: dict, passive: dict) -> dict:
-    """Mean and 95 % confidence interval of the mean over roads, absolute and relative."""
+    """Mean and 95 % (Student-t) confidence interval of the mean over roads, absolute and
+    relative."""
     out = {}
-    n = len(passive[METRIC_NAMES[0]])
     for k in METRIC_NAMES:
         v = np.asarray(metrics[k], np.float64)
-        half = 1.96 * v.std(ddof=1) / np.sqrt(n) if n > 1 else float("nan")
-        out[k] = {"mean": float(v.mean()), "ci95": [float(v.mean() - half), float(v.mean() + half)]}
+        mean, lo, hi = mean_ci(v)
+        out[k] = {"mean": mean, "ci95": [lo, hi]}
         p = np.asarray(passive[k], np.float64)
         if np.all(p > 0):
-            r = v / p
-            rh = 1.96 * r.std(ddof=1) / np.sqrt(n) if n > 1 else float("nan")
-            out[k]["relative_to_passive"] = float(r.mean())
-            out[k]["relative_ci95"] = [float(r.mean() - rh), float(r.mean() + rh)]
+            mean, lo, hi = mean_ci(v / p)
+            out[k]["relative_to_passive"] = mean
+            out[k]["relative_ci95"] = [lo, hi]
     out["max_peak_susp_defl_m"] = float(np.max(metrics["peak_susp_defl"]))
     return out
 

@@ -37,6 +37,7 @@ import jax
 import numpy as np
 
 from .._io import ensure_parent
+from .._stats import mean_ci
 from .._validate import JaxsusError
 
 DATA_DIR = Path(__file__).resolve().parents[2] / "data"
@@ -122,12 +123,11 @@ def check_out_dir(out: str) -> str:
     return out
 
 
-def mean_ci(x) -> dict:
-    """Mean and 95 % interval of the mean over roads (normal approximation, as `jaxsus
-    tune` reports); NaN interval for one road."""
-    x = np.asarray(x, np.float64)
-    half = 1.96 * x.std(ddof=1) / math.sqrt(x.size) if x.size > 1 else float("nan")
-    return {"mean": float(x.mean()), "ci95": [float(x.mean() - half), float(x.mean() + half)]}
+def _mean_ci(x) -> dict:
+    """Mean and 95 % Student-t interval of the mean over roads (`_stats.mean_ci`, as `jaxsus
+    tune` and `jaxsus montecarlo` report); NaN interval for one road."""
+    mean, lo, hi = mean_ci(x)
+    return {"mean": mean, "ci95": [lo, hi]}
 
 
 # --- stage 1: Table 1 / Fig 2 -----------------------------------------------------------
@@ -377,10 +377,10 @@ def _monte_carlo(res: dict, tuned: dict) -> dict:
         out[terr] = {}
         for c in CONTROLLERS:
             m = by[c]
-            d = {k: mean_ci(v) for k, v in m.items()}
+            d = {k: _mean_ci(v) for k, v in m.items()}
             for k in m:
                 if np.all(np.asarray(p[k]) > 0):
-                    d[k]["relative_to_passive"] = mean_ci(np.asarray(m[k]) / np.asarray(p[k]))
+                    d[k]["relative_to_passive"] = _mean_ci(np.asarray(m[k]) / np.asarray(p[k]))
             d["max_peak_susp_defl_m"] = float(np.max(m["peak_susp_defl"]))
             out[terr][c] = d
         if terr == "soft":
@@ -388,7 +388,7 @@ def _monte_carlo(res: dict, tuned: dict) -> dict:
                                  for c in CONTROLLERS}
         lqr_p = np.asarray(by["lqr"]["mean_abs_power"])
         for c in ("vic", "vic_tuned"):
-            out[terr][c]["power_relative_to_lqr"] = mean_ci(
+            out[terr][c]["power_relative_to_lqr"] = _mean_ci(
                 np.asarray(by[c]["mean_abs_power"]) / lqr_p)
     return out
 
@@ -582,7 +582,8 @@ def run_paper(out: str, preset: str = "default", *, progress: bool = True) -> di
                      "terrain_of_relative_metrics": "soft", "seed": s.seed,
                      "tuned_vic_file": f"data/{TUNED_VIC_FILE.name}",
                      "tuned_vic_provenance": TUNED_VIC_PROVENANCE,
-                     "interval": "95 % interval of the mean over roads, 1.96 sd / sqrt(n)"},
+                     "interval": "95 % Student-t interval of the mean over roads, "
+                                 "t_0.975(n - 1) sd / sqrt(n)"},
         **{f"relative_{k}": {c: soft[c][k]["relative_to_passive"]["mean"] for c in CONTROLLERS}
            for k in REL_KEYS},
         "mean_abs_power_w": {c: soft[c]["mean_abs_power"]["mean"] for c in CONTROLLERS},
@@ -621,7 +622,8 @@ def _report_md(r: dict, ident: dict, frf: dict, res: dict, tuned: dict, compare_
           f"{r['scenario']['tuned_vic_provenance']}.", "",
           "## Summary: the paper's numbers beside ours", "",
           "Soft soil, relative to the passive car on the same roads (mean of per-road ratios); "
-          "brackets: 95 % interval of the mean over the Monte Carlo roads (1.96 sd / sqrt(n)).",
+          "brackets: 95 % interval of the mean over the Monte Carlo roads (Student t, "
+          "t_0.975(n - 1) sd / sqrt(n)).",
           "", summary_markdown(r["summary"]), "",
           "## Table 1 (identification of the shipped plate data)", "", "```",
           ident["table1"], "```", "",
