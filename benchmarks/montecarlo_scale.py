@@ -38,7 +38,7 @@ def main(argv=None) -> int:
 
     import jaxsus
 
-    jaxsus.use_host_devices()  # as the CLI: one XLA device per core
+    jaxsus.configure()  # as the CLI: float64, one XLA device per core
     import jax
 
     from jaxsus.montecarlo import DEFAULT_SEGMENT, montecarlo

@@ -20,13 +20,13 @@ import time
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
-from jaxsus._sharding import use_host_devices  # noqa: E402
+import jaxsus  # noqa: E402
 
-use_host_devices()
+jaxsus.configure()  # as the CLI: float64, one XLA device per core (before any computation)
 
 import jax  # noqa: E402
 
-import jaxsus as js  # noqa: E402  (turns on float64)
+import jaxsus as js  # noqa: E402
 from jaxsus.tuning import Objective, VICSpace, train_roads  # noqa: E402
 from jaxsus.tuning import optimise  # noqa: E402
 from harness import maxrss_mb  # noqa: E402

@@ -24,9 +24,9 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 sys.path.insert(0, os.path.dirname(__file__))
 
-from jaxsus._sharding import use_host_devices  # noqa: E402
+import jaxsus  # noqa: E402
 
-use_host_devices()
+jaxsus.configure()  # as the CLI: float64, one XLA device per core (before any computation)
 
 import equinox as eqx  # noqa: E402
 from common import default_model, heldout, relative, tuned_vic, with_controller  # noqa: E402

@@ -29,9 +29,9 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
-from jaxsus._sharding import use_host_devices  # noqa: E402
+import jaxsus  # noqa: E402
 
-use_host_devices()
+jaxsus.configure()  # as the CLI: float64, one XLA device per core (before any computation)
 
 import jaxsus as js  # noqa: E402
 from jaxsus.tuning import cma_es, random_search, tune  # noqa: E402

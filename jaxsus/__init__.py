@@ -1,24 +1,12 @@
 """jaxsus: differentiable quarter-car active-suspension simulation on Bekker soil.
 
-Importing jaxsus turns on float64 in JAX (`jax_enable_x64`): the physics is
-checked in float64. float32 is still available: pass float32 roads (or
-`dtype=jnp.float32` where offered) and the simulation runs in float32.
-Set the environment variable JAXSUS_NO_X64=1 to leave JAX's setting alone.
-
-Importing jaxsus before JAX's backend starts also adds one XLA option to
-`XLA_FLAGS`, a more precise alias analysis on CPU that makes the simulation
-faster with bit-identical results (`_xla_flags.py`); JAXSUS_NO_XLA_FLAGS=1
-leaves `XLA_FLAGS` alone.
+Importing jaxsus changes no global state: not JAX's precision, not `XLA_FLAGS`.
+Every function follows its inputs' dtype. The physics is checked in float64, which
+JAX leaves off by default: call `jaxsus.configure()` first (float64, one XLA CPU
+device per core, one faster XLA CPU option; the `jaxsus` CLI does this), or just
+`jax.config.update("jax_enable_x64", True)`. Without float64 every run is float32,
+and a float64 numpy road is converted with one warning.
 """
-
-import os as _os
-
-import jax as _jax
-
-if _os.environ.get("JAXSUS_NO_X64", "") != "1":
-    _jax.config.update("jax_enable_x64", True)
-
-from . import _xla_flags as _xla_flags  # adds its XLA option to XLA_FLAGS when imported
 
 from ._validate import JaxsusError as JaxsusError
 from ._params import G as G, Tire as Tire, Vehicle as Vehicle
@@ -106,10 +94,12 @@ from ._step import (
     step as step,
 )
 from ._simulate import SimResult as SimResult, simulate as simulate
-from ._sharding import (
-    road_mesh as road_mesh,
-    shard_roads as shard_roads,
+from ._sharding import road_mesh as road_mesh, shard_roads as shard_roads
+from ._process import (
+    available_cpus as available_cpus,
+    configure as configure,
     use_host_devices as use_host_devices,
+    use_xla_options as use_xla_options,
 )
 from ._batches import (
     DEFAULT_BATCH_SIZE as DEFAULT_BATCH_SIZE,

@@ -6,8 +6,6 @@ computation inside each block is the same vmapped scan as unsharded.
 
 from __future__ import annotations
 
-import os
-
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -136,29 +134,3 @@ def run_sharded(scan_batch, model, roads, trajectory, segment, mesh, *extra):
 
         out = multihost_utils.process_allgather(out, tiled=True)
     return out
-
-
-def use_host_devices(n: int | None = None) -> int:
-    """Split the CPU into `n` XLA devices (default: all cores) so batches shard across cores.
-
-    Must run before JAX first touches a device (before any computation);
-    afterwards it changes nothing and returns the current device count. The
-    CLI does this by default. Equivalent to setting
-    `XLA_FLAGS=--xla_force_host_platform_device_count=n` before starting Python.
-    """
-    n = (os.cpu_count() or 1) if n is None else int(n)
-    if n < 1:
-        raise JaxsusError(f"n must be >= 1, got {n}")
-    flags = os.environ.get("XLA_FLAGS", "")
-    if "xla_force_host_platform_device_count" not in flags and not _backend_started():
-        os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={n}".strip()
-    return n if not _backend_started() else jax.local_device_count()
-
-
-def _backend_started() -> bool:
-    try:
-        from jax._src import xla_bridge
-
-        return bool(xla_bridge.backends_are_initialized())
-    except Exception:  # private API moved: assume started, change nothing
-        return True

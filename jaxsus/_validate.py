@@ -24,6 +24,10 @@ def is_concrete(x) -> bool:
     return not isinstance(x, jax.core.Tracer)
 
 
+FLOAT32_MESSAGE = ("float64 roads run in float32: JAX's float64 is off (call jaxsus.configure() "
+                   "or jax.config.update('jax_enable_x64', True) before any computation)")
+
+
 def float_roads(roads):
     """Road elevations as numpy or a JAX array of a floating dtype (integers become the
     default float). Numpy roads are checked for NaN and inf here, on the host, where it
@@ -32,6 +36,10 @@ def float_roads(roads):
         roads = np.asarray(roads)
     if not jnp.issubdtype(roads.dtype, jnp.floating):
         roads = roads.astype(jnp.result_type(float))
+    if roads.dtype == np.float64 and not jax.config.jax_enable_x64:
+        # JAX would convert them silently: say which precision runs, and how to get float64.
+        warn(FLOAT32_MESSAGE)
+        roads = roads.astype(np.float32)
     if isinstance(roads, np.ndarray) and not np.all(np.isfinite(roads)):
         raise JaxsusError("roads contain NaN or inf")
     return roads

@@ -41,7 +41,7 @@ import jaxsus
 
 # One XLA device per CPU core, so batches of roads shard across all cores.
 # Must run before the first JAX computation (the `jaxsus` command does it itself).
-jaxsus.use_host_devices()
+jaxsus.configure()  # float64, one XLA device per core: before any computation
 
 N_ROADS, DURATION, DT = (4, 1.0, 1e-3) if SMOKE else (32, 10.0, 1e-3)
 

@@ -43,7 +43,7 @@ import matplotlib.pyplot as plt
 import jaxsus
 from jaxsus import frf
 
-jaxsus.use_host_devices()
+jaxsus.configure()  # float64, one XLA device per core: before any computation
 
 vehicle = jaxsus.Vehicle()
 tire = vehicle.tire

@@ -44,7 +44,7 @@ import jaxsus
 from jaxsus import sweep as jsweep
 from jaxsus import tuning
 
-jaxsus.use_host_devices()
+jaxsus.configure()  # float64, one XLA device per core: before any computation
 
 N_ROADS, N_STEPS, DT = (2, 1000, 1e-3) if SMOKE else (16, 5000, 1e-3)
 road = jaxsus.iso_road("C", speed=20.0)

@@ -43,7 +43,7 @@ import matplotlib.pyplot as plt
 import jaxsus
 from jaxsus.montecarlo import montecarlo
 
-jaxsus.use_host_devices()
+jaxsus.configure()  # float64, one XLA device per core: before any computation
 
 if SMOKE:
     CLASSES, SPEEDS, N_ROADS, DURATION, N_CONV = ("C",), (20.0,), 4, 1.0, 8

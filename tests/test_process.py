@@ -1,5 +1,6 @@
-"""The XLA option set on import (`jaxsus/_xla_flags.py`): when it is set, when it is not,
-and that it changes the compiled loop (fewer copies) but not one bit of the results."""
+"""Process-wide settings (`jaxsus/_process.py`): importing jaxsus changes none of them;
+`configure()` (what the CLI calls) sets them only as documented; the XLA option changes the
+compiled loop (fewer copies) but not one bit of the results; float32 runs say so."""
 
 import json
 import os
@@ -8,18 +9,19 @@ import sys
 
 import pytest
 
-from jaxsus._xla_flags import FLAGS, OPT_OUT, _jaxlib_knows
+import jaxsus
+from jaxsus._process import XLA_OPTIONS, _jaxlib_knows
 
-FLAG = next(iter(FLAGS))
-
-pytestmark = pytest.mark.skipif(not _jaxlib_knows(FLAG),
-                                reason=f"this jaxlib has no {FLAG}: jaxsus leaves it unset")
+FLAG = next(iter(XLA_OPTIONS))
+KNOWN = _jaxlib_knows(FLAG)
 
 # One small simulation: its metrics as exact hex strings, and the loop body's copy count.
 PROBE = """
-import json, os, re
-import jaxsus, jax
+import json, os
+import jax
+import jaxsus
 from jaxsus import _simulate as S
+added = jaxsus.configure(host_devices=None, xla_options=os.environ.get("ADD") == "1")
 roads = jaxsus.generate_roads(3, jaxsus.iso_road("D", 15.0), 4, 500, 1e-3)
 model = jaxsus.Model(terrain=jaxsus.get_soil("sandy_loam_15"), controller=jaxsus.VIC())
 m = jaxsus.simulate(model, roads, devices=None).metrics
@@ -33,40 +35,86 @@ print(json.dumps({"flags": os.environ.get("XLA_FLAGS", ""), "copies": body.count
 
 
 def _run(code, **env):
-    base = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", OPT_OUT)}
+    base = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
     out = subprocess.run([sys.executable, "-c", code], env={**base, **env}, capture_output=True,
                          text=True, timeout=600, check=True)
-    return out.stdout.strip().splitlines()[-1]
+    return out.stdout.strip().splitlines()[-1], out.stderr
 
 
-def test_importing_jaxsus_adds_the_flag():
-    assert _run("import os, jaxsus; print(os.environ['XLA_FLAGS'])") == f"--{FLAG}=true"
+def test_importing_jaxsus_changes_no_global_state():
+    code = ("import os, jax, jax.numpy as jnp, numpy as np\n"
+            "before = (jax.config.jax_enable_x64, os.environ.get('XLA_FLAGS'))\n"
+            "import jaxsus\n"
+            "after = (jax.config.jax_enable_x64, os.environ.get('XLA_FLAGS'))\n"
+            # a user's float32 work stays float32 (it became float64 when jaxsus turned x64 on)
+            "x = jnp.asarray(np.ones(3)) * 2.0\n"
+            "print(before == after, after, x.dtype)")
+    line, _ = _run(code)
+    assert line == "True (False, None) float32"
 
 
-def test_the_users_own_setting_and_the_opt_out_are_respected():
+def test_configure_sets_float64_devices_and_the_option():
+    code = ("import os, jax, jaxsus\n"
+            "r = jaxsus.configure(host_devices=3)\n"
+            "print(r['float64'], r['host_devices'], jax.local_device_count(), "
+            "os.environ['XLA_FLAGS'], jax.numpy.ones(1).dtype)")
+    line, _ = _run(code)
+    opt = f" --{FLAG}=true" if KNOWN else ""
+    assert line == f"True 3 3{opt} --xla_force_host_platform_device_count=3 float64"
+
+
+def test_the_users_own_xla_flags_win():
     mine = f"--xla_force_host_platform_device_count=2 --{FLAG}=false"
-    assert _run("import os, jaxsus; print(os.environ['XLA_FLAGS'])", XLA_FLAGS=mine) == mine
-    assert _run("import os, jaxsus; print(os.environ.get('XLA_FLAGS', 'unset'))",
-                **{OPT_OUT: "1"}) == "unset"
-    # the user's other flags are kept, the option appended
-    assert _run("import os, jaxsus; print(os.environ['XLA_FLAGS'])",
-                XLA_FLAGS="--xla_force_host_platform_device_count=2") == (
-        f"--xla_force_host_platform_device_count=2 --{FLAG}=true")
+    line, _ = _run("import os, jaxsus; jaxsus.configure(host_devices=5); "
+                   "print(os.environ['XLA_FLAGS'])", XLA_FLAGS=mine)
+    assert line == mine
 
 
 def test_nothing_is_added_once_the_backend_has_started():
-    code = ("import os, jax; jax.numpy.ones(1); import jaxsus; "
-            "print(os.environ.get('XLA_FLAGS', 'unset'), jaxsus._xla_flags.ADDED)")
-    assert _run(code) == "unset []"
+    code = ("import os, jax; jax.numpy.ones(1); import jaxsus; r = jaxsus.configure(); "
+            "print(os.environ.get('XLA_FLAGS', 'unset'), r['xla_flags_added'], "
+            "r['host_devices'] == jax.local_device_count(), r['float64'])")
+    line, _ = _run(code)
+    assert line == "unset [] True True"
+
+
+def test_the_cli_runs_in_float64():
+    line, _ = _run("import jax; from jaxsus.cli import main; main(['soils']); "
+                   "print(jax.config.jax_enable_x64)")
+    assert line == "True"
+
+
+def test_without_float64_a_float64_road_runs_in_float32_and_says_so():
+    code = ("import warnings, numpy as np, jaxsus\n"
+            "roads = np.asarray(jaxsus.generate_roads(1, jaxsus.iso_road('C'), 2, 300, 1e-3),"
+            " dtype=np.float64)\n"
+            "with warnings.catch_warnings(record=True) as w:\n"
+            "    warnings.simplefilter('always')\n"
+            "    m = jaxsus.simulate(jaxsus.Model(), roads, devices=None).metrics\n"
+            "print(m.rms_body_acc.dtype, sum('run in float32' in str(x.message) for x in w),"
+            " all(x.filename == '<string>' for x in w if 'float32' in str(x.message)))")
+    line, _ = _run(code)
+    assert line == "float32 1 True"
+
+
+def test_available_cpus_is_the_affinity_mask_at_most():
+    n = jaxsus.available_cpus()
+    assert 1 <= n <= len(os.sched_getaffinity(0))
+
+
+def test_bad_host_devices_is_refused():
+    with pytest.raises(jaxsus.JaxsusError, match="host_devices"):
+        jaxsus.configure(host_devices=0)
 
 
 def test_unknown_names_are_not_found_in_jaxlib():
     assert not _jaxlib_knows("xla_" + "jaxsus_no_such_flag")  # built here: not in this file's text
 
 
-def test_the_flag_removes_loop_copies_and_changes_no_result():
-    on = json.loads(_run(PROBE))
-    off = json.loads(_run(PROBE, **{OPT_OUT: "1"}))
+@pytest.mark.skipif(not KNOWN, reason=f"this jaxlib has no {FLAG}: jaxsus leaves it unset")
+def test_the_option_removes_loop_copies_and_changes_no_result():
+    on = json.loads(_run(PROBE, ADD="1")[0])
+    off = json.loads(_run(PROBE, ADD="0")[0])
     assert FLAG in on["flags"] and FLAG not in off["flags"]
     assert on["copies"] < off["copies"]  # measured: 9 against 21 per period
     assert on["metrics"] == off["metrics"]  # every metric of every road, bit for bit

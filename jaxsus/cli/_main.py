@@ -33,11 +33,12 @@ def _one_line_warning(message, category, filename, lineno, file=None, line=None)
 
 def main(argv=None) -> int:
     """Run `jaxsus ARGV...`; returns the exit code (0 ok, 2 bad input, 130 interrupted)."""
-    # Split the CPU into one XLA device per core before JAX starts, so batches shard
-    # across all cores (a no-op on GPUs, or when XLA_FLAGS already sets a count).
-    from .._sharding import use_host_devices
+    # The CLI is a program's entry point, so it sets up its own process (a library import
+    # changes nothing): float64, and before JAX starts one XLA CPU device per core (a
+    # no-op on GPUs, or when XLA_FLAGS already sets a count) and jaxsus's XLA option.
+    from .._process import configure
 
-    use_host_devices()
+    configure()
     args = build_parser().parse_args(argv)
     with warnings.catch_warnings():
         # Every warning, from building the model to the last batch, as one line on stderr.
