@@ -24,12 +24,11 @@
 #
 # with percentile bootstrap intervals. Then: why k_c is poorly identifiable, and
 # why that hardly matters for the simulation. The data,
-# `data/plate_test_example.csv`, are synthetic (sandy loam 15 %, plates of 50 and
+# `jaxsus/data/plate_test_example.csv`, are synthetic (sandy loam 15 %, plates of 50 and
 # 100 mm, default noise). `SMOKE_TEST=1` shrinks the sizes for CI.
 
 # %%
 import os
-import pathlib
 
 import matplotlib
 import numpy as np
@@ -41,12 +40,11 @@ import matplotlib.pyplot as plt
 
 import jaxsus
 
-jaxsus.use_host_devices()
+jaxsus.configure()  # float64, one XLA device per core: before any computation
 
 N_BOOT = 50 if SMOKE else 1000          # bootstrap resamples
 N_REPLICATES = 20 if SMOKE else 500     # synthetic plate tests in the estimator study
-ROOT = next(p for p in (pathlib.Path.cwd(), *pathlib.Path.cwd().parents)
-            if (p / "data" / "plate_test_example.csv").exists())
+EXAMPLE = jaxsus.identification.example_plate_test_path()  # shipped inside the package
 TRUE = jaxsus.get_soil("sandy_loam_15")
 print(f"true soil {TRUE.name}: n {float(TRUE.n)}, k_c {float(TRUE.k_c) / 1e3:.2f} kN/m^(n+1), "
       f"k_phi {float(TRUE.k_phi) / 1e3:.2f} kN/m^(n+2)")
@@ -57,7 +55,7 @@ print(f"true soil {TRUE.name}: n {float(TRUE.n)}, k_c {float(TRUE.k_c) / 1e3:.2f
 # pressure_pa`) into a validated `PlateTest`.
 
 # %%
-test = jaxsus.read_plate_test(os.path.relpath(ROOT / "data" / "plate_test_example.csv"))
+test = jaxsus.read_plate_test(os.path.relpath(EXAMPLE))
 radii = np.unique(test.radius)
 print(f"{len(test.radius)} readings on plates of radius", ", ".join(f"{b * 1e3:.0f} mm"
                                                                for b in radii))

@@ -31,7 +31,7 @@ from jaxsus.identification import NLS_STATUSES
 from jaxsus.identification.bootstrap import _bootstrap_indices
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-EXAMPLE = os.path.join(ROOT, "data", "plate_test_example.csv")
+EXAMPLE = os.path.join(ROOT, "jaxsus", "data", "plate_test_example.csv")
 
 # Soils whose two-plate system (radii 50/100 mm) is well enough conditioned for the
 # documented noise-free 1e-8 requirement (kappa_c up to ~300: dry sand). grenville_loam_24
@@ -822,11 +822,12 @@ def test_figures_use_the_object_oriented_matplotlib_api(tmp_path):
 # ---------------------------------------------------------------------------------------
 
 def test_shipped_example_regenerates_byte_for_byte(tmp_path):
-    """Reproducibility, not correctness: data/make_plate_test_example.py still writes
-    exactly the shipped data/plate_test_example.csv (same generator, seed and format).
+    """Reproducibility, not correctness: jaxsus/data/make_plate_test_example.py still writes
+    exactly the shipped jaxsus/data/plate_test_example.csv (same generator, seed and format).
     Its correctness is `test_shipped_example_follows_its_soil_within_the_noise_model`."""
     out = str(tmp_path / "ex.csv")
-    subprocess.run([sys.executable, os.path.join(ROOT, "data", "make_plate_test_example.py"),
+    subprocess.run([sys.executable, os.path.join(ROOT, "jaxsus", "data",
+                                                  "make_plate_test_example.py"),
                     "--out", out], check=True, capture_output=True)
     assert open(out).read() == open(EXAMPLE).read()
 

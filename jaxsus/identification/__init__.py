@@ -32,6 +32,7 @@ from .nonlinear import NLS_STATUSES as NLS_STATUSES, fit_nls as fit_nls
 from .plate_test import (
     PLATE_TEST_COLUMNS as PLATE_TEST_COLUMNS,
     PlateTest as PlateTest,
+    example_plate_test_path as example_plate_test_path,
     read_plate_test as read_plate_test,
     write_plate_test as write_plate_test,
 )

@@ -23,6 +23,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from .._data import PLATE_TEST_EXAMPLE, data_path
 from .._io import ensure_parent
 from .._validate import JaxsusError
 
@@ -142,6 +143,13 @@ class PlateTest:
         """(sinkage m, pressure Pa) of plate j (radius `plate_radii[j]`)."""
         sel = self.plate_index == j
         return self.sinkage[sel], self.pressure[sel]
+
+
+def example_plate_test_path() -> str:
+    """The path of the shipped example plate test (`jaxsus/data/plate_test_example.csv`,
+    installed with the package): synthetic readings of sandy_loam_15 on plates of radius
+    50 and 100 mm (docs/identification.md), for `read_plate_test`."""
+    return str(data_path(PLATE_TEST_EXAMPLE))
 
 
 def read_plate_test(path: str) -> PlateTest:

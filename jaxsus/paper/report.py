@@ -5,18 +5,18 @@ Orchestration only: each stage calls the library (identification, roads, `sweep`
 physics lives here. The stages:
 
 1. Table 1 / Fig 2: the WLS identification of the shipped plate data
-   (`data/plate_test_example.csv`, synthetic), with bootstrap intervals.
+   (`jaxsus/data/plate_test_example.csv`, synthetic), with bootstrap intervals.
 2. Fig 3: an ISO C road at 20 m/s, its time history and its Welch spatial PSD
    against the ISO 8608 class lines A-D.
 3. Figs 7-9: sweeps of K_base, M_base, C_base on soft soil, fixed impedance (the
    paper's setting) and adaptive (`jaxsus.sweep.sweep`, jvp slopes included).
 4. Fig 10: the frequency response, rigid vs soft (`jaxsus.frf.run_frf`).
 5. Figs 11-15: passive, LQR and VIC (`run_compare`), once with the untuned VIC
-   defaults and once with the tuned file `data/vic_tuned.json`, on the same roads.
+   defaults and once with the tuned file `jaxsus/data/vic_tuned.json`, on the same roads.
 6. The summary table: every number of the paper (docs/model.md section 8) beside
    ours, mean and 95 % interval over the Monte Carlo roads of stage 5.
 
-`data/vic_tuned.json` is the output of `jaxsus tune` with its defaults (gradient
+`jaxsus/data/vic_tuned.json` is the output of `jaxsus tune` with its defaults (gradient
 method, seed 0, ISO C at 20 m/s on soft sandy_loam_15, 64 fresh roads x 10 s per
 step, 100 steps), copied from `experiments/out/vic_tuned.json`; it was tuned on
 its own training keys, none of which the roads here use.
@@ -31,18 +31,18 @@ import os
 import sys
 import time
 from dataclasses import dataclass
-from pathlib import Path
 
 import jax
 import numpy as np
 
+from .._data import PLATE_TEST_EXAMPLE, TUNED_VIC, data_path
 from .._io import ensure_parent
 from .._stats import mean_ci
 from .._validate import JaxsusError
 
-DATA_DIR = Path(__file__).resolve().parents[2] / "data"
-PLATE_DATA = DATA_DIR / "plate_test_example.csv"
-TUNED_VIC_FILE = DATA_DIR / "vic_tuned.json"
+# Package data, installed with the code (a repository path would not exist in a wheel).
+PLATE_DATA = data_path(PLATE_TEST_EXAMPLE)
+TUNED_VIC_FILE = data_path(TUNED_VIC)
 TUNED_VIC_PROVENANCE = (
     "`jaxsus tune` with its defaults: gradient method, seed 0, ISO C at 20 m/s on soft "
     "sandy_loam_15, 64 fresh training roads x 10 s per step, 100 steps (copied from "
@@ -99,7 +99,7 @@ FIGURES = {  # file -> what it shows (the report's figure list)
     "fig09_C_base.png": "Fig 9: C_base sweep, fixed impedance and adaptive",
     "fig10_frf.png": "Fig 10: road -> body acceleration response, rigid vs soft",
     "fig11_15_compare.png": "Figs 11-15: passive, LQR, untuned VIC (time histories, bars)",
-    "fig11_15_compare_tuned.png": "Figs 11-15 with the tuned VIC (data/vic_tuned.json)",
+    "fig11_15_compare_tuned.png": "Figs 11-15 with the tuned VIC (jaxsus/data/vic_tuned.json)",
     "fig13_15_rattle_power.png": "Figs 13b/15a: deflection vs the +-30 mm bound, power vs "
                                  "relative velocity (untuned and tuned VIC)",
 }
@@ -580,7 +580,10 @@ def run_paper(out: str, preset: str = "default", *, progress: bool = True) -> di
         "preset": s.name, "settings": dataclasses.asdict(s),
         "scenario": {"road_class": ROAD_CLASS, "speed_m_s": SPEED, "soil": soil.name,
                      "terrain_of_relative_metrics": "soft", "seed": s.seed,
-                     "tuned_vic_file": f"data/{TUNED_VIC_FILE.name}",
+                     "tuned_vic_file": f"jaxsus/data/{TUNED_VIC_FILE.name}",
+                     # where this run read them: the installed package's own copies
+                     "data_files": {"plate_test": str(PLATE_DATA),
+                                    "tuned_vic": str(TUNED_VIC_FILE)},
                      "tuned_vic_provenance": TUNED_VIC_PROVENANCE,
                      "interval": "95 % Student-t interval of the mean over roads, "
                                  "t_0.975(n - 1) sd / sqrt(n)"},
@@ -659,7 +662,7 @@ def _report_md(r: dict, ident: dict, frf: dict, res: dict, tuned: dict, compare_
                                                    "peak" if frf["simulated"] else "") + ".",
            "", "```", frf["table"], "```", "",
            "## Figs 11-15: `jaxsus compare` tables", "", "Untuned VIC defaults:", "", "```",
-           compare_table(res), "```", "", "Tuned VIC (data/vic_tuned.json):", "", "```",
+           compare_table(res), "```", "", "Tuned VIC (jaxsus/data/vic_tuned.json):", "", "```",
            compare_table(tuned), "```", "", "## Figures", ""]
     md += [f"- `{f}`: {d}" for f, d in FIGURES.items()]
     md += ["", "## Wall time per stage (s)", "",

@@ -1,4 +1,4 @@
-"""Generate data/plate_test_example.csv, the shipped example plate-sinkage data set.
+"""Generate jaxsus/data/plate_test_example.csv, the shipped example plate-sinkage data set.
 
 A synthetic Bevameter test (jaxsus.synthetic_plate_test) of the simulator's default
 soil, sandy loam 15 % moisture (Wong Table 2.3: n = 0.7, k_c = 5.27 kN/m^(n+1),
@@ -7,14 +7,20 @@ readings each at true sinkages 2.5 ... 50 mm, with the default noise model
 jaxsus.DEFAULT_BEVAMETER_NOISE (2 % relative + 1 kPa absolute pressure noise, 0.2 mm sinkage
 sensor noise) and seed 0.
 
-    python data/make_plate_test_example.py            # rewrites data/plate_test_example.csv
-    python data/make_plate_test_example.py --out X.csv
+    python jaxsus/data/make_plate_test_example.py     # rewrites jaxsus/data/plate_test_example.csv
+    python jaxsus/data/make_plate_test_example.py --out X.csv
+
+Kept out of the wheel (pyproject.toml): it is how the shipped file was made, not an API.
 """
 
 import argparse
 import os
 
-import jaxsus
+import jax
+
+jax.config.update("jax_enable_x64", True)  # the shipped data were drawn in float64
+
+import jaxsus  # noqa: E402
 
 SOIL = "sandy_loam_15"
 RADII = (0.05, 0.10)  # m
@@ -30,7 +36,7 @@ def make(out: str) -> jaxsus.PlateTest:
                                        noise=noise, seed=SEED)
     comment = (
         "jaxsus example plate-sinkage (Bevameter) test: SYNTHETIC data, made by "
-        "data/make_plate_test_example.py\n"
+        "jaxsus/data/make_plate_test_example.py\n"
         f"soil {SOIL}: n = {float(soil.n):g}, k_c = {float(soil.k_c):g} N/m^(n+1), "
         f"k_phi = {float(soil.k_phi):g} N/m^(n+2)\n"
         f"plate radii {RADII[0]:g} m and {RADII[1]:g} m, {POINTS} true sinkages "
