@@ -66,12 +66,24 @@ class Objective(eqx.Module):
         if not (math.isfinite(self.penalty) and self.penalty > 0):
             raise JaxsusError(f"penalty must be > 0, got {self.penalty}")
 
+    def metric_names(self) -> tuple[tuple[str, ...], tuple[str, ...]]:
+        """The metrics `terms` reads: `(the controller's, passive's)`, for `simulate`'s
+        `metrics=`. The Wk-weighted one only when `w_wk` > 0: its filter is the costly part
+        of a run (leaving it out makes tuning 1.2-1.4 x faster on CPU)."""
+        wk = ("wk_rms_body_acc",) if self.w_wk else ()
+        rel = ("rms_body_acc", "rms_susp_defl", "rms_tire_defl")
+        return rel + ("peak_susp_defl", "mean_abs_power") + wk, rel + wk
+
     def terms(self, metrics: Metrics, passive: Metrics) -> dict:
         """Every term of the loss (dimensionless) and the quantities behind the constraints,
-        from per-road metrics of the controller and of passive on the same roads."""
+        from per-road metrics of the controller and of passive on the same roads (at least
+        `metric_names()`; `rel_wk_rms_body_acc` only where both have the Wk metric)."""
         rel = lambda k: jnp.mean(getattr(metrics, k) / getattr(passive, k))
         J = {"acc": rel("rms_body_acc"), "defl": rel("rms_susp_defl"),
-             "tire": rel("rms_tire_defl"), "wk": rel("wk_rms_body_acc")}
+             "tire": rel("rms_tire_defl")}
+        has_wk = metrics.wk_rms_body_acc is not None and passive.wk_rms_body_acc is not None
+        if has_wk:
+            J["wk"] = rel("wk_rms_body_acc")
         power = jnp.mean(metrics.mean_abs_power)
         peak = jnp.max(metrics.peak_susp_defl)
         relu2 = lambda g: jnp.maximum(g, 0.0) ** 2
@@ -82,11 +94,15 @@ class Objective(eqx.Module):
         objective = (self.w_acc * J["acc"] + self.w_defl * J["defl"] + self.w_tire * J["tire"]
                      + self.w_power * power / POWER_REF_W)
         if self.w_wk:  # static: with w_wk = 0 the loss (and its gradient) is bitwise as before
+            if not has_wk:
+                raise JaxsusError("w_wk > 0 needs wk_rms_body_acc in both runs' metrics")
             objective = objective + self.w_wk * J["wk"]
-        return {"loss": objective + pen_rattle + pen_tire + pen_power, "objective": objective,
-                "rel_rms_body_acc": J["acc"], "rel_rms_susp_defl": J["defl"],
-                "rel_rms_tire_defl": J["tire"], "rel_wk_rms_body_acc": J["wk"],
-                "mean_abs_power_w": power,
+        out = {"loss": objective + pen_rattle + pen_tire + pen_power, "objective": objective,
+               "rel_rms_body_acc": J["acc"], "rel_rms_susp_defl": J["defl"],
+               "rel_rms_tire_defl": J["tire"]}
+        if has_wk:
+            out["rel_wk_rms_body_acc"] = J["wk"]
+        return {**out, "mean_abs_power_w": power,
                 "max_peak_susp_defl_m": peak, "penalty_rattle": pen_rattle,
                 "penalty_road_holding": pen_tire, "penalty_power": pen_power}
 

@@ -60,29 +60,72 @@ def heldout_roads(seed: int, road: Road, n_roads: int, n_steps: int, dt: float,
     return generate_roads(key, road, n_roads, n_steps, dt)
 
 
-def _loss_fn(space: VICSpace, objective: Objective, model: Model):
-    def one(u, roads):
+def _loss(u, road_sets, model: Model, space: VICSpace, objective: Objective):
+    """`(loss, terms)` of vector `u` on `road_sets` (one batch of roads per scenario)."""
+    ctrl_names, passive_names = objective.metric_names()  # only what the loss reads
+
+    def one(roads):
         vic_model = eqx.tree_at(lambda m: m.controller, model, space.to_vic(u, model.controller))
         passive = jax.lax.stop_gradient(simulate(eqx.tree_at(
-            lambda m: m.controller, model, Passive()), roads, throw=False).metrics)
-        metrics = simulate(vic_model, roads, remat_segment=REMAT_SEGMENT, throw=False).metrics
+            lambda m: m.controller, model, Passive()), roads, metrics=passive_names,
+            throw=False).metrics)
+        metrics = simulate(vic_model, roads, metrics=ctrl_names, remat_segment=REMAT_SEGMENT,
+                           throw=False).metrics
         return objective.terms(metrics, passive)
 
-    def loss(u, road_sets):
-        # Several scenarios train one robust gain set: every term averaged over them.
-        terms = [one(u, r) for r in road_sets]
-        terms = {k: sum(t[k] for t in terms) / len(terms) for k in terms[0]}
-        return terms["loss"], terms
-    return loss
+    # Several scenarios train one robust gain set: every term averaged over them.
+    terms = [one(r) for r in road_sets]
+    terms = {k: sum(t[k] for t in terms) / len(terms) for k in terms[0]}
+    return terms["loss"], terms
+
+
+def _loss_fn(space: VICSpace, objective: Objective, model: Model):
+    """`loss(u, road_sets)`: `_loss` with the configuration bound (benchmarks/tune_memory.py)."""
+    return lambda u, road_sets: _loss(u, road_sets, model, space, objective)
+
+
+# Module-level compiled functions: the model, roads, vector and optimiser state are
+# arguments (traced), the space and objective static, so a second run of the same
+# shapes and configuration reuses the compiled program (tests/test_tuning_compile.py).
+@eqx.filter_jit
+def _batched_terms(U, road_sets, model, space, objective):
+    return jax.vmap(lambda u: _loss(u, road_sets, model, space, objective)[1])(U)
 
 
 def batched_terms(space: VICSpace, objective: Objective, model: Model):
     """`f(U, road_sets)`: every loss term for each row of `U` (candidates x size), jitted.
 
     One compiled batch over candidates and roads; passive, which does not depend
-    on `U`, is simulated once per call (vmap leaves it unbatched)."""
-    loss = _loss_fn(space, objective, model)
-    return jax.jit(jax.vmap(lambda u, roads: loss(u, roads)[1], in_axes=(0, None)))
+    on `U`, is simulated once per call (vmap leaves it unbatched). Compiled once per
+    shape and configuration, shared by every `f`."""
+    return lambda U, road_sets: _batched_terms(U, road_sets, model, space, objective)
+
+
+def _cosine(lr, steps):
+    """`optax.cosine_decay_schedule(lr, steps, alpha=0.1)` with `lr` and `steps` arrays
+    (optax's checks `steps` in Python, so a new value there would mean a new program)."""
+    alpha = 0.1
+
+    def schedule(count):
+        # optax's expression as XLA compiles it with `steps` a constant (the division
+        # folded into count * (pi * (1 / steps))): the same learning rates, bit for bit.
+        count = jnp.minimum(count, steps)
+        cosine_decay = 0.5 * (1 + jnp.cos(count * (jnp.pi * (1 / steps))))
+        return lr * ((1 - alpha) * cosine_decay**1.0 + alpha)
+    return schedule
+
+
+def _optimiser(lr, steps):
+    """Adam on the `_cosine` schedule after global-norm clipping 1 (the state depends on
+    neither argument: `opt.init` is the same for any)."""
+    return optax.chain(optax.clip_by_global_norm(1.0), optax.adam(_cosine(lr, steps)))
+
+
+@eqx.filter_jit
+def _update(u, opt_state, roads, lr, steps, model, space, objective):
+    (_, terms), g = jax.value_and_grad(_loss, has_aux=True)(u, roads, model, space, objective)
+    upd, opt_state = _optimiser(lr, steps).update(g, opt_state, u)
+    return optax.apply_updates(u, upd), opt_state, terms
 
 
 class HeldOut:
@@ -194,18 +237,10 @@ def tune(model: Model, road: Road | tuple[Road, ...], *, space: VICSpace | None 
     space = VICSpace.for_vic(model.controller, float(model.vehicle.m_s)) if space is None \
         else space
     objective = Objective() if objective is None else objective
-    schedule = optax.cosine_decay_schedule(lr, steps, alpha=0.1)
-    opt = optax.chain(optax.clip_by_global_norm(1.0), optax.adam(schedule))
+    schedule = optax.cosine_decay_schedule(lr, steps, alpha=0.1)  # the history's lr column
+    lr_steps = (jnp.asarray(float(lr)), jnp.asarray(float(steps)))  # arrays: no recompile
     u = jnp.asarray(space.from_vic(model.controller))
-    opt_state = opt.init(u)
-    loss = _loss_fn(space, objective, model)
-
-    @jax.jit
-    def update(u, opt_state, roads):
-        (value, terms), g = jax.value_and_grad(loss, has_aux=True)(u, roads)
-        upd, opt_state = opt.update(g, opt_state, u)
-        return optax.apply_updates(u, upd), opt_state, terms
-
+    opt_state = _optimiser(*lr_steps).init(u)
     settings = {"space": [space.keys, space.lo, space.hi], "objective": repr(objective),
                 "model": repr(jax.tree.map(lambda x: np.asarray(x).tolist(), model)),
                 "road": repr(jax.tree.map(lambda x: np.asarray(x).tolist(), scenarios)),
@@ -229,7 +264,7 @@ def tune(model: Model, road: Road | tuple[Road, ...], *, space: VICSpace | None 
         for k in range(start, last):
             roads = tuple(train_roads(seed, 0 if fixed_roads else k, r, n_roads, n_steps, dt, i)
                           for i, r in enumerate(scenarios))
-            u, opt_state, terms = update(u, opt_state, roads)
+            u, opt_state, terms = _update(u, opt_state, roads, *lr_steps, model, space, objective)
             row = {"step": k, "lr": float(schedule(k)),
                    "wall_s": time.perf_counter() - t0 - held_s,  # training only
                    "road_s": (k + 1) * per_step,
