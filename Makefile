@@ -19,9 +19,13 @@ compare: $(STAMP)
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 
-# Lint first: a lint error fails the run before the (minutes-long) suite starts.
+# Lint first: a lint error fails the run before the (minutes-long) suite starts. Then one
+# pytest-xdist worker per core (TEST_WORKERS), each test file whole on one worker (its
+# module fixtures computed once); the 20 slowest tests are listed at the end
+# (docs/testing.md).
+TEST_WORKERS ?= 2
 test: lint
-	$(PY) -m pytest
+	$(PY) -m pytest -n $(TEST_WORKERS) --dist loadfile
 
 # The oldest versions pyproject.toml accepts (jax 0.6.1 is the first with
 # jax.shard_map(check_vma=); equinox 0.12.2 the first that imports with it), in their
@@ -41,7 +45,8 @@ $(VENV_MIN)/.jaxsus-installed: pyproject.toml jaxsus/_version.py
 
 test-min: $(VENV_MIN)/.jaxsus-installed
 	$(VENV_MIN)/bin/python -m pip list 2>/dev/null | grep -E "^(jax|jaxlib|equinox|numpy) "
-	$(VENV_MIN)/bin/python -m pytest -p no:cacheprovider -W ignore::DeprecationWarning $(MIN_TESTS)
+	$(VENV_MIN)/bin/python -m pytest -n $(TEST_WORKERS) --dist loadfile -p no:cacheprovider \
+		-W ignore::DeprecationWarning $(MIN_TESTS)
 
 # The API reference, generated from the docstrings (a test checks it is current).
 docs: $(STAMP)

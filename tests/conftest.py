@@ -1,9 +1,26 @@
+import os
+import pathlib
+
 import jax
 import pytest
 
-import jaxsus  # noqa: F401  (turns on float64)
+import jaxsus
 
+# float64 for the whole suite, before anything computes (`import jaxsus` no longer turns it
+# on by itself). A test that runs library code in a subprocess turns it on there too.
 jax.config.update("jax_enable_x64", True)
+
+# JAX's persistent compilation cache, in the gitignored tests/.jax_cache/: the two xdist
+# workers, the subprocesses and a rerun share compiled programs instead of compiling each
+# again (docs/testing.md, "Speed"). JAXSUS_TEST_JAX_CACHE=0 turns it off; another folder
+# can be named with it.
+_CACHE = os.environ.get("JAXSUS_TEST_JAX_CACHE",
+                        str(pathlib.Path(__file__).resolve().parent / ".jax_cache"))
+if _CACHE not in ("", "0"):
+    os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", _CACHE)  # the subprocesses too
+    jax.config.update("jax_compilation_cache_dir", _CACHE)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 # Two CPU devices for the whole suite, as the CLI sets up: batches take the sharded
 # path (test_sharding.py compares it with the unsharded one).
 jaxsus.use_host_devices(2)
@@ -25,13 +42,25 @@ def iso_c_roads():
     return jaxsus.generate_roads(7, jaxsus.iso_road("C", 20.0), 4, 2000, 1e-3)
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _fresh_compilation_caches():
-    """Drop compiled programs after each test module.
+# XLA's CPU compiler crashed with a segmentation fault in one process that had loaded so
+# many executables (each holds memory mappings) that it neared the kernel's vm.max_map_count
+# (65530 by default). Compiled programs are dropped only when the process's map count
+# nears that limit, not after every module (which made every module compile again).
+MAX_MAPS = 50_000
 
-    One process compiles thousands of XLA programs over the suite, and every loaded
-    executable holds memory mappings. Near the kernel's vm.max_map_count (65530 by
-    default), XLA's CPU compiler crashed with a segmentation fault. Later modules
-    recompile what they need."""
+
+def _map_count() -> int:
+    try:
+        with open("/proc/self/maps", "rb") as fh:
+            return sum(1 for _ in fh)
+    except OSError:  # not Linux: no such limit to watch
+        return 0
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _drop_compiled_programs_near_the_map_limit():
+    """After each test module: `jax.clear_caches()` if the process holds over MAX_MAPS
+    memory mappings (later modules then recompile, or load from the persistent cache)."""
     yield
-    jax.clear_caches()
+    if _map_count() > MAX_MAPS:
+        jax.clear_caches()

@@ -2,7 +2,7 @@
 linear-system scaling law, resume, JSON keys, and one-line errors."""
 
 import json
-import math
+import re
 
 import jax
 import jax.numpy as jnp
@@ -14,6 +14,7 @@ import jaxsus
 import jaxsus.montecarlo as mc
 from jaxsus._road import _normals_at, road_segment, road_stream, road_stream_next
 from jaxsus.cli import main
+from png_check import assert_drawn_png
 
 # One shape for every run here (4 roads in batches of 3, 500 periods in segments of 128:
 # a padded batch and a short last segment), so each model compiles once for the file.
@@ -188,8 +189,23 @@ def test_json_keys_as_documented(capsys, tmp_path):
             assert tuple(r[part]) == jaxsus.METRIC_NAMES
         assert all(len(v) == 2 and v[0] <= r["mean"][k] <= v[1] for k, v in r["ci95"].items())
     assert d["rows"][1]["relative_to_passive"]["mean_abs_power"] is None  # passive: 0 W
+    # The numbers the figure draws (mean and 95 % interval per row): separate `simulate`
+    # calls on `generate_roads` of the same seed, and Student's t from scipy.
+    roads = jaxsus.generate_roads(5, jaxsus.iso_road("C", 20.0), 4, N_STEPS, 1e-3)
+    for r, ctrl in zip(d["rows"], (jaxsus.Passive(), jaxsus.LQR.design())):
+        m = jaxsus.simulate(jaxsus.Model(terrain=jaxsus.Rigid(), controller=ctrl),
+                            roads).metrics.as_dict()
+        for k in jaxsus.METRIC_NAMES:
+            x = np.asarray(m[k])
+            assert r["mean"][k] == pytest.approx(x.mean(), rel=1e-12, abs=1e-300), k
+            half = student_t.ppf(0.975, 3) * x.std(ddof=1) / 2.0
+            np.testing.assert_allclose(r["ci95"][k], [x.mean() - half, x.mean() + half],
+                                       rtol=1e-5, atol=1e-12, err_msg=k)
     assert json.loads((out_dir / "montecarlo.json").read_text()) == d
-    assert (out_dir / "montecarlo_rigid.png").stat().st_size > 10_000
+    # One panel row per main metric, 11 in wide at 100 dpi; both controllers' lines drawn.
+    n_panels = sum(k in jaxsus.METRIC_NAMES for k in mc.MAIN_METRICS)
+    assert_drawn_png(out_dir / "montecarlo_rigid.png", figsize=(11, 2.6 * n_panels + 0.6),
+                     dpi=100, colours=("0.35", "tab:blue"))
     # The table: one line per row in each of the two tables.
     code = main(["montecarlo", "--classes", "C", "--speeds", "20", "--terrain", "rigid",
                  "--controllers", "passive", *CLI_RUN])
@@ -244,4 +260,5 @@ def test_cli_errors_are_one_line(capsys, tmp_path, argv, match):
     assert match in err, err
     assert len(err.strip().splitlines()) == 1, err
     assert "Traceback" not in err + out
-    assert not math.isnan(code)
+    assert code == 2  # bad input (argparse's usage errors exit 2 as well)
+    assert re.match(r"jaxsus( montecarlo)?: error: ", err), err

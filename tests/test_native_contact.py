@@ -6,6 +6,8 @@ pure-JAX solver (`ExactContact(solver="jax")`), a separate implementation of the
 iteration in XLA.
 """
 
+import dataclasses
+import functools
 import os
 import shutil
 import subprocess
@@ -33,12 +35,18 @@ def test_kernel_builds_here():
     assert os.path.exists(st["path"])
 
 
+@functools.partial(jax.jit, static_argnames="solver")
+def _contact(q, guess, tire, soil, solver):
+    """One jitted contact solve; tire and soil are arguments, so it compiles once per dtype
+    and solver (soils differ in their numbers only: `_both` blanks the static name)."""
+    return jaxsus.soft_contact(q, tire, soil, z_guess=guess, with_slope=True, solver=solver)
+
+
 def _both(q, tire, soil, guess, dtype=jnp.float64):
     out = {}
     for solver in ("auto", "jax"):
-        f = jax.jit(lambda q, g, s=solver: jaxsus.soft_contact(q, tire, soil, z_guess=g,
-                                                               with_slope=True, solver=s))
-        res = f(jnp.asarray(q, dtype), jnp.asarray(guess, dtype))
+        res = _contact(jnp.asarray(q, dtype), jnp.asarray(guess, dtype), tire,
+                       dataclasses.replace(soil, name="any"), solver)
         out[solver] = [np.asarray(x, np.float64) for x in jax.tree.leaves(res)]
     return out
 

@@ -10,6 +10,7 @@ import pytest
 import jaxsus
 from jaxsus.cli import main
 from jaxsus.paper.report import FIGURES, PLATE_DATA, PRESETS, REL_KEYS, SWEEP_RANGES
+from png_check import assert_drawn_png
 
 QUICK = PRESETS["quick"]
 CONTROLLERS = ("passive", "lqr", "vic", "vic_tuned")
@@ -24,14 +25,26 @@ def quick_run(tmp_path_factory):
         return out, json.load(fh)
 
 
-def test_every_figure_is_a_non_empty_png(quick_run):
+# Each figure's size (inches, dpi: where its code draws it) and colours its data lines are
+# drawn in (jaxsus/paper/plots.py, report.py, jaxsus/cli/frf.py, identification/report.py).
+FIGURE_LOOK = {
+    "fig02_plate_identification.png": ((6.4, 4.6), 130, ("tab:blue", "tab:red")),
+    "fig03_road.png": ((11, 4.5), 110, ("tab:blue", "tab:red", "tab:green")),
+    "fig07_K_base.png": ((11, 4.3), 110, ("tab:red", "tab:blue")),
+    "fig08_M_base.png": ((11, 4.3), 110, ("tab:red", "tab:blue")),
+    "fig09_C_base.png": ((11, 4.3), 110, ("tab:red", "tab:blue")),
+    "fig10_frf.png": ((9, 7.5), 110, ("tab:blue", "tab:orange")),
+    "fig11_15_compare.png": ((12, 10), 110, ("tab:blue", "tab:orange", "tab:red")),
+    "fig11_15_compare_tuned.png": ((12, 10), 110, ("tab:blue", "tab:orange", "tab:red")),
+    "fig13_15_rattle_power.png": ((12, 5.2), 110, ("tab:red", "tab:purple", "tab:blue")),
+}
+
+
+def test_every_figure_is_a_drawn_png(quick_run):
     out, res = quick_run
-    assert sorted(res["figures"]) == sorted(FIGURES)
-    for name in FIGURES:
-        path = out / name
-        assert path.stat().st_size > 10_000, name  # a drawn figure, not an empty canvas
-        with open(path, "rb") as fh:
-            assert fh.read(8) == b"\x89PNG\r\n\x1a\n", name
+    assert sorted(res["figures"]) == sorted(FIGURES) == sorted(FIGURE_LOOK)
+    for name, (figsize, dpi, colours) in FIGURE_LOOK.items():
+        assert_drawn_png(out / name, figsize=figsize, dpi=dpi, colours=colours)
 
 
 def test_results_json_has_the_documented_keys(quick_run):
@@ -106,6 +119,39 @@ def test_numbers_equal_separate_library_calls(quick_run):
                                    rtol=1e-12)
     ident = jaxsus.identify(jaxsus.read_plate_test(str(PLATE_DATA)), "wls")
     np.testing.assert_allclose(res["identification"]["n"], ident.n, rtol=1e-12)
+    # The untuned VIC's row and power.
+    vic = metrics(jaxsus.VIC())
+    for k in REL_KEYS:
+        np.testing.assert_allclose(res[f"relative_{k}"]["vic"], np.mean(vic[k] / passive[k]),
+                                   rtol=1e-10)
+    np.testing.assert_allclose(res["mean_abs_power_w"]["vic"], np.mean(vic["mean_abs_power"]),
+                               rtol=1e-10)
+
+
+def test_sensitivity_equals_separate_simulate_calls(quick_run):
+    """Figs 7-9's curves: at each swept value, the mean over the sweep roads of metric /
+    passive, each a separate `simulate` of the VIC with that value (adaptive), or with every
+    adaptation gain 0 (fixed impedance)."""
+    _, res = quick_run
+    dt = jaxsus.DEFAULT_DT
+    roads = jaxsus.generate_roads(QUICK.seed, jaxsus.iso_road("C", 20.0), QUICK.sweep_roads,
+                                  jaxsus.n_steps_for(QUICK.sweep_duration, dt), dt)
+    soil = jaxsus.get_soil(jaxsus.DEFAULT_SOIL)
+    passive = jaxsus.simulate(jaxsus.Model(terrain=soil), roads).metrics.as_dict()
+    gains0 = dict(alpha=0.0, beta=0.0, gamma=0.0, lambda_=0.0, epsilon=0.0)
+    for param, (lo, hi) in SWEEP_RANGES.items():
+        entry = res["sensitivity"][param]
+        np.testing.assert_allclose(entry["values"], np.linspace(lo, hi, QUICK.sweep_values),
+                                   rtol=1e-15)
+        for mode, extra in (("fixed_impedance", gains0), ("adaptive", {})):
+            for i, v in enumerate(entry["values"]):
+                vic = jaxsus.VIC(**{param: v, **extra})
+                m = jaxsus.simulate(jaxsus.Model(terrain=soil, controller=vic),
+                                    roads).metrics.as_dict()
+                for k in ("rms_body_acc", "rms_susp_defl"):
+                    np.testing.assert_allclose(entry[mode][f"relative_{k}"][i],
+                                               np.mean(m[k] / passive[k]), rtol=1e-10,
+                                               err_msg=f"{param}={v} {mode} {k}")
 
 
 def _one_line_error(capsys, argv, code=2) -> str:

@@ -10,6 +10,7 @@ import pytest
 import jaxsus
 from jaxsus.cli import main
 from jaxsus.sweep import SWEEP_PARAMS, fixed_impedance, sweep
+from png_check import assert_drawn_png
 
 N_ROADS, N_STEPS = 3, 500  # 0.5 s at 1 ms: fast, yet long enough for the VIC to adapt
 
@@ -138,9 +139,31 @@ def test_cli_json_and_files(tmp_path, capsys):
         assert all(np.shape(v) == (2, 2) for v in obj[key].values())
     assert set(obj["passive"]) == set(jaxsus.METRIC_NAMES)
     assert all(np.shape(v) == (2,) for v in obj["passive"].values())
-    assert (out / "sweep_K_base.png").stat().st_size > 10_000
-    assert json.loads((out / "sweep_K_base.json").read_text())["values"] == obj["values"]
-    assert "wrote" in cap.err
+    # The numbers: each value's metrics are a separate `simulate` of the VIC with that
+    # K_base and fixed impedance on the CLI's roads (ISO C, 20 m/s, seed 0: the defaults),
+    # the passive row the passive car's; the derivatives are `sweep`'s (whose own check
+    # against finite differences is above).
+    roads = jaxsus.generate_roads(0, jaxsus.iso_road("C", 20.0), 2, 300, 1e-3)
+    base = jaxsus.Model(terrain=jaxsus.get_soil(), controller=fixed_impedance(jaxsus.VIC()))
+    for i, v in enumerate((2000.0, 12000.0)):
+        want = _metrics(_with(base, "K_base", v), roads)
+        for k in jaxsus.METRIC_NAMES:
+            np.testing.assert_allclose(obj["metrics"][k][i], want[k], rtol=1e-12, atol=1e-15,
+                                       err_msg=f"K_base={v}: {k}")
+    passive = _metrics(dataclasses.replace(base, controller=jaxsus.Passive()), roads)
+    lib = sweep(base, roads, "K_base", [2000.0, 12000.0])
+    for k in jaxsus.METRIC_NAMES:
+        np.testing.assert_allclose(obj["passive"][k], passive[k], rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(obj["gradient"][k], lib.gradient[k], rtol=1e-12,
+                                   atol=1e-300, err_msg=k)
+    assert np.any(np.asarray(obj["gradient"]["rms_body_acc"]) != 0)
+    # The figure: 11 x 4.3 in at 110 dpi, the mean curve (tab:red) and the passive line
+    # drawn; the file beside it holds the same numbers as stdout.
+    assert_drawn_png(out / "sweep_K_base.png", figsize=(11, 4.3), dpi=110,
+                     colours=("tab:red",))
+    assert json.loads((out / "sweep_K_base.json").read_text())["metrics"] == obj["metrics"]
+    assert f"wrote {out / 'sweep_K_base.json'}" in cap.err
+    assert f"wrote {out / 'sweep_K_base.png'}" in cap.err
 
 
 def test_cli_road_file_and_range(tmp_path, capsys):
