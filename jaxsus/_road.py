@@ -31,7 +31,6 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.extend.random import threefry2x32_p
 from jaxtyping import Array, Float
 
 from ._io import check_suffix, ensure_parent
@@ -113,12 +112,26 @@ def _filter(phi, step_sd, z, xi):
     return jax.lax.scan(body, z, xi)
 
 
+# The road's white noise in blocks: xi_k (k = 0, 1, ...) is element k % NOISE_BLOCK of
+# `jax.random.normal(fold_in(road key, k // NOISE_BLOCK), (NOISE_BLOCK,))`. Any window of
+# the noise is then drawn from the few blocks it touches, with public jax.random calls only,
+# and a realisation does not depend on the road length, the batch or the segment lengths.
+NOISE_BLOCK = 256
+
+
+def _noise_blocks(key, first, n_blocks: int, dtype):
+    """Noise blocks `first .. first + n_blocks - 1` of a realisation, flattened."""
+    blocks = jax.vmap(lambda b: jax.random.normal(jax.random.fold_in(key, b), (NOISE_BLOCK,),
+                                                  dtype=dtype))(first + jnp.arange(n_blocks))
+    return blocks.reshape(-1)
+
+
 def _one_road(key, road: Road, n_steps: int, dt, dtype):
     phi, step_sd = _ou_step(road, dt)
     # Draw and filter in the widest float available, then cast: float32 and float64
     # runs of the same seed see the same road (to rounding).
     wide = jnp.result_type(float)
-    xi = jax.random.normal(key, (n_steps - 1,), dtype=wide)
+    xi = _noise_blocks(key, 0, -(-(n_steps - 1) // NOISE_BLOCK), wide)[:n_steps - 1]
     z0 = jnp.zeros((), wide)
     _, rest = _filter(phi, step_sd, z0, xi)
     return jnp.concatenate([z0[None], rest]).astype(dtype)
@@ -128,8 +141,9 @@ def generate_roads(key, road: Road, n_roads: int, n_steps: int, dt: float,
                    dtype=None) -> Float[Array, "roads steps"]:
     """`n_roads` realisations of `n_steps` samples (one per period dt, m), starting at 0.
 
-    Realisation i uses `jax.random.fold_in(key, i)`, so it is the same whatever
-    the batch size. `key` may be an int seed.
+    Realisation i uses `jax.random.fold_in(key, i)`, its white noise drawn in blocks of
+    `NOISE_BLOCK` samples (each from its own `fold_in` of that key), so it is the same
+    whatever the batch size or the road length. `key` may be an int seed or any JAX key.
     """
     if isinstance(key, (int, np.integer)):
         key = jax.random.PRNGKey(int(key))
@@ -155,7 +169,7 @@ class RoadStream(NamedTuple):
     """Where one realisation of `generate_roads` stands, for drawing it segment by segment.
 
     **Fields:**
-    - `key`: the realisation's raw key, `fold_in(key, i)` as uint32 words, shape `(2,)`.
+    - `key`: the realisation's key, `fold_in(key, i)`.
     - `k`: index of the next sample.
     - `z`: the last sample drawn (widest float), m; 0 before the first.
     """
@@ -165,57 +179,16 @@ class RoadStream(NamedTuple):
     z: Float[Array, ""]
 
 
-def _raw_key(key):
-    """uint32 key words of a raw or typed threefry key, or of an int seed."""
+def _as_key(key):
     if isinstance(key, (int, np.integer)):
         return jax.random.PRNGKey(int(key))
-    key = jnp.asarray(key) if not isinstance(key, jax.Array) else key
-    if jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
-        if "threefry" not in str(jax.random.key_impl(key)):
-            raise JaxsusError("segment-wise roads need a threefry key (JAX's default), got "
-                              f"{jax.random.key_impl(key)}")
-        return jax.random.key_data(key)
-    if key.shape != (2,) or jax.config.jax_default_prng_impl != "threefry2x32":
-        raise JaxsusError("segment-wise roads need a threefry key (JAX's default): an int "
-                          f"seed, jax.random.PRNGKey or jax.random.key; got shape {key.shape}")
     return key
-
-
-def _normals_at(key, idx, dtype):
-    """`jax.random.normal(key, (n,), dtype)[idx]` for any n > max(idx), computing only idx.
-
-    With threefry in partitionable mode (JAX's default since 0.5) element j of a draw
-    is a function of the key and j alone: the hash of the 64-bit counter j, its bits
-    made a uniform in (-1, 1) and then a normal exactly as `jax.random.normal` does
-    (tests/test_montecarlo.py checks bit equality), so a long road is never drawn whole.
-    """
-    if not jax.config.jax_threefry_partitionable:
-        raise JaxsusError("segment-wise roads need jax_threefry_partitionable=True (JAX's "
-                          "default)")
-    idx = jnp.asarray(idx, jnp.uint32)  # roads are far shorter than 2^32 samples
-    b1, b2 = threefry2x32_p.bind(key[0], key[1], jnp.zeros_like(idx), idx)
-    finfo = jnp.finfo(dtype)
-    nbits, nmant = finfo.bits, finfo.nmant
-    if nbits == 64:
-        ut = jnp.uint64
-        bits = (b1.astype(ut) << ut(32)) | b2.astype(ut)
-    elif nbits == 32:
-        ut = jnp.uint32
-        bits = b1 ^ b2
-    else:
-        raise JaxsusError(f"segment-wise roads are drawn in float32 or float64, got {dtype}")
-    one = jnp.asarray(np.array(1.0, dtype).view(ut), ut)
-    floats = jax.lax.bitcast_convert_type(
-        jax.lax.shift_right_logical(bits, jnp.asarray(nbits - nmant, ut)) | one, dtype) - 1.0
-    lo = np.nextafter(np.array(-1.0, dtype), np.array(0.0, dtype), dtype=dtype)
-    u = jax.lax.max(jnp.asarray(lo), floats * (np.array(1.0, dtype) - lo) + lo)
-    return np.array(np.sqrt(2), dtype) * jax.lax.erf_inv(u)
 
 
 def road_stream(key, i) -> RoadStream:
     """Realisation `i` of `generate_roads(key, ...)`, at its first sample (jittable in `i`)."""
     wide = jnp.result_type(float)
-    return RoadStream(key=jax.random.fold_in(_raw_key(key), i), k=jnp.zeros((), jnp.uint32),
+    return RoadStream(key=jax.random.fold_in(_as_key(key), i), k=jnp.zeros((), jnp.uint32),
                       z=jnp.zeros((), wide))
 
 
@@ -225,14 +198,18 @@ def road_stream_next(stream: RoadStream, road: Road, n: int,
 
     Samples k..k+n-1 equal `generate_roads(key, road, N, n_steps, dt)[i, k:k+n]` bit for
     bit, for any `N > i` and `n_steps >= k + n` (realisation i does not depend on N or
-    n_steps). Memory and work are O(n): a road of any length is drawn segment by segment.
+    n_steps). Memory and work are O(n): a road of any length is drawn segment by segment,
+    each segment from the noise blocks it touches.
     Pure, so it can be scanned and vmapped over streams.
     """
     wide = stream.z.dtype
     phi, step_sd = _ou_step(road, jnp.asarray(dt, wide))
     idx = stream.k + jnp.arange(n, dtype=jnp.uint32)
     # Sample k >= 1 is phi z_{k-1} + step_sd xi_{k-1}; sample 0 is 0 (= phi 0 + step_sd 0).
-    xi = jnp.where(idx == 0, 0.0, _normals_at(stream.key, idx - 1, wide))
+    j = jnp.where(idx == 0, 0, idx - 1)  # the noise index of each sample
+    first = j[0] // NOISE_BLOCK
+    noise = _noise_blocks(stream.key, first, (n - 1) // NOISE_BLOCK + 2, wide)
+    xi = jnp.where(idx == 0, 0.0, noise[j - first * NOISE_BLOCK])
     z, out = _filter(phi, step_sd, stream.z, xi)
     return RoadStream(key=stream.key, k=stream.k + n, z=z), out
 
@@ -250,7 +227,7 @@ def road_segment(key, road: Road, i: int, start: int, stop: int, dt: float,
         raise JaxsusError(f"need 0 <= start < stop, got start={start}, stop={stop}")
     check_positive("dt", dt, "s")
     dtype = jnp.result_type(float) if dtype is None else jnp.dtype(dtype)
-    return _segment(_raw_key(key), road, jnp.asarray(int(i), jnp.uint32), int(start),
+    return _segment(_as_key(key), road, jnp.asarray(int(i), jnp.uint32), int(start),
                     int(stop), jnp.asarray(dt, float), dtype)
 
 

@@ -12,7 +12,7 @@ from scipy.stats import t as student_t
 
 import jaxsus
 import jaxsus.montecarlo as mc
-from jaxsus._road import _normals_at, road_segment, road_stream, road_stream_next
+from jaxsus._road import NOISE_BLOCK, road_segment, road_stream, road_stream_next
 from jaxsus.cli import main
 from png_check import assert_drawn_png
 
@@ -28,16 +28,35 @@ DEGREE_ONE = ("rms_body_acc", "rms_susp_defl", "peak_susp_defl", "rms_tire_defl"
               "wk_rms_body_acc", "vdv_body_acc")
 
 
-@pytest.mark.parametrize("dtype", [jnp.float64, jnp.float32])
-def test_normals_at_are_jax_random_normal_bit_for_bit(dtype):
-    key = jax.random.fold_in(jax.random.PRNGKey(3), 7)
-    ref = np.asarray(jax.random.normal(key, (5000,), dtype=dtype))
-    idx = np.array([0, 1, 2, 999, 4095, 4096, 4999])
-    np.testing.assert_array_equal(np.asarray(_normals_at(key, idx, dtype)), ref[idx])
+def test_a_realisation_depends_on_neither_the_batch_nor_the_length():
+    road = jaxsus.iso_road("C", 20.0)
+    long = np.asarray(jaxsus.generate_roads(5, road, 3, 1000, 1e-3))
+    short = np.asarray(jaxsus.generate_roads(5, road, 2, 600, 1e-3))
+    np.testing.assert_array_equal(long[1, :600], short[1])
+
+
+def test_the_noise_is_white_and_unit_across_blocks():
+    """The white noise behind the OU recursion, recovered from the samples: unit variance,
+    no correlation between neighbours, also across the boundary of two noise blocks."""
+    road, dt = jaxsus.iso_road("C", 20.0), 1e-3
+    z = np.asarray(jaxsus.generate_roads(2, road, 512, 2 * NOISE_BLOCK + 2, dt))
+    a = 2 * np.pi * float(road.f_min)
+    phi = np.exp(-a * dt)
+    sd = float(road.sigma) * np.sqrt((1 - phi**2) / (2 * a))
+    xi = (z[:, 1:] - phi * z[:, :-1]) / sd  # xi_k, k = 0 .. 2 NOISE_BLOCK
+    assert abs(xi.var() - 1.0) < 0.02  # 2.6e5 draws: sd of the variance estimate 0.003
+    assert abs(xi.mean()) < 0.01
+    lag1 = np.mean(xi[:, :-1] * xi[:, 1:])
+    assert abs(lag1) < 0.01
+    # the last draw of block 0 and the first of block 1, over 512 roads: sd 1/sqrt(512)
+    across = np.corrcoef(xi[:, NOISE_BLOCK - 1], xi[:, NOISE_BLOCK])[0, 1]
+    assert abs(across) < 4 / np.sqrt(512)
+    # block 1 is not block 0 again
+    assert not np.allclose(xi[:, :NOISE_BLOCK], xi[:, NOISE_BLOCK:2 * NOISE_BLOCK])
 
 
 @pytest.mark.parametrize("i,start,stop", [(0, 0, 9000), (2, 0, 1), (2, 1, 2), (1, 4095, 4097),
-                                          (3, 8200, 9000), (3, 8999, 9000)])
+                                          (1, 255, 258), (3, 8200, 9000), (3, 8999, 9000)])
 def test_road_segment_is_generate_roads_bit_for_bit(i, start, stop):
     road = jaxsus.iso_road("D", 17.0)
     ref = np.asarray(jaxsus.generate_roads(4, road, 4, 9000, 1e-3))
