@@ -9,6 +9,7 @@ $(STAMP): pyproject.toml jaxsus/_version.py
 	python3 -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -e ".[test,bench]"
+	$(PY) -m jaxsus.contacts.native build
 	touch $(STAMP)
 
 install: $(STAMP)
@@ -41,6 +42,7 @@ $(VENV_MIN)/.jaxsus-installed: pyproject.toml jaxsus/_version.py
 	python3 -m venv $(VENV_MIN)
 	$(VENV_MIN)/bin/python -m pip install -q --upgrade pip
 	$(VENV_MIN)/bin/python -m pip install -q -e ".[test]" $(MIN_PINS)
+	$(VENV_MIN)/bin/python -m jaxsus.contacts.native build
 	touch $@
 
 test-min: $(VENV_MIN)/.jaxsus-installed

@@ -29,6 +29,17 @@ pytestmark = pytest.mark.skipif(
     reason="no C++ compiler: the kernel cannot be built here (the JAX solver runs instead)")
 
 
+@pytest.fixture(scope="module", autouse=True)
+def built():
+    """The kernel built ahead of the tests, as `make install` does (cached: instant when
+    built). If this process had already fallen back to pure JAX, its compiled programs go."""
+    was = native.available()
+    out = native.build()
+    if not was and native.available():
+        jax.clear_caches()
+    return out
+
+
 def test_kernel_builds_here():
     st = native.status()
     assert st["available"], st["reason"]
@@ -221,12 +232,14 @@ def test_bad_solver_name_is_refused():
 
 
 _CHILD = """
-import warnings, jax
+import sys, warnings, jax
 jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp, jaxsus
 from jaxsus.contacts import native
 with warnings.catch_warnings(record=True) as w:
     warnings.simplefilter("always")
+    if sys.argv[1:] == ["build"]:
+        native.build()
     st = native.status()
 W, z = jaxsus.soft_contact(jnp.array([0.02]), jaxsus.Tire(), jaxsus.get_soil("dry_sand"))
 print(st["available"], "|", st["reason"], "|", len([x for x in w if "native" in str(x.message)]),
@@ -234,37 +247,34 @@ print(st["available"], "|", st["reason"], "|", len([x for x in w if "native" in 
 """
 
 
-@pytest.mark.parametrize("env,why,warns", [({"JAXSUS_NATIVE": "0"}, "disabled", 0),
-                                           ({"CXX": "false", "JAXSUS_CACHE": "__tmp__"},
-                                            "failed", 1)])
-def test_fallback_to_the_jax_solver(tmp_path, env, why, warns):
-    """Disabled, or a compiler that fails: the JAX solver runs, with the reason (and one
-    warning when the build failed); the answer is the same root."""
+@pytest.mark.parametrize("env,build,why", [
+    ({"JAXSUS_NATIVE": "0"}, False, "disabled"),
+    ({"JAXSUS_CACHE": "__tmp__"}, False, "not built"),
+    ({"CXX": "false", "JAXSUS_CACHE": "__tmp__"}, True, "failed")])
+def test_fallback_to_the_jax_solver(tmp_path, env, build, why):
+    """Disabled, never built, or a compiler that fails: the JAX solver runs, with the reason
+    in `status()` (no warning); the answer is the same root."""
     env = {k: (str(tmp_path) if v == "__tmp__" else v) for k, v in env.items()}
-    out = subprocess.run([sys.executable, "-c", _CHILD], capture_output=True, text=True,
-                         env={**os.environ, **env}, check=True).stdout.strip().split("|")
+    out = subprocess.run([sys.executable, "-c", _CHILD, *(["build"] if build else [])],
+                         capture_output=True, text=True, env={**os.environ, **env},
+                         check=True).stdout.strip().split("|")
     assert out[0].strip() == "False" and why in out[1]
-    assert int(out[2]) == warns
+    assert int(out[2]) == 0
     z_ref = float(_ref_root(0.02, jaxsus.Tire(), jaxsus.get_soil("dry_sand"))[0])
     assert abs(float(out[3]) - z_ref) <= 8 * EPS * 0.02
 
 
-def _avx512():
-    try:
-        with open("/proc/cpuinfo") as f:
-            return " avx512f" in f.read()
-    except OSError:
-        return False
-
-
-@pytest.mark.skipif(shutil.which("objdump") is None or not _avx512(),
-                    reason="needs objdump and an AVX-512 CPU (the kernel is built -march=native)")
-def test_the_lane_loop_is_vectorised():
+@pytest.mark.skipif(shutil.which("objdump") is None or "avx512" not in
+                    [v[0] for v in native.variants()], reason="needs objdump and x86-64")
+def test_the_lane_loop_is_vectorised(built):
     """gcc silently runs the lane loop scalar (several times slower) when it cannot
-    if-convert the update (soft_contact.cc, "Vectorisation"). Each solve routine must hold
-    hundreds of 512-bit instructions (measured: about 850 in float64, 750 in float32;
-    under 10 when the loop fell back to scalar)."""
-    path = native.status()["path"]
+    if-convert the update (soft_contact.cc, "Vectorisation"). Each solve routine of the
+    AVX-512 variant (disassembled, so any x86-64 CPU checks it) must hold hundreds of
+    512-bit instructions (measured: about 850 in float64, 750 in float32; under 10 when
+    the loop fell back to scalar)."""
+    path = built["avx512"]
+    if not os.path.exists(path):
+        pytest.skip(f"the AVX-512 variant did not build here ({path})")
     dump = subprocess.run(["objdump", "-d", "--no-show-raw-insn", "-C", path],
                           capture_output=True, text=True, check=True).stdout
     counts, name = {}, None

@@ -1,36 +1,45 @@
-"""The native contact kernel: the exact contact's root as an XLA CPU custom call.
+"""The native contact kernel: the exact contact's root as an XLA CPU custom call (optional).
 
 `soft_contact.cc` (next to this file) is the same safeguarded Halley iteration as
 `exact._halley_root`, written so the compiler vectorises the common case (one
 update per lane) and runs the full loop only for lanes that need it. XLA's CPU
 backend splits that update into many small loops and calls a scalar libm log
-per element; the kernel is what makes the forward run reach the hardware
-(docs/performance.md).
+per element; the kernel makes the CPU forward run 1.2-1.8 x faster
+(docs/performance.md, "The native contact kernel"). The pure-JAX solver is the
+path every platform relies on: the same algorithm, agreeing to a few ulp.
 
-It is compiled at first use with the system C++ compiler against the XLA FFI
-headers that ship with jaxlib, into a cache directory keyed by the source, the
-flags, the compiler, jaxlib and the CPU, and registered with
-`jax.ffi.register_ffi_target`. Where that is impossible (no compiler, a failed
-build, `JAXSUS_NATIVE=0`) `available()` is False, `status()` says why, and the
-exact contact runs its pure-JAX solver instead: the same algorithm, agreeing to
-a few ulp. Only CPU runs use the kernel (`lax.platform_dependent`); GPUs run the
-JAX solver, which XLA's GPU backend fuses well.
+It is built ahead of time, never while tracing: `python -m jaxsus.contacts.native
+build` (run by `make install`) compiles it with the system C++ compiler against
+the XLA FFI headers that ship with jaxlib, into a cache directory keyed by the
+source, the flags, the compiler, jaxlib and the machine type. On x86-64 it builds
+a portable baseline and AVX2 (x86-64-v3) and AVX-512 (x86-64-v4) variants, and
+the process loads the best one its CPU supports; elsewhere one plain -O3 build.
+The build holds a file lock (concurrent builds make one library) and records a
+failure, which later builds do not retry (`build --force` does).
 
-Environment: `JAXSUS_NATIVE=0` disables the kernel; `JAXSUS_CACHE` (default
+At run time the kernel is only loaded, once per process, and only where the
+default backend is the CPU; where no library is built (or `JAXSUS_NATIVE=0`)
+`available()` is False, `status()` says why, and the exact contact runs the
+pure-JAX solver. GPUs always run the JAX solver, which XLA's GPU backend fuses well.
+
+Environment: `JAXSUS_NATIVE=0` disables the kernel (a variant's name, e.g.
+`JAXSUS_NATIVE=baseline`, loads that one); `JAXSUS_CACHE` (default
 `$XDG_CACHE_HOME/jaxsus` or `~/.cache/jaxsus`) is where the library is built;
 `CXX` picks the compiler.
 """
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
+import fcntl
 import hashlib
+import json
 import os
 import platform
 import shutil
 import subprocess
 import tempfile
-import warnings
 
 import jax
 import jax.numpy as jnp
@@ -39,14 +48,31 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 SOURCE = os.path.join(HERE, "soft_contact.cc")
 # No fast-math (the safeguards test NaN and order); multiply-adds may fuse (the kernel runs
 # every lane through the same vector loop, so results stay independent of the batch split).
-FLAGS = ["-O3", "-std=c++17", "-march=native", "-mprefer-vector-width=512", "-fno-math-errno",
-         "-fopenmp-simd", "-fPIC", "-shared", "-w"]
+# No -march=native: the library must run on any CPU of its type (a shared home directory).
+FLAGS = ["-O3", "-std=c++17", "-fno-math-errno", "-fopenmp-simd", "-fPIC", "-shared", "-w"]
+# Variants, best first: (name, extra flags, the /proc/cpuinfo flags it needs).
+_X86_VARIANTS = (
+    ("avx512", ["-march=x86-64-v4", "-mprefer-vector-width=512"],
+     ("avx512f", "avx512bw", "avx512cd", "avx512dq", "avx512vl", "avx2", "fma", "bmi2")),
+    ("avx2", ["-march=x86-64-v3"], ("avx2", "fma", "bmi1", "bmi2", "f16c", "movbe")),
+    ("baseline", [], ()),
+)
 # Each dtype is solved in its own precision (float32 in single-precision arithmetic, 16 lanes
 # per AVX-512 vector; an earlier float32 kernel that worked in double was slower than JAX's).
 TARGETS = {"float64": "jaxsus_soft_contact_f64", "float32": "jaxsus_soft_contact_f32"}
 _SYMBOLS = {"float64": "JaxsusSoftContactF64", "float32": "JaxsusSoftContactF32"}
+BUILD_COMMAND = "python -m jaxsus.contacts.native build"
 
-_state: dict = {}  # "ok": bool, "why": str, "path": str, once tried
+_state: dict = {}  # once loaded: "ok": bool, "why": str, "path", "variant", "lib"
+
+
+def _x86() -> bool:
+    return platform.machine().lower() in ("x86_64", "amd64", "i686", "i386")
+
+
+def variants() -> tuple:
+    """The variants built here, best first: `(name, extra flags, CPU flags it needs)`."""
+    return _X86_VARIANTS if _x86() else (("baseline", [], ()),)
 
 
 def _cache_dir() -> str:
@@ -63,78 +89,171 @@ def _compiler() -> str | None:
     return None
 
 
-def _cpu_id() -> str:
-    """What -march=native compiles for: the CPU model and its feature flags."""
+def _cpu_flags() -> set:
+    """This CPU's feature flags (Linux /proc/cpuinfo; elsewhere none: the baseline runs)."""
     try:
         with open("/proc/cpuinfo") as f:
-            lines = [ln for ln in f if ln.startswith(("model name", "flags", "Features"))]
-        return "".join(sorted(set(lines)))
+            for line in f:
+                if line.startswith(("flags", "Features")):
+                    return set(line.split(":", 1)[1].split())
     except OSError:
-        return platform.processor() or platform.machine()
+        pass
+    return set()
 
 
-def _build() -> str:
-    cxx = _compiler()
-    if cxx is None:
-        raise RuntimeError("no C++ compiler found (set CXX, or install g++ or clang++)")
-    include = jax.ffi.include_dir()
-    with open(SOURCE, "rb") as f:
-        src = f.read()
-    ver = subprocess.run([cxx, "--version"], capture_output=True, text=True, check=False).stdout
+def _key() -> str:
+    """What a built library depends on: source, flags, jaxlib (the FFI headers), machine
+    type. Not the compiler: loading must not need one (a failure record names it)."""
     import jaxlib
 
-    key = hashlib.sha256(b"\0".join([src, " ".join(FLAGS).encode(), cxx.encode(), ver.encode(),
-                                     jaxlib.__version__.encode(), _cpu_id().encode()]))
-    out_dir = _cache_dir()
-    path = os.path.join(out_dir, f"soft_contact_{key.hexdigest()[:16]}.so")
-    if os.path.exists(path):
-        return path
-    os.makedirs(out_dir, exist_ok=True)
+    with open(SOURCE, "rb") as f:
+        parts = [f.read(), json.dumps([FLAGS, variants()]).encode(),
+                 jaxlib.__version__.encode(), platform.machine().encode()]
+    return hashlib.sha256(b"\0".join(parts)).hexdigest()[:16]
+
+
+def _compiler_id(cxx: str | None) -> str:
+    if cxx is None:
+        return "none"
+    ver = subprocess.run([cxx, "--version"], capture_output=True, text=True, check=False)
+    return f"{cxx}: {ver.stdout.strip()}"
+
+
+def _paths(key: str, variant: str) -> tuple[str, str]:
+    """`(library, failure record)` of one variant."""
+    stem = os.path.join(_cache_dir(), f"soft_contact_{key}_{variant}")
+    return stem + ".so", stem + ".failed"
+
+
+@contextlib.contextmanager
+def _lock():
+    """An exclusive lock on the cache directory: concurrent builds wait for each other."""
+    os.makedirs(_cache_dir(), exist_ok=True)
+    with open(os.path.join(_cache_dir(), "soft_contact.lock"), "w") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+def _compile(cxx: str, extra: list, out_dir: str, path: str) -> None:
     fd, tmp = tempfile.mkstemp(suffix=".so", dir=out_dir)
     os.close(fd)
     try:
-        res = subprocess.run([cxx, *FLAGS, "-I", include, SOURCE, "-o", tmp],
-                             capture_output=True, text=True, check=False)
+        res = subprocess.run([cxx, *FLAGS, *extra, "-I", jax.ffi.include_dir(), SOURCE,
+                              "-o", tmp], capture_output=True, text=True, check=False)
         if res.returncode != 0:
             raise RuntimeError(f"{os.path.basename(cxx)} failed: {res.stderr.strip()[-2000:]}")
-        os.replace(tmp, path)  # atomic: concurrent processes never load a partial file
+        os.replace(tmp, path)  # atomic: a loading process never sees a partial file
     finally:
         if os.path.exists(tmp):
             os.remove(tmp)
-    return path
+
+
+def build(force: bool = False) -> dict:
+    """Build every variant into the cache directory (the install step; idempotent).
+
+    Under a file lock; a variant already built is kept, and one whose build failed is
+    not retried unless `force` or the compiler changed. Returns `{variant: library path
+    or "failed: why"}`.
+    """
+    cxx = _compiler()
+    key, cxx_id = _key(), _compiler_id(cxx)
+    out = {}
+    with _lock():
+        for name, extra, _ in variants():
+            path, failed = _paths(key, name)
+            if os.path.exists(path):
+                out[name] = path
+                continue
+            if os.path.exists(failed) and not force:
+                with open(failed) as fh:
+                    record = json.load(fh)
+                if record.get("compiler") == cxx_id:
+                    out[name] = "failed: " + record["reason"]
+                    continue
+            try:
+                if cxx is None:
+                    raise RuntimeError("no C++ compiler found (set CXX, or install g++ or "
+                                       "clang++)")
+                _compile(cxx, extra, _cache_dir(), path)
+                out[name] = path
+                if os.path.exists(failed):
+                    os.remove(failed)
+            except Exception as e:  # recorded: the runtime and later builds read it
+                why = f"{type(e).__name__}: {e}"
+                with open(failed, "w") as fh:
+                    json.dump({"reason": why, "compiler": cxx_id, "flags": FLAGS + extra}, fh)
+                out[name] = "failed: " + why
+    if not _state.get("ok"):
+        _state.clear()  # the next `available()` loads what was just built
+    return out
+
+
+def _find(only: str | None = None) -> tuple[str | None, str, str]:
+    """`(library, variant, why not)`: the best built variant this CPU runs (or `only`)."""
+    key = _key()
+    cpu, why = _cpu_flags(), []
+    for name, _, needs in variants():
+        if only is not None and name != only:
+            continue
+        if not set(needs) <= cpu:
+            if only is not None:  # running it would die of an illegal instruction
+                return None, "", f"this CPU lacks {', '.join(sorted(set(needs) - cpu))} " \
+                    f"for JAXSUS_NATIVE={only}"
+            continue
+        path, failed = _paths(key, name)
+        if os.path.exists(path):
+            return path, name, ""
+        if os.path.exists(failed):
+            with open(failed) as fh:
+                why.append(f"the {name} build failed ({json.load(fh)['reason']})")
+    if why:
+        return None, "", "; ".join(why)
+    return None, "", f"not built (run `{BUILD_COMMAND}`, or `make install`)"
 
 
 def _load() -> bool:
     if "ok" in _state:
         return _state["ok"]
-    if os.environ.get("JAXSUS_NATIVE", "1").strip().lower() in ("0", "false", "no", "off"):
+    env = os.environ.get("JAXSUS_NATIVE", "1").strip().lower()
+    if env in ("0", "false", "no", "off"):
         _state.update(ok=False, why="disabled by JAXSUS_NATIVE=0")
         return False
+    names = [v[0] for v in variants()]
+    if env not in ("", "1", "true", "yes", "on", *names):
+        _state.update(ok=False, why=f"JAXSUS_NATIVE={env} is none of 0, 1, {', '.join(names)}")
+        return False
     try:
-        path = _build()
+        path, variant, why = _find(env if env in names else None)
+        if path is None:
+            _state.update(ok=False, why=why)
+            return False
         lib = ctypes.cdll.LoadLibrary(path)
         for dtype, target in TARGETS.items():
             jax.ffi.register_ffi_target(target, jax.ffi.pycapsule(getattr(lib, _SYMBOLS[dtype])),
                                         platform="cpu")
-    except Exception as e:  # any failure: the pure-JAX solver, and say why once
+    except Exception as e:  # any failure: the pure-JAX solver; status() says why
         _state.update(ok=False, why=f"{type(e).__name__}: {e}")
-        warnings.warn(f"jaxsus: native contact kernel unavailable ({_state['why']}); using the "
-                      "pure-JAX solver (same results, slower on CPU)", RuntimeWarning, stacklevel=3)
         return False
-    _state.update(ok=True, why="", path=path, lib=lib)
+    _state.update(ok=True, why="", path=path, variant=variant, lib=lib)
     return True
 
 
 def available() -> bool:
-    """Whether the kernel is built and registered (builds it on the first call)."""
+    """Whether the kernel is built and loaded (loads it on the first call; never builds)."""
     return _load()
 
 
 def status() -> dict:
-    """`{"available": bool, "reason": why not, "path": the built library, "flags": ...}`."""
+    """`{"available": bool, "reason": why not, "path": the loaded library, "variant": which,
+    "flags": ..., "cache": the build directory}`."""
     ok = _load()
+    variant = _state.get("variant")
+    extra = next((v[1] for v in variants() if v[0] == variant), [])
     return {"available": ok, "reason": _state.get("why", ""), "path": _state.get("path"),
-            "flags": " ".join(FLAGS)}
+            "variant": variant, "flags": " ".join(FLAGS + extra), "cache": _cache_dir()}
 
 
 def _ffi(q, k_t, C, m, *predictor):
