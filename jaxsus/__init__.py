@@ -9,7 +9,9 @@ and a float64 numpy road is converted with one warning.
 """
 
 from ._validate import JaxsusError as JaxsusError
-from ._params import G as G, Tire as Tire, Vehicle as Vehicle
+from ._params import G as G, Tire as Tire
+from .vehicles import (AbstractVehicle as AbstractVehicle, QuarterCar as QuarterCar,
+                       Vehicle as Vehicle)
 from ._actuator import Actuator as Actuator
 from ._soil import (
     AbstractTerrain as AbstractTerrain,
@@ -55,6 +57,7 @@ from ._road import (
 )
 from .controllers import (
     AbstractController as AbstractController,
+    AbstractMemorylessController as AbstractMemorylessController,
     CONTROLLERS as CONTROLLERS,
     DEFAULT_C_SKY as DEFAULT_C_SKY,
     Deviation as Deviation,

@@ -72,6 +72,10 @@ class Actuator(eqx.Module):
         """True when no limit is set: the applied force is exactly the command."""
         return self.bandwidth_hz is None and self.force_limit is None and self.power_limit is None
 
+    def init(self, dtype) -> Float[Array, ""]:
+        """The actuator's carry at k = 0: the applied force, N (0: the run starts at rest)."""
+        return jnp.zeros((), dtype)
+
     def limit(self, u, v_rel) -> tuple[Float[Array, ""], Bool[Array, ""]]:
         """The command the actuator tracks over the period, and whether a limit cut it.
 

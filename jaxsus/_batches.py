@@ -11,101 +11,18 @@ memory).
 
 from __future__ import annotations
 
-import hashlib
-import os
-import sys
-import tempfile
 import warnings
-from pathlib import Path
 
-import jax
 import numpy as np
 
-from ._io import ensure_parent
+from ._checkpoint import fingerprint, resume_or_start, save
 from ._metrics import METRIC_NAMES, Metrics, check_metric_names
 from ._model import Model
 from ._progress import Progress
 from ._simulate import simulate
-from ._validate import JaxsusError
+from ._validate import JaxsusError, check_roads
 
 DEFAULT_BATCH_SIZE = 4096  # roads; throughput is flat from ~1024 roads up (benchmarks/)
-CHECKPOINT_VERSION = 2  # 2: the ISO 2631-1 comfort metrics added
-
-
-def _source_digest() -> bytes:
-    """The jaxsus sources: a checkpoint written by other code is not resumed."""
-    h = hashlib.blake2b(digest_size=16)
-    for f in sorted(Path(__file__).parent.rglob("*.py")):
-        h.update(f.read_bytes())
-    return h.digest()
-
-
-def _fingerprint(model: Model, roads: np.ndarray, names=METRIC_NAMES) -> str:
-    """Digest of everything the results depend on: model (values and structure), roads, code,
-    and the metrics computed (all: the digest of earlier versions)."""
-    h = hashlib.blake2b(digest_size=16)
-    h.update(_source_digest())
-    h.update(str(bool(jax.config.jax_enable_x64)).encode())
-    leaves, treedef = jax.tree.flatten(model)
-    h.update(str(treedef).encode())
-    for x in leaves:
-        a = np.asarray(x)
-        h.update(str((a.dtype, a.shape)).encode())
-        h.update(np.ascontiguousarray(a).tobytes())
-    h.update(str((roads.dtype, roads.shape, CHECKPOINT_VERSION)).encode())
-    h.update(np.ascontiguousarray(roads))
-    if tuple(names) != METRIC_NAMES:
-        h.update(",".join(names).encode())
-    return h.hexdigest()
-
-
-def _save(path: str, fingerprint: str, done: int, out: dict) -> None:
-    if jax.process_index() != 0:  # several hosts, one file: process 0 writes it
-        return
-    fd, tmp = tempfile.mkstemp(dir=os.path.dirname(os.path.abspath(path)), suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:  # a file object: numpy adds no ".npz" to the name
-            np.savez(fh, fingerprint=np.asarray(fingerprint), done=np.asarray(done), **out)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)  # atomic: an interrupted write never leaves a torn checkpoint
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
-
-
-def _load(path: str, fingerprint: str, n_roads: int, names=METRIC_NAMES) -> tuple[int, dict]:
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            fp, done = str(z["fingerprint"]), int(z["done"])
-            # Another run's file (e.g. from before a metric was added) may lack some metrics:
-            # that is "another run", not "unreadable".
-            out = ({k: np.array(z[k]) for k in names} if fp == fingerprint
-                   and all(k in z.files for k in names) else None)
-    except Exception as e:  # noqa: BLE001 - numpy raises many types for a bad file
-        raise JaxsusError(f"checkpoint {path} could not be read ({e}); delete it to start "
-                          "over") from None
-    if out is None or any(v.shape != (n_roads,) for v in out.values()):
-        raise JaxsusError(f"checkpoint {path} belongs to another run (different model, roads "
-                          "or jaxsus version); delete it or choose another checkpoint path")
-    return done, out
-
-
-def _resume_or_start(checkpoint, fp, n: int, dtype, progress: bool, what: str = "roads",
-                     names=METRIC_NAMES):
-    """`(done, per-road arrays of the metrics `names`)`: from `checkpoint` (fingerprint `fp`)
-    if it exists, else nothing done and NaN arrays of length `n` (the checkpoint's folder
-    created)."""
-    if checkpoint and os.path.exists(checkpoint):
-        done, out = _load(checkpoint, fp, n, names)
-        if progress:
-            print(f"resuming from {checkpoint}: {done}/{n} {what} already done",
-                  file=sys.stderr, flush=True)
-        return done, out
-    if checkpoint:
-        ensure_parent(checkpoint)
-    return 0, {k: np.full(n, np.nan, dtype) for k in names}
 
 
 def simulate_batches(model: Model, roads, *, metrics=None, batch_size: int = DEFAULT_BATCH_SIZE,
@@ -132,15 +49,8 @@ def simulate_batches(model: Model, roads, *, metrics=None, batch_size: int = DEF
     run diverges keeps its non-finite metrics and a `RuntimeWarning` names it; the other
     roads are still simulated.
     """
-    roads = np.asarray(roads)
-    if roads.ndim == 1:
-        roads = roads[None, :]
-    if roads.ndim != 2:
-        raise JaxsusError(f"roads must have shape (n_roads, n_steps), got {roads.shape}")
-    if not np.issubdtype(roads.dtype, np.floating):
-        roads = roads.astype(np.float64)
-    if not np.all(np.isfinite(roads)):
-        raise JaxsusError("roads contain NaN or inf")
+    # numpy: the batches are sliced on the host, and checked for NaN there up front
+    roads = check_roads(np.asarray(roads), batch=True)
     try:
         bs = int(batch_size)
     except (TypeError, ValueError):
@@ -152,8 +62,8 @@ def simulate_batches(model: Model, roads, *, metrics=None, batch_size: int = DEF
 
     names = check_metric_names(metrics)
     # the selection is part of the run: a checkpoint of another selection is another run's
-    fp = _fingerprint(model, roads, names) if checkpoint else ""
-    done, out = _resume_or_start(checkpoint, fp, n_roads, roads.dtype, progress, names=names)
+    fp = fingerprint(model, roads, names) if checkpoint else ""
+    done, out = resume_or_start(checkpoint, fp, n_roads, roads.dtype, progress, names=names)
 
     n_batches = -(-n_roads // bs)
     bar = Progress(n_roads, "simulate", "roads", enabled=progress and n_batches > 1,
@@ -173,7 +83,7 @@ def simulate_batches(model: Model, roads, *, metrics=None, batch_size: int = DEF
                 out[k][done:stop] = np.asarray(m[k])[:stop - done]
             done = stop
             if checkpoint:
-                _save(checkpoint, fp, done, out)
+                save(checkpoint, fp, done, out)
             bar.update(done)
     finally:
         bar.close()

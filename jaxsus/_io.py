@@ -6,9 +6,22 @@ prints or returns the path written. An existing file is overwritten.
 
 from __future__ import annotations
 
+import math
 import os
 
 from ._validate import JaxsusError
+
+
+def json_safe(x):
+    """`x` (nested dicts, lists, tuples) with every NaN or inf float as None: valid JSON,
+    which has no NaN (`json.dumps` would write the non-standard `NaN`)."""
+    if isinstance(x, dict):
+        return {k: json_safe(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [json_safe(v) for v in x]
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
 
 
 def ensure_parent(path: str) -> str:

@@ -13,15 +13,11 @@ and vdv_body_acc (m/s^1.75, the vibration dose value (sum a_w^4 dt)^(1/4)).
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from ._comfort import ComfortSums, comfort_metrics
-from ._select import at_least
 from ._validate import JaxsusError
 
 METRIC_NAMES = ("rms_body_acc", "rms_susp_defl", "peak_susp_defl", "rms_tire_defl",
@@ -53,44 +49,6 @@ def check_metric_names(metrics) -> tuple[str, ...]:
     return tuple(k for k in METRIC_NAMES if k in names)
 
 
-class Sums(NamedTuple):
-    """Running sums over periods; the scan carries these, not the time history."""
-
-    acc2: Array
-    defl2: Array
-    defl_max: Array
-    tire2: Array
-    p_abs: Array
-    p_pos: Array
-    force2: Array
-    saturated: Array  # periods whose command a limit cut
-    aw2: Array  # sum of the Wk-weighted a_w^2
-    aw4: Array  # sum of a_w^4
-
-    @classmethod
-    def zeros(cls, dtype):
-        z = jnp.zeros((), dtype)
-        return cls(z, z, z, z, z, z, z, z, z, z)
-
-    def add(self, a_s, defl, tire_defl, power, force, saturated, a_w, weight=1.0):
-        """Add one period (weight 0 masks a padded period); `saturated` is a bool, `a_w`
-        the Wk-weighted body acceleration (m/s^2)."""
-        w = weight
-        comfort = ComfortSums(self.aw2, self.aw4).add(a_w, w)
-        return Sums(
-            self.acc2 + w * a_s**2,
-            self.defl2 + w * defl**2,
-            at_least(w * jnp.abs(defl), self.defl_max),
-            self.tire2 + w * tire_defl**2,
-            self.p_abs + w * jnp.abs(power),
-            self.p_pos + w * at_least(power, 0.0),
-            self.force2 + w * force**2,
-            self.saturated + w * saturated.astype(self.saturated.dtype),
-            comfort.aw2,
-            comfort.aw4,
-        )
-
-
 class Metrics(eqx.Module):
     """The metrics of docs/model.md sections 6, 10 and 9, in `METRIC_NAMES` order (arrays: one
     value per road when batched). Units: `METRIC_UNITS`.
@@ -110,17 +68,12 @@ class Metrics(eqx.Module):
     vdv_body_acc: Float[Array, "..."]  # vibration dose value of the weighted a_s, m/s^1.75
 
     @classmethod
-    def from_sums(cls, s: Sums, n_periods, dt) -> "Metrics":
-        """The metrics from the sums of `n_periods` periods of `dt` s (dt: the dose's time)."""
-        n = n_periods
-        # sqrt has an infinite slope at 0 (a flat road): guard it so grads stay finite.
-        def rms(x):
-            zero = x == 0  # NaN/inf must pass through, not be masked to 0
-            return jnp.where(zero, 0.0, jnp.sqrt(jnp.where(zero, 1.0, x) / n))
-
-        comfort = comfort_metrics(ComfortSums(s.aw2, s.aw4), n, dt)
-        return cls(rms(s.acc2), rms(s.defl2), s.defl_max, rms(s.tire2), s.p_abs / n, s.p_pos / n,
-                   rms(s.force2), s.saturated / n, comfort.wk_rms_body_acc, comfort.vdv_body_acc)
+    def from_values(cls, values: dict) -> "Metrics":
+        """Metrics from a name -> value mapping; names not in it are None (absent)."""
+        bad = [k for k in values if k not in METRIC_NAMES]
+        if bad:
+            raise JaxsusError(f"unknown metric name(s) {bad}; expected some of {METRIC_NAMES}")
+        return cls(*(values.get(k) for k in METRIC_NAMES))
 
     @property
     def names(self) -> tuple[str, ...]:

@@ -14,7 +14,7 @@ from jaxtyping import Array, Float
 
 from ._actuator import Actuator
 from ._comfort import warn_if_dt_too_coarse
-from ._params import Vehicle
+from .vehicles import Vehicle
 from ._soil import AbstractTerrain, Rigid
 from ._validate import JaxsusError, check_positive, warn
 from .contacts import CONTACT_MODES, CONTACTS, AbstractContact, RigidContact, static_sinkage

@@ -70,25 +70,25 @@ def place_roads(roads, mesh: Mesh):
 
 
 @eqx.filter_jit
-def _run_sharded(scan_batch, model, roads, trajectory, segment, mesh, *extra):
-    """`scan_batch` (the vmapped scan), one block of roads per device (shard_map).
+def _run_sharded(fn, replicated, sharded, mesh, *static):
+    """`fn(replicated, block, *static)` (a vmapped run), one block of `sharded` per device
+    (shard_map); `replicated` (the model, say) goes whole to every device.
 
     No `eqx.error_if` in here: a host callback that raises on one device would
     leave the others waiting in a collective. `simulate` checks on the host.
     """
-    n = roads.shape[0]
+    n = sharded.shape[0]
     n_dev = mesh.devices.size
     pad = (-n) % n_dev
-    if pad:  # repeat the last road: padded lanes are real roads, then dropped
-        roads = jnp.concatenate([roads, jnp.repeat(roads[-1:], pad, axis=0)])
+    if pad:  # repeat the last lane: padded lanes are real work, then dropped
+        sharded = jnp.concatenate([sharded, jnp.repeat(sharded[-1:], pad, axis=0)])
 
-    def block(model, r):
-        return scan_batch(model, r, trajectory, segment, *extra)
+    def block(replicated, b):
+        return fn(replicated, b, *static)
 
     spec = P(ROAD_AXIS)
     out = jax.shard_map(block, mesh=mesh, in_specs=(P(), spec), out_specs=spec,
-                        check_vma=False)(
-        model, roads)
+                        check_vma=False)(replicated, sharded)
     return jax.tree.map(lambda a: a[:n], out)
 
 
@@ -121,11 +121,13 @@ def is_traced(*trees) -> bool:
     return any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(trees))
 
 
-def run_sharded(scan_batch, model, roads, trajectory, segment, mesh, *extra):
-    """The sharded run; on a multi-host mesh every process gets the whole answer.
+def run_sharded(fn, replicated, sharded, mesh, *static):
+    """`fn(replicated, block, *static)` over the blocks of `sharded` (its leading axis split
+    over the devices of `mesh`); on a multi-host mesh every process gets the whole answer.
 
-    `extra`: more static arguments of `scan_batch`, after `segment`."""
-    out = _run_sharded(scan_batch, model, roads, trajectory, segment, mesh, *extra)
+    `simulate` passes the model and the roads; `jaxsus.montecarlo` the model and the
+    roads' realisation indices. `static`: hashable arguments of `fn` (compiled in)."""
+    out = _run_sharded(fn, replicated, sharded, mesh, *static)
     multihost = any(d.process_index != jax.process_index() for d in mesh.devices.flat)
     if multihost and not is_traced(out):
         # Every process passed the same roads. Inside the caller's grad/jit the result

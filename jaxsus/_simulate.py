@@ -1,12 +1,12 @@
-"""The one loop: `simulate` scans `step` over a road (or vmaps over a batch).
+"""The one loop: `run` scans `step` over a road source; `simulate` runs it over roads in
+memory (vmapped over a batch, sharded over devices).
 
-Everything else (batches, parameter sweeps, gradients, tuning) is a JAX
-transformation of this function, not a copy of it.
+Everything else (batches, parameter sweeps, Monte Carlo over streamed roads, gradients,
+tuning) is a JAX transformation of `run`, or `run` over another road source, not a copy.
 """
 
 from __future__ import annotations
 
-import math
 from functools import partial
 
 import equinox as eqx
@@ -17,7 +17,8 @@ from jaxtyping import Array, Float
 
 from ._metrics import METRIC_NAMES, Metrics, check_metric_names
 from ._model import Model
-from ._step import Observation, init_state, step
+from ._observers import Comfort, finalise
+from ._step import Observation, default_observers, init_state, step
 from ._sharding import is_traced, place_roads, resolve_devices, road_mesh, run_sharded
 from ._validate import JaxsusError, float_roads
 
@@ -36,7 +37,7 @@ class SimResult(eqx.Module):
     t: Float[Array, " steps"]
 
 
-def _cast(model: Model, dtype) -> Model:
+def cast_model(model: Model, dtype) -> Model:
     """Every parameter leaf as an array of the run's dtype.
 
     Plain Python numbers (e.g. put in by `eqx.tree_at`) would otherwise be
@@ -67,21 +68,86 @@ def _astype_all(arrays, dtype):
     return tuple(jnp.asarray(a).astype(dtype) for a in arrays)
 
 
-def advance(model: Model, state, z_r, weights=None, trajectory: bool = False):
-    """The one loop: `step` over the road samples `z_r` (m, shape `(n,)`) from `state`.
+def advance(model: Model, state, z_r, trajectory: bool = False, observers=None):
+    """`step` over the road samples `z_r` (m, shape `(n,)`) from `state`.
 
-    `weights` (0/1 per period, default all 1) masks padded periods out of the sums.
-    Returns `(state, observations or None)`. `simulate` runs it over whole roads (or
-    checkpointed segments of them); `jaxsus.montecarlo` over streamed road segments.
+    Returns `(state, observations or None)`. `observers`: those `state` carries
+    (default: all metrics).
     """
-    def body(st, x):
-        zr, w = x
-        st, obs = step(model, st, zr, w)
+    def body(st, zr):
+        st, obs = step(model, st, zr, observers=observers)
         return st, (obs if trajectory else None)
 
-    if weights is None:  # no padding, so no mask
-        return jax.lax.scan(lambda st, zr: body(st, (zr, 1.0)), state, z_r)
-    return jax.lax.scan(body, state, (z_r, weights))
+    return jax.lax.scan(body, state, z_r)
+
+
+# --- road sources: what the runner reads its road samples from ----------------------------
+
+def array_source(z_r):
+    """The road source over one road in memory, `(n,)` m: `(carry, next)`.
+
+    `next(carry, length)` -> `(carry, the next length samples)`. The samples are read by
+    index from the road itself: scanning the road directly would make a batched
+    (vmapped) scan transpose the whole batch into a fresh (steps, roads) array first; a
+    segment's transposed copy is small and reused."""
+    def next_(offset, length):
+        return offset + length, jax.lax.dynamic_slice_in_dim(z_r, offset, length)
+
+    return jnp.zeros((), jnp.int32), next_
+
+
+def run(model: Model, source, n_steps: int, z_r0, *, segment: int | None = None,
+        trajectory: bool = False, remat: bool = False, observers=None):
+    """The one runner: `n_steps` periods from rest, the road read from `source` in segments.
+
+    `source` is `(carry, next)` (`array_source`, or the stream of `jaxsus.montecarlo`);
+    `segment` None reads the whole road at once (one plain scan), else in segments of
+    `segment` periods (a shorter last one where it does not divide `n_steps`). `remat`:
+    every full segment is checkpointed, so the gradient stores only segment boundaries
+    and recomputes each segment, and memory grows like n/segment + segment.
+    Returns `(state, observations or None)`: observations `(n_steps,)` per signal.
+    """
+    src, next_ = source
+    state = init_state(model, z_r0, observers)
+
+    def seg(carry, length):
+        src, st = carry
+        src, z = next_(src, length)
+        st, obs = advance(model, st, z, trajectory, observers)
+        return (src, st), obs
+
+    if segment is None or segment >= n_steps:
+        (_, state), obs = seg((src, state), n_steps)
+        return state, obs
+    n_seg, rest = divmod(n_steps, segment)
+    body = lambda c, _: seg(c, segment)  # noqa: E731
+    if remat:
+        body = jax.checkpoint(body)
+    carry, obs = jax.lax.scan(body, (src, state), None, length=n_seg)
+    if trajectory:
+        obs = jax.tree.map(lambda a: a.reshape(-1), obs)
+    if rest:  # the last, shorter segment
+        carry, obs_rest = seg(carry, rest)
+        if trajectory:
+            obs = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), obs, obs_rest)
+    return carry[1], obs
+
+
+def metrics_of(model: Model, source, n_steps: int, z_r0, *, segment=None, trajectory=False,
+               remat=False, names=None):
+    """`Metrics` (and observations) of one road from `source`: only the observers of `names`
+    (None: all metrics) run, so a left-out metric costs nothing."""
+    run_names = names
+    if trajectory and names is not None:
+        # the trajectory's a_w is the Wk filter's output: it runs whatever the metrics
+        run_names = tuple(names) + tuple(k for k in Comfort.provides if k not in names)
+    observers = default_observers(model, jnp.asarray(z_r0).dtype, run_names)
+    state, obs = run(model, source, n_steps, z_r0, segment=segment, trajectory=trajectory,
+                     remat=remat, observers=observers)
+    metrics = Metrics.from_values(finalise(observers, state.observers, n_steps, model.dt))
+    if names is not None:
+        metrics = metrics.select(names)  # an observer may give more than was asked for
+    return metrics, obs
 
 
 # Block length of the forward scan when no remat segment is given: a divisor of the road
@@ -95,47 +161,10 @@ def _block_length(n: int) -> int | None:
     return next((b for b in range(min(hi, n - 1), lo - 1, -1) if n % b == 0), None)
 
 
-def _periods(model: Model, z_r, trajectory: bool, block: int | None, remat: bool):
-    """The state after every period of one road, and the observations (or None).
-
-    `block` None: one plain scan. Else the road in blocks of `block` periods, each read
-    by index from the road itself: scanning the road directly would make a batched
-    (vmapped) scan transpose the whole batch into a fresh (steps, roads) array first; a
-    block's transposed copy is small and reused. `remat`: each block is checkpointed,
-    so the gradient stores only block boundaries and recomputes each block, and memory
-    grows like n/block + block. A padded last block (remat only: forward blocks divide
-    n) gets weight 0 in the sums.
-    """
-    n = z_r.shape[0]
-    state = init_state(model, z_r[0])
-    if block is None:
-        return advance(model, state, z_r, trajectory=trajectory)
-    n_blk = math.ceil(n / block)
-    pad = n_blk * block - n
-    zr_p = z_r if not pad else jnp.concatenate([z_r, jnp.full((pad,), z_r[-1], z_r.dtype)])
-
-    def blk_body(st, i):
-        zr = jax.lax.dynamic_slice_in_dim(zr_p, i * block, block)
-        w = None if not pad else (i * block + jnp.arange(block) < n).astype(z_r.dtype)
-        return advance(model, st, zr, w, trajectory=trajectory)
-
-    if remat:
-        blk_body = jax.checkpoint(blk_body)
-    state, obs = jax.lax.scan(blk_body, state, jnp.arange(n_blk))
-    if trajectory:
-        obs = jax.tree.map(lambda a: a.reshape(-1)[:n], obs)
-    return state, obs
-
-
 def _metrics_of_road(model: Model, z_r, trajectory: bool, block: int | None, remat: bool,
                      names):
-    state, obs = _periods(model, z_r, trajectory, block, remat)
-    metrics = Metrics.from_sums(state.sums, z_r.shape[0], model.dt)
-    if names is not None:
-        # A left-out metric is not an output of the compiled program, so dead-code
-        # elimination drops its work from the scan (e.g. the whole Wk filter).
-        metrics = metrics.select(names)
-    return metrics, obs
+    return metrics_of(model, array_source(z_r), z_r.shape[0], z_r[0], segment=block,
+                      trajectory=trajectory, remat=remat, names=names)
 
 
 @eqx.filter_custom_jvp
@@ -261,11 +290,11 @@ def simulate(model: Model, roads, *, metrics=None, trajectory: bool = False,
         elif not isinstance(devices, str):
             roads = jax.device_put(roads, devs[0])  # the computation follows its input
     roads = jnp.asarray(roads)
-    model = _cast(model, roads.dtype)
+    model = cast_model(model, roads.dtype)
     if mesh is None:
         metrics, obs = _simulate(model, roads, bool(trajectory), seg, names)
     else:
-        metrics, obs = run_sharded(_scan_batch, model, roads, bool(trajectory), seg, mesh, names)
+        metrics, obs = run_sharded(_scan_batch, model, roads, mesh, bool(trajectory), seg, names)
     if throw:
         if is_traced(metrics):
             # Inside the caller's jit/grad/vmap: an in-graph check. Not on the sharded

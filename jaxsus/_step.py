@@ -5,10 +5,10 @@ and the road sample are computed at the period start and held; the actuator
 (`_actuator.py`, docs/model.md section 10) limits the command and gives the
 applied force at every RK4 stage time (constant for the ideal actuator); the
 state is advanced by classical RK4 (`substeps` equal sub-steps), the contact
-strategy giving the tire force at every evaluation of the dynamics. The ISO
-2631-1 Wk filter (`_comfort.py`, section 9) weights the period-start a_s as the
-state is carried, so the comfort metrics need no time history. The loop over
-periods lives in `_simulate.py`.
+strategy giving the tire force at every evaluation of the vehicle's vector field
+(`vehicles/`). The metric observers (`_observers.py`) accumulate each period's
+signals as the state is carried, so no metric needs the time history (the ISO
+2631-1 Wk filter among them). The loop over periods lives in `_simulate.py`.
 """
 
 from __future__ import annotations
@@ -19,26 +19,29 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from ._comfort import WkState, wk_init, wk_update
-from ._metrics import Sums
+from ._metrics import METRIC_NAMES
 from ._model import Model
-from ._params import Vehicle
+from ._observers import observers_for
 from .controllers import Deviation
 
 
 class State(NamedTuple):
-    """What the scan carries (SI units)."""
+    """What the scan carries (SI units): the vehicle's physics and each component's carry."""
 
-    # (z_s, v_s, z_u, v_u), m and m/s: four arrays, not one stacked vector, so a
-    # batched scan never slices a strided column (or pads one in the gradient).
-    y: tuple[Array, Array, Array, Array]
-    F_a: Float[Array, ""]  # applied actuator force at the period start, N (0 at k = 0)
-    memory: Any  # the controller's memory (e.g. VIC's delayed |a_s|)
-    contact: Any  # the contact strategy's carry (e.g. the exact solve's warm start)
-    z_s0: Float[Array, ""]  # static equilibrium of body and wheel, m
+    # The vehicle's state (quarter car: z_s, v_s, z_u, v_u, in m and m/s): arrays in a
+    # tuple, not one stacked vector, so a batched scan never slices a strided column.
+    y: tuple
+    rest: tuple  # the vehicle's state at rest (static equilibrium), where deviations start
     z_r0: Float[Array, ""]  # road elevation at k = 0, m
-    sums: Sums
-    wk: WkState  # the ISO 2631-1 Wk filter of a_s (coefficients and delays), at rest at k = 0
+    actuator: Float[Array, ""]  # the actuator's carry: applied force at the period start, N
+    memory: Any  # the controller's carry (e.g. VIC's delayed |a_s|)
+    contact: Any  # the contact's carry (e.g. the exact solve's warm start)
+    observers: tuple  # one carry per metric observer (`_observers.py`)
+
+    @property
+    def z_s0(self):
+        """Static equilibrium of body and wheel, m (the quarter car's rest z_s)."""
+        return self.rest[0]
 
 
 class Observation(NamedTuple):
@@ -54,7 +57,10 @@ class Observation(NamedTuple):
     F: Array  # applied actuator force, N (in the equations of motion and the power)
     a_s: Array  # body acceleration, m/s^2
     u: Array  # the controller's command, N (F = u for the ideal actuator)
-    a_w: Array  # a_s weighted by ISO 2631-1 Wk (filter started at rest at k = 0), m/s^2
+    saturated: Array  # bool: a force or power limit cut the command this period
+    # a_s weighted by ISO 2631-1 Wk (filter started at rest at k = 0), m/s^2; None when
+    # the run computes no comfort metric (the filter does not run)
+    a_w: Array | None
 
     @property
     def susp_defl(self):
@@ -65,32 +71,27 @@ class Observation(NamedTuple):
         return self.F * (self.v_s - self.v_u)
 
 
-def init_state(model: Model, z_r0) -> State:
-    """Static equilibrium on the terrain in use, at rest (docs/model.md section 2)."""
+def default_observers(model: Model, dtype, names=None):
+    """The metric observers for `names` (default: every metric of `METRIC_NAMES`)."""
+    return observers_for(METRIC_NAMES if names is None else names, model, dtype)
+
+
+def init_state(model: Model, z_r0, observers=None) -> State:
+    """Static equilibrium on the terrain in use, at rest (docs/model.md section 2).
+
+    `observers`: the metric observers the state carries (default: all metrics)."""
     z_r0 = jnp.asarray(z_r0)
     dtype = z_r0.dtype
-    contact = model.contact_strategy
-    z_static = contact.static_sinkage(model.vehicle, model.terrain).astype(dtype)
-    z_s0 = z_r0 - z_static
-    y = (z_s0, jnp.zeros_like(z_s0), z_s0, jnp.zeros_like(z_s0))
-    q_static = model.vehicle.static_tire_deflection.astype(dtype) + z_static
-    carry = contact.init(model.vehicle, model.terrain, z_static, q_static)
-    return State(y=y, F_a=jnp.zeros_like(z_s0), memory=model.controller.init_memory(dtype),
-                 contact=carry, z_s0=z_s0, z_r0=z_r0, sums=Sums.zeros(dtype),
-                 # Model already warned about a coarse dt: no second warning here
-                 wk=wk_init(model.dt, dtype, check_dt=False))
-
-
-def _tire_compression(vehicle: Vehicle, z_u, z_r):
-    return vehicle.static_tire_deflection + z_r - z_u
-
-
-def _accelerations(vehicle: Vehicle, y, F, W):
-    z_s, v_s, z_u, v_u = y[0], y[1], y[2], y[3]
-    f_susp = vehicle.k_s * (z_s - z_u) + vehicle.c_s * (v_s - v_u)
-    a_s = (F - f_susp) / vehicle.m_s
-    a_u = (f_susp - F + W - vehicle.static_load) / vehicle.m_u
-    return a_s, a_u
+    if observers is None:
+        observers = default_observers(model, dtype)
+    veh, contact = model.vehicle, model.contact_strategy
+    z_static = contact.static_sinkage(veh, model.terrain).astype(dtype)
+    y = veh.rest_state(z_static, z_r0)
+    q_static = veh.static_tire_deflection.astype(dtype) + z_static
+    return State(y=y, rest=y, z_r0=z_r0, actuator=model.actuator.init(dtype),
+                 memory=model.controller.init_memory(dtype),
+                 contact=contact.init(veh, model.terrain, z_static, q_static),
+                 observers=tuple(ob.init(dtype) for ob in observers))
 
 
 def _rk4(model: Model, y, force_at, z_r, stage, W_start):
@@ -102,9 +103,8 @@ def _rk4(model: Model, y, force_at, z_r, stage, W_start):
 
     def f(y, t, W=None):
         if W is None:
-            W = contact.stage(veh, terrain, _tire_compression(veh, y[2], z_r), stage)
-        a_s, a_u = _accelerations(veh, y, force_at(t), W)
-        return (y[1], a_s, y[3], a_u)
+            W = contact.stage(veh, terrain, veh.tire_compression(y, z_r), stage)
+        return veh.vector_field(y, force_at(t), W)
 
     h = model.dt / model.substeps
 
@@ -125,16 +125,19 @@ def _rk4(model: Model, y, force_at, z_r, stage, W_start):
     return jax.lax.fori_loop(0, model.substeps, rk4, y)  # a loop, not an unrolled graph
 
 
-def step(model: Model, state: State, z_r, weight=1.0) -> tuple[State, Observation]:
+def step(model: Model, state: State, z_r, weight=1.0, observers=None
+         ) -> tuple[State, Observation]:
     """Advance one control period with the road sample `z_r` (m) held over it.
 
-    `weight` (0 or 1) masks padded periods out of the metric sums.
+    `weight` (0 or 1) masks padded periods out of the metric sums. `observers`: the
+    metric observers `state` was made with (default: all metrics, as `init_state`).
     """
     y = state.y
-    veh = model.vehicle
-    dev = Deviation(z_s=y[0] - state.z_s0, v_s=y[1], z_u=y[2] - state.z_s0, v_u=y[3],
-                    z_r=z_r - state.z_r0)
-    act = model.actuator
+    veh, act = model.vehicle, model.actuator
+    if observers is None:
+        observers = default_observers(model, state.z_r0.dtype)
+    (z_s, v_s, z_u, v_u), = veh.corner_states(y, state.rest)
+    dev = Deviation(z_s=z_s, v_s=v_s, z_u=z_u, v_u=v_u, z_r=z_r - state.z_r0)
 
     def command(dev, memory, v_rel):  # the controller's command and the actuator's limits
         u = model.controller.force(veh, dev, memory)
@@ -147,18 +150,22 @@ def step(model: Model, state: State, z_r, weight=1.0) -> tuple[State, Observatio
                                                                    y[1] - y[3])
 
     def force_at(t):
-        return act.force_at(state.F_a, u_s, t)
+        return act.force_at(state.actuator, u_s, t)
 
     F = force_at(0.0)  # applied at the period start
     W, z0, stage, carry = model.contact_strategy.start(
-        veh, model.terrain, _tire_compression(veh, y[2], z_r), state.contact)
-    a_s, _ = _accelerations(veh, y, F, W)
-    wk, a_w = wk_update(state.wk, a_s)
+        veh, model.terrain, veh.tire_compression(y, z_r), state.contact)
+    a_s = veh.body_acceleration(veh.vector_field(y, F, W))
     obs = Observation(z_s=y[0], v_s=y[1], z_u=y[2], v_u=y[3], z_r=z_r, sinkage=z0, W=W, F=F,
-                      a_s=a_s, u=u, a_w=a_w)
-    sums = state.sums.add(a_s, obs.susp_defl, (W - veh.static_load) / veh.tire.k_t, obs.power,
-                          F, saturated, a_w, weight)
+                      a_s=a_s, u=u, saturated=saturated, a_w=None)
+    carries = []
+    for ob, c in zip(observers, state.observers, strict=True):
+        c, a_w = ob.update(c, obs, weight)
+        carries.append(c)
+        if a_w is not None:
+            obs = obs._replace(a_w=a_w)
     y_next = _rk4(model, y, force_at, z_r, stage, W)
-    new = State(y=y_next, F_a=force_at(model.dt), memory=model.controller.update_memory(
-        state.memory, a_s), contact=carry, z_s0=state.z_s0, z_r0=state.z_r0, sums=sums, wk=wk)
+    new = State(y=y_next, rest=state.rest, z_r0=state.z_r0, actuator=force_at(model.dt),
+                memory=model.controller.update_memory(state.memory, a_s), contact=carry,
+                observers=tuple(carries))
     return new, obs

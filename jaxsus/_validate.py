@@ -45,6 +45,21 @@ def float_roads(roads):
     return roads
 
 
+def check_roads(roads, *, batch: bool = False):
+    """`float_roads`, in the shape every entry point takes: one road `(n_steps,)` or a batch
+    `(n_roads, n_steps)`, at least one sample per road. With `batch` a single road comes
+    back as a batch of one, `(1, n_steps)`."""
+    roads = float_roads(roads)
+    if batch and roads.ndim == 1:
+        roads = roads[None, :]
+    if roads.ndim not in (1, 2):
+        raise JaxsusError(f"roads must have shape (n_steps,) or (n_roads, n_steps), "
+                          f"got {roads.shape}")
+    if roads.shape[-1] < 1:
+        raise JaxsusError("roads must hold at least one sample per road")
+    return roads
+
+
 def _as_float(name: str, value) -> float | None:
     if not is_concrete(value):
         return None

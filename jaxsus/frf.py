@@ -18,6 +18,9 @@ which all vanish at rest: the linearisation is the fixed impedance the laws
 give at d = 0, a = 0 (M_d = M_base + gamma delta_ref, C_d = C_base + lambda
 delta_ref - epsilon a_ref, K_d = K_base, each clipped). The kinks of |.| at 0
 do not matter for the same reason.
+
+`frf_table`, `frf_json` and `plot_frf` tabulate, serialise and draw what `run_frf` returns
+(`jaxsus frf` and `jaxsus paper` pass the paper's numbers as their `reference`).
 """
 
 from __future__ import annotations
@@ -32,11 +35,12 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Complex, Float
 
+from ._io import ensure_parent
 from ._model import Model
 from ._progress import Progress
 from ._road import DEFAULT_F_MIN, DEFAULT_SPEED, Road, generate_roads, n_steps_for
 from ._simulate import simulate
-from ._step import State, _accelerations, _tire_compression, init_state
+from ._step import State, init_state
 from ._validate import JaxsusError, is_concrete
 from .contacts import contact
 from .controllers import Deviation
@@ -62,22 +66,21 @@ EQUILIBRIUM_TOL = 1e-6  # m/s^2: largest acceleration accepted as "at rest"
 def rhs(model: Model, rest: State, y, z_r):
     """Continuous-time right-hand side d(z_s, v_s, z_u, v_u)/dt at state `y` and road `z_r`.
 
-    The same pieces as the step (docs/model.md section 2): the controller force from the
-    deviations from `rest` (evaluated here, not held over a period), with the controller's
-    memory held at `rest.memory`; the tire force from the exact contact solve, whatever
-    `model.contact` says (the unit delay is a discrete-time shortcut with no
-    continuous-time counterpart); the accelerations of `_step`.
+    The vehicle's own vector field (`vehicles/`), the one the step integrates: the
+    controller force from the deviations from `rest` (evaluated here, not held over a
+    period), with the controller's memory held at `rest.memory`; the tire force from the
+    exact contact solve, whatever `model.contact` says (the unit delay is a discrete-time
+    shortcut with no continuous-time counterpart).
 
     **Arguments:** `rest` the `State` at rest (`init_state`), `y` a 4-tuple in m and m/s,
     `z_r` the road elevation, m. **Returns:** a 4-tuple (v_s, a_s, v_u, a_u), SI.
     """
     veh = model.vehicle
-    dev = Deviation(z_s=y[0] - rest.z_s0, v_s=y[1], z_u=y[2] - rest.z_s0, v_u=y[3],
-                    z_r=z_r - rest.z_r0)
+    (z_s, v_s, z_u, v_u), = veh.corner_states(y, rest.rest)
+    dev = Deviation(z_s=z_s, v_s=v_s, z_u=z_u, v_u=v_u, z_r=z_r - rest.z_r0)
     F = model.controller.force(veh, dev, rest.memory)
-    W, _ = contact(_tire_compression(veh, y[2], z_r), veh.tire, model.terrain)
-    a_s, a_u = _accelerations(veh, y, F, W)
-    return (y[1], a_s, y[3], a_u)
+    W, _ = contact(veh.tire_compression(y, z_r), veh.tire, model.terrain)
+    return veh.vector_field(y, F, W)
 
 
 class Linearisation(eqx.Module):
@@ -137,8 +140,7 @@ def linearise(model: Model) -> Linearisation:
     is not one (a controller that pushes at rest) or when the controller's force at rest
     depends on its memory (dynamics this linearisation would miss).
     """
-    actuator = getattr(model, "actuator", None)
-    if getattr(actuator, "bandwidth_hz", None) is not None:
+    if model.actuator.bandwidth_hz is not None:
         # A lag is a fifth state the right-hand side does not carry. Force and power
         # limits are inactive about rest (the slope of a clip inside its range is 1).
         raise JaxsusError("the frequency response covers an actuator without a bandwidth "
@@ -174,7 +176,7 @@ def _jacobians(model: Model):
         A, B = jax.jacfwd(f, argnums=(0, 1))(y0, rest.z_r0, rest.memory)
         d_memory = None
     veh = model.vehicle
-    q0 = _tire_compression(veh, rest.y[2], rest.z_r0)
+    q0 = veh.tire_compression(rest.y, rest.z_r0)
     k_eq = jax.grad(lambda q: contact(q, veh.tire, model.terrain)[0])(q0)
     return A, B, k_eq, f(y0, rest.z_r0, rest.memory), d_memory
 
@@ -343,3 +345,160 @@ def body_and_wheel_peaks(entry: dict) -> dict:
         j = np.argmax(np.where(sel, entry["peaks_db"], -np.inf))
         res[key] = (float(entry["peaks_hz"][j]), float(entry["peaks_db"][j]))
     return res
+
+
+# --- drawing and tabulating `run_frf` (`jaxsus frf`, `jaxsus paper`) ------------------------
+
+FRF_COLORS = {"rigid": "tab:blue", "soft": "tab:orange"}  # per terrain
+
+
+def _gain_db(H):
+    return 20.0 * np.log10(np.abs(H))
+
+
+def _is_rigid(entry) -> bool:
+    from ._soil import Rigid
+
+    return isinstance(entry["model"].terrain, Rigid)
+
+
+def _controller_name(entry) -> str:
+    return type(entry["model"].controller).__name__.lower()
+
+
+def simulated_near(entry: dict, f0: float) -> float:
+    """The simulated estimate's gain at the bin nearest `f0` Hz, dB (NaN without one)."""
+    sim = entry["sim"]
+    if sim is None:
+        return float("nan")
+    return float(sim.gain_db[np.argmin(np.abs(sim.f_hz - f0))])
+
+
+def frf_json(result: dict) -> dict:
+    """The `--json` object: terrain -> {f_hz, gain_db, peaks_hz, peaks_db (the
+    linearisation), simulated: {f_hz, gain_db, coherence, ...} or null, ...}; Hz, dB re 1 s^-2."""
+    out = {}
+    for name, e in result.items():
+        d = {"controller": _controller_name(e), "soil": None if _is_rigid(e) else
+             e["model"].terrain.name,
+             "f_hz": e["f_hz"].tolist(), "gain_db": _gain_db(e["H"]).tolist(),
+             "peaks_hz": e["peaks_hz"].tolist(), "peaks_db": e["peaks_db"].tolist(),
+             "k_eq_n_per_m": float(e["lin"].k_eq), "modes": e["lin"].modes()}
+        sim = e["sim"]
+        d["simulated"] = None if sim is None else {
+            "f_hz": sim.f_hz.tolist(), "gain_db": sim.gain_db.tolist(),
+            "coherence": sim.coherence.tolist(), "n_roads": sim.n_roads,
+            "duration_s": sim.duration_s, "nperseg": sim.nperseg,
+            "roughness_m3": float(sim.road.roughness), "speed_m_s": float(sim.road.speed)}
+        out[name] = d
+    return out
+
+
+def frf_table(result: dict, reference: dict | None = None) -> str:
+    """The body and wheel-hop peaks of `run_frf`'s `result`, with the simulated estimate at
+    each peak; with `reference` (the keys of `jaxsus.paper.PAPER_FREQUENCY`: rigid-road
+    body and wheel-hop Hz, wheel-hop dB rigid and soft) beside those reference values."""
+    rows = [("terrain", "controller", "peak", "f [Hz]", "gain [dB]", "sim. [dB]")
+            + (("paper f [Hz]", "paper [dB]") if reference else ())]
+    P = reference or {}
+    paper = {} if not reference else {
+        ("rigid", "body"): (f"~{P['body_resonance_hz']:g}", "-"),
+        ("rigid", "wheel"): (f"~{P['wheel_hop_hz']:g}", f"~{P['wheel_hop_peak_db_rigid']:g}"),
+        ("soft", "body"): ("lower", "-"),
+        ("soft", "wheel"): ("lower", f"~{P['wheel_hop_peak_db_soft']:g}")}
+    for name, e in result.items():
+        pk = body_and_wheel_peaks(e)
+        for key, label in (("body", "body"), ("wheel", "wheel hop")):
+            ref = paper.get((name, key), ("-", "-")) if reference else ()
+            if pk[key] is None:
+                rows.append((name, _controller_name(e), label, "none", "-", "-", *ref))
+                continue
+            fk, gk = pk[key]
+            sim = simulated_near(e, fk)
+            rows.append((name, _controller_name(e), label, f"{fk:.2f}", f"{gk:.1f}",
+                         "-" if math.isnan(sim) else f"{sim:.1f}", *ref))
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    return "\n".join("  ".join(c.ljust(w) if i < 3 else c.rjust(w)
+                               for i, (c, w) in enumerate(zip(r, widths))) for r in rows)
+
+
+def _label(name, e) -> str:
+    return name if _is_rigid(e) else f"{name} ({e['model'].terrain.name})"
+
+
+def _log_thinned(f, per_decade):
+    """Indices of `f` (increasing, > 0) at most `per_decade` per decade."""
+    k = np.floor(np.log10(f) * per_decade)
+    return np.nonzero(np.r_[True, k[1:] != k[:-1]])[0]
+
+
+def plot_frf(result: dict, path: str, reference: dict | None = None) -> str:
+    """|a_s / z_r| in dB against frequency: `run_frf`'s linearisation (lines, peaks marked),
+    the simulated H1 estimate (dots), the passive car for reference (dotted, when the
+    controller is another) and, with `reference` (as in `frf_table`), the paper's resonances
+    and wheel-hop peaks; below, the simulation's coherence. Writes a PNG; returns `path`."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(9, 7.5), layout="constrained")
+    FigureCanvasAgg(fig)
+    ax, axc = fig.subplots(2, 1, sharex=True, height_ratios=(3, 1))
+    for name, e in result.items():
+        c, where = FRF_COLORS.get(name), _label(name, e)
+        ax.semilogx(e["f_hz"], _gain_db(e["H"]), color=c, lw=1.6,
+                    label=f"{where}: linearisation (k_eq = {float(e['lin'].k_eq) / 1e3:.0f} kN/m)")
+        if e["passive"] is not None:
+            ax.semilogx(e["f_hz"], _gain_db(np.asarray(e["passive"].response(e["f_hz"]))),
+                        color=c, lw=1.0, ls=":", label=f"{where}: passive, for reference")
+        sim = e["sim"]
+        if sim is not None:
+            # About 60 bins per decade: the dots stay visible on the line.
+            pick = _log_thinned(sim.f_hz, 60)
+            ax.semilogx(sim.f_hz[pick], sim.gain_db[pick], "o", color=c, ms=3.5, mfc="none",
+                        mew=0.8, label=f"{where}: simulated H1 ({sim.n_roads} roads x "
+                              f"{sim.duration_s:.0f} s)")
+            axc.semilogx(sim.f_hz, sim.coherence, color=c, lw=1.0, label=where)
+        ax.plot(e["peaks_hz"], e["peaks_db"], "v", color=c, ms=7, mec="k")
+        for fk, gk in zip(e["peaks_hz"], e["peaks_db"]):
+            right = name == "rigid"  # the two body peaks are close: labels on either side
+            ax.annotate(f"{fk:.2f} Hz, {gk:.1f} dB", (fk, gk), textcoords="offset points",
+                        xytext=(6 if right else -6, 7), ha="left" if right else "right",
+                        fontsize=8, color=c,
+                        bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none",
+                              "alpha": 0.8})
+    if reference:
+        _draw_reference(ax, reference)
+    for lim in PEAK_BAND_HZ:
+        ax.axvline(lim, color="0.75", lw=0.8)
+        axc.axvline(lim, color="0.75", lw=0.8)
+    hi = max(float(np.max(_gain_db(e["H"]))) for e in result.values())
+    ctrls = ", ".join(sorted({_controller_name(e) for e in result.values()}))
+    ax.set(ylim=(hi - 35, hi + 5), ylabel="|a_s / z_r| [dB re 1 s$^{-2}$]",
+           title=f"Road displacement to body acceleration, {ctrls} (cf. paper Fig. 10); "
+                 f"peaks in {PEAK_BAND_HZ[0]:g}-{PEAK_BAND_HZ[1]:g} Hz")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7.5, loc="upper left")  # the empty corner: below 0.5 Hz, high dB
+    axc.set(xlabel="frequency f [Hz]", ylabel="coherence [-]", ylim=(0.9, 1.005),
+            title="Coherence of the simulated estimate (1: linear, noise free)")
+    axc.grid(True, which="both", alpha=0.3)
+    if any(e["sim"] is not None for e in result.values()):
+        axc.legend(fontsize=7.5, loc="lower right")
+    f = next(iter(result.values()))["f_hz"]
+    ax.set_xlim(f[0], f[-1])
+    fig.savefig(ensure_parent(path), dpi=110)
+    return path
+
+
+
+
+def _draw_reference(ax, P: dict) -> None:
+    """The paper's rigid-road resonances and wheel-hop peaks on the gain axes."""
+    for k, fp in enumerate((P["body_resonance_hz"], P["wheel_hop_hz"])):
+        ax.axvline(fp, color="k", lw=0.8, ls=(0, (1, 3)),
+                   label=None if k else f"paper: rigid-road resonances (~{P['body_resonance_hz']:g}"
+                                        f" and ~{P['wheel_hop_hz']:g} Hz)")
+    ax.plot([P["wheel_hop_hz"]], [P["wheel_hop_peak_db_rigid"]], "kx", ms=9, mew=2,
+            label=f"paper: rigid-road wheel hop (~{P['wheel_hop_hz']:g} Hz, "
+                  f"~{P['wheel_hop_peak_db_rigid']:g} dB)")
+    ax.axhline(P["wheel_hop_peak_db_soft"], color="0.4", lw=0.8, ls="--",
+               label=f"paper: soft-soil wheel-hop peak (~{P['wheel_hop_peak_db_soft']:g} dB)")

@@ -11,16 +11,16 @@ are the mean of per-road ratios to passive on the same road and terrain
 
 **Memory.** Roads are never stored. Each batch of roads is simulated segment by
 segment: a segment's samples come from `road_stream_next` (bit for bit those of
-`generate_roads`) and `_simulate.advance` (simulate's own loop) runs over them,
-carrying the simulation state and the road stream from one segment to the next.
+`generate_roads`) and `_simulate.run` (simulate's own runner) reads them from that
+road source, carrying the simulation state and the stream from one segment to the next.
 Memory is one batch x one segment, whatever the road length or count (plus the
 per-road metrics, a few floats per road and combination).
 
-**Reuse.** The physics is the one `init_state`/`step` and `Metrics.from_sums`;
-the loop is `_simulate.advance`, the one `simulate` runs, fed from the road stream
+**Reuse.** The physics is the one `init_state`/`step` and the metric observers;
+the loop is `_simulate.run`, the one `simulate` runs, fed from the road stream
 instead of an array (a test checks each row against `simulate` on `generate_roads`). Batches
 shard over local devices with `_sharding.run_sharded`, and the checkpoint is
-`_batches`'s (atomic `.npz`, fingerprint of models, roads and code).
+`_checkpoint`'s (atomic `.npz`, fingerprint of models, roads and code).
 """
 
 from __future__ import annotations
@@ -38,28 +38,27 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._actuator import Actuator
-from ._batches import DEFAULT_BATCH_SIZE, _fingerprint, _resume_or_start, _save
-from ._io import ensure_parent
-from ._metrics import METRIC_NAMES, Metrics
+from ._batches import DEFAULT_BATCH_SIZE
+from ._checkpoint import fingerprint, resume_or_start, save
+from ._io import ensure_parent, json_safe
+from ._metrics import METRIC_NAMES
 from ._model import DEFAULT_DT, TERRAINS, Model
-from ._params import Vehicle
+from .vehicles import Vehicle
 from ._progress import Progress
 from ._road import (
     DEFAULT_F_MIN,
     ISO_CLASSES,
-    _raw_key,
     iso_road,
     n_steps_for,
     road_stream,
     road_stream_next,
 )
 from ._sharding import resolve_devices, road_mesh, run_sharded
-from ._simulate import _cast, advance as advance_periods
+from ._simulate import cast_model, metrics_of
 from ._soil import DEFAULT_SOIL, AbstractTerrain, Rigid, get_soil
 from ._stats import mean_ci, t975 as t975  # t975: this module's API before _stats existed
-from ._step import init_state
 from ._validate import JaxsusError
-from .controllers import CONTROLLERS, DEFAULT_C_SKY, LQR, PAPER_WEIGHTS, VIC, Passive, Skyhook
+from .controllers import CONTROLLERS, DEFAULT_C_SKY, PAPER_WEIGHTS, VIC, make_controller
 
 DEFAULT_CLASSES = ("A", "B", "C", "D", "E")
 DEFAULT_SPEEDS = (10.0, 20.0, 30.0)  # m/s
@@ -90,43 +89,33 @@ class MonteCarloResult:
 
     def to_json(self) -> dict:
         """`{"rows": [...], "config": {...}}` with NaN as None (valid JSON)."""
-        return {"rows": _clean(self.rows), "config": self.config}
+        return {"rows": json_safe(self.rows), "config": self.config}
 
 
-def _clean(x):
-    if isinstance(x, dict):
-        return {k: _clean(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_clean(v) for v in x]
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    return x
+def stream_source(road, key, i, dt, dtype):
+    """The road source of realisation `i` (see `_simulate.run`): samples drawn segment by
+    segment from the road stream (never stored), in the run's `dtype`."""
+    def next_(stream, length):
+        stream, z = road_stream_next(stream, road, length, dt)
+        return stream, z.astype(dtype)
+
+    return road_stream(key, i), next_
 
 
 def _scan_stream(args, idx, n_steps: int, segment: int):
-    """Metrics of roads `idx` (uint32 realisation indices): `_scan_one` over a road stream.
+    """Metrics of roads `idx` (uint32 realisation indices): simulate's runner over streams.
 
-    The signature is `run_sharded`'s `scan_batch(model, roads, trajectory, segment)`:
-    `args` is replicated on every device, `idx` sharded; `n_steps` and `segment` static.
+    `run_sharded`'s `fn(replicated, block, *static)`: `args` is replicated on every
+    device, `idx` sharded; `n_steps` and `segment` static.
     """
     model, road, key, dt = args
     dtype = dt.dtype
 
     def one(i):
-        def advance(carry, length):
-            stream, st = carry
-            stream, z = road_stream_next(stream, road, length, dt)
-            st, _ = advance_periods(model, st, z.astype(dtype))  # simulate's loop
-            return stream, st
-
-        carry = (road_stream(key, i), init_state(model, jnp.zeros((), dtype)))  # z_r[0] = 0
-        n_seg, rest = divmod(n_steps, segment)
-        if n_seg:
-            carry, _ = jax.lax.scan(lambda c, _: (advance(c, segment), None), carry, None,
-                                    length=n_seg)
-        if rest:  # the last, shorter segment: no padding, so no mask
-            carry = advance(carry, rest)
-        return Metrics.from_sums(carry[1].sums, n_steps, model.dt)  # as `_scan_one`
+        zero = jnp.zeros((), dtype)  # z_r[0] = 0: every stream starts at the mean level
+        metrics, _ = metrics_of(model, stream_source(road, key, i, dt, dtype), n_steps, zero,
+                                segment=segment)
+        return metrics
 
     return jax.vmap(one)(idx)
 
@@ -139,7 +128,7 @@ def _run_batch(model, road, key, dt, idx, n_steps, segment, mesh) -> dict:
     if mesh is None:
         m = _run_stream(args, idx, n_steps, segment)
     else:
-        m = run_sharded(_scan_stream, args, idx, n_steps, segment, mesh)
+        m = run_sharded(_scan_stream, args, idx, mesh, n_steps, segment)
     return m.as_dict()
 
 
@@ -150,12 +139,6 @@ def _unique(name, values) -> list:
     if len(set(vals)) != len(vals):
         raise JaxsusError(f"{name}: duplicate values in {vals}")
     return vals
-
-
-def _controller(name, vehicle, vic, lqr_weights, skyhook_c):
-    return {"passive": lambda: Passive(), "lqr": lambda: LQR.design(vehicle, *lqr_weights),
-            "vic": lambda: VIC() if vic is None else vic,
-            "skyhook": lambda: Skyhook(c_sky=skyhook_c)}[name]()
 
 
 def _row_stats(x: np.ndarray, p: np.ndarray, ok: np.ndarray) -> tuple[float, list, object]:
@@ -238,13 +221,14 @@ def montecarlo(classes: Sequence[str], speeds: Sequence[float], terrains: Sequen
     for terr in terrains:
         ground = Rigid() if terr == "rigid" else soil
         for c in run_ctrls:
-            ctrl = _controller(c, vehicle, vic, lqr_weights, skyhook_c)
+            ctrl = make_controller(c, vehicle, vic=vic, lqr_weights=lqr_weights,
+                                   skyhook_c=skyhook_c)
             models[terr, c] = Model(vehicle=vehicle, terrain=ground, controller=ctrl, dt=dt,
                                     substeps=substeps, contact=contact, actuator=actuator)
     roads = {(c, v): iso_road(c, v, f_min=f_min, gain=gain) for c in classes for v in speeds}
 
     wide = jnp.result_type(float)
-    key = _raw_key(int(seed))
+    key = jax.random.PRNGKey(int(seed))
     dt_w = jnp.asarray(dt, wide)
     # Grouped by model, so each model compiles once (class and speed are traced leaves).
     jobs = [(c, v, terr, ctrl) for terr in terrains for ctrl in run_ctrls
@@ -258,14 +242,14 @@ def montecarlo(classes: Sequence[str], speeds: Sequence[float], terrains: Sequen
             spec = np.array([float(r.roughness), float(r.speed), float(r.f_min),
                              float(r.gain == "paper"), *np.asarray(key, np.float64),
                              n_roads, n_steps, float(dt)], np.float64)
-            h.update(_fingerprint(_cast(models[terr, ctrl], wide), spec).encode())
+            h.update(fingerprint(cast_model(models[terr, ctrl], wide), spec).encode())
         fp = h.hexdigest()
-    done, out = _resume_or_start(checkpoint, fp, n_total, wide, progress, "road runs")
+    done, out = resume_or_start(checkpoint, fp, n_total, wide, progress, "road runs")
 
     devs = resolve_devices(devices)
     mesh = road_mesh(devs) if devs is not None and len(devs) > 1 else None
     bs = min(int(batch_size), n_roads)
-    cast = {mk: _cast(m, wide) for mk, m in models.items()}
+    cast = {mk: cast_model(m, wide) for mk, m in models.items()}
     bar = Progress(n_total, "montecarlo", "road runs", enabled=progress, rate_scale=n_steps,
                    rate_unit="road-steps", start=done)
     bar.update(done)
@@ -282,7 +266,7 @@ def montecarlo(classes: Sequence[str], speeds: Sequence[float], terrains: Sequen
                 out[k][done:done + hi - lo] = np.asarray(m[k])[:hi - lo]
             done += hi - lo
             if checkpoint:
-                _save(checkpoint, fp, done, out)
+                save(checkpoint, fp, done, out)
             bar.update(done, note=f"{c} {v:g} m/s {terr} {ctrl}")
     finally:
         bar.close()
@@ -342,7 +326,7 @@ def plot_montecarlo(result: MonteCarloResult, out_dir: str) -> list[str]:
     from matplotlib.ticker import LogLocator, NullFormatter, ScalarFormatter
 
     from ._road import DEFAULT_ROAD_CLASS, DEFAULT_SPEED
-    from .paper.plots import COLORS, LABELS
+    from ._plots import CONTROLLER_COLORS as COLORS, CONTROLLER_LABELS as LABELS
 
     rows = result.rows
     classes = list(dict.fromkeys(r["class"] for r in rows))

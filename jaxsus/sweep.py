@@ -23,7 +23,7 @@ from ._model import Model
 from ._progress import Progress
 from ._simulate import simulate
 from ._soil import Soil
-from ._validate import JaxsusError, warn
+from ._validate import JaxsusError, check_roads, warn
 from .controllers import VIC, Passive
 # Aliased: not this module's own API (docs/api.md lists every public module constant).
 from .controllers.vic import DEFAULT_M_MAX as _M_MAX, VIC_KEYS as _VIC_FIELDS
@@ -212,14 +212,9 @@ def sweep(model: Model, roads, param: str, values, *, fixed: bool = False,
     if fixed and param in ("M_base", "C_base", "K_base"):
         _warn_if_clipped(model, param, vals)
 
-    roads = np.asarray(roads) if not isinstance(roads, jax.Array) else roads
-    if roads.ndim == 1:
-        roads = roads[None, :]
-    if roads.ndim != 2 or roads.shape[1] < 1:
-        raise JaxsusError(f"roads must have shape (n_roads, n_steps), got {roads.shape}")
-    if not jnp.issubdtype(roads.dtype, jnp.floating):
-        roads = roads.astype(jnp.result_type(float))
-    if not bool(jnp.all(jnp.isfinite(roads))):
+    roads = check_roads(roads, batch=True)
+    # JAX roads too (check_roads checks numpy ones): the runs below do not throw
+    if isinstance(roads, jax.Array) and not bool(jnp.all(jnp.isfinite(roads))):
         raise JaxsusError("roads contain NaN or inf")
     roads = jnp.asarray(roads)
     n_roads = roads.shape[0]

@@ -58,9 +58,14 @@ def _map_count() -> int:
 
 
 @pytest.fixture(autouse=True, scope="module")
-def _drop_compiled_programs_near_the_map_limit():
+def _drop_compiled_programs_near_the_map_limit(request):
     """After each test module: `jax.clear_caches()` if the process holds over MAX_MAPS
     memory mappings (later modules then recompile, or load from the persistent cache)."""
     yield
-    if _map_count() > MAX_MAPS:
+    n = _map_count()
+    log = os.environ.get("JAXSUS_TEST_MAPS_LOG")  # diagnostics: the map count per module
+    if log:
+        with open(log, "a") as fh:
+            fh.write(f"{os.getpid()} {request.module.__name__} {n}\n")
+    if n > MAX_MAPS:
         jax.clear_caches()

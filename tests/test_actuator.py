@@ -24,7 +24,7 @@ from jaxsus.cli import main
 M_S, M_U, K_S, C_S, K_T = 420.0, 55.0, 40e3, 2.5e3, 230e3  # docs/model.md section 7
 
 
-class StepCommand(jaxsus.AbstractController):
+class StepCommand(jaxsus.AbstractMemorylessController):
     """A constant command u0 from k = 0: a lone step, since F_a(0) = 0."""
 
     u0: float

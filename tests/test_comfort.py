@@ -265,7 +265,8 @@ COMFORT = ("wk_rms_body_acc", "vdv_body_acc")
 
 
 def test_metric_names_units_and_fields_line_up():
-    from jaxsus._metrics import Metrics, Sums
+    from jaxsus._metrics import Metrics
+    from jaxsus._observers import Comfort, Moments, observers_for
 
     # relative_to / mean build Metrics positionally in METRIC_NAMES order.
     assert tuple(f.name for f in dataclasses.fields(Metrics)) == jaxsus.METRIC_NAMES
@@ -273,7 +274,11 @@ def test_metric_names_units_and_fields_line_up():
     assert list(jaxsus.METRIC_UNITS) == list(jaxsus.METRIC_NAMES)
     assert jaxsus.METRIC_UNITS["wk_rms_body_acc"] == "m/s^2"
     assert jaxsus.METRIC_UNITS["vdv_body_acc"] == "m/s^1.75"
-    assert Sums._fields[-2:] == ("aw2", "aw4")
+    # Every metric has exactly one observer, and the comfort pair is the Wk filter's.
+    obs = observers_for(jaxsus.METRIC_NAMES, jaxsus.Model(), jnp.float64)
+    provided = [k for ob in obs for k in (ob.names if isinstance(ob, Moments) else ob.provides)]
+    assert sorted(provided) == sorted(jaxsus.METRIC_NAMES)
+    assert Comfort.provides == COMFORT
     # The compiled peers in benchmarks/ compute section 6's six only.
     assert ref.METRIC_NAMES == jaxsus.METRIC_NAMES[:6]
     m = Metrics(*(jnp.array([1.0, 2.0]) * (i + 1) for i in range(len(jaxsus.METRIC_NAMES))))

@@ -6,6 +6,7 @@ import json
 import math
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 import reference_model as ref  # the vehicle and soil constants of docs/model.md section 7
@@ -208,7 +209,7 @@ def test_simulated_h1_is_welchs_estimate_of_the_trajectory():
     np.testing.assert_allclose(sim.H, Sxy.mean(0)[keep] / Sxx.mean(0)[keep], rtol=1e-9)
 
 
-class _Pushing(jaxsus.AbstractController):
+class _Pushing(jaxsus.AbstractMemorylessController):
     def force(self, vehicle, x, memory):
         return 100.0 + 0.0 * x.z_s
 
@@ -216,6 +217,9 @@ class _Pushing(jaxsus.AbstractController):
 class _Remembering(jaxsus.AbstractController):
     def force(self, vehicle, x, memory):
         return 50.0 * memory + 0.0 * x.z_s  # memory 0 at rest, but the force moves with it
+
+    def init_memory(self, dtype):
+        return jnp.zeros((), dtype)
 
     def update_memory(self, memory, body_acc):
         return body_acc

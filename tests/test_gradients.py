@@ -192,7 +192,7 @@ def test_gradient_recomputes_the_command_rather_than_storing_it():
     against finite differences above."""
     from jax._src.ad_checkpoint import saved_residuals
 
-    from jaxsus._simulate import _cast
+    from jaxsus._simulate import cast_model as _cast
     from jaxsus._step import init_state, step
 
     model = _cast(jaxsus.Model(controller=jaxsus.VIC()), jnp.float64)
@@ -204,7 +204,7 @@ def test_gradient_recomputes_the_command_rather_than_storing_it():
         m = eqx.tree_at(lambda m: tuple(getattr(m.controller, n) for n in names), model,
                         tuple(p))
         new, _ = step(m, st, jnp.asarray(0.01))
-        return new.y, new.memory, new.sums.acc2
+        return new.y, new.memory, new.observers[0]["rms_body_acc"]  # the sum of a_s^2
 
     stored = [why for _, why in saved_residuals(one_period, p0, state)]
     assert stored  # the period does store something (its contact gains, say)

@@ -58,7 +58,7 @@ def test_one_road_a_string_and_any_order(model, iso_c_roads):
 def test_the_left_out_work_is_compiled_out(model, iso_c_roads):
     """Without the comfort and actuator metrics the scan no longer carries the Wk filter
     (its coefficients and delays) nor the four sums behind them."""
-    m = _simulate._cast(model, iso_c_roads.dtype)
+    m = _simulate.cast_model(model, iso_c_roads.dtype)
 
     def carried(names):  # the values each while loop of the lowered scan carries
         txt = jax.jit(lambda m, r: _simulate._scan_batch(m, r, False, None, names)).lower(

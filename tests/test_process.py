@@ -26,7 +26,7 @@ roads = jaxsus.generate_roads(3, jaxsus.iso_road("D", 15.0), 4, 500, 1e-3)
 model = jaxsus.Model(terrain=jaxsus.get_soil("sandy_loam_15"), controller=jaxsus.VIC())
 m = jaxsus.simulate(model, roads, devices=None).metrics
 hlo = jax.jit(lambda mm, r: S._scan_batch(mm, r, False, None)).lower(
-    S._cast(model, roads.dtype), roads).compile().as_text()
+    S.cast_model(model, roads.dtype), roads).compile().as_text()
 body = hlo[hlo.index("%wide.region_0"):]
 body = body[:body.index("\\n}\\n")]
 print(json.dumps({"flags": os.environ.get("XLA_FLAGS", ""), "copies": body.count(" copy("),

@@ -168,12 +168,49 @@ def test_heldout_roads_never_meet_training_roads():
         assert not np.any(np.isin(held[:, 1:], train[:, 1:]))
 
 
+def _optax_reference(model, road, *, n_roads, n_steps, steps, lr, seed, progress=False):
+    """`tune`'s documented loop, written out: at step k the training roads of step k, the
+    loss of `Objective()` (VIC over passive on those roads) through `simulate`, its
+    gradient by `jax.grad`, and one update of optax's Adam on a cosine decay to 0.1 lr
+    after global-norm clipping to 1. Returns (u, [loss at each step])."""
+    import optax
+
+    from jaxsus.tuning import train_roads
+
+    obj = Objective()
+    opt = optax.chain(optax.clip_by_global_norm(1.0),
+                      optax.adam(optax.cosine_decay_schedule(lr, steps, alpha=0.1)))
+    u = jnp.asarray(SPACE.from_vic(model.controller))
+    state, losses = opt.init(u), []
+    for k in range(steps):
+        roads = train_roads(seed, k, road, n_roads, n_steps, float(model.dt))
+        passive = jaxsus.simulate(eqx.tree_at(lambda m: m.controller, model, jaxsus.Passive()),
+                                  roads).metrics
+
+        def loss(u, roads=roads, passive=passive):
+            m = eqx.tree_at(lambda m: m.controller, model, SPACE.to_vic(u, model.controller))
+            return obj(jaxsus.simulate(m, roads).metrics, passive)
+
+        val, g = jax.value_and_grad(loss)(u)
+        upd, state = opt.update(g, state, u)
+        u = optax.apply_updates(u, upd)
+        losses.append(float(val))
+    return np.asarray(u), losses
+
+
 def test_kill_and_resume_gives_the_uninterrupted_parameters(tmp_path):
     from jaxsus.tuning import tune
 
     model, road = _vic_model(), jaxsus.iso_road("C")
     kw = dict(n_roads=2, n_steps=200, steps=5, lr=0.05, seed=4, progress=False)
     whole = tune(model, road, **kw)
+    # The uninterrupted run is the documented optimiser written out here with optax on
+    # `simulate` and the loss of docs/model.md section 12 (measured: the same iterates to
+    # ~1e-15, the same losses to ~1e-16).
+    u_ref, losses_ref = _optax_reference(model, road, **kw)
+    np.testing.assert_allclose(whole.u, u_ref, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose([h["loss"] for h in whole.history], losses_ref, rtol=1e-10)
+    assert not np.allclose(whole.u, SPACE.from_vic(model.controller), rtol=1e-3)  # it moved
     ck = tmp_path / "run" / "tune.npz"
     first = tune(model, road, checkpoint=str(ck), checkpoint_every=1, stop_after=2, **kw)
     assert len(first.history) == 2 and ck.exists()
@@ -225,16 +262,31 @@ def test_random_search_keeps_the_best_candidate_in_the_box():
     assert np.all(x > np.asarray(SPACE.lo)) and np.all(x < np.asarray(SPACE.hi))
 
 
-def test_cma_es_is_reproducible_and_counts_its_budget():
-    pytest.importorskip("cma")
-    from jaxsus.tuning import cma_es
+def test_cma_es_is_the_cma_package_on_the_simulated_loss():
+    import cma  # a declared test dependency: a broken install fails here
+
+    from jaxsus.tuning import cma_es, train_roads
 
     model, road = _vic_model(), jaxsus.iso_road("C")
     kw = dict(n_roads=2, n_steps=200, generations=3, popsize=4, seed=5, progress=False)
     a, b = cma_es(model, road, **kw), cma_es(model, road, **kw)
     np.testing.assert_array_equal(a.u, b.u)
     assert [h["road_s"] for h in a.history] == pytest.approx([1.6, 3.2, 4.8])
-    assert not np.array_equal(a.u, SPACE.from_vic(model.controller))  # it moved
+    # The reference: the cma package itself (seed + 1: cma reads seed 0 as "the clock"),
+    # told each candidate's loss computed here by `simulate` on that generation's training
+    # roads. CMA-ES ranks candidates, so equal losses to round-off give the same means.
+    es = cma.CMAEvolutionStrategy(SPACE.from_vic(model.controller), 1.0,
+                                  {"seed": 6, "verbose": -9, "maxiter": 3, "popsize": 4})
+    for g in range(3):
+        U = np.asarray(es.ask())
+        roads = train_roads(5, g, road, 2, 200, 1e-3)
+        losses = [_heldout_loss(model, SPACE.to_vic(jnp.asarray(u), VIC), roads, Objective())
+                  for u in U]
+        es.tell(list(U), losses)
+        # a history row scores the generation: its population's mean loss
+        assert a.history[g]["loss"] == pytest.approx(np.mean(losses), rel=1e-10), g
+    np.testing.assert_allclose(a.u, np.asarray(es.mean), rtol=1e-10, atol=1e-12)
+    assert not np.allclose(a.u, SPACE.from_vic(model.controller), rtol=1e-3)  # it moved
     with pytest.raises(jaxsus.JaxsusError, match="sigma0 must be > 0"):
         cma_es(model, road, sigma0=0.0)
     with pytest.raises(jaxsus.JaxsusError, match="popsize must be an integer >= 2"):
@@ -282,8 +334,22 @@ def test_cli_tune_writes_its_files_and_the_tuned_file_simulates(tmp_path, capsys
     # The same command again without --resume is refused (the checkpoint would be reused).
     assert main(argv) == 2
     assert "pass --resume" in capsys.readouterr().err
-    # ... and with --resume it finishes at once from the checkpoint.
+    # ... and with --resume it finishes at once from the checkpoint, with the same result:
+    # the same tuned VIC, history and held-out report as the run that wrote it.
+    before = {name: (out / name).read_text() for name in ("vic_tuned.json", "history.csv")}
+    held_before = json.loads((out / "heldout.json").read_text())
     assert main(argv + ["--resume"]) == 0
+    assert json.loads((out / "vic_tuned.json").read_text()) == json.loads(
+        before["vic_tuned.json"])
+    rows = [ln.split(",") for ln in (out / "history.csv").read_text().splitlines()]
+    rows_before = [ln.split(",") for ln in before["history.csv"].splitlines()]
+    assert rows[0] == rows_before[0] and len(rows) == len(rows_before) == 3  # header + 2 steps
+    wall = rows[0].index("wall_s") if "wall_s" in rows[0] else None
+    for a, b in zip(rows[1:], rows_before[1:]):  # everything but the wall time
+        assert [x for i, x in enumerate(a) if i != wall] == \
+            [x for i, x in enumerate(b) if i != wall]
+    held_after = json.loads((out / "heldout.json").read_text())
+    assert held_after["scenarios"] == held_before["scenarios"]
 
 
 @pytest.mark.parametrize("extra,match", [
@@ -309,8 +375,6 @@ def test_cli_tune_refuses_bad_input(tmp_path, capsys, extra, match):
 def test_cli_tune_baseline_methods_write_the_same_files(tmp_path, capsys, method):
     import json
 
-    if method == "cma-es":
-        pytest.importorskip("cma")
     from jaxsus.cli import main
 
     out = tmp_path / method

@@ -12,7 +12,7 @@ from .._model import DEFAULT_DT, TERRAINS
 from .._soil import DEFAULT_SOIL
 from .._validate import JaxsusError
 from ..contacts import CONTACT_MODES
-from ..controllers import CONTROLLERS, DEFAULT_C_SKY, PAPER_WEIGHTS
+from ..controllers import CONTROLLERS, DEFAULT_C_SKY, PAPER_WEIGHTS, make_controller
 
 EXIT_USAGE = 2
 
@@ -120,12 +120,9 @@ def model_from_args(args):
         raise JaxsusError("--vic-params only applies to --controller vic")
     vehicle = js.Vehicle()
     terrain = js.Rigid() if args.terrain == "rigid" else js.load_soil(args.soil)
-    controller = {
-        "passive": lambda: js.Passive(),
-        "lqr": lambda: js.LQR.design(vehicle, *args.lqr_weights),
-        "vic": lambda: js.VIC.from_json(args.vic_params) if args.vic_params else js.VIC(),
-        "skyhook": lambda: js.Skyhook(c_sky=args.skyhook_c),
-    }[args.controller]()
+    controller = make_controller(
+        args.controller, vehicle, lqr_weights=args.lqr_weights, skyhook_c=args.skyhook_c,
+        vic=js.VIC.from_json(args.vic_params) if args.vic_params else None)
     return js.Model(vehicle=vehicle, terrain=terrain, controller=controller, dt=args.dt,
                     substeps=args.substeps, contact=args.contact,
                     actuator=actuator_from_args(args))

@@ -13,6 +13,7 @@ from .._io import ensure_parent
 from .._metrics import METRIC_NAMES
 from .._road import DEFAULT_ROAD_CLASS, DEFAULT_SPEED
 from .._stats import mean_ci
+from ..controllers import make_controller
 from ..tuning.loss import DEFAULT_RATTLE
 from ._args import (actuator_from_args, add_actuator_options, add_dt, add_soil,
                     nonnegative_float, number, positive_float, positive_int)
@@ -124,7 +125,8 @@ def run(args) -> int:
     _plot(res.history, os.path.join(args.out, "loss.png"))
 
     # Held-out roads: keys no training step used (one set per scenario).
-    controllers = {"passive": js.Passive(), "lqr_paper": js.LQR.design(vehicle),
+    controllers = {"passive": make_controller("passive"),
+                   "lqr_paper": make_controller("lqr", vehicle),
                    "vic_untuned": vic, "vic_tuned": res.vic}
     report = {"settings": {"classes": args.classes, "speeds_m_s": args.speeds,
                            "terrain": args.terrain, "soil": getattr(terrain, "name", "rigid"),

@@ -7,6 +7,7 @@ is the paper's ECU shortcut, `RigidContact` is used on `Rigid()` ground.
 from .._soil import Rigid
 from ._base import (
     AbstractContact as AbstractContact,
+    AbstractSoilContact as AbstractSoilContact,
     static_sinkage as static_sinkage,
     static_soil_stiffness as static_soil_stiffness,
 )

@@ -23,12 +23,13 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from .._params import Vehicle
+from ..vehicles import Vehicle
 from .._soil import AbstractTerrain, Rigid, sinkage, soil_stiffness
 
 
 class AbstractContact(eqx.Module):
-    """Base class of the contact strategies (`ExactContact`, `UnitDelayContact`, `RigidContact`).
+    """Base class of the contact strategies (`ExactContact`, `UnitDelayContact`, `RigidContact`);
+    each implements every method here (abstract/final).
 
     Strategies hold no arrays (they are static configuration of a `Model`).
     """
@@ -47,13 +48,21 @@ class AbstractContact(eqx.Module):
     def stage(self, vehicle: Vehicle, terrain: AbstractTerrain, q, stage) -> Array:
         """W, N, at a later evaluation within the period."""
 
+    @abc.abstractmethod
     def static_sinkage(self, vehicle: Vehicle, terrain: AbstractTerrain) -> Float[Array, ""]:
-        """The sinkage at rest under this contact, m: where a simulation starts (default:
-        f(W_s) on soil, 0 on a rigid road)."""
-        return static_sinkage(vehicle, terrain)
+        """The sinkage at rest under this contact, m: where a simulation starts."""
 
+    @abc.abstractmethod
     def check(self, vehicle: Vehicle, terrain: AbstractTerrain) -> None:
-        """Construction-time warnings for this vehicle and terrain (default: none)."""
+        """Construction-time warnings for this vehicle and terrain."""
+
+
+class AbstractSoilContact(AbstractContact):
+    """Base class of the contacts with a sinking wheel (exact, unit delay): they start
+    from the memoryless soil's static sinkage f(W_s) (0 on a rigid road)."""
+
+    def static_sinkage(self, vehicle: Vehicle, terrain: AbstractTerrain) -> Float[Array, ""]:
+        return static_sinkage(vehicle, terrain)
 
 
 def static_sinkage(vehicle: Vehicle, terrain) -> Float[Array, ""]:

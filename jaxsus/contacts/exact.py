@@ -29,7 +29,7 @@ from .._params import Tire
 from .._soil import Soil, wheel_coefficient
 from .._validate import JaxsusError
 from . import native as _native
-from ._base import AbstractContact
+from ._base import AbstractSoilContact
 
 MAX_ITERS = 60  # bisection fallback halves the bracket: 60 covers float64
 
@@ -138,8 +138,9 @@ def _contact_solve(q, k_t, C, m, guess, solver="auto"):
     same iteration, lift-off and predictor included), where it is built; "jax":
     `_halley_root` everywhere.
     """
+    # The kernel is consulted (loaded) only where the default backend is the CPU.
     if (solver == "auto" and jnp.dtype(jnp.result_type(q)).name in _native.TARGETS
-            and _native.available()):
+            and jax.default_backend() == "cpu" and _native.available()):
         # Lowered per platform: CPU runs the kernel, any other backend the JAX solver.
         return jax.lax.platform_dependent(q, k_t, C, m, guess, cpu=_native_solve,
                                           default=_jax_solve)
@@ -224,7 +225,7 @@ class Predictor(NamedTuple):
     d2zdq2: Array  # d2z0/dq2 there, 1/m
 
 
-class ExactContact(AbstractContact):
+class ExactContact(AbstractSoilContact):
     """The algebraic loop solved to machine precision at every evaluation (the default).
 
     Carry: a `Predictor` from the last period-start root. The stages of a period
@@ -244,6 +245,9 @@ class ExactContact(AbstractContact):
         if self.solver not in SOLVERS:
             raise JaxsusError(f"ExactContact solver must be one of {SOLVERS}, "
                               f"got {self.solver!r}")
+
+    def check(self, vehicle, terrain):
+        pass  # solved to machine precision: no regime to warn about
 
     def init(self, vehicle, terrain, z_static, q_static):
         zero = jnp.zeros_like(z_static)

@@ -24,6 +24,9 @@ class RigidContact(AbstractContact):
     def static_sinkage(self, vehicle, terrain):
         return jnp.zeros(())  # whatever the terrain: this contact never sinks
 
+    def check(self, vehicle, terrain):
+        pass  # nothing can go wrong on rigid ground
+
     def init(self, vehicle, terrain, z_static, q_static):
         return None
 

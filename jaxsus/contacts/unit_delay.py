@@ -11,10 +11,11 @@ from typing import ClassVar
 
 import jax.numpy as jnp
 
-from .._params import Tire, Vehicle
+from .._params import Tire
+from ..vehicles import Vehicle
 from .._soil import Rigid, sinkage
 from .._validate import warn
-from ._base import AbstractContact, concrete_floats, static_soil_stiffness
+from ._base import AbstractSoilContact, concrete_floats, static_soil_stiffness
 from .rigid import rigid_contact
 
 
@@ -42,7 +43,7 @@ def warn_if_unit_delay_diverges(vehicle: Vehicle, terrain) -> bool:
     return False
 
 
-class UnitDelayContact(AbstractContact):
+class UnitDelayContact(AbstractSoilContact):
     """Sinkage from the previous period (carry: that sinkage, m). Warns when it diverges."""
 
     name: ClassVar[str] = "unit_delay"

@@ -17,7 +17,7 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from .._params import Vehicle
+from ..vehicles import Vehicle
 
 
 class Deviation(NamedTuple):
@@ -31,16 +31,32 @@ class Deviation(NamedTuple):
 
 
 class AbstractController(eqx.Module):
-    """Base class: subclasses implement `force` (and optionally the memory hooks)."""
+    """Base class: a controller implements `force`, `init_memory` and `update_memory`.
+
+    A controller is a component of the step with its own carry (the memory): `init_memory`
+    gives it at k = 0, `force` reads it, `update_memory` gives next period's. Controllers
+    without memory subclass `AbstractMemorylessController`, which implements the two
+    memory hooks (equinox's abstract/final rule: only abstract methods are overridden).
+    """
 
     @abc.abstractmethod
     def force(self, vehicle: Vehicle, x: Deviation, memory) -> Float[Array, ""]:
         """Actuator force F, N (+ pushes the body up and the wheel down)."""
 
+    @abc.abstractmethod
     def init_memory(self, dtype):
-        """Controller memory at k = 0 (a pytree; default: none)."""
-        return jnp.zeros((), dtype)
+        """Controller memory at k = 0 (a pytree)."""
 
+    @abc.abstractmethod
     def update_memory(self, memory, body_acc: Float[Array, ""]):
         """Memory for the next period given this period's body acceleration a_s, m/s^2."""
+
+
+class AbstractMemorylessController(AbstractController):
+    """Base class of controllers with no memory (Passive, LQR, Skyhook): `force` only."""
+
+    def init_memory(self, dtype):
+        return jnp.zeros((), dtype)  # a placeholder leaf: every controller carries one
+
+    def update_memory(self, memory, body_acc):
         return memory

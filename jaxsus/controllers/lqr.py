@@ -14,10 +14,10 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from .._params import Vehicle
+from ..vehicles import Vehicle
 from .._riccati import care_gain, solve_care
 from .._validate import JaxsusError, is_concrete
-from ._base import AbstractController, Deviation
+from ._base import AbstractMemorylessController, Deviation
 
 PAPER_WEIGHTS = (0.8, 1000.0, 1000.0)  # q1 (s^4/m^2), q2 (1/m^2), q3 (1/m^2)
 
@@ -82,7 +82,7 @@ def lqr_design(vehicle: Vehicle | None = None, q1=PAPER_WEIGHTS[0], q2=PAPER_WEI
     return LQRDesign(K=K, S=S, A=A, B=B, Q=Q, R=R, N=N)
 
 
-class LQR(AbstractController):
+class LQR(AbstractMemorylessController):
     """u = F = -K x on the LQR state (docs/model.md section 4).
 
     **Fields:** `K`: gain, shape (4,), units [N/m, N s/m, N/m, N s/m].

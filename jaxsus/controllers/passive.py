@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from ._base import AbstractController
+from ._base import AbstractMemorylessController
 
 
-class Passive(AbstractController):
+class Passive(AbstractMemorylessController):
     """F = 0."""
 
     def force(self, vehicle, x, memory):

@@ -7,13 +7,13 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from .._validate import check_nonnegative
-from ._base import AbstractController
+from ._base import AbstractMemorylessController
 
 
 DEFAULT_C_SKY = 5000.0  # N s/m, about 0.6 of critical for the default body mode
 
 
-class Skyhook(AbstractController):
+class Skyhook(AbstractMemorylessController):
     """F = -c_sky v_s: a damper from the body to an inertial 'sky'.
 
     **Fields:** `c_sky`: skyhook damping, N s/m (>= 0). Default 5000 N s/m

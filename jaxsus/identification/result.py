@@ -5,10 +5,10 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 
 import numpy as np
 
+from .._io import json_safe
 from .._soil import Soil
 from .._validate import JaxsusError
 
@@ -109,17 +109,7 @@ class Identification:
         return d
 
     def to_json(self, name: str = "identified") -> str:
-        return json.dumps(_json_safe(self.to_dict(name)), indent=2)
-
-
-def _json_safe(x):
-    if isinstance(x, dict):
-        return {k: _json_safe(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_json_safe(v) for v in x]
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    return x
+        return json.dumps(json_safe(self.to_dict(name)), indent=2)
 
 
 def _result(test, method, n, k_c, k_phi, plate_n=None, plate_K=None, info=None):

@@ -19,7 +19,7 @@ from .._actuator import Actuator
 from .._comfort import COMFORT_BANDS, comfort_band
 from .._metrics import METRIC_NAMES, METRIC_UNITS
 from .._model import DEFAULT_DT, Model
-from .._params import Vehicle
+from ..vehicles import Vehicle
 from .._road import DEFAULT_ROAD_CLASS, DEFAULT_SPEED, generate_roads, iso_road, n_steps_for
 from .._simulate import simulate
 from .._soil import DEFAULT_SOIL, Rigid, get_soil

@@ -11,10 +11,10 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from .._io import ensure_parent
+from .._plots import CONTROLLER_COLORS, CONTROLLER_LABELS
 from .numbers import PAPER_RELATIVE_TO_PASSIVE
 
-COLORS = {"passive": "0.35", "lqr": "tab:blue", "vic": "tab:red", "skyhook": "tab:green"}
-LABELS = {"passive": "Passive", "lqr": "LQR", "vic": "VIC", "skyhook": "Skyhook"}
+COLORS, LABELS = CONTROLLER_COLORS, CONTROLLER_LABELS  # the library's, for every figure
 
 
 def plot_compare(result: dict, path: str, window_s: float = 5.0) -> str:

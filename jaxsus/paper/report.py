@@ -283,14 +283,14 @@ def _sweeps(s: PaperSettings, out: str, soil, log: bool) -> dict:
 
 def _frf(s: PaperSettings, out: str, soil) -> dict:
     from .. import Model, Rigid
-    from ..cli.frf import frf_table, plot_frf, simulated_near
-    from ..frf import body_and_wheel_peaks, run_frf
+    from ..frf import body_and_wheel_peaks, frf_table, plot_frf, run_frf, simulated_near
+    from .numbers import PAPER_FREQUENCY
 
     models = {"rigid": Model(terrain=Rigid(), contact="exact"),
               "soft": Model(terrain=soil, contact="exact")}
     result = run_frf(models, simulate_estimate=s.frf_simulated, seed=s.seed,
                      n_roads=s.frf_roads, duration=s.frf_duration)
-    plot_frf(result, os.path.join(out, "fig10_frf.png"))
+    plot_frf(result, os.path.join(out, "fig10_frf.png"), reference=PAPER_FREQUENCY)
     hz, db, sim_db = {}, {}, {}
     for terr, e in result.items():
         pk = body_and_wheel_peaks(e)
@@ -300,7 +300,7 @@ def _frf(s: PaperSettings, out: str, soil) -> dict:
                         simulated_near(e, pk[k][0]) for k in ("body", "wheel")]
     return {"resonance_hz": hz, "resonance_db": db, "simulated_db_at_peaks": sim_db,
             "k_eq_n_per_m": {t: float(e["lin"].k_eq) for t, e in result.items()},
-            "table": frf_table(result), "simulated": s.frf_simulated}
+            "table": frf_table(result, reference=PAPER_FREQUENCY), "simulated": s.frf_simulated}
 
 
 # --- stage 5: Figs 11-15 and the Monte Carlo ---------------------------------------------

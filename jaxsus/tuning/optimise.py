@@ -12,7 +12,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 import time
 from dataclasses import dataclass, field
 
@@ -22,6 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from .._checkpoint import write_npz
 from .._io import ensure_parent
 from .._model import Model
 from .._progress import Progress
@@ -168,19 +168,9 @@ def _fingerprint(settings: dict) -> str:
 
 def _save(path, fp, step, u, opt_state, history):
     leaves = jax.tree.leaves(opt_state)
-    fd, tmp = tempfile.mkstemp(dir=os.path.dirname(os.path.abspath(path)), suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, fingerprint=np.asarray(fp), step=np.asarray(step), u=np.asarray(u),
-                     history=np.asarray(json.dumps(history)),
-                     **{f"opt_{i}": np.asarray(x) for i, x in enumerate(leaves)})
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)  # atomic: a kill never leaves a torn checkpoint
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
+    write_npz(path, fingerprint=np.asarray(fp), step=np.asarray(step), u=np.asarray(u),
+              history=np.asarray(json.dumps(history)),
+              **{f"opt_{i}": np.asarray(x) for i, x in enumerate(leaves)})
 
 
 def _load(path, fp, opt_state):

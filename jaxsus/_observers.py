@@ -1,0 +1,158 @@
+"""Metric observers: what the step accumulates per period, chosen by the metrics asked for.
+
+An observer has `init(dtype)` (its carry at k = 0), `update(carry, obs, weight)` (one
+period's `Observation`; weight 0 masks a padded period) and `finalise(carry, n, dt)` (its
+metrics after n periods of dt s). The step runs only the observers of the metrics
+asked for (`observers_for`), so a run without the comfort metrics never runs the ISO
+2631-1 Wk filter:
+
+- `Moments`: running sums of squares, absolute values and counts (the RMS and mean
+  metrics of docs/model.md sections 6 and 10), only those asked for;
+- `Peak`: the largest |suspension deflection|;
+- `Comfort`: the Wk filter (its constant coefficients are the observer's fields, not
+  scan state) and the sums of a_w^2 and a_w^4 (section 9).
+
+A new metric is a new observer (or a new entry of `Moments`), and a name in
+`METRIC_NAMES`.
+"""
+
+from __future__ import annotations
+
+import abc
+from typing import ClassVar
+
+import equinox as eqx
+import jax.numpy as jnp
+
+from ._comfort import ComfortSums, _coefficients, comfort_metrics
+from ._select import at_least
+
+
+def rms(x, n):
+    """sqrt(x / n) with a finite gradient at x = 0 (a flat road); NaN/inf pass through."""
+    zero = x == 0
+    return jnp.where(zero, 0.0, jnp.sqrt(jnp.where(zero, 1.0, x) / n))
+
+
+class AbstractObserver(eqx.Module):
+    """Base class of the metric observers (see the module docstring)."""
+
+    provides: eqx.AbstractClassVar[tuple[str, ...]]  # the metric names it can finalise
+
+    @abc.abstractmethod
+    def init(self, dtype):
+        """The carry at k = 0."""
+
+    @abc.abstractmethod
+    def update(self, carry, obs, weight):
+        """`(carry, a_w or None)` after one period with observation `obs`."""
+
+    @abc.abstractmethod
+    def finalise(self, carry, n_periods, dt) -> dict:
+        """Metric name -> value after `n_periods` periods of `dt` s."""
+
+
+# Moments: metric -> (the per-period term from an Observation, how the sum ends up).
+def _tire_defl(obs, static_load, k_t):
+    return (obs.W - static_load) / k_t  # dynamic tire deflection, m
+
+
+_TERMS = {
+    "rms_body_acc": lambda o, ob: o.a_s**2,
+    "rms_susp_defl": lambda o, ob: o.susp_defl**2,
+    "rms_tire_defl": lambda o, ob: _tire_defl(o, ob.static_load, ob.k_t)**2,
+    "mean_abs_power": lambda o, ob: jnp.abs(o.power),
+    "mean_pos_power": lambda o, ob: at_least(o.power, 0.0),
+    "rms_force": lambda o, ob: o.F**2,
+    "saturation_fraction": lambda o, ob: o.saturated,
+}
+_RMS = ("rms_body_acc", "rms_susp_defl", "rms_tire_defl", "rms_force")
+
+
+class Moments(AbstractObserver):
+    """Running sums for the RMS and mean metrics in `names` (SI units)."""
+
+    provides: ClassVar[tuple[str, ...]] = tuple(_TERMS)
+    names: tuple[str, ...] = eqx.field(static=True)
+    static_load: jnp.ndarray  # W_s, N
+    k_t: jnp.ndarray  # tire stiffness, N/m
+
+    def init(self, dtype):
+        return {k: jnp.zeros((), dtype) for k in self.names}
+
+    def update(self, carry, obs, weight):
+        out = {}
+        for k in self.names:
+            term = _TERMS[k](obs, self)
+            if term.dtype == jnp.bool_:
+                term = term.astype(carry[k].dtype)
+            out[k] = carry[k] + weight * term
+        return out, None
+
+    def finalise(self, carry, n_periods, dt):
+        return {k: rms(v, n_periods) if k in _RMS else v / n_periods for k, v in carry.items()}
+
+
+class Peak(AbstractObserver):
+    """The largest |z_s - z_u| over the run, m."""
+
+    provides: ClassVar[tuple[str, ...]] = ("peak_susp_defl",)
+
+    def init(self, dtype):
+        return jnp.zeros((), dtype)
+
+    def update(self, carry, obs, weight):
+        return at_least(weight * jnp.abs(obs.susp_defl), carry), None
+
+    def finalise(self, carry, n_periods, dt):
+        return {"peak_susp_defl": carry}
+
+
+class Comfort(AbstractObserver):
+    """ISO 2631-1: a_s weighted by Wk (transposed direct form II, four second-order
+    sections, started at rest), and the sums for its RMS and vibration dose value."""
+
+    provides: ClassVar[tuple[str, ...]] = ("wk_rms_body_acc", "vdv_body_acc")
+    coef: tuple  # 4 sections x (b0, b1, b2, a1, a2), dimensionless; constants of the run
+
+    def init(self, dtype):
+        zero = jnp.zeros((), dtype)
+        return (zero,) * 8, ComfortSums.zeros(dtype)
+
+    def update(self, carry, obs, weight):
+        z_in, sums = carry
+        x = obs.a_s
+        z = []
+        for (b0, b1, b2, a1, a2), s1, s2 in zip(self.coef, z_in[0::2], z_in[1::2],
+                                                strict=True):
+            y = b0 * x + s1
+            z += [b1 * x - a1 * y + s2, b2 * x - a2 * y]
+            x = y
+        return (tuple(z), sums.add(x, weight)), x
+
+    def finalise(self, carry, n_periods, dt):
+        m = comfort_metrics(carry[1], n_periods, dt)
+        return {"wk_rms_body_acc": m.wk_rms_body_acc, "vdv_body_acc": m.vdv_body_acc}
+
+
+def observers_for(names, model, dtype) -> tuple[AbstractObserver, ...]:
+    """The observers that compute the metrics `names` (a tuple of `METRIC_NAMES`) for
+    `model`, in a fixed order (so one selection is one compiled program)."""
+    out = []
+    moments = tuple(k for k in _TERMS if k in names)
+    if moments:
+        veh = model.vehicle
+        out.append(Moments(names=moments, static_load=veh.static_load, k_t=veh.tire.k_t))
+    if "peak_susp_defl" in names:
+        out.append(Peak())
+    if any(k in names for k in Comfort.provides):
+        out.append(Comfort(coef=_coefficients(model.dt, dtype)))
+    return tuple(out)
+
+
+def finalise(observers, carries, n_periods, dt) -> dict:
+    """Every observer's metrics, merged: name -> value."""
+    out = {}
+    for ob, c in zip(observers, carries, strict=True):
+        out.update(ob.finalise(c, n_periods, dt))
+    return out

@@ -1,0 +1,4 @@
+"""Vehicle models: `_base.py` the interface, one file per model (`quarter_car.py`)."""
+
+from ._base import AbstractVehicle as AbstractVehicle
+from .quarter_car import QuarterCar as QuarterCar, Vehicle as Vehicle
