@@ -65,9 +65,12 @@ from .controllers import (
     LQRDesign as LQRDesign,
     PAPER_WEIGHTS as PAPER_WEIGHTS,
     Passive as Passive,
+    Preview as Preview,
+    PreviewDesign as PreviewDesign,
     Skyhook as Skyhook,
     VIC as VIC,
     lqr_design as lqr_design,
+    preview_lqr as preview_lqr,
     rigid_state_space as rigid_state_space,
 )
 from ._riccati import RiccatiError as RiccatiError, solve_care as solve_care

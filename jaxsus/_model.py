@@ -16,10 +16,10 @@ from ._actuator import Actuator
 from ._comfort import warn_if_dt_too_coarse
 from .vehicles import Vehicle
 from ._soil import AbstractTerrain, Rigid
-from ._validate import JaxsusError, check_positive, warn
+from ._validate import JaxsusError, check_positive, is_concrete, warn
 from .contacts import CONTACT_MODES, CONTACTS, AbstractContact, RigidContact, static_sinkage
 from .contacts._base import concrete_floats
-from .controllers import AbstractController, Passive
+from .controllers import AbstractController, Passive, Preview
 
 DEFAULT_DT = 1e-3  # s: the ECU rate
 TERRAINS = ("rigid", "soft")  # `Rigid()` or a `Soil`
@@ -84,6 +84,7 @@ class Model(eqx.Module):
             raise JaxsusError("actuator must be an Actuator (jaxsus.Actuator(bandwidth_hz=..., "
                               f"force_limit=..., power_limit=...)), got "
                               f"{type(self.actuator).__name__}")
+        _check_preview_dt(self.controller, self.dt)
         self.contact_strategy.check(self.vehicle, self.terrain)
         _warn_if_step_too_large(self.vehicle, self.dt, self.substeps)
         warn_if_dt_too_coarse(self.dt)  # the comfort metrics' Wk band limit (section 9)
@@ -93,6 +94,14 @@ class Model(eqx.Module):
     def contact_strategy(self) -> AbstractContact:
         """The contact the step uses: `RigidContact()` on rigid ground, else `contact`."""
         return RigidContact() if isinstance(self.terrain, Rigid) else self.contact
+
+
+def _check_preview_dt(controller, dt) -> None:
+    """A preview law's gains are per road sample: its period must be the model's."""
+    if isinstance(controller, Preview) and is_concrete(dt) and \
+            abs(float(controller.dt) - float(dt)) > 1e-12 * float(dt):
+        raise JaxsusError(f"the Preview controller was made for dt = {controller.dt:g} s but "
+                          f"the model's dt is {float(dt):g} s (its gains are per road sample)")
 
 
 # RK4's stability interval on the imaginary axis is |h omega| < 2.83; warn before it.

@@ -69,16 +69,28 @@ def _astype_all(arrays, dtype):
 
 
 def advance(model: Model, state, z_r, trajectory: bool = False, observers=None):
-    """`step` over the road samples `z_r` (m, shape `(n,)`) from `state`.
+    """`step` over the road samples `z_r` (m) from `state`.
 
-    Returns `(state, observations or None)`. `observers`: those `state` carries
-    (default: all metrics).
+    `z_r` holds the n samples of the periods to run, followed by the N =
+    `model.controller.preview_steps` samples a previewing controller reads beyond them
+    (shape `(n + N,)`). Returns `(state, observations or None)`. `observers`: those
+    `state` carries (default: all metrics).
     """
-    def body(st, zr):
-        st, obs = step(model, st, zr, observers=observers)
+    n_ahead = model.controller.preview_steps
+    if n_ahead == 0:
+        def body(st, zr):
+            st, obs = step(model, st, zr, observers=observers)
+            return st, (obs if trajectory else None)
+
+        return jax.lax.scan(body, state, z_r)
+
+    # The window is read from the segment's samples by index: no copy per period.
+    def body_ahead(st, j):
+        ahead = jax.lax.dynamic_slice_in_dim(z_r, j + 1, n_ahead)
+        st, obs = step(model, st, z_r[j], observers=observers, ahead=ahead)
         return st, (obs if trajectory else None)
 
-    return jax.lax.scan(body, state, z_r)
+    return jax.lax.scan(body_ahead, state, jnp.arange(z_r.shape[0] - n_ahead))
 
 
 # --- road sources: what the runner reads its road samples from ----------------------------
@@ -86,14 +98,41 @@ def advance(model: Model, state, z_r, trajectory: bool = False, observers=None):
 def array_source(z_r):
     """The road source over one road in memory, `(n,)` m: `(carry, next)`.
 
-    `next(carry, length)` -> `(carry, the next length samples)`. The samples are read by
-    index from the road itself: scanning the road directly would make a batched
-    (vmapped) scan transpose the whole batch into a fresh (steps, roads) array first; a
-    segment's transposed copy is small and reused."""
-    def next_(offset, length):
-        return offset + length, jax.lax.dynamic_slice_in_dim(z_r, offset, length)
+    `next(carry, length[, ahead])` -> `(carry, the next length samples, then the ahead
+    samples after them)`; past the end of the road the last sample repeats. The samples
+    are read by index from the road itself: scanning the road directly would make a
+    batched (vmapped) scan transpose the whole batch into a fresh (steps, roads) array
+    first; a segment's transposed copy is small and reused."""
+    n = z_r.shape[0]
+
+    def next_(offset, length, ahead=0):
+        if ahead == 0:
+            return offset + length, jax.lax.dynamic_slice_in_dim(z_r, offset, length)
+        idx = jnp.minimum(offset + jnp.arange(length + ahead), n - 1)
+        return offset + length, jnp.take(z_r, idx)
 
     return jnp.zeros((), jnp.int32), next_
+
+
+def lookahead_source(source, n_steps: int, ahead: int):
+    """A road source that also serves the `ahead` samples after each segment, built on a
+    `source` that serves segments only (a stream drawn on the fly): its carry holds the
+    `ahead` samples already drawn. Past sample `n_steps - 1` the last sample repeats, as
+    in `array_source`."""
+    src0, next_ = source
+    src, first = next_(src0, ahead)
+
+    def next_ahead(carry, length, n_ahead=ahead):
+        src, buf, offset = carry
+        src, new = next_(src, length)
+        full = jnp.concatenate([buf, new])  # samples offset .. offset + length + ahead - 1
+        idx = offset + jnp.arange(length + ahead)
+        last = jax.lax.dynamic_index_in_dim(
+            full, jnp.clip(n_steps - 1 - offset, 0, length + ahead - 1), keepdims=False)
+        full = jnp.where(idx >= n_steps, last, full)
+        return (src, full[length:], offset + length), full
+
+    return (src, first, jnp.zeros((), jnp.int32)), next_ahead
 
 
 def run(model: Model, source, n_steps: int, z_r0, *, segment: int | None = None,
@@ -109,10 +148,11 @@ def run(model: Model, source, n_steps: int, z_r0, *, segment: int | None = None,
     """
     src, next_ = source
     state = init_state(model, z_r0, observers)
+    n_ahead = model.controller.preview_steps
 
     def seg(carry, length):
         src, st = carry
-        src, z = next_(src, length)
+        src, z = next_(src, length, n_ahead) if n_ahead else next_(src, length)
         st, obs = advance(model, st, z, trajectory, observers)
         return (src, st), obs
 

@@ -125,19 +125,22 @@ def _rk4(model: Model, y, force_at, z_r, stage, W_start):
     return jax.lax.fori_loop(0, model.substeps, rk4, y)  # a loop, not an unrolled graph
 
 
-def step(model: Model, state: State, z_r, weight=1.0, observers=None
+def step(model: Model, state: State, z_r, weight=1.0, observers=None, ahead=None
          ) -> tuple[State, Observation]:
     """Advance one control period with the road sample `z_r` (m) held over it.
 
     `weight` (0 or 1) masks padded periods out of the metric sums. `observers`: the
     metric observers `state` was made with (default: all metrics, as `init_state`).
+    `ahead`: the coming road samples z_r[k+1..k+N], m, for a controller that previews
+    N = `model.controller.preview_steps` samples (None for the others).
     """
     y = state.y
     veh, act = model.vehicle, model.actuator
     if observers is None:
         observers = default_observers(model, state.z_r0.dtype)
     (z_s, v_s, z_u, v_u), = veh.corner_states(y, state.rest)
-    dev = Deviation(z_s=z_s, v_s=v_s, z_u=z_u, v_u=v_u, z_r=z_r - state.z_r0)
+    dev = Deviation(z_s=z_s, v_s=v_s, z_u=z_u, v_u=v_u, z_r=z_r - state.z_r0,
+                    preview=None if ahead is None else ahead - state.z_r0)
 
     def command(dev, memory, v_rel):  # the controller's command and the actuator's limits
         u = model.controller.force(veh, dev, memory)

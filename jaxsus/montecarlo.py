@@ -54,7 +54,7 @@ from ._road import (
     road_stream_next,
 )
 from ._sharding import resolve_devices, road_mesh, run_sharded
-from ._simulate import cast_model, metrics_of
+from ._simulate import cast_model, lookahead_source, metrics_of
 from ._soil import DEFAULT_SOIL, AbstractTerrain, Rigid, get_soil
 from ._stats import mean_ci, t975 as t975  # t975: this module's API before _stats existed
 from ._validate import JaxsusError
@@ -113,8 +113,10 @@ def _scan_stream(args, idx, n_steps: int, segment: int):
 
     def one(i):
         zero = jnp.zeros((), dtype)  # z_r[0] = 0: every stream starts at the mean level
-        metrics, _ = metrics_of(model, stream_source(road, key, i, dt, dtype), n_steps, zero,
-                                segment=segment)
+        source = stream_source(road, key, i, dt, dtype)
+        if model.controller.preview_steps:  # the stream drawn ahead of the car
+            source = lookahead_source(source, n_steps, model.controller.preview_steps)
+        metrics, _ = metrics_of(model, source, n_steps, zero, segment=segment)
         return metrics
 
     return jax.vmap(one)(idx)
@@ -222,7 +224,7 @@ def montecarlo(classes: Sequence[str], speeds: Sequence[float], terrains: Sequen
         ground = Rigid() if terr == "rigid" else soil
         for c in run_ctrls:
             ctrl = make_controller(c, vehicle, vic=vic, lqr_weights=lqr_weights,
-                                   skyhook_c=skyhook_c)
+                                   skyhook_c=skyhook_c, dt=dt)
             models[terr, c] = Model(vehicle=vehicle, terrain=ground, controller=ctrl, dt=dt,
                                     substeps=substeps, contact=contact, actuator=actuator)
     roads = {(c, v): iso_road(c, v, f_min=f_min, gain=gain) for c in classes for v in speeds}

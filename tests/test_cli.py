@@ -128,7 +128,7 @@ def test_simulate_table_is_the_library_metrics(capsys, road_file, controller):
 
 def test_vic_params_take_effect(capsys, road_file, tmp_path):
     """--vic-params: the printed and JSON metrics are those of that VIC, not the default's."""
-    mine = jaxsus.VIC(C_base=3000.0, K_base=5000.0, M_range=(500.0, 2500.0))
+    mine = jaxsus.VIC(C_base=4000.0, K_base=8000.0, M_range=(500.0, 2500.0))
     p = tmp_path / "vic.json"
     p.write_text(json.dumps(mine.to_dict()))
     roads = np.load(road_file)

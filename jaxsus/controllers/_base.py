@@ -11,7 +11,7 @@ controller needs next period (VIC's unit-delayed |a_s|).
 from __future__ import annotations
 
 import abc
-from typing import NamedTuple
+from typing import ClassVar, NamedTuple
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -28,6 +28,9 @@ class Deviation(NamedTuple):
     z_u: Float[Array, ""]  # wheel displacement, m
     v_u: Float[Array, ""]  # wheel velocity, m/s
     z_r: Float[Array, ""]  # road elevation, m
+    # the coming road samples z_r[k+1..k+N] - z_r0, m, shape (N,), for a controller that
+    # previews N samples (`preview_steps`); None for the others
+    preview: Float[Array, " N"] | None = None
 
 
 class AbstractController(eqx.Module):
@@ -38,6 +41,10 @@ class AbstractController(eqx.Module):
     without memory subclass `AbstractMemorylessController`, which implements the two
     memory hooks (equinox's abstract/final rule: only abstract methods are overridden).
     """
+
+    # How many road samples ahead the controller reads (`Deviation.preview`); a previewing
+    # controller (`Preview`) defines it from its gains.
+    preview_steps: ClassVar[int] = 0
 
     @abc.abstractmethod
     def force(self, vehicle: Vehicle, x: Deviation, memory) -> Float[Array, ""]:

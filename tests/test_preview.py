@@ -1,0 +1,215 @@
+"""Road preview: the window the step serves, the Preview law, and its analytic LQ design.
+
+The design is checked against scipy's discrete Riccati solver on the augmented system
+written out here (scipy's expm for the zero-order hold, the shift register by hand); the
+window against the road itself; the Monte Carlo stream against the road in memory; the
+gradient against central differences.
+"""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import scipy.linalg as sl
+
+import jaxsus
+from jaxsus import _simulate
+from jaxsus.cli import main
+
+DT = 1e-3
+W_LQ = (1.0, 3e4, 3e4)  # q1 (s^4/m^2), q2, q3 (1/m^2)
+
+
+def _lq_cost(metrics, q=W_LQ):
+    """Mean over roads of q1 ms(a_s) + q2 ms(z_s - z_u) + q3 ms(tire): the design's cost."""
+    return float(np.mean(q[0] * np.asarray(metrics.rms_body_acc) ** 2
+                         + q[1] * np.asarray(metrics.rms_susp_defl) ** 2
+                         + q[2] * np.asarray(metrics.rms_tire_defl) ** 2))
+
+
+def _scipy_design(veh, q, n, dt, f_min=0.01):
+    """The augmented LQ problem built from the equations of motion, solved by scipy."""
+    m_s, m_u, k_s, c_s, k_t = (float(veh.m_s), float(veh.m_u), float(veh.k_s),
+                               float(veh.c_s), float(veh.tire.k_t))
+    # y = (z_s, v_s, z_u, v_u); inputs (F, z_r)
+    Ac = np.array([[0, 1, 0, 0],
+                   [-k_s / m_s, -c_s / m_s, k_s / m_s, c_s / m_s],
+                   [0, 0, 0, 1],
+                   [k_s / m_u, c_s / m_u, -(k_s + k_t) / m_u, -c_s / m_u]])
+    Bc = np.array([[0, 0], [1 / m_s, 0], [0, 0], [-1 / m_u, k_t / m_u]])
+    E = sl.expm(np.block([[Ac, Bc], [np.zeros((2, 6))]]) * dt)
+    Ad, Bd = E[:4, :4], E[:4, 4:]
+    nx = 5 + n
+    A = np.zeros((nx, nx))
+    A[:4, :4], A[:4, 4] = Ad, Bd[:, 1]
+    A[4:4 + n, 5:5 + n] = np.eye(n)
+    A[-1, -1] = np.exp(-2 * np.pi * f_min * dt)
+    B = np.zeros((nx, 1))
+    B[:4, 0] = Bd[:, 0]
+    ca = np.r_[-k_s / m_s, -c_s / m_s, k_s / m_s, c_s / m_s, np.zeros(n + 1)]
+    cd = np.r_[1, 0, -1, 0, np.zeros(n + 1)]
+    ct = np.r_[0, 0, 1, 0, -1, np.zeros(n)]
+    Q = q[0] * np.outer(ca, ca) + q[1] * np.outer(cd, cd) + q[2] * np.outer(ct, ct)
+    S = q[0] / m_s * ca[:, None]
+    R = np.array([[q[0] / m_s**2]])
+    P = sl.solve_discrete_are(A, B, Q, R, s=S)
+    G = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A + S.T)[0]
+    return G, P
+
+
+def test_design_matches_scipys_discrete_riccati_solution():
+    veh, n = jaxsus.Vehicle(), 30
+    G, P = _scipy_design(veh, W_LQ, n, DT)
+    d = jaxsus.preview_lqr(veh, *W_LQ, horizon=n * DT, dt=DT)
+    np.testing.assert_allclose(d.P, P, rtol=1e-8, atol=1e-10 * np.abs(P).max())
+    # u = -G . (y, z_r[k..k+n]): in the LQR state and road increments
+    np.testing.assert_allclose(d.K, [G[0], G[1], G[0] + G[2], G[3]], rtol=1e-8)
+    np.testing.assert_allclose(d.K_preview, G[5:], rtol=1e-7, atol=1e-9 * np.abs(G).max())
+    np.testing.assert_allclose(d.level_gain, G[0] + G[2] + G[4:].sum(), rtol=1e-6, atol=1e-6)
+    assert d.horizon_s == pytest.approx(n * DT)
+
+
+def test_state_gains_do_not_depend_on_the_horizon():
+    """The road is exogenous: the state block of the Riccati solution, and so K, is the
+    discrete-time LQR's (N = 0) for every horizon."""
+    K0 = jaxsus.preview_lqr(None, *W_LQ, horizon=0.0, dt=DT).K
+    for n in (1, 7, 60):
+        np.testing.assert_allclose(jaxsus.preview_lqr(None, *W_LQ, horizon=n * DT, dt=DT).K,
+                                   K0, rtol=1e-9)
+
+
+def test_discrete_lqr_costs_what_the_continuous_design_costs(iso_c_roads):
+    """N = 0 is the discrete-time LQR of the continuous design's cost: at dt = 1 ms the two
+    laws' LQ costs agree closely, though single gains differ by a few percent."""
+    veh = jaxsus.Vehicle()
+    disc = jaxsus.preview_lqr(veh, *W_LQ, horizon=0.0, dt=DT).controller()
+    cont = jaxsus.LQR.design(veh, *W_LQ)
+    Jd = _lq_cost(jaxsus.simulate(jaxsus.Model(controller=disc), iso_c_roads).metrics)
+    Jc = _lq_cost(jaxsus.simulate(jaxsus.Model(controller=cont), iso_c_roads).metrics)
+    # measured on these 4 roads x 2 s: the discrete law 0.14 % cheaper (0.31 % with the
+    # paper's weights); the gains differ by up to 6.8 %
+    assert abs(Jd / Jc - 1) < 2e-3
+    assert np.max(np.abs(np.asarray(disc.K) / np.asarray(cont.K) - 1)) > 0.01
+
+
+def test_preview_halves_the_lq_cost_on_iso_c(iso_c_roads):
+    """0.2 s of preview with q = (1, 3e4, 3e4) on ISO C at 20 m/s: about half the cost of
+    the law without preview (0.48 measured on these roads, 0.49 on 8 roads x 4 s)."""
+    J = [_lq_cost(jaxsus.simulate(jaxsus.Model(controller=jaxsus.preview_lqr(
+        None, *W_LQ, horizon=h, dt=DT).controller()), iso_c_roads).metrics) for h in (0.0, 0.2)]
+    assert 0.35 < J[1] / J[0] < 0.65
+
+
+def _probe(j, n):
+    """u = -(z_r[k+j] - z_r[k]): the law that shows the window's sample j."""
+    return jaxsus.Preview(K=np.zeros(4), K_preview=np.eye(n)[j - 1], dt=DT)
+
+
+@pytest.mark.parametrize("segment", [None, 300])
+def test_the_window_is_the_coming_road_samples(iso_c_roads, segment):
+    """Past the end of the road the last sample repeats; in a batch, in segments that do
+    not divide the road (with remat) and on one road alike."""
+    roads = np.asarray(iso_c_roads)
+    n_steps = roads.shape[1]
+    for j in (1, 17):
+        model = jaxsus.Model(terrain=jaxsus.Rigid(), controller=_probe(j, 20))
+        res = jaxsus.simulate(model, roads[:2], trajectory=True, remat_segment=segment)
+        k = np.arange(n_steps)
+        want = -(roads[:2, np.minimum(k + j, n_steps - 1)] - roads[:2, k])
+        np.testing.assert_allclose(np.asarray(res.trajectory.u), want, rtol=1e-15, atol=1e-18)
+    one = jaxsus.simulate(model, roads[1], trajectory=True)
+    np.testing.assert_allclose(np.asarray(one.trajectory.u), want[1], rtol=1e-15, atol=1e-18)
+
+
+def test_monte_carlo_streams_the_window_ahead_of_the_car(soil):
+    """The stream drawn ahead (`lookahead_source`) serves what the road in memory serves."""
+    from jaxsus import montecarlo as mc
+
+    road, n = jaxsus.iso_road("D", 15.0), 1000
+    key = jax.random.PRNGKey(9)
+    ctrl = jaxsus.preview_lqr(None, *W_LQ, horizon=0.05, dt=DT).controller()
+    model = _simulate.cast_model(jaxsus.Model(terrain=soil, controller=ctrl), jnp.float64)
+    z = jaxsus.generate_roads(key, road, 2, n, DT)[1]
+    a, _ = _simulate.metrics_of(model, _simulate.array_source(z), n, z[0], segment=300)
+    src = _simulate.lookahead_source(mc.stream_source(road, key, 1, jnp.asarray(DT),
+                                                      jnp.float64), n, ctrl.preview_steps)
+    b, _ = _simulate.metrics_of(model, src, n, jnp.zeros(()), segment=300)
+    for k in a.names:
+        np.testing.assert_allclose(getattr(b, k), getattr(a, k), rtol=1e-12, err_msg=k)
+
+
+def test_gradient_in_the_preview_gains_matches_central_differences(iso_c_roads):
+    base = jaxsus.preview_lqr(None, *W_LQ, horizon=0.02, dt=DT).controller()
+    roads = iso_c_roads[:2, :800]
+
+    def loss(kp):
+        c = jaxsus.Preview(K=base.K, K_preview=kp, dt=DT)
+        return jnp.mean(jaxsus.simulate(jaxsus.Model(controller=c), roads).metrics
+                        .rms_body_acc)
+
+    kp = jnp.asarray(base.K_preview)
+    g = jax.grad(loss)(kp)
+    for i in (0, 9, 19):
+        h = 50.0  # N/m, against gains of a few thousand
+        e = jnp.zeros_like(kp).at[i].set(h)
+        fd = (loss(kp + e) - loss(kp - e)) / (2 * h)
+        np.testing.assert_allclose(g[i], fd, rtol=1e-5, atol=1e-12)
+
+
+def test_sensor_noise_is_white_with_its_own_seed(iso_c_roads):
+    """u = -(z_r[k+1] + noise - z_r[k]): the noise recovered has sd sigma_p, no lag-1
+    correlation, the same draw for the same seed and another for another seed."""
+    road = np.asarray(iso_c_roads[0])
+    sigma = 2e-3
+
+    def noise(seed):
+        c = jaxsus.Preview(K=np.zeros(4), K_preview=[1.0], dt=DT, sigma_p=sigma,
+                           noise_seed=seed)
+        u = np.asarray(jaxsus.simulate(jaxsus.Model(controller=c), road,
+                                       trajectory=True).trajectory.u)
+        k = np.arange(road.size)
+        return -u - (road[np.minimum(k + 1, road.size - 1)] - road)
+
+    a, b = noise(1), noise(2)
+    np.testing.assert_array_equal(a, noise(1))
+    assert abs(a.std() / sigma - 1) < 0.1  # 2000 draws: sd of the estimate 1.6 %
+    assert abs(np.corrcoef(a[:-1], a[1:])[0, 1]) < 0.1
+    assert abs(np.corrcoef(a, b)[0, 1]) < 0.1
+
+
+def test_parameter_file_round_trip_and_bad_files(tmp_path):
+    d = jaxsus.preview_lqr(None, *W_LQ, horizon=0.01, dt=DT)
+    p = tmp_path / "p.json"
+    p.write_text(d.to_json())
+    c = jaxsus.Preview.from_json(str(p))
+    np.testing.assert_array_equal(np.asarray(c.K_preview), d.K_preview)
+    assert c.preview_steps == 10 and c.dt == DT
+    bad = {**d.to_dict(), "horizon_s": 0.02}
+    p.write_text(json.dumps(bad))
+    with pytest.raises(jaxsus.JaxsusError, match="K_preview holds 10 gains"):
+        jaxsus.Preview.from_json(str(p))
+    with pytest.raises(jaxsus.JaxsusError, match="whole number of periods"):
+        jaxsus.preview_lqr(None, *W_LQ, horizon=0.0105, dt=DT)
+    with pytest.raises(jaxsus.JaxsusError, match="horizon must be a finite number >= 0"):
+        jaxsus.preview_lqr(None, *W_LQ, horizon=-0.1, dt=DT)
+    with pytest.raises(jaxsus.JaxsusError, match="made for dt = 0.001 s"):
+        jaxsus.Model(controller=c, dt=2e-3)
+
+
+def test_cli_designs_writes_and_simulates(tmp_path, capsys):
+    out = tmp_path / "preview.json"
+    assert main(["lqr", "--preview", "0.05", "--weights", *map(str, W_LQ), "--json",
+                 "--out", str(out)]) == 0
+    got = json.loads(capsys.readouterr().out)
+    assert set(got) >= {"K", "K_preview", "dt", "horizon_s", "level_gain"}
+    assert len(got["K_preview"]) == 50 and got["horizon_s"] == pytest.approx(0.05)
+    road = tmp_path / "r.npy"
+    np.save(road, np.zeros((1, 500)))
+    assert main(["simulate", "--road", str(road), "--controller", "preview",
+                 "--preview-params", str(out), "--terrain", "rigid", "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res  # a flat road: the car stays at rest
+    assert main(["lqr", "--preview", "0.0105"]) == 2
+    assert "whole number of periods" in capsys.readouterr().err
