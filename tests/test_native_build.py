@@ -111,7 +111,7 @@ def test_a_failed_build_is_recorded_and_not_retried(tmp_path, monkeypatch):
     assert native.build() == got
     assert len(log.read_text().splitlines()) == 2 * n
     # ... and the runtime says why, without trying either.
-    st = json.loads(_run(_STATUS, JAXSUS_CACHE=str(cache), CXX=cxx))
+    st = json.loads(_run(_STATUS, JAXSUS_CACHE=str(cache), CXX=cxx, JAXSUS_NATIVE="1"))
     assert not st["available"] and "build failed" in st["reason"] and "fake failure" in st["reason"]
     assert st["warnings"] == 0
     # `--force`, or another compiler, tries again.

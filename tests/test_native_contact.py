@@ -33,11 +33,21 @@ pytestmark = pytest.mark.skipif(
 def built():
     """The kernel built ahead of the tests, as `make install` does (cached: instant when
     built). If this process had already fallen back to pure JAX, its compiled programs go."""
+    # The kernel is opt-in (JAXSUS_NATIVE=1): on for this module, off again after it.
+    before = os.environ.get("JAXSUS_NATIVE")
+    os.environ["JAXSUS_NATIVE"] = "1"
+    native._state.clear()
     was = native.available()
     out = native.build()
     if not was and native.available():
         jax.clear_caches()
-    return out
+    yield out
+    if before is None:
+        os.environ.pop("JAXSUS_NATIVE")
+    else:
+        os.environ["JAXSUS_NATIVE"] = before
+    native._state.clear()
+    jax.clear_caches()  # compiled programs holding the kernel's custom call
 
 
 def test_kernel_builds_here():
@@ -249,8 +259,9 @@ print(st["available"], "|", st["reason"], "|", len([x for x in w if "native" in 
 
 @pytest.mark.parametrize("env,build,why", [
     ({"JAXSUS_NATIVE": "0"}, False, "disabled"),
-    ({"JAXSUS_CACHE": "__tmp__"}, False, "not built"),
-    ({"CXX": "false", "JAXSUS_CACHE": "__tmp__"}, True, "failed")])
+    ({"JAXSUS_NATIVE": "1", "JAXSUS_CACHE": "__tmp__"}, False, "not built"),
+    ({"JAXSUS_NATIVE": "1", "CXX": "false", "JAXSUS_CACHE": "__tmp__"}, True, "failed"),
+    ({"JAXSUS_NATIVE": ""}, False, "off by default")])
 def test_fallback_to_the_jax_solver(tmp_path, env, build, why):
     """Disabled, never built, or a compiler that fails: the JAX solver runs, with the reason
     in `status()` (no warning); the answer is the same root."""

@@ -1,31 +1,33 @@
-"""The native contact kernel: the exact contact's root as an XLA CPU custom call (optional).
+"""The native contact kernel: the exact contact's root as an XLA CPU custom call (opt-in).
 
 `soft_contact.cc` (next to this file) is the same safeguarded Halley iteration as
 `exact._halley_root`, written so the compiler vectorises the common case (one
-update per lane) and runs the full loop only for lanes that need it. XLA's CPU
-backend splits that update into many small loops and calls a scalar libm log
-per element; the kernel makes the CPU forward run 1.2-1.8 x faster
-(docs/performance.md, "The native contact kernel"). The pure-JAX solver is the
-path every platform relies on: the same algorithm, agreeing to a few ulp.
+update per lane) and runs the full loop only for lanes that need it. It was
+written when XLA's CPU backend split that update into many small loops; with
+jax 0.10 the pure-JAX solver is faster on the machines measured (1.4-3 x on the
+forward, docs/performance.md, "The native contact kernel"), so the kernel is off
+by default and the pure-JAX solver is the path every platform runs: the same
+algorithm, agreeing to a few ulp. `benchmarks/native_vs_jax.py` measures both on
+any machine; `JAXSUS_NATIVE=1` turns the kernel on where it wins.
 
 It is built ahead of time, never while tracing: `python -m jaxsus.contacts.native
 build` (run by `make install`) compiles it with the system C++ compiler against
 the XLA FFI headers that ship with jaxlib, into a cache directory keyed by the
-source, the flags, the compiler, jaxlib and the machine type. On x86-64 it builds
-a portable baseline and AVX2 (x86-64-v3) and AVX-512 (x86-64-v4) variants, and
-the process loads the best one its CPU supports; elsewhere one plain -O3 build.
-The build holds a file lock (concurrent builds make one library) and records a
-failure, which later builds do not retry (`build --force` does).
+source, the flags, jaxlib and the machine type. On x86-64 it builds a portable
+baseline and AVX2 (x86-64-v3) and AVX-512 (x86-64-v4) variants, and the process
+loads the best one its CPU supports; elsewhere one plain -O3 build. The build
+holds a file lock (concurrent builds make one library) and records a failure,
+which later builds do not retry (`build --force` does).
 
-At run time the kernel is only loaded, once per process, and only where the
-default backend is the CPU; where no library is built (or `JAXSUS_NATIVE=0`)
+At run time, with `JAXSUS_NATIVE=1`, the kernel is only loaded, once per process,
+and only where the default backend is the CPU; where no library is built
 `available()` is False, `status()` says why, and the exact contact runs the
 pure-JAX solver. GPUs always run the JAX solver, which XLA's GPU backend fuses well.
 
-Environment: `JAXSUS_NATIVE=0` disables the kernel (a variant's name, e.g.
-`JAXSUS_NATIVE=baseline`, loads that one); `JAXSUS_CACHE` (default
-`$XDG_CACHE_HOME/jaxsus` or `~/.cache/jaxsus`) is where the library is built;
-`CXX` picks the compiler.
+Environment: `JAXSUS_NATIVE=1` turns the kernel on (a variant's name, e.g.
+`JAXSUS_NATIVE=baseline`, loads that one; unset or `0`: off); `JAXSUS_CACHE`
+(default `$XDG_CACHE_HOME/jaxsus` or `~/.cache/jaxsus`) is where the library is
+built; `CXX` picks the compiler.
 """
 
 from __future__ import annotations
@@ -217,12 +219,16 @@ def _find(only: str | None = None) -> tuple[str | None, str, str]:
 def _load() -> bool:
     if "ok" in _state:
         return _state["ok"]
-    env = os.environ.get("JAXSUS_NATIVE", "1").strip().lower()
-    if env in ("0", "false", "no", "off"):
-        _state.update(ok=False, why="disabled by JAXSUS_NATIVE=0")
+    env = os.environ.get("JAXSUS_NATIVE", "").strip().lower()
+    if env in ("", "0", "false", "no", "off"):
+        # Opt-in: on the machines measured the pure-JAX solver is faster (docs/performance.md,
+        # "The native contact kernel"; benchmarks/native_vs_jax.py measures it anywhere).
+        _state.update(ok=False, why="disabled by JAXSUS_NATIVE=0" if env else
+                      "off by default (set JAXSUS_NATIVE=1 to use it; the pure-JAX solver was "
+                      "faster where measured)")
         return False
     names = [v[0] for v in variants()]
-    if env not in ("", "1", "true", "yes", "on", *names):
+    if env not in ("1", "true", "yes", "on", *names):
         _state.update(ok=False, why=f"JAXSUS_NATIVE={env} is none of 0, 1, {', '.join(names)}")
         return False
     try:
