@@ -1,4 +1,5 @@
-"""Gain tuning of the VIC: the search space, the objective, the gradient loop and baselines.
+"""Gain tuning of the VIC and the preview law: the search spaces, the objectives, the
+gradient loop and baselines.
 
 `VICSpace` maps any real vector inside the admissible box of the VIC's fields;
 `Objective` is the loss of docs/model.md section 12 (metrics relative to
@@ -18,6 +19,7 @@ from .loss import (
     DEFAULT_PENALTY as DEFAULT_PENALTY,
     DEFAULT_RATTLE as DEFAULT_RATTLE,
     POWER_REF_W as POWER_REF_W,
+    LQObjective as LQObjective,
     Objective as Objective,
 )
 from .optimise import (
@@ -32,5 +34,6 @@ from .space import (
     BASE_KEYS as BASE_KEYS,
     GAIN_BOUNDS as GAIN_BOUNDS,
     GAIN_KEYS as GAIN_KEYS,
+    PreviewSpace as PreviewSpace,
     VICSpace as VICSpace,
 )

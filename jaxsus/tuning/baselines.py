@@ -26,10 +26,10 @@ import numpy as np
 from .._model import Model
 from .._progress import Progress
 from .._validate import JaxsusError
-from ..controllers import VIC
+from ..controllers import VIC, Preview
 from .loss import Objective
 from .optimise import HeldOut, TuneResult, _check_counts, _scenarios, batched_terms, train_roads
-from .space import VICSpace
+from .space import PreviewSpace, VICSpace
 
 RANDOM_TAG = 2  # numpy stream of random search's candidates (training roads use fold_in tags)
 NAN_LOSS = 1e3  # score of a candidate whose simulation diverged (CMA-ES needs a number)
@@ -37,10 +37,13 @@ NAN_LOSS = 1e3  # score of a candidate whose simulation diverged (CMA-ES needs a
 
 def _setup(model, road, space, objective):
     scenarios = _scenarios(road)
-    if not isinstance(model.controller, VIC):
-        raise JaxsusError("the tuning baselines need a model whose controller is a VIC")
-    space = VICSpace.for_vic(model.controller, float(model.vehicle.m_s)) if space is None \
-        else space
+    if not isinstance(model.controller, (VIC, Preview)):
+        raise JaxsusError("the tuning baselines need a model whose controller is a VIC or a "
+                          "Preview law")
+    if space is None:
+        space = (VICSpace.for_vic(model.controller, float(model.vehicle.m_s))
+                 if isinstance(model.controller, VIC) else
+                 PreviewSpace.for_preview(model.controller))
     return scenarios, space, Objective() if objective is None else objective
 
 
@@ -78,8 +81,10 @@ def random_search(model: Model, road, *, space: VICSpace | None = None,
                   objective: Objective | None = None, n_roads: int = 64, n_steps: int = 10000,
                   evaluations: int = 1000, batch: int = 16, seed: int = 0,
                   heldout: tuple[int, int] | None = None, heldout_every: int = 0,
-                  progress: bool = True) -> TuneResult:
-    """Random search in the admissible box of `space` (default: the full VIC space).
+                  progress: bool = True, sigma: float = 0.5) -> TuneResult:
+    """Random search in the admissible box of `space` (default: the full VIC space), or
+    for a space without a box (a `Preview` law's `PreviewSpace`) normal steps of `sigma`
+    (in the space's scaled units) around the start.
 
     `evaluations` candidates in rounds of `batch` (the first candidate is the start,
     `model.controller`), each scored on the same `n_roads` x `n_steps` training roads
@@ -95,17 +100,23 @@ def random_search(model: Model, road, *, space: VICSpace | None = None,
     held = (HeldOut(model, scenarios, space, objective, seed, *heldout)
             if heldout is not None and heldout_every > 0 else None)
     rng = np.random.default_rng([seed, RANDOM_TAG])
-    lo, hi = np.asarray(space.lo), np.asarray(space.hi)
+    boxed = isinstance(space, VICSpace)  # a box to draw from; else around the start
+    u0 = np.asarray(space.from_controller(model.controller))
+    if boxed:
+        lo, hi = np.asarray(space.lo), np.asarray(space.hi)
     log = _Log("random search", evaluations, held, heldout_every, progress)
     best_u, best = None, None
     done, k = 0, 0
     try:
         while done < evaluations:
             m = min(batch, evaluations - done)
-            x = lo + (hi - lo) * rng.uniform(size=(m, space.size))
-            U = np.stack([space.from_values(xi) for xi in x])
+            if boxed:
+                x = lo + (hi - lo) * rng.uniform(size=(m, space.size))
+                U = np.stack([space.from_values(xi) for xi in x])
+            else:  # unbounded gains: normal steps of `sigma` around the start
+                U = u0 + sigma * rng.standard_normal((m, space.size))
             if done == 0:
-                U[0] = space.from_vic(model.controller)
+                U[0] = u0
             terms = f(jnp.asarray(U), roads)
             loss = np.where(np.isfinite(terms["loss"]), np.asarray(terms["loss"]), np.inf)
             i = int(np.argmin(loss))
@@ -116,7 +127,7 @@ def random_search(model: Model, road, *, space: VICSpace | None = None,
             k += 1
     finally:
         log.bar.close()
-    return TuneResult(vic=space.to_vic(jnp.asarray(best_u), model.controller), u=best_u,
+    return TuneResult(vic=space.to_controller(jnp.asarray(best_u), model.controller), u=best_u,
                       history=log.rows)
 
 
@@ -153,7 +164,7 @@ def cma_es(model: Model, road, *, space: VICSpace | None = None,
     opts = {"seed": seed + 1, "verbose": -9, "maxiter": generations}  # cma: seed 0 = clock
     if popsize is not None:
         opts["popsize"] = popsize
-    es = cma.CMAEvolutionStrategy(space.from_vic(model.controller), sigma0, opts)
+    es = cma.CMAEvolutionStrategy(space.from_controller(model.controller), sigma0, opts)
     pop = es.popsize
     log = _Log("cma-es", generations * pop, held, heldout_every, progress)
     try:
@@ -169,4 +180,5 @@ def cma_es(model: Model, road, *, space: VICSpace | None = None,
     finally:
         log.bar.close()
     u = np.asarray(es.mean)
-    return TuneResult(vic=space.to_vic(jnp.asarray(u), model.controller), u=u, history=log.rows)
+    return TuneResult(vic=space.to_controller(jnp.asarray(u), model.controller), u=u,
+                      history=log.rows)

@@ -109,3 +109,43 @@ class Objective(eqx.Module):
     def __call__(self, metrics: Metrics, passive: Metrics):
         """The scalar loss."""
         return self.terms(metrics, passive)["loss"]
+
+
+class LQObjective(eqx.Module):
+    """The LQ cost as a tuning loss (docs/model.md section 4.5): the mean over roads of
+    q1 ms(a_s) + q2 ms(z_s - z_u) + q3 ms(tire deflection), ms the mean square over the
+    periods (the RMS metrics squared). No passive run and no penalties: on a rigid road the
+    LQ-optimal preview law (`jaxsus.preview_lqr`) minimises exactly this.
+
+    **Fields:** `q1` (s^4/m^2), `q2`, `q3` (1/m^2), each >= 0, not all 0.
+    """
+
+    q1: float = eqx.field(static=True, default=1.0)
+    q2: float = eqx.field(static=True, default=3e4)
+    q3: float = eqx.field(static=True, default=3e4)
+
+    def __check_init__(self):
+        qs = (self.q1, self.q2, self.q3)
+        for name, q in zip(("q1", "q2", "q3"), qs):
+            if not (math.isfinite(q) and q >= 0):
+                raise JaxsusError(f"LQ weight {name} must be a finite number >= 0, got {q}")
+        if not any(q > 0 for q in qs):
+            raise JaxsusError("LQ weights must not all be 0 (nothing to minimise)")
+
+    def metric_names(self) -> tuple[tuple[str, ...], tuple[str, ...]]:
+        """`(the controller's metrics, passive's)`: passive is not needed."""
+        return ("rms_body_acc", "rms_susp_defl", "rms_tire_defl", "peak_susp_defl",
+                "mean_abs_power"), ()
+
+    def terms(self, metrics: Metrics, passive=None) -> dict:
+        ms = lambda k: jnp.mean(getattr(metrics, k) ** 2)  # noqa: E731
+        parts = {"lq_acc": self.q1 * ms("rms_body_acc"),
+                 "lq_defl": self.q2 * ms("rms_susp_defl"),
+                 "lq_tire": self.q3 * ms("rms_tire_defl")}
+        J = parts["lq_acc"] + parts["lq_defl"] + parts["lq_tire"]
+        return {"loss": J, "objective": J, **parts,
+                "mean_abs_power_w": jnp.mean(metrics.mean_abs_power),
+                "max_peak_susp_defl_m": jnp.max(metrics.peak_susp_defl)}
+
+    def __call__(self, metrics: Metrics, passive=None):
+        return self.terms(metrics, passive)["loss"]

@@ -28,9 +28,9 @@ from .._progress import Progress
 from .._road import Road, generate_roads
 from .._simulate import simulate
 from .._validate import JaxsusError
-from ..controllers import VIC, Passive
+from ..controllers import VIC, Passive, Preview
 from .loss import Objective
-from .space import VICSpace
+from .space import PreviewSpace, VICSpace
 
 TRAIN_TAG, HELDOUT_TAG = 0, 1  # fold_in tags: training and held-out keys never meet
 REMAT_SEGMENT = 100  # periods: bounds the gradient's memory on long roads
@@ -38,11 +38,16 @@ REMAT_SEGMENT = 100  # periods: bounds the gradient's memory on long roads
 
 @dataclass
 class TuneResult:
-    """What `tune` returns: the tuned VIC, its vector, and the history (one dict per step)."""
+    """What `tune` returns: the tuned controller (`vic`: a `VIC` or a `Preview` law), its
+    vector, and the history (one dict per step)."""
 
-    vic: VIC
+    vic: VIC | Preview
     u: np.ndarray
     history: list = field(default_factory=list)
+
+    @property
+    def controller(self):
+        return self.vic
 
 
 def train_roads(seed: int, step: int, road: Road, n_roads: int, n_steps: int, dt: float,
@@ -65,8 +70,9 @@ def _loss(u, road_sets, model: Model, space: VICSpace, objective: Objective):
     ctrl_names, passive_names = objective.metric_names()  # only what the loss reads
 
     def one(roads):
-        vic_model = eqx.tree_at(lambda m: m.controller, model, space.to_vic(u, model.controller))
-        passive = jax.lax.stop_gradient(simulate(eqx.tree_at(
+        vic_model = eqx.tree_at(lambda m: m.controller, model,
+                                space.to_controller(u, model.controller))
+        passive = None if not passive_names else jax.lax.stop_gradient(simulate(eqx.tree_at(
             lambda m: m.controller, model, Passive()), roads, metrics=passive_names,
             throw=False).metrics)
         metrics = simulate(vic_model, roads, metrics=ctrl_names, remat_segment=REMAT_SEGMENT,
@@ -218,20 +224,23 @@ def tune(model: Model, road: Road | tuple[Road, ...], *, space: VICSpace | None 
     **Returns:** `TuneResult` (the tuned `VIC`, its vector `u`, the per-step history).
     """
     scenarios = _scenarios(road)
-    if not isinstance(model.controller, VIC):
-        raise JaxsusError("tune needs a model whose controller is a VIC")
+    if not isinstance(model.controller, (VIC, Preview)):
+        raise JaxsusError("tune needs a model whose controller is a VIC or a Preview law")
     _check_counts(n_roads=(n_roads, 1), n_steps=(n_steps, 2), steps=(steps, 1),
                   checkpoint_every=(checkpoint_every, 1), heldout_every=(heldout_every, 0))
     if not (np.isfinite(lr) and lr > 0):
         raise JaxsusError(f"lr must be > 0, got {lr}")
-    space = VICSpace.for_vic(model.controller, float(model.vehicle.m_s)) if space is None \
-        else space
+    if space is None:
+        space = (VICSpace.for_vic(model.controller, float(model.vehicle.m_s))
+                 if isinstance(model.controller, VIC) else
+                 PreviewSpace.for_preview(model.controller))
     objective = Objective() if objective is None else objective
     schedule = optax.cosine_decay_schedule(lr, steps, alpha=0.1)  # the history's lr column
     lr_steps = (jnp.asarray(float(lr)), jnp.asarray(float(steps)))  # arrays: no recompile
-    u = jnp.asarray(space.from_vic(model.controller))
+    u = jnp.asarray(space.from_controller(model.controller))
     opt_state = _optimiser(*lr_steps).init(u)
-    settings = {"space": [space.keys, space.lo, space.hi], "objective": repr(objective),
+    settings = {"space": [space.keys, space.lo, space.hi] if isinstance(space, VICSpace)
+                else repr(space), "objective": repr(objective),
                 "model": repr(jax.tree.map(lambda x: np.asarray(x).tolist(), model)),
                 "road": repr(jax.tree.map(lambda x: np.asarray(x).tolist(), scenarios)),
                 "n_roads": n_roads, "n_steps": n_steps, "steps": steps, "lr": lr,
@@ -267,12 +276,15 @@ def tune(model: Model, road: Road | tuple[Road, ...], *, space: VICSpace | None 
                 h = held(u)
                 held_s += time.perf_counter() - t_held
                 row.update({f"heldout_{name}": v for name, v in h.items()})
-                note += (f", held-out loss {h['loss']:.4f} (acc {100 * h['rel_rms_body_acc']:.1f} %"
-                         f", peak {1e3 * h['max_peak_susp_defl_m']:.0f} mm)")
+                acc = (f"acc {100 * h['rel_rms_body_acc']:.1f} %, " if "rel_rms_body_acc" in h
+                       else "")
+                note += (f", held-out loss {h['loss']:.4f} ({acc}"
+                         f"peak {1e3 * h['max_peak_susp_defl_m']:.0f} mm)")
             history.append(row)
             if checkpoint and ((k + 1) % checkpoint_every == 0 or k + 1 == last):
                 _save(checkpoint, fp, k + 1, u, opt_state, history)
             bar.update(k + 1, note)
     finally:
         bar.close()
-    return TuneResult(vic=space.to_vic(u, model.controller), u=np.asarray(u), history=history)
+    return TuneResult(vic=space.to_controller(u, model.controller), u=np.asarray(u),
+                      history=history)

@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._validate import JaxsusError
-from ..controllers import VIC
+from ..controllers import VIC, Preview
 from ..controllers.vic import DEFAULT_M_MAX
 
 BASE_KEYS = ("M_base", "C_base", "K_base")
@@ -96,6 +96,14 @@ class VICSpace(eqx.Module):
             vals += [jnp.zeros((), x.dtype)] * len(GAIN_KEYS)
         return eqx.tree_at(lambda v: tuple(getattr(v, n) for n in names), template, tuple(vals))
 
+    # The interface every tuning space has (`tune`, the baselines): a controller from a
+    # vector and back.
+    def to_controller(self, u, template: VIC) -> VIC:
+        return self.to_vic(u, template)
+
+    def from_controller(self, vic: VIC) -> np.ndarray:
+        return self.from_vic(vic)
+
     def from_vic(self, vic: VIC) -> np.ndarray:
         """The `u` whose `to_vic` reproduces `vic`'s tuned fields (values on or past a bound
         are moved just inside it)."""
@@ -109,3 +117,49 @@ class VICSpace(eqx.Module):
         s = (np.clip((x - lo) / (hi - lo), 0.0, 1.0) - _EDGE) / (1.0 - 2.0 * _EDGE)
         s = np.clip(s, _EDGE, 1.0 - _EDGE)
         return np.log(s) - np.log1p(-s)
+
+
+class PreviewSpace(eqx.Module):
+    """The search space of a `Preview` law: all 4 + N gains, unbounded, each scaled.
+
+    K = `scale_K` * u[:4] and K_j = `scale_preview` * u[4:] (SI): the scales make one
+    unit of u a comparable change in every gain, so one learning rate serves them all
+    (default: the no-preview LQR's gains, and 1000 N/m per preview sample).
+    """
+
+    n: int = eqx.field(static=True)
+    scale_K: tuple[float, ...] = eqx.field(static=True)
+    scale_preview: float = eqx.field(static=True, default=1000.0)
+
+    @classmethod
+    def for_preview(cls, ctrl: Preview, scale_K=None, scale_preview: float = 1000.0
+                    ) -> "PreviewSpace":
+        """The space of `ctrl`'s gains; `scale_K` default: |K| of the paper-weight LQR
+        (N/m, N s/m, N/m, N s/m), so that an LQR start is u = +-1 there."""
+        if scale_K is None:
+            from ..controllers import LQR
+
+            scale_K = np.abs(np.asarray(LQR.design().K, np.float64))
+        scale_K = tuple(float(x) for x in np.asarray(scale_K, np.float64))
+        if len(scale_K) != 4 or not all(math.isfinite(x) and x > 0 for x in scale_K):
+            raise JaxsusError(f"scale_K must be 4 numbers > 0, got {scale_K}")
+        if not (math.isfinite(scale_preview) and scale_preview > 0):
+            raise JaxsusError(f"scale_preview must be > 0 N/m, got {scale_preview}")
+        return cls(n=ctrl.preview_steps, scale_K=scale_K, scale_preview=float(scale_preview))
+
+    @property
+    def size(self) -> int:
+        return 4 + self.n
+
+    def to_controller(self, u, template: Preview) -> Preview:
+        u = jnp.asarray(u)
+        K = jnp.asarray(self.scale_K, u.dtype) * u[:4]
+        return eqx.tree_at(lambda c: (c.K, c.K_preview), template,
+                           (K, self.scale_preview * u[4:]))
+
+    def from_controller(self, ctrl: Preview) -> np.ndarray:
+        if ctrl.preview_steps != self.n:
+            raise JaxsusError(f"the Preview law has {ctrl.preview_steps} preview gains, the "
+                              f"space {self.n}")
+        return np.concatenate([np.asarray(ctrl.K, np.float64) / np.asarray(self.scale_K),
+                               np.asarray(ctrl.K_preview, np.float64) / self.scale_preview])
