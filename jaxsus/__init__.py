@@ -10,8 +10,8 @@ and a float64 numpy road is converted with one warning.
 
 from ._validate import JaxsusError as JaxsusError
 from ._params import G as G, Tire as Tire
-from .vehicles import (AbstractVehicle as AbstractVehicle, QuarterCar as QuarterCar,
-                       Vehicle as Vehicle)
+from .vehicles import (AbstractVehicle as AbstractVehicle, EndStop as EndStop,
+                       QuarterCar as QuarterCar, Vehicle as Vehicle)
 from ._actuator import Actuator as Actuator
 from ._soil import (
     AbstractTerrain as AbstractTerrain,

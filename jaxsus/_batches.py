@@ -16,9 +16,10 @@ import warnings
 import numpy as np
 
 from ._checkpoint import fingerprint, resume_or_start, save
-from ._metrics import METRIC_NAMES, Metrics, check_metric_names
+from ._metrics import METRIC_NAMES, RANGE_METRICS, Metrics, check_metric_names
 from ._model import Model
 from ._progress import Progress
+from ._range import warn_if_out_of_range
 from ._simulate import simulate
 from ._validate import JaxsusError, check_roads
 
@@ -77,8 +78,8 @@ def simulate_batches(model: Model, roads, *, metrics=None, batch_size: int = DEF
             if len(batch) < bs:  # same shape every call: one compilation for the whole run
                 batch = np.concatenate([batch, np.repeat(batch[-1:], bs - len(batch), axis=0)])
             # throw=False: one diverged road must not stop (or, resumed, block) the rest
-            m = simulate(model, batch, metrics=names, devices=devices,
-                         throw=False).metrics.as_dict()
+            m = simulate(model, batch, metrics=names, devices=devices, throw=False,
+                         range_warning=False).metrics.as_dict()
             for k in names:
                 out[k][done:stop] = np.asarray(m[k])[:stop - done]
             done = stop
@@ -92,4 +93,7 @@ def simulate_batches(model: Model, roads, *, metrics=None, batch_size: int = DEF
         shown = ", ".join(str(i) for i in bad[:10]) + (", ..." if bad.size > 10 else "")
         warnings.warn(f"{bad.size} of {n_roads} road(s) diverged (non-finite metrics): "
                       f"road {shown}. Check dt, gains and ranges.", RuntimeWarning, stacklevel=2)
+    # the model's range: one warning for the whole run, not one per batch
+    ok = np.all([np.isfinite(out[k]) for k in names], axis=0)
+    warn_if_out_of_range({k: out[k][ok] for k in RANGE_METRICS if k in out}, model.vehicle)
     return Metrics(**{k: out.get(k) for k in METRIC_NAMES})

@@ -21,7 +21,7 @@ from ._io import ensure_parent
 from ._metrics import METRIC_NAMES
 from ._validate import JaxsusError
 
-CHECKPOINT_VERSION = 2  # 2: the ISO 2631-1 comfort metrics added
+CHECKPOINT_VERSION = 3  # 2: the ISO 2631-1 comfort metrics added; 3: the range metrics
 
 
 def write_npz(path: str, **arrays) -> None:

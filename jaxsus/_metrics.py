@@ -9,6 +9,11 @@ share of periods whose command a force or power limit cut; 0 for the ideal
 actuator). F is always the applied force. And for ride comfort per ISO 2631-1
 (section 9, `_comfort.py`): wk_rms_body_acc (m/s^2, RMS of a_s weighted by Wk)
 and vdv_body_acc (m/s^1.75, the vibration dose value (sum a_w^4 dt)^(1/4)).
+And for the model's range (section 14): liftoff_fraction (the share of periods whose
+period-start tire force W is 0: the wheel is off the ground), end_stop_fraction (the
+share of periods whose period-start |z_s - z_u| exceeds the travel, with or without end
+stops) and peak_end_stop_force (N, the largest period-start end-stop force; 0 without
+end stops).
 """
 
 from __future__ import annotations
@@ -22,11 +27,16 @@ from ._validate import JaxsusError
 
 METRIC_NAMES = ("rms_body_acc", "rms_susp_defl", "peak_susp_defl", "rms_tire_defl",
                 "mean_abs_power", "mean_pos_power", "rms_force", "saturation_fraction",
+                "liftoff_fraction", "end_stop_fraction", "peak_end_stop_force",
                 "wk_rms_body_acc", "vdv_body_acc")
 METRIC_UNITS = {"rms_body_acc": "m/s^2", "rms_susp_defl": "m", "peak_susp_defl": "m",
                 "rms_tire_defl": "m", "mean_abs_power": "W", "mean_pos_power": "W",
-                "rms_force": "N", "saturation_fraction": "1", "wk_rms_body_acc": "m/s^2",
+                "rms_force": "N", "saturation_fraction": "1", "liftoff_fraction": "1",
+                "end_stop_fraction": "1", "peak_end_stop_force": "N", "wk_rms_body_acc": "m/s^2",
                 "vdv_body_acc": "m/s^1.75"}
+# The model's range (docs/model.md section 14): where these are non-zero the model's
+# assumptions (contact kept, travel not exceeded) fail somewhere on the road.
+RANGE_METRICS = ("liftoff_fraction", "end_stop_fraction", "peak_end_stop_force")
 # The six of docs/model.md section 6 (the paper's): what the compiled peers of the benchmark
 # compute. `simulate(..., metrics=CORE_METRICS)` leaves out the actuator and comfort metrics.
 CORE_METRICS = METRIC_NAMES[:6]
@@ -50,7 +60,7 @@ def check_metric_names(metrics) -> tuple[str, ...]:
 
 
 class Metrics(eqx.Module):
-    """The metrics of docs/model.md sections 6, 10 and 9, in `METRIC_NAMES` order (arrays: one
+    """The metrics of docs/model.md sections 6, 10, 14 and 9, in `METRIC_NAMES` order (arrays: one
     value per road when batched). Units: `METRIC_UNITS`.
 
     A metric left out by `simulate(..., metrics=...)` is None; `names` lists those present.
@@ -64,6 +74,9 @@ class Metrics(eqx.Module):
     mean_pos_power: Float[Array, "..."]
     rms_force: Float[Array, "..."]
     saturation_fraction: Float[Array, "..."]
+    liftoff_fraction: Float[Array, "..."]  # share of periods with W = 0 at the start
+    end_stop_fraction: Float[Array, "..."]  # share of periods with |z_s - z_u| > travel
+    peak_end_stop_force: Float[Array, "..."]  # largest |end-stop force|, N
     wk_rms_body_acc: Float[Array, "..."]  # ISO 2631-1 Wk-weighted RMS of a_s, m/s^2
     vdv_body_acc: Float[Array, "..."]  # vibration dose value of the weighted a_s, m/s^1.75
 

@@ -9,6 +9,7 @@ asked for (`observers_for`), so a run without the comfort metrics never runs the
 - `Moments`: running sums of squares, absolute values and counts (the RMS and mean
   metrics of docs/model.md sections 6 and 10), only those asked for;
 - `Peak`: the largest |suspension deflection|;
+- `PeakEndStop`: the largest |end-stop force| (docs/model.md section 14);
 - `Comfort`: the Wk filter (its constant coefficients are the observer's fields, not
   scan state) and the sums of a_w^2 and a_w^4 (section 9).
 
@@ -65,6 +66,9 @@ _TERMS = {
     "mean_pos_power": lambda o, ob: at_least(o.power, 0.0),
     "rms_force": lambda o, ob: o.F**2,
     "saturation_fraction": lambda o, ob: o.saturated,
+    # the model's range (section 14): the wheel off the ground, the travel exceeded
+    "liftoff_fraction": lambda o, ob: o.W <= 0.0,
+    "end_stop_fraction": lambda o, ob: jnp.abs(o.susp_defl) > ob.travel,
 }
 _RMS = ("rms_body_acc", "rms_susp_defl", "rms_tire_defl", "rms_force")
 
@@ -76,6 +80,7 @@ class Moments(AbstractObserver):
     names: tuple[str, ...] = eqx.field(static=True)
     static_load: jnp.ndarray  # W_s, N
     k_t: jnp.ndarray  # tire stiffness, N/m
+    travel: jnp.ndarray  # suspension travel s_max, m (end_stop_fraction)
 
     def init(self, dtype):
         return {k: jnp.zeros((), dtype) for k in self.names}
@@ -106,6 +111,21 @@ class Peak(AbstractObserver):
 
     def finalise(self, carry, n_periods, dt):
         return {"peak_susp_defl": carry}
+
+
+class PeakEndStop(AbstractObserver):
+    """The largest |end-stop force| at a period start over the run, N (0 without stops)."""
+
+    provides: ClassVar[tuple[str, ...]] = ("peak_end_stop_force",)
+
+    def init(self, dtype):
+        return jnp.zeros((), dtype)
+
+    def update(self, carry, obs, weight):
+        return at_least(weight * jnp.abs(obs.end_stop_force), carry), None
+
+    def finalise(self, carry, n_periods, dt):
+        return {"peak_end_stop_force": carry}
 
 
 class Comfort(AbstractObserver):
@@ -142,9 +162,12 @@ def observers_for(names, model, dtype) -> tuple[AbstractObserver, ...]:
     moments = tuple(k for k in _TERMS if k in names)
     if moments:
         veh = model.vehicle
-        out.append(Moments(names=moments, static_load=veh.static_load, k_t=veh.tire.k_t))
+        out.append(Moments(names=moments, static_load=veh.static_load, k_t=veh.tire.k_t,
+                           travel=veh.travel))
     if "peak_susp_defl" in names:
         out.append(Peak())
+    if "peak_end_stop_force" in names:
+        out.append(PeakEndStop())
     if any(k in names for k in Comfort.provides):
         out.append(Comfort(coef=_coefficients(model.dt, dtype)))
     return tuple(out)

@@ -15,9 +15,10 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from ._metrics import METRIC_NAMES, Metrics, check_metric_names
+from ._metrics import METRIC_NAMES, RANGE_METRICS, Metrics, check_metric_names
 from ._model import Model
 from ._observers import Comfort, finalise
+from ._range import warn_if_out_of_range
 from ._step import Observation, default_observers, init_state, step
 from ._sharding import is_traced, place_roads, resolve_devices, road_mesh, run_sharded
 from ._validate import JaxsusError, float_roads
@@ -240,7 +241,7 @@ def _simulate(model, roads, trajectory, segment, names):
 
 def simulate(model: Model, roads, *, metrics=None, trajectory: bool = False,
              remat_segment: int | None = None, throw: bool = True,
-             devices="auto") -> SimResult:
+             devices="auto", range_warning: bool = True) -> SimResult:
     """Simulate one road `(n_steps,)` or a batch `(n_roads, n_steps)` of road elevations, m.
 
     One road sample per control period `model.dt`. The computation runs in the
@@ -267,6 +268,12 @@ def simulate(model: Model, roads, *, metrics=None, trajectory: bool = False,
       that lie elsewhere are copied onto the devices on every call (numpy roads
       straight from host memory); for repeated runs on one batch, place it once
       with `jaxsus.shard_roads(roads, devices)`.
+    - `range_warning`: one `RuntimeWarning` when a road leaves the model's range
+      (docs/model.md section 14): lift-off in more than 1 % of its periods
+      (`liftoff_fraction`), or the travel exceeded without end stops
+      (`end_stop_fraction`). Checked on concrete results only (not inside your own
+      `jit`/`grad`), and only from the metrics computed. False: no such warning (the
+      batch runners warn once for the whole run instead).
 
     jit-compiled; differentiate with `jax.grad`, batch models with `jax.vmap`.
     """
@@ -303,5 +310,7 @@ def simulate(model: Model, roads, *, metrics=None, trajectory: bool = False,
                 metrics = _check_finite(metrics)
         elif not bool(_all_finite(metrics)):
             raise JaxsusError(NONFINITE_MESSAGE)
+    if range_warning and not is_traced(metrics):  # e.g. under grad some metrics are known
+        warn_if_out_of_range({k: getattr(metrics, k) for k in RANGE_METRICS}, model.vehicle)
     t = model.dt * jnp.arange(roads.shape[-1], dtype=roads.dtype)
     return SimResult(metrics=metrics, trajectory=obs, t=t)

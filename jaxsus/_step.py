@@ -58,6 +58,8 @@ class Observation(NamedTuple):
     a_s: Array  # body acceleration, m/s^2
     u: Array  # the controller's command, N (F = u for the ideal actuator)
     saturated: Array  # bool: a force or power limit cut the command this period
+    end_stop_force: Array  # the end stops' force on the body, N (0 within the travel or
+    # without end stops)
     # a_s weighted by ISO 2631-1 Wk (filter started at rest at k = 0), m/s^2; None when
     # the run computes no comfort metric (the filter does not run)
     a_w: Array | None
@@ -157,7 +159,8 @@ def step(model: Model, state: State, z_r, weight=1.0, observers=None
         veh, model.terrain, veh.tire_compression(y, z_r), state.contact)
     a_s = veh.body_acceleration(veh.vector_field(y, F, W))
     obs = Observation(z_s=y[0], v_s=y[1], z_u=y[2], v_u=y[3], z_r=z_r, sinkage=z0, W=W, F=F,
-                      a_s=a_s, u=u, saturated=saturated, a_w=None)
+                      a_s=a_s, u=u, saturated=saturated, end_stop_force=veh.end_stop_force(y),
+                      a_w=None)
     carries = []
     for ob, c in zip(observers, state.observers, strict=True):
         c, a_w = ob.update(c, obs, weight)

@@ -41,7 +41,8 @@ from ._actuator import Actuator
 from ._batches import DEFAULT_BATCH_SIZE
 from ._checkpoint import fingerprint, resume_or_start, save
 from ._io import ensure_parent, json_safe
-from ._metrics import METRIC_NAMES
+from ._metrics import METRIC_NAMES, RANGE_METRICS
+from ._range import warn_if_out_of_range
 from ._model import DEFAULT_DT, TERRAINS, Model
 from .vehicles import Vehicle
 from ._progress import Progress
@@ -292,6 +293,9 @@ def montecarlo(classes: Sequence[str], speeds: Sequence[float], terrains: Sequen
                         row["mean"][k], row["ci95"][k], row["relative_to_passive"][k] = (
                             _row_stats(m[k], ref[k], ok))
                     rows.append(row)
+    fin = np.all([np.isfinite(out[k]) for k in METRIC_NAMES], axis=0)
+    # the model's range: one warning for every road run of every combination together
+    warn_if_out_of_range({k: out[k][fin] for k in RANGE_METRICS}, vehicle, what="road run")
     if n_bad:
         warnings.warn(f"{n_bad} road run(s) diverged (non-finite metrics) and are left out of "
                       "their rows. Check dt, gains and ranges.", RuntimeWarning, stacklevel=2)

@@ -18,7 +18,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._metrics import METRIC_NAMES, METRIC_UNITS
+from ._metrics import METRIC_NAMES, METRIC_UNITS, RANGE_METRICS
+from ._range import warn_if_out_of_range
 from ._model import Model
 from ._progress import Progress
 from ._simulate import simulate
@@ -222,7 +223,7 @@ def sweep(model: Model, roads, param: str, values, *, fixed: bool = False,
     devs = _hashable_devices(devices)
 
     passive = simulate(dataclasses.replace(model, controller=Passive()), roads, throw=False,
-                       devices=devices).metrics.as_dict()
+                       devices=devices, range_warning=False).metrics.as_dict()
 
     # Tiles of rb roads x vb values; the last of each is padded (a repeated road or
     # value, dropped afterwards), so every call has one shape and compiles once.
@@ -253,6 +254,10 @@ def sweep(model: Model, roads, param: str, values, *, fixed: bool = False,
         bar.close()
 
     _report_nonfinite(param, vals, metrics, grads)
+    # the model's range: one warning for every (value, road) run together
+    fin = np.all([np.isfinite(metrics[k]) for k in METRIC_NAMES], axis=0)
+    warn_if_out_of_range({k: metrics[k][fin] for k in RANGE_METRICS}, model.vehicle,
+                         what="run")
     info = {"n_roads": int(n_roads), "n_steps": int(roads.shape[1]),
             "dt_s": float(model.dt), "controller": type(model.controller).__name__,
             "terrain": getattr(model.terrain, "name", "rigid"),

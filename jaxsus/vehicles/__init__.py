@@ -1,4 +1,5 @@
 """Vehicle models: `_base.py` the interface, one file per model (`quarter_car.py`)."""
 
 from ._base import AbstractVehicle as AbstractVehicle
-from .quarter_car import QuarterCar as QuarterCar, Vehicle as Vehicle
+from .quarter_car import (DEFAULT_TRAVEL as DEFAULT_TRAVEL, EndStop as EndStop,
+                          QuarterCar as QuarterCar, Vehicle as Vehicle)

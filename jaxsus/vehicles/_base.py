@@ -49,5 +49,10 @@ class AbstractVehicle(eqx.Module):
         state `rest` (m, m/s): what a corner's controller and actuator see."""
 
     @abc.abstractmethod
+    def end_stop_force(self, y) -> Array:
+        """The end stops' force on the body (N) at each corner at state `y`: 0 within the
+        travel or without end stops."""
+
+    @abc.abstractmethod
     def body_acceleration(self, dy) -> Array:
         """The body acceleration a_s (m/s^2) at each corner, from `vector_field`'s output."""
