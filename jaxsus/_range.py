@@ -30,25 +30,24 @@ def range_warning(metrics: dict, end_stops: bool, travel: float, what: str = "ro
         off = lift > LIFTOFF_WARN_FRACTION
         bad = off
         if off.any():
-            parts.append(f"the wheel left the ground in more than "
-                         f"{100 * LIFTOFF_WARN_FRACTION:g} % of the periods on {off.sum()} "
-                         f"(liftoff_fraction up to {lift.max():.2f})")
+            parts.append(f"lift-off in over {100 * LIFTOFF_WARN_FRACTION:g} % of the periods "
+                         f"on {off.sum()} (liftoff_fraction up to {lift.max():.2f})")
     stop = metrics.get("end_stop_fraction")
     if stop is not None and not end_stops:
         stop = np.atleast_1d(np.asarray(stop, np.float64))
         over = stop > 0
         bad = over if bad is None else bad | over
         if over.any():
-            parts.append(f"the suspension exceeded its {travel:g} m travel without end stops "
-                         f"on {over.sum()} (end_stop_fraction up to {stop.max():.2f})")
+            parts.append(f"the {travel:g} m travel exceeded without end stops on "
+                         f"{over.sum()} (end_stop_fraction up to {stop.max():.2f})")
     if not parts:
         return None
     n = bad.size
-    return (f"{bad.sum()} of {n} {what}{'s' if n > 1 else ''} outside the model's range: "
-            + "; ".join(parts) + ". The model (point contact, linear tire, small sinkage) "
-            "keeps contact and has no travel limit, so these results are not physics there: "
-            "see liftoff_fraction and end_stop_fraction"
-            + ("" if end_stops else ", and consider end stops (EndStop, --end-stops)"))
+    return (f"{bad.sum()} of {n} {what}{'s' if n > 1 else ''} outside the model's range "
+            "(docs/model.md section 14): " + "; ".join(parts) + ". The model keeps contact "
+            "and has no travel limit: results there are not physics (look at "
+            "liftoff_fraction and end_stop_fraction"
+            + (")" if end_stops else "; end stops: EndStop, --end-stops)"))
 
 
 def warn_if_out_of_range(metrics: dict, vehicle, what: str = "road") -> None:

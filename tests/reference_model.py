@@ -14,6 +14,10 @@ Conventions (see docs/model.md):
   * optional actuator (section 10): the command limited at the period start, then
     the applied force F_a either in closed form at each RK4 stage time or, with
     solve_ivp, as a fifth ODE state F_a' = (u_s - F_a) / tau;
+  * optional end stops (section 14): beyond the travel s_max an elastic stop adds
+    -k_es (|d| - s_max) sign(d) to the force on the body (the opposite on the wheel),
+    d = z_s - z_u, at every evaluation of the dynamics; the range metrics
+    liftoff_fraction, end_stop_fraction and peak_end_stop_force;
   * ISO 2631-1 comfort (section 9): the period-start a_s weighted by Wk, either with
     scipy's bilinear transform of each analog factor (prewarped at its corner) and
     ``sosfilt`` (the scheme the in-scan filter documents), or exactly by FFT.
@@ -44,6 +48,9 @@ METRIC_NAMES = ("rms_body_acc", "rms_susp_defl", "peak_susp_defl", "rms_tire_def
                 "mean_abs_power", "mean_pos_power")
 ACTUATOR_METRIC_NAMES = ("rms_force", "saturation_fraction")  # section 10; simulate_ref only
 COMFORT_METRIC_NAMES = ("wk_rms_body_acc", "vdv_body_acc")  # section 9; simulate_ref only
+RANGE_METRIC_NAMES = ("liftoff_fraction", "end_stop_fraction",
+                      "peak_end_stop_force")  # section 14; simulate_ref only
+DEFAULT_TRAVEL = 0.075  # m, the rattle space (section 12)
 
 ISO_CLASS_GD = {c: 16e-6 * 4.0 ** i for i, c in enumerate("ABCDEFGH")}  # G_d(n0), m^3
 
@@ -220,7 +227,7 @@ def _clip(x, rng):
 def simulate_ref(road, dt, controller, terrain, vehicle=DEFAULT_VEHICLE, soil=DEFAULT_SOIL,
                  vic=DEFAULT_VIC, lqr_weights=(0.8, 1000.0, 1000.0), skyhook_c=DEFAULT_SKYHOOK_C,
                  method="rk4", substeps=1, return_trajectory=False, *, ivp_method="DOP853",
-                 lqr_K=None, actuator=None, command=None) -> dict:
+                 lqr_K=None, actuator=None, command=None, end_stop=None) -> dict:
     """Simulate one road (one sample per control period, ZOH) and return metrics.
 
     controller in {"passive", "lqr", "vic", "skyhook"}; terrain in {"rigid", "soft"};
@@ -228,7 +235,8 @@ def simulate_ref(road, dt, controller, terrain, vehicle=DEFAULT_VEHICLE, soil=DE
     (per period, ``ivp_method`` DOP853/Radau, rtol 1e-10, atol 1e-13).
     ``actuator``: None (ideal) or a dict with any of ``bandwidth_hz``, ``force_limit``,
     ``power_limit`` (None = absent). ``command``: a function k -> command (N) used
-    instead of the controller (e.g. a step).
+    instead of the controller (e.g. a step). ``end_stop``: None (no stops) or a dict with
+    ``travel`` (m, default 0.075) and ``stiffness`` (N/m, default 10 k_s).
     """
     road = np.asarray(road, dtype=float).ravel()
     N = road.size
@@ -264,9 +272,19 @@ def simulate_ref(road, dt, controller, terrain, vehicle=DEFAULT_VEHICLE, soil=DE
             lqr_K = lqr_ref(vehicle, *lqr_weights)[0]
         K = [float(k) for k in np.asarray(lqr_K, float).ravel()]
 
+    stops = end_stop is not None
+    s_max = float((end_stop or {}).get("travel", DEFAULT_TRAVEL))
+    k_es = float((end_stop or {}).get("stiffness") or 10.0 * k_s)
+
+    def stop_force(d):
+        """The stop's force on the body, N (0 inside the travel or without stops)."""
+        if not stops or abs(d) <= s_max:
+            return 0.0
+        return -k_es * (abs(d) - s_max) * math.copysign(1.0, d)
+
     def deriv(zs, vs, zu, vu, F, zr):
         W, _ = contact(q_s + zr - zu)
-        fe = k_s * (zs - zu) + c_s * (vs - vu)
+        fe = k_s * (zs - zu) + c_s * (vs - vu) - stop_force(zs - zu)
         return vs, (F - fe) / m_s, vu, (fe - F + (W - W_s)) / m_u
 
     def rk4_period(x, F, zr):
@@ -339,7 +357,7 @@ def simulate_ref(road, dt, controller, terrain, vehicle=DEFAULT_VEHICLE, soil=DE
     lagged_step = rk4_lagged if method == "rk4" else ivp_lagged
 
     traj = {key: np.empty(N) for key in ("z_s", "v_s", "z_u", "v_u", "a_s", "F", "W", "z0",
-                                         "u", "saturated")}
+                                         "u", "saturated", "F_es")}
     x = (z_eq, 0.0, z_eq, 0.0)
     a_prev = 0.0  # |a_s| of the previous period (VIC unit delay)
     Fa = 0.0  # applied force at the period start (only used with a lag)
@@ -370,11 +388,12 @@ def simulate_ref(road, dt, controller, terrain, vehicle=DEFAULT_VEHICLE, soil=DE
         u = F
         u_s, sat = limited(u, vs - vu)
         F = Fa if tau is not None else u_s  # applied at the period start
-        a_s = (F - fe) / m_s
+        a_s = (F - fe + stop_force(defl)) / m_s  # the stop acts on the body too
         W, z0 = contact(q_s + zr - zu)
         traj["z_s"][k], traj["v_s"][k], traj["z_u"][k], traj["v_u"][k] = zs, vs, zu, vu
         traj["a_s"][k], traj["F"][k], traj["W"][k], traj["z0"][k] = a_s, F, W, z0
         traj["u"][k], traj["saturated"][k] = u, sat
+        traj["F_es"][k] = stop_force(defl)
         a_prev = abs(a_s)
         if tau is None:
             x = step(x, u_s, zr)
@@ -392,6 +411,9 @@ def simulate_ref(road, dt, controller, terrain, vehicle=DEFAULT_VEHICLE, soil=DE
         "mean_pos_power": float(np.mean(np.maximum(power, 0.0))),
         "rms_force": float(np.sqrt(np.mean(traj["F"] ** 2))),
         "saturation_fraction": float(np.mean(traj["saturated"])),
+        "liftoff_fraction": float(np.mean(traj["W"] == 0.0)),
+        "end_stop_fraction": float(np.mean(np.abs(defl) > s_max)),
+        "peak_end_stop_force": float(np.max(np.abs(traj["F_es"]))),
         **comfort_ref(traj["a_s"], dt),
     }
     if return_trajectory:

@@ -96,8 +96,8 @@ def add_model_options(p, *, controller_default: str = "passive") -> None:
 
 
 def add_controller_options(p) -> None:
-    """--vic-params --lqr-weights --skyhook-c --contact --substeps and the actuator options:
-    how each controller and the step are set up (shared by commands that pick the
+    """--vic-params --lqr-weights --skyhook-c --contact --substeps, the actuator options and
+    --end-stops: how each controller and the step are set up (shared by commands that pick the
     controllers and terrains their own way, e.g. `jaxsus montecarlo`)."""
     p.add_argument("--vic-params", help="VIC parameter JSON (keys M_base ... K_range, SI units; "
                    "see docs/model.md section 4)")
@@ -110,6 +110,46 @@ def add_controller_options(p) -> None:
     p.add_argument("--substeps", type=positive_int("--substeps"), default=1,
                    help="RK4 sub-steps per period (default 1)")
     add_actuator_options(p)
+    add_end_stops(p)
+
+
+def add_end_stops(p) -> None:
+    """--end-stops [TRAVEL]: elastic end stops at +-TRAVEL m (docs/model.md section 14)."""
+    from ..vehicles import DEFAULT_TRAVEL
+
+    p.add_argument("--end-stops", type=positive_float("--end-stops"), nargs="?",
+                   const=DEFAULT_TRAVEL, default=None, metavar="TRAVEL",
+                   help="model elastic end stops at +-TRAVEL m of suspension deflection "
+                        f"(default travel {DEFAULT_TRAVEL:g} m; stiffness 10 k_s). Off by "
+                        "default: the travel is then only reported (end_stop_fraction)")
+
+
+def vehicle_from_args(args):
+    """The default `Vehicle`, with the end stops of `--end-stops` when given (or where the
+    parser has no such option, none)."""
+    import jaxsus as js
+
+    travel = getattr(args, "end_stops", None)
+    return js.Vehicle(end_stop=None if travel is None else js.EndStop(travel=travel))
+
+
+def describe_end_stops(vehicle) -> str:
+    """One line: the end stops in use, or the travel only reported."""
+    es = vehicle.end_stop
+    if es is None:
+        return (f"end stops: none (travel {float(vehicle.travel):g} m only reported: "
+                "end_stop_fraction)")
+    k = es.stiffness if es.stiffness is not None else 10.0 * vehicle.k_s
+    return f"end stops: travel {float(es.travel):g} m, stiffness {float(k) / 1e3:g} kN/m"
+
+
+def end_stops_dict(vehicle):
+    """The end stops for a JSON record: None, or their travel (m) and stiffness (N/m)."""
+    es = vehicle.end_stop
+    if es is None:
+        return None
+    k = es.stiffness if es.stiffness is not None else 10.0 * vehicle.k_s
+    return {"travel_m": float(es.travel), "stiffness_n_per_m": float(k)}
 
 
 def model_from_args(args):
@@ -118,7 +158,7 @@ def model_from_args(args):
 
     if args.vic_params and args.controller != "vic":
         raise JaxsusError("--vic-params only applies to --controller vic")
-    vehicle = js.Vehicle()
+    vehicle = vehicle_from_args(args)
     terrain = js.Rigid() if args.terrain == "rigid" else js.load_soil(args.soil)
     controller = make_controller(
         args.controller, vehicle, lqr_weights=args.lqr_weights, skyhook_c=args.skyhook_c,

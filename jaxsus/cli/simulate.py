@@ -12,7 +12,8 @@ from .._batches import DEFAULT_BATCH_SIZE
 from .._io import check_suffix, ensure_parent
 from .._metrics import CORE_METRICS, METRIC_NAMES, METRIC_UNITS, check_metric_names
 from .._validate import JaxsusError
-from ._args import add_model_options, describe_devices, model_from_args, positive_int
+from ._args import (add_model_options, describe_devices, describe_end_stops, end_stops_dict,
+                    model_from_args, positive_int)
 
 METRICS_SUFFIXES = (".csv", ".json")
 
@@ -37,15 +38,18 @@ def parse_metrics(text: str) -> tuple[str, ...]:
                           f"({', '.join(METRIC_NAMES)}); got {text!r}") from e
 
 
-def write_metrics(path, metrics, actuator=None) -> None:
+def write_metrics(path, metrics, actuator=None, vehicle=None) -> None:
     """Per-road metrics to .csv (a header row naming each metric and its unit) or .json
-    (with the units and, when given, the actuator: `Actuator.to_dict()`). `metrics`: a dict
-    of the metrics computed, each an array of one value per road."""
+    (with the units and, when given, the actuator: `Actuator.to_dict()`, and the vehicle's
+    end stops: None or travel and stiffness). `metrics`: a dict of the metrics computed,
+    each an array of one value per road."""
     names = [k for k in METRIC_NAMES if k in metrics]
     ext = check_suffix(path, METRICS_SUFFIXES)
     ensure_parent(path)
     if ext == ".json":
         extra = {} if actuator is None else {"actuator": actuator.to_dict()}
+        if vehicle is not None:
+            extra["end_stops"] = end_stops_dict(vehicle)
         with open(path, "w") as fh:
             json.dump({"units": {k: METRIC_UNITS[k] for k in names}, **extra,
                        **{k: np.asarray(metrics[k], np.float64).tolist() for k in names}}, fh)
@@ -80,16 +84,18 @@ def run(args) -> int:
     for w in caught:  # e.g. some roads diverged: the results still follow
         warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     if args.out:
-        write_metrics(args.out, metrics, model.actuator)
+        write_metrics(args.out, metrics, model.actuator, model.vehicle)
     if args.json:
         print(json.dumps({**{k: np.asarray(metrics[k], dtype=np.float64).tolist()
-                             for k in names}, "actuator": model.actuator.to_dict()}))
+                             for k in names}, "actuator": model.actuator.to_dict(),
+                          "end_stops": end_stops_dict(model.vehicle)}))
         return 0
     soil = f" ({model.terrain.name})" if args.terrain == "soft" else ""
     print(f"{args.controller} on {args.terrain} ground{soil}: {n_roads} road(s) x {n_steps} "
           f"periods of {args.dt:g} s ({n_steps * args.dt:g} s), {elapsed:.2f} s wall on "
           f"{describe_devices()}")
     print(model.actuator.describe())
+    print(describe_end_stops(model.vehicle))
     print(f"{'road':>5}" + "".join(f"{k:>{_col(k)}}" for k in names))
     print(f"{'':>5}" + "".join(f"{'[' + METRIC_UNITS[k] + ']':>{_col(k)}}" for k in names))
     for i in range(n_roads) if args.out is None else ():
