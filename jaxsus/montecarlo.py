@@ -93,6 +93,15 @@ class MonteCarloResult:
         return {"rows": json_safe(self.rows), "config": self.config}
 
 
+def _end_stops(vehicle) -> dict | None:
+    """The vehicle's end stops for the config record: None, or travel (m), stiffness (N/m)."""
+    es = vehicle.end_stop
+    if es is None:
+        return None
+    k = es.stiffness if es.stiffness is not None else 10.0 * vehicle.k_s
+    return {"travel_m": float(es.travel), "stiffness_n_per_m": float(k)}
+
+
 def stream_source(road, key, i, dt, dtype):
     """The road source of realisation `i` (see `_simulate.run`): samples drawn segment by
     segment from the road stream (never stored), in the run's `dtype`."""
@@ -304,7 +313,8 @@ def montecarlo(classes: Sequence[str], speeds: Sequence[float], terrains: Sequen
               "duration_s": float(duration), "n_steps": int(n_steps), "dt_s": float(dt),
               "seed": int(seed), "f_min_hz": float(f_min), "gain": gain,
               "soil": getattr(soil, "name", str(soil)), "contact": contact,
-              "substeps": int(substeps), "actuator": actuator.to_dict()}
+              "substeps": int(substeps), "actuator": actuator.to_dict(),
+              "end_stops": _end_stops(vehicle)}
     return MonteCarloResult(rows=rows, metrics=per_road, config=config)
 
 
@@ -314,6 +324,46 @@ MAIN_METRICS = {"rms_body_acc": ("RMS body acceleration", 1.0, "m/s$^2$"),
                 "rms_susp_defl": ("RMS suspension deflection", 1e3, "mm"),
                 "rms_tire_defl": ("RMS dynamic tire deflection", 1e3, "mm"),
                 "mean_abs_power": ("mean |actuator power|", 1.0, "W")}
+
+
+# The last row of each figure: where the model stops being trustworthy (docs/model.md
+# section 14), as maps over class x speed of the passive car's range fractions.
+RANGE_MAP_ROWS = 1
+RANGE_MAPS = (("liftoff_fraction", "lift-off (W = 0)"),
+              ("end_stop_fraction", "beyond the travel"))
+
+
+def range_map(result: MonteCarloResult, terrain: str, metric: str, classes=None,
+              speeds=None) -> np.ndarray:
+    """`(n_classes, n_speeds)`: the passive car's mean `metric` (a range fraction) over its
+    finite roads, per class and speed on `terrain` (NaN where none is finite)."""
+    classes = result.config["classes"] if classes is None else classes
+    speeds = result.config["speeds_m_s"] if speeds is None else speeds
+    out = np.full((len(classes), len(speeds)), np.nan)
+    for i, c in enumerate(classes):
+        for j, v in enumerate(speeds):
+            x = np.asarray(result.metrics[c, v, terrain, REFERENCE][metric], np.float64)
+            if np.isfinite(x).any():
+                out[i, j] = np.nanmean(x)
+    return out
+
+
+def _range_map(fig, axes, result, classes, speeds, terr) -> None:
+    """Two panels: lift-off and end-stop fractions of the passive car, class x speed, each
+    cell annotated with its percentage."""
+    for ax, (k, title) in zip(axes, RANGE_MAPS, strict=True):
+        z = range_map(result, terr, k, classes, speeds)
+        im = ax.imshow(100 * z, origin="lower", aspect="auto", cmap="Reds", vmin=0, vmax=100)
+        for i in range(len(classes)):
+            for j in range(len(speeds)):
+                if np.isfinite(z[i, j]):
+                    ax.text(j, i, f"{100 * z[i, j]:.0f}", ha="center", va="center", fontsize=8,
+                            color="white" if z[i, j] > 0.5 else "black")
+        ax.set_xticks(np.arange(len(speeds)), [f"{v:g}" for v in speeds])
+        ax.set_yticks(np.arange(len(classes)), classes)
+        ax.set(xlabel="speed v [m/s]", ylabel="ISO 8608 class",
+               title=f"{k}: {title}, % of periods (passive, {terr})")
+        fig.colorbar(im, ax=ax, label="%")
 
 
 def _reference(values, preferred):
@@ -339,13 +389,14 @@ def plot_montecarlo(result: MonteCarloResult, out_dir: str) -> list[str]:
     ctrls = list(dict.fromkeys(r["controller"] for r in rows))
     c_ref, v_ref = _reference(classes, DEFAULT_ROAD_CLASS), _reference(speeds, DEFAULT_SPEED)
     keys = [k for k in MAIN_METRICS if k in METRIC_NAMES]
+    n_rows = len(keys) + RANGE_MAP_ROWS
     cfg = result.config
     index = {(r["class"], r["speed"], r["terrain"], r["controller"]): r for r in rows}
     paths = []
     for terr in terrains:
-        fig = Figure(figsize=(11, 2.6 * len(keys) + 0.6), layout="constrained")
+        fig = Figure(figsize=(11, 2.6 * n_rows + 0.6), layout="constrained")
         FigureCanvasAgg(fig)
-        axes = fig.subplots(len(keys), 2, squeeze=False)
+        axes = fig.subplots(n_rows, 2, squeeze=False)
         for i, k in enumerate(keys):
             name, scale, unit = MAIN_METRICS[k]
             for j, (xs, pick, xlabel) in enumerate((
@@ -377,6 +428,7 @@ def plot_montecarlo(result: MonteCarloResult, out_dir: str) -> list[str]:
                        title=f"{name} vs {'class' if j == 0 else 'speed'} ({terr})")
                 ax.grid(True, alpha=0.3)
                 ax.legend(fontsize=8)
+        _range_map(fig, axes[-1], result, classes, speeds, terr)
         soil = f", soil {cfg['soil']}" if terr == "soft" else ""
         fig.suptitle(f"jaxsus montecarlo: {terr} ground{soil}, mean and 95 % interval over "
                      f"{cfg['n_roads']} roads x {cfg['duration_s']:g} s (seed {cfg['seed']})")

@@ -221,8 +221,9 @@ def test_json_keys_as_documented(capsys, tmp_path):
             np.testing.assert_allclose(r["ci95"][k], [x.mean() - half, x.mean() + half],
                                        rtol=1e-5, atol=1e-12, err_msg=k)
     assert json.loads((out_dir / "montecarlo.json").read_text()) == d
-    # One panel row per main metric, 11 in wide at 100 dpi; both controllers' lines drawn.
-    n_panels = sum(k in jaxsus.METRIC_NAMES for k in mc.MAIN_METRICS)
+    # One panel row per main metric and the range maps, 11 in wide at 100 dpi; both
+    # controllers' lines drawn.
+    n_panels = sum(k in jaxsus.METRIC_NAMES for k in mc.MAIN_METRICS) + mc.RANGE_MAP_ROWS
     assert_drawn_png(out_dir / "montecarlo_rigid.png", figsize=(11, 2.6 * n_panels + 0.6),
                      dpi=100, colours=("0.35", "tab:blue"))
     # The table: one line per row in each of the two tables.

@@ -3,9 +3,9 @@
 Against the independent reference (tests/reference_model.py, which handles W = 0 and
 has its own end stop written from the formula): ISO F at 25 m/s and ISO H at 40 m/s,
 where the wheel leaves the ground and the suspension reaches its stops. Measured on the
-CI machine class (2 roads x 1.5 s): same RK4 scheme, so the metrics agree to about
-1e-9 (the lift-off and end-stop kinks amplify round-off a little) and the fractions
-exactly; asserted at the spec's bar (2 %, fractions within 0.02) and at 1e-6.
+CI machine class (2 roads x 1.5 s; lift-off in 22-48 % of the periods on F, 69-90 % on
+H): same RK4 scheme, so the metrics agree to 7.3e-13 at worst and the fractions exactly;
+asserted at the spec's bar (2 %, fractions within 0.02) and at 1e-10.
 """
 
 import warnings
@@ -22,7 +22,7 @@ import reference_model as ref
 DT = 1e-3
 N_STEPS = 1500
 SPEC_REL, SPEC_FRACTION = 0.02, 0.02  # the issue's bar
-SAME_SCHEME_REL = 1e-6  # same RK4: round-off, amplified by the kinks (measured ~1e-9)
+SAME_SCHEME_REL = 1e-10  # same RK4: round-off (measured 7.3e-13 worst, through the kinks)
 SCENARIOS = [("F", 25.0), ("H", 40.0)]
 FRACTIONS = ("liftoff_fraction", "end_stop_fraction", "saturation_fraction")
 
@@ -281,3 +281,43 @@ def test_cli_end_stops(tmp_path, capsys):
         lines = capsys.readouterr().err.strip().splitlines()
         assert e.value.code == 2 and len(lines) == 1, lines
         assert "error:" in lines[0] and "--end-stops" in lines[0]
+
+
+def test_montecarlo_maps_the_range(tmp_path, capsys):
+    """Classes C and H x 20 and 40 m/s: one warning naming the road runs out of range, the
+    map's cells the passive car's mean fractions (as simulate on the same roads gives)."""
+    import jaxsus.montecarlo as mc
+    from jaxsus.cli.montecarlo import format_table, shown_metrics
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        res = mc.montecarlo(["C", "H"], [20.0, 40.0], ["rigid"], ["passive"], n_roads=2,
+                            duration=0.8, seed=4, batch_size=2, segment=200, progress=False)
+    got = _range_warnings(caught)
+    assert len(got) == 1 and "of 8 road runs outside" in str(got[0].message), got
+    lift = mc.range_map(res, "rigid", "liftoff_fraction")
+    assert lift.shape == (2, 2) and np.all(lift[0] == 0) and np.all(lift[1] > 0.1)
+    roads = jaxsus.generate_roads(4, jaxsus.iso_road("H", 40.0), 2, 800, 1e-3)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        m = jaxsus.simulate(jaxsus.Model(), roads).metrics
+    assert lift[1, 1] == pytest.approx(float(jnp.mean(m.liftoff_fraction)), abs=1e-12)
+    assert mc.range_map(res, "rigid", "end_stop_fraction")[1, 1] == pytest.approx(
+        float(jnp.mean(m.end_stop_fraction)), abs=1e-12)
+    # the table shows the fractions (non-zero here), not the zero stop force
+    names = shown_metrics(res.rows)
+    assert "liftoff_fraction" in names and "end_stop_fraction" in names
+    assert "peak_end_stop_force" not in names
+    assert "liftoff_fraction" not in shown_metrics(res.rows, relative=True)
+    assert "liftoff_fraction" in format_table(res)
+    paths = mc.plot_montecarlo(res, str(tmp_path))
+    from png_check import assert_drawn_png
+    n = sum(k in jaxsus.METRIC_NAMES for k in mc.MAIN_METRICS) + mc.RANGE_MAP_ROWS
+    assert_drawn_png(paths[0], figsize=(11, 2.6 * n + 0.6), dpi=100)
+    # ISO C alone: inside the range, no range columns and no warning
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        res = mc.montecarlo(["C"], [20.0], ["rigid"], ["passive"], n_roads=2, duration=0.8,
+                            seed=4, batch_size=2, segment=200, progress=False)
+    assert not _range_warnings(caught)
+    assert not set(shown_metrics(res.rows)) & {"liftoff_fraction", "end_stop_fraction"}

@@ -9,7 +9,7 @@ import time
 
 from .._batches import DEFAULT_BATCH_SIZE
 from .._io import ensure_parent
-from .._metrics import METRIC_NAMES, METRIC_UNITS
+from .._metrics import METRIC_NAMES, METRIC_UNITS, RANGE_METRICS
 from .._model import TERRAINS
 from ..controllers import CONTROLLERS
 from ..montecarlo import (
@@ -27,6 +27,7 @@ from ._args import (
     describe_devices,
     positive_float,
     positive_int,
+    vehicle_from_args,
 )
 
 DEFAULT_OUT_DIR = "jaxsus_out"
@@ -44,14 +45,25 @@ def _rel(row, k) -> str:
     return "-" if r is None else f"{r:.4f}"
 
 
+def shown_metrics(rows, relative: bool = False) -> list[str]:
+    """The table's metric columns: every metric, but the model's range metrics only where
+    some row has them non-zero (and never as ratios to passive: a fraction's ratio says
+    nothing)."""
+    def nonzero(k):
+        return any(r["mean"][k] not in (0.0, None) for r in rows)
+    return [k for k in METRIC_NAMES
+            if k not in RANGE_METRICS or (not relative and nonzero(k))]
+
+
 def _table(rows, cell, units: bool) -> list[str]:
     """Right-aligned columns as wide as their widest entry, two spaces apart; `units`: a
     row of the metrics' units under the names (not for the dimensionless ratios)."""
-    head = [["class", "v", "terrain", "controller", "roads", *METRIC_NAMES],
+    names = shown_metrics(rows, relative=not units)
+    head = [["class", "v", "terrain", "controller", "roads", *names],
             ["", "[m/s]", "", "", "", *((f"[{METRIC_UNITS[k]}]" if units else "")
-                                       for k in METRIC_NAMES)]]
+                                       for k in names)]]
     body = [[r["class"], f"{r['speed']:g}", r["terrain"], r["controller"], str(r["n_roads"]),
-             *(cell(r, k) for k in METRIC_NAMES)] for r in rows]
+             *(cell(r, k) for k in names)] for r in rows]
     widths = [max(len(line[i]) for line in head + body) for i in range(len(head[0]))]
     return ["  ".join(c.rjust(w) for c, w in zip(line, widths)) for line in head + body]
 
@@ -83,6 +95,7 @@ def run(args) -> int:
     res = montecarlo(args.classes, args.speeds, args.terrain, args.controllers,
                      n_roads=args.n_roads, duration=args.duration, seed=args.seed, dt=args.dt,
                      vic=vic, soil=soil, actuator=actuator_from_args(args),
+                     vehicle=vehicle_from_args(args),
                      lqr_weights=args.lqr_weights, skyhook_c=args.skyhook_c,
                      contact=args.contact, substeps=args.substeps, batch_size=args.batch_size,
                      segment=args.segment, checkpoint=args.checkpoint,
