@@ -101,7 +101,8 @@ def test_simulate_json(capsys, road_file, controller, terrain):
                        "--terrain", terrain, "--json")
     assert code == 0
     d = json.loads(out)
-    assert list(d) == [*jaxsus.METRIC_NAMES, "actuator"]  # the metrics, then the actuator echo
+    # the metrics, then the actuator and end-stop echo
+    assert list(d) == [*jaxsus.METRIC_NAMES, "actuator", "end_stops"]
     assert d["actuator"] == {"bandwidth_hz": None, "force_limit": None, "power_limit": None}
     assert all(len(d[k]) == 2 and all(isinstance(x, float) for x in d[k])
                for k in jaxsus.METRIC_NAMES)

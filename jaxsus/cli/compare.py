@@ -12,9 +12,11 @@ from ._args import (
     actuator_from_args,
     add_actuator_options,
     add_dt,
+    add_end_stops,
     add_soil,
     positive_float,
     positive_int,
+    vehicle_from_args,
 )
 
 DEFAULT_OUT_DIR = "jaxsus_out"
@@ -27,7 +29,8 @@ def run(args) -> int:
     soil = js.load_soil(args.soil)
     t0 = time.perf_counter()
     res = run_compare(n_roads=args.n_roads, duration=args.duration, dt=args.dt, seed=args.seed,
-                      soil=soil, actuator=actuator_from_args(args), progress=True)
+                      soil=soil, actuator=actuator_from_args(args),
+                      vehicle=vehicle_from_args(args), progress=True)
     print(compare_table(res))
     jpath = ensure_parent(os.path.join(args.out_dir, "compare.json"))
     with open(jpath, "w") as fh:
@@ -49,6 +52,7 @@ def register(sub) -> None:
     c.add_argument("--seed", type=int, default=0)
     add_soil(c)
     add_actuator_options(c)
+    add_end_stops(c)
     c.add_argument("--out-dir", default=DEFAULT_OUT_DIR,
                    help=f"folder for compare.json and compare.png (default {DEFAULT_OUT_DIR}; "
                         "created if missing)")

@@ -64,12 +64,18 @@ def _table(res) -> str:
     for name, _ in PLOT_METRICS:
         short = name.replace("rms_", "")
         cols += [f"{short + ' %':>14}", f"{'d/dp ' + short + ' %':>20}"]
+    # the model's range (docs/model.md section 14): its fractions only where non-zero
+    shown = [k for k in ("liftoff_fraction", "end_stop_fraction")
+             if np.any(np.nan_to_num(res.metrics[k]) != 0)]
+    cols += [f"{k + ' %':>20}" for k in shown]
     lines = [head + "".join(cols)]
     for i, v in enumerate(res.values):
         row = f"{v:>22.6g}"
         for name, _ in PLOT_METRICS:
             row += f"{100 * res.relative(name)[i].mean():>14.2f}"
             row += f"{100 * res.relative_gradient(name)[i].mean():>20.4g}"
+        for k in shown:  # absolute: a share of the periods, not a ratio to passive
+            row += f"{100 * np.mean(res.metrics[k][i]):>20.2f}"
         lines.append(row)
     return "\n".join(lines)
 

@@ -15,8 +15,9 @@ from .._road import DEFAULT_ROAD_CLASS, DEFAULT_SPEED
 from .._stats import mean_ci
 from ..controllers import make_controller
 from ..tuning.loss import DEFAULT_RATTLE
-from ._args import (actuator_from_args, add_actuator_options, add_dt, add_soil,
-                    nonnegative_float, number, positive_float, positive_int)
+from ._args import (actuator_from_args, add_actuator_options, add_dt, add_end_stops, add_soil,
+                    end_stops_dict, nonnegative_float, number, positive_float, positive_int,
+                    vehicle_from_args)
 
 DEFAULT_OUT = os.path.join("jaxsus_out", "tune")
 HELDOUT_DURATION = 10.0  # s
@@ -75,7 +76,7 @@ def run(args) -> int:
     objective = Objective(w_acc=w_acc, w_defl=w_defl, w_tire=w_tire, w_power=w_power, w_wk=w_wk,
                           rattle=args.rattle, power_budget=args.power_budget)
     roads = tuple(js.iso_road(c, v) for c in args.classes for v in args.speeds)
-    vehicle = js.Vehicle()
+    vehicle = vehicle_from_args(args)
     terrain = js.Rigid() if args.terrain == "rigid" else js.load_soil(args.soil)
     vic = js.VIC.from_json(args.init) if args.init else js.VIC()
     model = js.Model(vehicle=vehicle, terrain=terrain, controller=vic, dt=args.dt,
@@ -138,6 +139,7 @@ def run(args) -> int:
                            "power_budget_w": args.power_budget,
                            "fixed_impedance": args.fixed_impedance,
                            "actuator": model.actuator.to_dict(),
+                           "end_stops": end_stops_dict(vehicle),
                            "heldout_roads": args.n_heldout,
                            "heldout_duration_s": args.heldout_duration,
                            "train_wall_s": train_s}, "scenarios": []}
@@ -186,6 +188,7 @@ def register(sub) -> None:
     add_soil(t)
     add_dt(t)
     add_actuator_options(t)
+    add_end_stops(t)
     t.add_argument("--n-roads", type=positive_int("--n-roads"), default=64,
                    help="training roads per step and scenario (default 64)")
     t.add_argument("--duration", type=positive_float("--duration"), default=TRAIN_DURATION,

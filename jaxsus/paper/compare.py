@@ -17,7 +17,8 @@ import numpy as np
 
 from .._actuator import Actuator
 from .._comfort import COMFORT_BANDS, comfort_band
-from .._metrics import METRIC_NAMES, METRIC_UNITS
+from .._metrics import METRIC_NAMES, METRIC_UNITS, RANGE_METRICS
+from .._range import warn_if_out_of_range
 from .._model import DEFAULT_DT, Model
 from ..vehicles import Vehicle
 from .._road import DEFAULT_ROAD_CLASS, DEFAULT_SPEED, generate_roads, iso_road, n_steps_for
@@ -62,11 +63,22 @@ def run_compare(*, n_roads: int = DEFAULT_N_ROADS, duration: float = DEFAULT_DUR
                   file=sys.stderr, flush=True)
         model = Model(vehicle=vehicle, terrain=Rigid() if terr == "rigid" else soil,
                       controller=controllers[name], dt=dt, actuator=actuator)
-        out["metrics"].setdefault(terr, {})[name] = simulate(model, roads).metrics.as_dict()
-        one = simulate(model, roads[0], trajectory=True)  # the plotted road only
+        out["metrics"].setdefault(terr, {})[name] = simulate(
+            model, roads, range_warning=False).metrics.as_dict()
+        one = simulate(model, roads[0], trajectory=True, range_warning=False)  # plotted road
         out["traj"].setdefault(terr, {})[name] = jax.tree.map(np.asarray, one.trajectory)
         out["t"] = np.asarray(one.t)
+    # the model's range: one warning for all six runs together
+    warn_if_out_of_range({k: np.concatenate([out["metrics"][t][c][k] for t, c in jobs])
+                          for k in RANGE_METRICS}, vehicle, what="road run")
     return out
+
+
+def _range_shown(by_controller: dict) -> tuple[str, ...]:
+    """The range metrics some controller has non-zero on some road (the tables show only
+    those: inside the model's range they are all 0)."""
+    return tuple(k for k in RANGE_METRICS
+                 if any(np.any(np.asarray(m[k]) != 0) for m in by_controller.values()))
 
 
 def peak_summary(peaks, bound: float = PAPER_PEAK_SUSP_DEFL_BOUND_M) -> dict:
@@ -105,6 +117,8 @@ def compare_table(result: dict) -> str:
         lines.append(f"\n{terr.upper()} ground: mean over {n} roads (+- standard deviation)")
         lines.append(f"{'metric':<{w}}{'unit':<7}" + "".join(f"{c:>22}" for c in CONTROLLER_ORDER))
         for k in METRIC_NAMES:
+            if k in RANGE_METRICS and k not in _range_shown(m):
+                continue  # 0 everywhere: inside the model's range
             row = f"{k:<{w}}{METRIC_UNITS[k]:<7}"
             for c in CONTROLLER_ORDER:
                 v = m[c][k]

@@ -72,7 +72,9 @@ class Objective(eqx.Module):
         of a run (leaving it out makes tuning 1.2-1.4 x faster on CPU)."""
         wk = ("wk_rms_body_acc",) if self.w_wk else ()
         rel = ("rms_body_acc", "rms_susp_defl", "rms_tire_defl")
-        return rel + ("peak_susp_defl", "mean_abs_power") + wk, rel + wk
+        # the range fractions are reported (history), never optimised: no gradient flows
+        return (rel + ("peak_susp_defl", "mean_abs_power", "liftoff_fraction",
+                       "end_stop_fraction") + wk, rel + wk)
 
     def terms(self, metrics: Metrics, passive: Metrics) -> dict:
         """Every term of the loss (dimensionless) and the quantities behind the constraints,
@@ -102,6 +104,11 @@ class Objective(eqx.Module):
                "rel_rms_tire_defl": J["tire"]}
         if has_wk:
             out["rel_wk_rms_body_acc"] = J["wk"]
+        # the model's range (docs/model.md section 14), where the run computed it: a rattle
+        # constraint judged on a run whose wheel keeps leaving the ground is not physics
+        for k in ("liftoff_fraction", "end_stop_fraction"):
+            if getattr(metrics, k) is not None:
+                out[k] = jnp.mean(getattr(metrics, k))
         return {**out, "mean_abs_power_w": power,
                 "max_peak_susp_defl_m": peak, "penalty_rattle": pen_rattle,
                 "penalty_road_holding": pen_tire, "penalty_power": pen_power}
