@@ -167,14 +167,14 @@ def test_cli_simulate_with_core_metrics(capsys, model, iso_c_roads, full, tmp_pa
     head = next(ln for ln in table.splitlines() if ln.split()[:1] == ["road"])
     assert head.split() == ["road", *jaxsus.CORE_METRICS]
     data = json.loads(out.read_text())
-    assert set(data) == {"units", "actuator", *jaxsus.CORE_METRICS}
+    assert set(data) == {"units", "actuator", "end_stops", *jaxsus.CORE_METRICS}
     assert set(data["units"]) == set(jaxsus.CORE_METRICS)
     for k in jaxsus.CORE_METRICS:
         np.testing.assert_allclose(data[k], np.asarray(getattr(full, k)), rtol=1e-14)
     assert main(["simulate", "--road", str(road), "--metrics", "rms_body_acc, vdv_body_acc",
                  "--json", "--no-progress"]) == 0
     assert set(json.loads(capsys.readouterr().out)) == {"rms_body_acc", "vdv_body_acc",
-                                                         "actuator"}
+                                                         "actuator", "end_stops"}
     assert main(["simulate", "--road", str(road), "--metrics", "rms_acc"]) != 0
     err = capsys.readouterr().err
     assert "--metrics must be all, core or comma-separated names" in err and "rms_acc" in err
