@@ -138,7 +138,9 @@ def test_vic_params_take_effect(capsys, road_file, tmp_path):
     default = jaxsus.simulate(jaxsus.Model(terrain=soil, controller=jaxsus.VIC()),
                               roads).metrics.as_dict()
     for k in jaxsus.METRIC_NAMES:  # the two VICs are told apart at the printed precision
-        if k == "saturation_fraction":  # 0 for both: the ideal actuator never saturates
+        # 0 for both: the ideal actuator never saturates, ISO C stays in the model's range
+        if k in ("saturation_fraction", "liftoff_fraction", "end_stop_fraction",
+                 "peak_end_stop_force"):
             continue
         assert np.all(np.abs(np.asarray(lib[k]) / np.asarray(default[k]) - 1) > 100 * PRINTED), k
     code, out, _ = run(capsys, "simulate", "--road", str(road_file), "--controller", "vic",
