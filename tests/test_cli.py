@@ -101,7 +101,8 @@ def test_simulate_json(capsys, road_file, controller, terrain):
                        "--terrain", terrain, "--json")
     assert code == 0
     d = json.loads(out)
-    assert list(d) == [*jaxsus.METRIC_NAMES, "actuator"]  # the metrics, then the actuator echo
+    # the metrics, then the actuator and end-stop echo
+    assert list(d) == [*jaxsus.METRIC_NAMES, "actuator", "end_stops"]
     assert d["actuator"] == {"bandwidth_hz": None, "force_limit": None, "power_limit": None}
     assert all(len(d[k]) == 2 and all(isinstance(x, float) for x in d[k])
                for k in jaxsus.METRIC_NAMES)
@@ -137,7 +138,9 @@ def test_vic_params_take_effect(capsys, road_file, tmp_path):
     default = jaxsus.simulate(jaxsus.Model(terrain=soil, controller=jaxsus.VIC()),
                               roads).metrics.as_dict()
     for k in jaxsus.METRIC_NAMES:  # the two VICs are told apart at the printed precision
-        if k == "saturation_fraction":  # 0 for both: the ideal actuator never saturates
+        # 0 for both: the ideal actuator never saturates, ISO C stays in the model's range
+        if k in ("saturation_fraction", "liftoff_fraction", "end_stop_fraction",
+                 "peak_end_stop_force"):
             continue
         assert np.all(np.abs(np.asarray(lib[k]) / np.asarray(default[k]) - 1) > 100 * PRINTED), k
     code, out, _ = run(capsys, "simulate", "--road", str(road_file), "--controller", "vic",
