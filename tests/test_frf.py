@@ -15,6 +15,7 @@ from scipy.optimize import minimize_scalar
 import jaxsus
 from jaxsus import frf
 from jaxsus.cli import main
+from png_check import assert_drawn_png
 
 V = ref.DEFAULT_VEHICLE
 F_HZ = np.geomspace(0.2, 40.0, 400)
@@ -253,7 +254,9 @@ def test_cli_json_and_files(capsys, tmp_path):
         assert {"f_hz", "gain_db", "coherence"} <= set(s) and len(s["f_hz"]) == len(s["gain_db"])
         assert s["n_roads"] == 1 and s["duration_s"] == 16.0
     assert json.loads((out / "frf.json").read_text()) == d
-    assert (out / "frf.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # jaxsus/frf.py draws 9 x 7.5 in at 110 dpi, one colour per terrain.
+    assert_drawn_png(out / "frf.png", figsize=(9, 7.5), dpi=110,
+                     colours=tuple(frf.FRF_COLORS.values()))
 
 
 def test_cli_table(capsys, tmp_path):
@@ -293,8 +296,6 @@ def test_cli_errors_are_one_line(capsys, tmp_path, argv, match):
 
 
 def test_linearise_refuses_an_actuator_lag():
-    if not hasattr(jaxsus, "Actuator"):
-        pytest.skip("no actuator model in this version")
     model = jaxsus.Model(actuator=jaxsus.Actuator(bandwidth_hz=10.0))
     with pytest.raises(jaxsus.JaxsusError, match="bandwidth"):
         frf.linearise(model)

@@ -174,9 +174,18 @@ def test_cli_road_file_and_range(tmp_path, capsys):
                  "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     assert "vehicle.c_s [N s/m]" in out and "wrote" in out
-    assert (tmp_path / "sweep_vehicle_c_s.png").exists()
+    assert_drawn_png(tmp_path / "sweep_vehicle_c_s.png", figsize=(11, 4.3), dpi=110,
+                     colours=("tab:red",))
     obj = json.loads((tmp_path / "sweep_vehicle_c_s.json").read_text())
     assert obj["values"] == [1500.0, 2500.0, 3500.0]
+    # The numbers: `sweep` of the passive car on rigid ground on the file's roads.
+    lib = sweep(jaxsus.Model(terrain=jaxsus.Rigid()), np.load(road), "vehicle.c_s",
+                [1500.0, 2500.0, 3500.0])
+    for k in jaxsus.METRIC_NAMES:
+        np.testing.assert_allclose(obj["metrics"][k], lib.metrics[k], rtol=1e-12, atol=1e-300,
+                                   err_msg=k)
+        np.testing.assert_allclose(obj["gradient"][k], lib.gradient[k], rtol=1e-12,
+                                   atol=1e-300, err_msg=k)
 
 
 @pytest.mark.parametrize("extra, match", [
