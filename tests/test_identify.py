@@ -29,6 +29,7 @@ from jaxsus import JaxsusError
 from jaxsus.cli import main as _cli_main
 from jaxsus.identification import NLS_STATUSES
 from jaxsus.identification.bootstrap import _bootstrap_indices
+from png_check import assert_drawn_png
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 EXAMPLE = os.path.join(ROOT, "jaxsus", "data", "plate_test_example.csv")
@@ -637,9 +638,8 @@ def test_cli_identify_example_table1_and_fig2(tmp_path, capsys):
     # the example is sandy loam 15 % with noise: close to n 0.7, k_phi 1515 kN/m^(n+2)
     assert row["n"] == pytest.approx(0.7, abs=0.03)
     assert row["k_phi"] == pytest.approx(1515.04, rel=0.1)
-    with open(png, "rb") as fh:
-        assert fh.read(8) == b"\x89PNG\r\n\x1a\n"
-    assert os.path.getsize(png) > 20000
+    # jaxsus/identification/report.py: 6.4 x 4.6 in at 130 dpi, plates in C0 and C3.
+    assert_drawn_png(png, figsize=(6.4, 4.6), dpi=130, colours=("tab:blue", "tab:red"))
 
 
 @pytest.mark.parametrize("method", ["wls", "ols", "nls"])
@@ -791,14 +791,15 @@ def test_outputs_go_into_folders_that_do_not_exist_yet(tmp_path, capsys):
     rc, out, err = cli(["identify", csv_out, "--out", soil_out, "--plot", png_out], capsys)
     assert rc == 0, err
     assert jaxsus.load_soil(str(soil_out)).name == "p_wls"
-    assert png_out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert_drawn_png(png_out, figsize=(6.4, 4.6), dpi=130, colours=("tab:blue", "tab:red"))
     # the library writers follow the same rule
     t = jaxsus.read_plate_test(str(csv_out))
     jaxsus.write_plate_test(t, str(tmp_path / "e" / "f" / "p.csv"))
     np.testing.assert_array_equal(jaxsus.read_plate_test(str(tmp_path / "e" / "f" / "p.csv"))
                                   .pressure, t.pressure)
     jaxsus.plot_identification(t, jaxsus.fit_wls(t), str(tmp_path / "g" / "h" / "fig.png"))
-    assert (tmp_path / "g" / "h" / "fig.png").stat().st_size > 10000
+    assert_drawn_png(tmp_path / "g" / "h" / "fig.png", figsize=(6.4, 4.6), dpi=130,
+                     colours=("tab:blue", "tab:red"))
 
 
 def test_figures_use_the_object_oriented_matplotlib_api(tmp_path):
