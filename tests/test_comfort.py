@@ -7,7 +7,8 @@ Agreement measured (float64, dt = 1 ms) and asserted with some margin:
 - |Wk| vs the table: worst 0.28 % (80 Hz); asserted 0.3 %.
 - discrete vs analog gain for a sinusoid: worst 0.23 % up to 31.5 Hz, -1.40 % at 80 Hz;
   asserted 0.3 % and 1.5 %.
-- in-scan vs FFT weighting of a simulated a_s (ISO C, 20 m/s, 20 s, rigid and soft ground):
+- in-scan vs FFT weighting (tests/reference_model.py's, independent of jaxsus) of a
+  simulated a_s (ISO C, 20 m/s, 20 s, rigid and soft ground):
   worst 4.5e-6 in RMS and 8.9e-6 in VDV against the padded reference, 0.27 % against the
   periodic one; asserted 5e-5 and the spec's 2 %.
 - float32 vs float64 weighted RMS: 5.8e-6 (coefficients computed in float64); asserted 1e-4.
@@ -48,9 +49,31 @@ from jaxsus._comfort import (
 )
 
 DT = 1e-3
+COMFORT = ("wk_rms_body_acc", "vdv_body_acc")
 # ISO 2631-1's tabulated |Wk| at third-octave frequencies.
 TABLE_F = np.array([0.5, 1.0, 2.0, 4.0, 6.3, 10.0, 16.0, 31.5, 80.0])
 TABLE_WK = np.array([0.418, 0.482, 0.531, 0.967, 1.054, 0.988, 0.768, 0.405, 0.132])
+
+
+def _exact_ref(a_s):
+    """The independent reference (tests/reference_model.py): exact analog Wk weighting of
+    each row of a_s from rest (FFT with 30 s of zero padding). Returns ({metric: (rows,)},
+    a_w of the same shape as a_s)."""
+    a = np.atleast_2d(np.asarray(a_s, np.float64))
+    a_w = np.stack([ref.wk_exact_ref(x, DT) for x in a])
+    return ({"wk_rms_body_acc": np.sqrt(np.mean(a_w**2, axis=-1)),
+             "vdv_body_acc": np.sum(a_w**4 * DT, axis=-1) ** 0.25}, a_w.reshape(np.shape(a_s)))
+
+
+def _periodic_ref(a_s):
+    """The textbook weighting: each row of a_s as one period of a periodic signal, times the
+    reference model's analog Wk (no padding). Returns {metric: (rows,)}."""
+    a = np.atleast_2d(np.asarray(a_s, np.float64))
+    n = a.shape[-1]
+    a_w = np.fft.irfft(np.fft.rfft(a, axis=-1) * ref.wk_analog_ref(np.fft.rfftfreq(n, DT)), n,
+                       axis=-1)
+    return {"wk_rms_body_acc": np.sqrt(np.mean(a_w**2, axis=-1)),
+            "vdv_body_acc": np.sum(a_w**4 * DT, axis=-1) ** 0.25}
 
 
 def _spec_wk(f):
@@ -159,22 +182,34 @@ def simulated_a_s(simulated):
 
 
 def test_in_scan_metrics_match_exact_fft_weighting(simulated_a_s):
+    # Against the independent reference model's exact weighting (not jaxsus's own
+    # weighted_metrics), from rest and periodic.
     for a_s in simulated_a_s:
-        ref = weighted_metrics(a_s, DT)
-        periodic = weighted_metrics(a_s, DT, pad=False)
+        exact, _ = _exact_ref(a_s)
+        periodic = _periodic_ref(a_s)
         for i, a in enumerate(a_s):
             m = jax.jit(_in_scan)(a, DT)
             # Measured <= 8.9e-6: a_s carries little weighted power where the warping is.
-            assert abs(float(m.wk_rms_body_acc) / ref.wk_rms_body_acc[i] - 1) < 5e-5
-            assert abs(float(m.vdv_body_acc) / ref.vdv_body_acc[i] - 1) < 5e-5
+            assert abs(float(m.wk_rms_body_acc) / exact["wk_rms_body_acc"][i] - 1) < 5e-5
+            assert abs(float(m.vdv_body_acc) / exact["vdv_body_acc"][i] - 1) < 5e-5
             # The spec's bar against the periodic (unpadded) weighting; measured <= 0.27 %.
-            assert abs(float(m.wk_rms_body_acc) / periodic.wk_rms_body_acc[i] - 1) < 2e-2
+            assert abs(float(m.wk_rms_body_acc) / periodic["wk_rms_body_acc"][i] - 1) < 2e-2
 
 
 def test_reference_metrics_follow_their_definitions(simulated_a_s):
     a_s = simulated_a_s[1][0]
     m, a_w = weighted_metrics(a_s, DT, return_signal=True)
     assert a_w.shape == a_s.shape
+    # jaxsus's FFT reference is the independent one's (both the linear convolution with the
+    # analog Wk from rest, padded 20 s to a power of two and 30 s): measured 5.5e-10 of the
+    # largest sample (1.0e-9 rigid), 2.7e-14 in the metrics; asserted 1e-8 and 1e-12.
+    exact, a_w_ref = _exact_ref(a_s)
+    assert np.max(np.abs(a_w - a_w_ref)) < 1e-8 * np.max(np.abs(a_w_ref))
+    for k in COMFORT:
+        np.testing.assert_allclose(getattr(m, k), exact[k], rtol=1e-12)
+    periodic, periodic_ref = weighted_metrics(a_s, DT, pad=False), _periodic_ref(a_s)
+    for k in COMFORT:
+        np.testing.assert_allclose(getattr(periodic, k), periodic_ref[k], rtol=1e-12)
     np.testing.assert_allclose(m.wk_rms_body_acc, np.sqrt(np.mean(a_w**2)), rtol=1e-14)
     np.testing.assert_allclose(m.vdv_body_acc, np.sum(a_w**4 * DT) ** 0.25, rtol=1e-14)
     # Weighting lowers the RMS (Wk < 1 near the 1-2 Hz body mode and above 10 Hz): on soft
@@ -261,7 +296,6 @@ def test_coarse_dt_warns_and_stays_finite():
 # --------------------------------------------------------------------------------------
 # Wired into the simulator: `simulate(...).metrics`, the trajectory, outputs and the loss
 # --------------------------------------------------------------------------------------
-COMFORT = ("wk_rms_body_acc", "vdv_body_acc")
 
 
 def test_metric_names_units_and_fields_line_up():
@@ -296,15 +330,15 @@ def test_simulate_metrics_match_exact_fft_weighting_of_its_trajectory(simulated)
     worst = 0.0
     for res in simulated:
         a_s = np.asarray(res.trajectory.a_s)
-        exact, a_w = weighted_metrics(a_s, DT, return_signal=True)
-        periodic = weighted_metrics(a_s, DT, pad=False)
+        exact, a_w = _exact_ref(a_s)  # tests/reference_model.py, not jaxsus's own reference
+        periodic = _periodic_ref(a_s)
         for k in COMFORT:
             ours = np.asarray(getattr(res.metrics, k))
-            err = np.max(np.abs(ours / getattr(exact, k) - 1))
+            err = np.max(np.abs(ours / exact[k] - 1))
             worst = max(worst, err)
             assert err < 2e-2, (k, err)  # the spec's bar
             assert err < 5e-5, (k, err)  # what the realisation reaches
-            assert np.max(np.abs(ours / getattr(periodic, k) - 1)) < 2e-2, k
+            assert np.max(np.abs(ours / periodic[k] - 1)) < 2e-2, k
         # The trajectory's a_w is the weighted signal the metrics sum (the same scan)...
         tr_w = np.asarray(res.trajectory.a_w)
         np.testing.assert_allclose(np.asarray(res.metrics.wk_rms_body_acc),
@@ -315,7 +349,7 @@ def test_simulate_metrics_match_exact_fft_weighting_of_its_trajectory(simulated)
         # 0.40 % of the weighted RMS (measured; the bilinear transform's phase above 30 Hz,
         # which the RMS does not see), its largest sample 1.4 %.
         diff = np.sqrt(np.mean((tr_w - a_w) ** 2, axis=-1))
-        assert np.all(diff < 1e-2 * exact.wk_rms_body_acc), diff / exact.wk_rms_body_acc
+        assert np.all(diff < 1e-2 * exact["wk_rms_body_acc"]), diff / exact["wk_rms_body_acc"]
     assert worst > 0  # a real comparison, not two copies of one computation
 
 
@@ -330,10 +364,10 @@ def test_controlled_and_checkpointed_runs_match_exact_weighting(soil, iso_c_road
                              controller=ctrl)
         res = jaxsus.simulate(model, iso_c_roads, trajectory=True)
         seg = jaxsus.simulate(model, iso_c_roads, remat_segment=300).metrics
-        exact = weighted_metrics(np.asarray(res.trajectory.a_s), DT)
+        exact, _ = _exact_ref(np.asarray(res.trajectory.a_s))  # tests/reference_model.py
         for k in COMFORT:
             ours = np.asarray(getattr(res.metrics, k))
-            assert np.max(np.abs(ours / getattr(exact, k) - 1)) < 3e-4, k
+            assert np.max(np.abs(ours / exact[k] - 1)) < 3e-4, k
             np.testing.assert_allclose(np.asarray(getattr(seg, k)), ours, rtol=1e-14, err_msg=k)
 
 
