@@ -294,16 +294,29 @@ def test_sinkage_gradient_at_and_near_zero_load():
         for W in (1e-9, 1e-3, 1.0, 4659.75):
             want = _f(W, n, k_c, k_phi, 0.3, 0.9) / ((2 * n + 1) / 2 * W)
             assert float(df(W)) == pytest.approx(want, rel=16 * EPS), (name, W)
-        g0 = float(df(0.0))
+        # ... and at W = 0 the guarded gradient is 0 for every n (documented in `sinkage`).
+        # Whether 0 is also the true slope depends on n: the closed form's right slope
+        # f(h) / h as h -> 0 (the left one is 0: no load, no sinkage) tells.
+        assert float(df(0.0)) == 0.0
+        assert float(jaxsus.sinkage(soil, 0.0, 0.3, 0.9)) == 0.0
+        hs = (1e-3, 1e-6, 1e-9)
+        right = [_f(h, n, k_c, k_phi, 0.3, 0.9) / h for h in hs]
+        # f ~ W^(2/(2n+1)): the right slope goes as h^e, e = (1 - 2n) / (2n + 1).
+        e = (1 - 2 * n) / (2 * n + 1)
+        for h, r in zip(hs[1:], right[1:]):
+            assert r == pytest.approx(right[0] * (h / hs[0]) ** e, rel=1e-12), (name, h)
         if n < 0.5:
-            # f ~ W^(2/(2n+1)) with exponent > 1: both one-sided slopes at 0 are 0.
-            assert g0 == 0.0
-            h = 1e-9
-            assert (_f(h, n, k_c, k_phi, 0.3, 0.9) - 0.0) / (2 * h) < 1e-6
+            # e > 0: the right slope falls to 0 with h, so 0 is the derivative.
+            assert e > 0 and right[-1] < 1e-9, name
+        elif n == 0.5:
+            # f is linear, W / C with C = b (3 - n) (k_c/b + k_phi) sqrt(D) / 3: the right
+            # slope is 1/C at every h (the guard's 0 is the left slope).
+            C = 0.3 * 2.5 * (k_c / 0.3 + k_phi) * math.sqrt(0.9) / 3
+            assert right == pytest.approx([1 / C] * 3, rel=1e-12), name
         else:
-            # n >= 0.5: the right slope is infinite (n > 0.5) or 1/C (n = 0.5), the left
-            # one 0; the guarded gradient is finite (documented: 0).
-            assert g0 == 0.0
+            # e < 0: the right slope grows without bound as h -> 0 (the guard's 0 is a
+            # finite stand-in, not the slope).
+            assert e < 0 and right[0] < right[1] < right[2], name
 
 
 def _fixed_point_errors(vehicle, soil, n_iter=12):
@@ -345,7 +358,14 @@ def test_unit_delay_converges_on_stiff_soil(vehicle, iso_c_roads):
     m_exact = jaxsus.Model(vehicle=vehicle, terrain=stiff)
     a = jaxsus.simulate(m_delay, iso_c_roads).metrics
     b = jaxsus.simulate(m_exact, iso_c_roads).metrics
-    np.testing.assert_allclose(np.asarray(a.rms_body_acc), np.asarray(b.rms_body_acc), rtol=0.05)
+    # Measured on these 4 roads (ISO C, 20 m/s, 2 s): unit delay vs exact contact within
+    # 1.04 % (RMS body acceleration), 0.51 % (RMS suspension deflection), 1.20 % (RMS tire
+    # deflection); asserted with a 40 % margin. (A delayed sinkage is a real model change,
+    # so they do not agree to round-off.)
+    for k, bound in (("rms_body_acc", 0.015), ("rms_susp_defl", 0.008),
+                     ("rms_tire_defl", 0.017)):
+        err = np.max(np.abs(np.asarray(getattr(a, k)) / np.asarray(getattr(b, k)) - 1))
+        assert err < bound, (k, err)
 
 
 def test_unit_delay_oscillates_in_simulation(vehicle, soil, iso_c_roads):
