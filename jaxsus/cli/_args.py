@@ -21,7 +21,10 @@ class Parser(argparse.ArgumentParser):
     """argparse that reports a usage error in one line (no usage dump, no traceback)."""
 
     def error(self, message):
-        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+        # "jaxsus: error: ..." for every subcommand too (argparse would say "jaxsus tune:"),
+        # as for the errors the subcommands raise (README, "jaxsus: error: ...").
+        root = self.prog.split()[0]
+        self.exit(EXIT_USAGE, f"{root}: error: {message} (see '{self.prog} --help')\n")
 
 
 def number(name, cast=float, lo=0.0, strict=True):
