@@ -25,6 +25,7 @@ from __future__ import annotations
 import functools
 import math
 import os
+import warnings
 from typing import NamedTuple
 
 import equinox as eqx
@@ -256,7 +257,9 @@ def load_roads(path: str) -> np.ndarray:
         if ext == ".npy":
             arr = np.load(path, allow_pickle=False)
         elif ext in ROAD_FILE_SUFFIXES:
-            arr = np.loadtxt(path, delimiter=",", ndmin=1)
+            with warnings.catch_warnings():  # an empty file: the shape check below says so
+                warnings.filterwarnings("ignore", "loadtxt: input contained no data")
+                arr = np.loadtxt(path, delimiter=",", ndmin=1)
         else:
             raise JaxsusError(f"road file {path}: expected a .npy or .csv file")
     except JaxsusError:
