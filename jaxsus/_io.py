@@ -35,6 +35,19 @@ def ensure_parent(path: str) -> str:
     return os.fspath(path)
 
 
+def check_writable_dir(path: str, flag: str = "--out") -> str:
+    """Fail now, before any work, if the folder `path` could not be created or written to
+    (a file in the way, no permission); creates nothing. Returns `path`."""
+    p = os.path.abspath(os.fspath(path))
+    while not os.path.exists(p) and os.path.dirname(p) != p:
+        p = os.path.dirname(p)  # the nearest folder that exists: the one written into
+    if not os.path.isdir(p):
+        raise JaxsusError(f"cannot write to {flag} {path}: {p} is not a folder")
+    if not os.access(p, os.W_OK | os.X_OK):
+        raise JaxsusError(f"cannot write to {flag} {path}: permission denied in {p}")
+    return os.fspath(path)
+
+
 def check_suffix(path: str, suffixes: tuple[str, ...], flag: str = "--out") -> str:
     """The lower-case extension of `path`, or a `JaxsusError` naming `flag` and the choices."""
     ext = os.path.splitext(os.fspath(path))[1].lower()

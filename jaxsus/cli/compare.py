@@ -6,7 +6,7 @@ import json
 import os
 import time
 
-from .._io import ensure_parent
+from .._io import check_writable_dir, ensure_parent
 from ..paper.compare import DEFAULT_DURATION, DEFAULT_N_ROADS
 from ._args import (
     actuator_from_args,
@@ -25,6 +25,7 @@ def run(args) -> int:
     from ..paper import compare_json, compare_table, plot_compare, run_compare
 
     soil = js.load_soil(args.soil)
+    check_writable_dir(args.out_dir, "--out-dir")  # now, not after the simulations
     t0 = time.perf_counter()
     res = run_compare(n_roads=args.n_roads, duration=args.duration, dt=args.dt, seed=args.seed,
                       soil=soil, actuator=actuator_from_args(args), progress=True)

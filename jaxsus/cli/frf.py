@@ -12,7 +12,7 @@ import os
 import sys
 import time
 
-from .._io import ensure_parent
+from .._io import check_writable_dir, ensure_parent
 from ..controllers import CONTROLLERS, DEFAULT_C_SKY, PAPER_WEIGHTS
 from ..frf import DEFAULT_DURATION, DEFAULT_N_ROADS, frf_json, frf_table, plot_frf
 from ..paper.numbers import PAPER_FREQUENCY
@@ -34,6 +34,7 @@ def run(args) -> int:
 
     t0 = time.perf_counter()
     models = _models(args)
+    check_writable_dir(args.out_dir)  # now, not after the simulated estimate
     result = run_frf(models, simulate_estimate=not args.no_sim, seed=args.seed,
                      n_roads=args.n_roads, duration=args.duration,
                      progress=not (args.json or args.no_progress))

@@ -8,7 +8,7 @@ import sys
 import time
 
 from .._batches import DEFAULT_BATCH_SIZE
-from .._io import ensure_parent
+from .._io import check_writable_dir, ensure_parent
 from .._metrics import METRIC_NAMES, METRIC_UNITS
 from .._model import TERRAINS
 from ..controllers import CONTROLLERS
@@ -79,6 +79,8 @@ def run(args) -> int:
     if vic is not None and "vic" not in args.controllers:
         raise js.JaxsusError("--vic-params only applies when --controllers includes vic")
     soil = js.load_soil(args.soil) if "soft" in args.terrain else None
+    if args.out is not None:
+        check_writable_dir(args.out)  # now, not after the simulations
     t0 = time.perf_counter()
     res = montecarlo(args.classes, args.speeds, args.terrain, args.controllers,
                      n_roads=args.n_roads, duration=args.duration, seed=args.seed, dt=args.dt,

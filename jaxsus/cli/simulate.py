@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import json
+import os
 import time
 import warnings
 
 import numpy as np
 
 from .._batches import DEFAULT_BATCH_SIZE
-from .._io import check_suffix, ensure_parent
+from .._io import check_suffix, check_writable_dir, ensure_parent
 from .._metrics import CORE_METRICS, METRIC_NAMES, METRIC_UNITS, check_metric_names
 from .._validate import JaxsusError
 from ._args import add_model_options, describe_devices, model_from_args, positive_int
@@ -62,6 +63,7 @@ def run(args) -> int:
 
     if args.out is not None:
         check_suffix(args.out, METRICS_SUFFIXES)  # before the run, not after it
+        check_writable_dir(os.path.dirname(os.path.abspath(args.out)))
     names = parse_metrics(args.metrics)  # before loading anything: a typo fails at once
     roads = js.load_roads(args.road)
     model = model_from_args(args)

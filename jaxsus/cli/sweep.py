@@ -9,7 +9,7 @@ import time
 
 import numpy as np
 
-from .._io import ensure_parent
+from .._io import check_writable_dir, ensure_parent
 from .._road import DEFAULT_ROAD_CLASS, DEFAULT_SPEED
 from .._validate import JaxsusError
 from ._args import (
@@ -81,6 +81,7 @@ def run(args) -> int:
     check_param(model, args.param, fixed=args.fixed_impedance)  # before generating roads
     values = _values(args)
     roads, where = _roads(args, float(model.dt))
+    check_writable_dir(args.out)  # now, not after the sweep
     stem = "sweep_" + args.param.replace(".", "_")
     t0 = time.perf_counter()
     res = sweep(model, roads, args.param, values, fixed=args.fixed_impedance,
