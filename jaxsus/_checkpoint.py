@@ -77,7 +77,8 @@ def save(path: str, fp: str, done: int, out: dict) -> None:
 
 def _load(path: str, fp: str, n_roads: int, names=METRIC_NAMES) -> tuple[int, dict]:
     try:
-        with np.load(path, allow_pickle=False) as z:
+        # our own handle: np.load leaks the one it opens when the file is not a zip
+        with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as z:
             got, done = str(z["fingerprint"]), int(z["done"])
             # Another run's file (e.g. from before a metric was added) may lack some metrics:
             # that is "another run", not "unreadable".

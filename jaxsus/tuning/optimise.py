@@ -175,7 +175,8 @@ def _save(path, fp, step, u, opt_state, history):
 
 def _load(path, fp, opt_state):
     try:
-        with np.load(path, allow_pickle=False) as z:
+        # our own handle: np.load leaks the one it opens when the file is not a zip
+        with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as z:
             if str(z["fingerprint"]) != fp:
                 raise JaxsusError(f"checkpoint {path} belongs to a tuning run with other "
                                   "settings; delete it or choose another --out")
