@@ -56,6 +56,9 @@ def main(argv=None) -> int:
         except KeyboardInterrupt:
             ck = getattr(args, "checkpoint", None)
             saved = bool(ck) and os.path.exists(ck)
-            print("jaxsus: interrupted" + (f"; finished batches are in {ck}: rerun the same "
-                                           "command to resume" if saved else ""), file=sys.stderr)
+            # `jaxsus tune` checkpoints in --out and resumes with --resume (its own hint).
+            hint = getattr(args, "resume_hint", "finished batches are in {ck}: rerun the same "
+                           "command to resume")
+            print("jaxsus: interrupted" + ("; " + hint.format(ck=ck) if saved else ""),
+                  file=sys.stderr)
             return 130

@@ -83,6 +83,9 @@ def run(args) -> int:
     space = VICSpace.for_vic(vic, float(vehicle.m_s), fixed_impedance=args.fixed_impedance)
     n_steps = js.n_steps_for(args.duration, args.dt)
     ck = os.path.join(args.out, "checkpoint.npz")
+    if args.method == "gradient":  # what `main` says on Ctrl-C
+        args.checkpoint = ck
+        args.resume_hint = "finished steps are in {ck}: rerun the command with --resume"
     if args.method != "gradient" and args.resume:
         raise js.JaxsusError(f"--resume continues a gradient run; --method {args.method} "
                              "runs in seconds and is not checkpointed")
