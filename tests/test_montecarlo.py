@@ -281,3 +281,46 @@ def test_cli_errors_are_one_line(capsys, tmp_path, argv, match):
     assert "Traceback" not in err + out
     assert code == 2  # bad input (argparse's usage errors exit 2 as well)
     assert re.match(r"jaxsus( montecarlo)?: error: ", err), err
+
+
+def test_cli_interrupted_then_rerun_is_the_uninterrupted_run(capsys, tmp_path, monkeypatch):
+    """Ctrl-C in the middle of `jaxsus montecarlo --checkpoint` (a KeyboardInterrupt from
+    inside the run, after two of its four batches were saved): exit 130 with the message
+    that names the checkpoint; the same command again finishes the run, with the JSON of
+    the uninterrupted one, bit for bit; a torn checkpoint is one error line."""
+    import shutil
+
+    from cli_check import assert_usage_error
+
+    ck = tmp_path / "mc.npz"
+    argv = ["montecarlo", "--classes", "A", "C", "--speeds", "20", "--terrain", "rigid",
+            "--controllers", "passive", *CLI_RUN, "--json"]
+    assert main(argv) == 0
+    whole = json.loads(capsys.readouterr().out)
+    real, calls = mc._run_batch, []
+
+    def interrupted(*a, **k):  # Ctrl-C during the third batch
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        calls.append(1)
+        return real(*a, **k)
+
+    monkeypatch.setattr(mc, "_run_batch", interrupted)
+    assert main(argv + ["--checkpoint", str(ck)]) == 130
+    out, err = capsys.readouterr()
+    assert out == "" and "Traceback" not in err
+    assert err.splitlines() == [f"jaxsus: interrupted; finished batches are in {ck}: rerun the "
+                                "same command to resume"]
+    with np.load(ck) as z:
+        assert int(z["done"]) == 4  # class A's 4 roads (batches of 3 and 1)
+    monkeypatch.setattr(mc, "_run_batch", real)
+    torn = tmp_path / "torn" / "mc.npz"
+    torn.parent.mkdir()
+    torn.write_bytes(ck.read_bytes()[: ck.stat().st_size // 2])
+    assert_usage_error(capsys, argv + ["--checkpoint", torn], tmp_path, "could not be read")
+    shutil.rmtree(torn.parent)
+    calls.clear()
+    monkeypatch.setattr(mc, "_run_batch", lambda *a, **k: calls.append(1) or real(*a, **k))
+    assert main(argv + ["--checkpoint", str(ck)]) == 0
+    assert len(calls) == 2  # only class C's two batches ran again
+    assert json.loads(capsys.readouterr().out) == whole
