@@ -415,3 +415,72 @@ def test_cli_tune_with_a_real_actuator_echoes_it_and_tunes_on_it(tmp_path, capsy
     m = jaxsus.simulate(model, roads).metrics
     ctrl = held["scenarios"][0]["controllers"]["vic_tuned"]
     assert float(np.mean(m.rms_force)) == pytest.approx(ctrl["rms_force"]["mean"], rel=1e-10)
+
+
+def _history_rows(path):
+    """history.csv without its wall-time column (the one thing a rerun may change)."""
+    rows = [ln.split(",") for ln in path.read_text().splitlines()]
+    wall = rows[0].index("wall_s")
+    return [[x for i, x in enumerate(r) if i != wall] for r in rows]
+
+
+def test_cli_tune_interrupted_then_resumed_is_the_uninterrupted_run(tmp_path, capsys,
+                                                                    monkeypatch):
+    """Ctrl-C in the middle of `jaxsus tune` (a KeyboardInterrupt from inside step 2, with a
+    checkpoint every step), then `--resume`: the files of the uninterrupted run, bit for bit
+    (wall times aside). Exit 130 with the message naming the checkpoint; a changed setting
+    or a torn checkpoint with --resume is one error line and writes nothing."""
+    import functools
+    import json
+
+    import jaxsus.tuning as tuning
+    import jaxsus.tuning.optimise as optimise
+    from cli_check import assert_usage_error
+    from jaxsus.cli import main
+
+    monkeypatch.setattr(tuning, "tune", functools.partial(tuning.tune, checkpoint_every=1))
+    base = ["tune", "--n-roads", "2", "--duration", "0.2", "--steps", "3", "--n-heldout", "2",
+            "--heldout-duration", "0.2", "--no-progress"]  # the shapes of the CLI test above
+    whole, cut = tmp_path / "whole", tmp_path / "cut"
+    assert main(base + ["--out", str(whole)]) == 0
+    real, calls = optimise._update, []
+
+    def interrupted(*a, **k):
+        if len(calls) == 2:  # Ctrl-C during the third step, after two were checkpointed
+            raise KeyboardInterrupt
+        calls.append(1)
+        return real(*a, **k)
+
+    monkeypatch.setattr(optimise, "_update", interrupted)
+    capsys.readouterr()
+    assert main(base + ["--out", str(cut)]) == 130
+    err = capsys.readouterr().err
+    ck = cut / "checkpoint.npz"
+    assert "Traceback" not in err
+    assert err.splitlines() == [f"jaxsus: interrupted; finished steps are in {ck}: rerun the "
+                                "command with --resume"]
+    with np.load(ck) as z:
+        assert int(z["step"]) == 2
+    assert sorted(p.name for p in cut.iterdir()) == ["checkpoint.npz"]  # no results yet
+    monkeypatch.setattr(optimise, "_update", real)
+    # Refused, in one line, writing nothing: another setting, a torn checkpoint.
+    assert_usage_error(capsys, base + ["--out", cut, "--resume", "--lr", "0.1"], tmp_path,
+                       "belongs to a tuning run with other settings")
+    assert_usage_error(capsys, base + ["--out", cut, "--resume", "--seed", "1"], tmp_path,
+                       "belongs to a tuning run with other settings")
+    torn = tmp_path / "torn"
+    torn.mkdir()
+    (torn / "checkpoint.npz").write_bytes(ck.read_bytes()[: ck.stat().st_size // 2])
+    assert_usage_error(capsys, base + ["--out", torn, "--resume"], tmp_path,
+                       "could not be read")
+    # Resumed: the one missing step runs, and every file equals the uninterrupted run's.
+    calls.clear()
+    monkeypatch.setattr(optimise, "_update", lambda *a, **k: calls.append(1) or real(*a, **k))
+    assert main(base + ["--out", str(cut), "--resume"]) == 0
+    assert len(calls) == 1
+    assert (cut / "vic_tuned.json").read_text() == (whole / "vic_tuned.json").read_text()
+    assert _history_rows(cut / "history.csv") == _history_rows(whole / "history.csv")
+    assert len(_history_rows(cut / "history.csv")) == 4  # header + 3 steps
+    held = [json.loads((d / "heldout.json").read_text()) for d in (cut, whole)]
+    assert held[0]["scenarios"] == held[1]["scenarios"]
+    np.testing.assert_array_equal(*(np.load(d / "checkpoint.npz")["u"] for d in (cut, whole)))
