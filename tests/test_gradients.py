@@ -73,6 +73,40 @@ def test_gradients_vic_parameters(short_roads):
     _check(f, [float(getattr(v, n)) for n in names], rtol=2e-6)
 
 
+def test_float32_gradients_agree_with_float64(short_roads):
+    """jacrev of every metric over the VIC's parameters with float32 roads and parameters
+    (the whole run in float32) against the same in float64. Measured: the six core and
+    power metrics agree to 1.6e-5 relative entry by entry (rms_tire_defl's worst; 4.5e-6
+    for rms_body_acc), the comfort pair to 3.0e-5 of its row's largest entry (entry by
+    entry 6e-3 on entries 1e-3 of the largest: the Wk filter's 0.4 Hz high pass, poles
+    1.8e-3 from z = 1, amplifies float32 rounding, tests/test_dynamics.py). Asserted 1e-4
+    and 3e-4: far inside float32's 1e-3 level, far outside float64's agreement with itself."""
+    base = jaxsus.Model(terrain=jaxsus.get_soil("sandy_loam_15"), controller=jaxsus.VIC())
+    names = ("M_base", "C_base", "K_base", "alpha", "beta", "gamma", "lambda_", "epsilon")
+
+    def f(th, roads):
+        m = eqx.tree_at(lambda m: tuple(getattr(m.controller, n) for n in names), base, tuple(th))
+        return _metric_vector(jaxsus.simulate(m, roads).metrics)
+
+    jac = jax.jit(jax.jacrev(f))
+    th = np.array([float(getattr(jaxsus.VIC(), n)) for n in names])
+    J64 = np.asarray(jac(jnp.asarray(th), jnp.asarray(short_roads, jnp.float64)))
+    J32 = np.asarray(jac(jnp.asarray(th, jnp.float32), jnp.asarray(short_roads, jnp.float32)))
+    assert J32.dtype == np.float32 and J64.dtype == np.float64
+    assert np.all(np.isfinite(J32))
+    for j, k in enumerate(jaxsus.METRIC_NAMES):
+        if k == "saturation_fraction":  # the ideal actuator never saturates: 0 in both
+            assert np.all(J64[j] == 0) and np.all(J32[j] == 0)
+            continue
+        assert np.max(np.abs(J64[j])) > 0, k
+        if k in COMFORT_METRICS:
+            err = np.max(np.abs(J32[j] - J64[j])) / np.max(np.abs(J64[j]))
+            assert err < 3e-4, (k, err)
+        else:
+            np.testing.assert_allclose(J32[j], J64[j], rtol=1e-4, atol=0, err_msg=k)
+    assert not np.array_equal(J32.astype(np.float64), J64)  # two precisions, two answers
+
+
 def test_gradients_through_lqr_design(short_roads):
     vehicle = jaxsus.Vehicle()
 
