@@ -2,7 +2,6 @@
 linear-system scaling law, resume, JSON keys, and one-line errors."""
 
 import json
-import re
 
 import jax
 import jax.numpy as jnp
@@ -280,7 +279,7 @@ def test_cli_errors_are_one_line(capsys, tmp_path, argv, match):
     assert len(err.strip().splitlines()) == 1, err
     assert "Traceback" not in err + out
     assert code == 2  # bad input (argparse's usage errors exit 2 as well)
-    assert re.match(r"jaxsus( montecarlo)?: error: ", err), err
+    assert err.startswith("jaxsus: error: "), err
 
 
 def test_cli_interrupted_then_rerun_is_the_uninterrupted_run(capsys, tmp_path, monkeypatch):
@@ -324,3 +323,17 @@ def test_cli_interrupted_then_rerun_is_the_uninterrupted_run(capsys, tmp_path, m
     assert main(argv + ["--checkpoint", str(ck)]) == 0
     assert len(calls) == 2  # only class C's two batches ran again
     assert json.loads(capsys.readouterr().out) == whole
+
+
+def test_all_devices_equal_one_device(soft_vic):
+    """Monte Carlo over the suite's 2 CPU devices (tests/conftest.py; batches of 3 roads,
+    one padded) against one device: every per-road metric equal to rounding (measured
+    bitwise equal; asserted to 1e-12)."""
+    assert jax.local_device_count() == 2
+    one = mc.montecarlo(["C"], [20.0], ["soft"], ["passive", "vic"], **RUN,
+                        devices=jax.local_devices()[:1])
+    for key, per_road in soft_vic.metrics.items():
+        for k in jaxsus.METRIC_NAMES:
+            a, b = np.asarray(per_road[k]), np.asarray(one.metrics[key][k])
+            np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-300, err_msg=f"{key} {k}")
+    _assert_rows_equal(one.rows, soft_vic.rows)

@@ -207,3 +207,19 @@ def test_cli_bad_input_is_one_line(tmp_path, capsys, extra, match):
     assert code == 2
     err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
     assert len(err) == 1 and match in err[0], err
+
+
+def test_all_devices_equal_one_device(vic_model, roads):
+    """The suite's 2 CPU devices (tests/conftest.py) split the 3 roads (one padded) against
+    one device: the same values and derivatives to rounding (measured: bitwise
+    equal; asserted to 1e-12)."""
+    import jax
+
+    assert jax.local_device_count() == 2
+    vals = [1000.0, 9000.0, 20000.0]
+    every = sweep(vic_model, roads, "K_base", vals)  # devices="auto": the sharded path
+    one = sweep(vic_model, roads, "K_base", vals, devices=jax.local_devices()[:1])
+    for k in jaxsus.METRIC_NAMES:
+        for a, b in ((every.metrics[k], one.metrics[k]), (every.gradient[k], one.gradient[k]),
+                     (every.passive[k], one.passive[k])):
+            np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-300, err_msg=k)
