@@ -484,3 +484,28 @@ def test_cli_tune_interrupted_then_resumed_is_the_uninterrupted_run(tmp_path, ca
     held = [json.loads((d / "heldout.json").read_text()) for d in (cut, whole)]
     assert held[0]["scenarios"] == held[1]["scenarios"]
     np.testing.assert_array_equal(*(np.load(d / "checkpoint.npz")["u"] for d in (cut, whole)))
+
+
+def test_shipped_tuned_gains_beat_the_untuned_vic_on_heldout_roads(iso_c_roads):
+    """jaxsus/data/vic_tuned.json (`jaxsus tune`'s defaults: ISO C at 20 m/s on soft
+    ground, seed 0), read with jaxsus's data loader, scores better than the untuned `VIC()`
+    under that run's objective (`Objective()`, relative to passive) on roads it never saw:
+    tests/conftest.py's 4 roads, `generate_roads` seed 7 (tuning draws its roads from
+    fold_in keys of seed 0). Measured: loss 0.417 tuned, 0.659 untuned, no penalty active;
+    per road 0.36-0.45 tuned, 0.63-0.69 untuned (0.20 apart at least). Asserted: tuned
+    below untuned by 0.15 (the margin is 0.24), by 0.1 on every road, with no penalty."""
+    from jaxsus._data import TUNED_VIC, data_path
+
+    tuned = jaxsus.VIC.from_json(str(data_path(TUNED_VIC)))
+    assert tuned.to_dict() != VIC.to_dict()  # really other gains
+    soil = jaxsus.get_soil()  # the default soil tune trains on
+    m = {name: jaxsus.simulate(jaxsus.Model(terrain=soil, controller=c), iso_c_roads).metrics
+         for name, c in (("passive", jaxsus.Passive()), ("untuned", VIC), ("tuned", tuned))}
+    obj = Objective()
+    loss = {k: float(obj(m[k], m["passive"])) for k in ("untuned", "tuned")}
+    assert loss["tuned"] < loss["untuned"] - 0.15, loss
+    terms = obj.terms(m["tuned"], m["passive"])
+    assert all(float(terms[k]) == 0.0 for k in terms if k.startswith("penalty_")), terms
+    per_road = {k: np.asarray(m[k].rms_body_acc) / np.asarray(m["passive"].rms_body_acc)
+                for k in ("untuned", "tuned")}
+    assert np.all(per_road["tuned"] < per_road["untuned"] - 0.1), per_road
