@@ -151,7 +151,18 @@ def test_a_short_run_lowers_the_heldout_loss():
     held = heldout_roads(0, road, 16, 1000, 1e-3)
     before = _heldout_loss(model, model.controller, held, Objective())
     after = _heldout_loss(model, res.vic, held, Objective())
-    assert after < before - 0.01, (before, after)  # measured 0.673 -> 0.647
+    # Measured 0.649 -> 0.584. That the drop is learnt, not luck of the roads: on each of
+    # the 16 held-out roads the RMS body acceleration relative to passive falls (measured
+    # by 0.045 to 0.09, mean 0.067), a paired t of 17 (mean over its standard error).
+    assert after < before - 0.03, (before, after)
+    sim = {name: jaxsus.simulate(eqx.tree_at(lambda m: m.controller, model, c), held).metrics
+           for name, c in (("passive", jaxsus.Passive()), ("before", model.controller),
+                           ("after", res.vic))}
+    rel = {k: np.asarray(sim[k].rms_body_acc) / np.asarray(sim["passive"].rms_body_acc)
+           for k in ("before", "after")}
+    d = rel["before"] - rel["after"]
+    assert np.all(d > 0.02), d
+    assert d.mean() / (d.std(ddof=1) / np.sqrt(d.size)) > 8, d
     assert len(res.history) == 10 and all(np.isfinite(h["loss"]) for h in res.history)
     # every iterate is an admissible VIC
     x = dict(zip(SPACE.keys, SPACE.values(jnp.asarray(res.u))))
