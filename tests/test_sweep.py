@@ -174,9 +174,18 @@ def test_cli_road_file_and_range(tmp_path, capsys):
                  "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     assert "vehicle.c_s [N s/m]" in out and "wrote" in out
-    assert (tmp_path / "sweep_vehicle_c_s.png").exists()
+    assert_drawn_png(tmp_path / "sweep_vehicle_c_s.png", figsize=(11, 4.3), dpi=110,
+                     colours=("tab:red",))
     obj = json.loads((tmp_path / "sweep_vehicle_c_s.json").read_text())
     assert obj["values"] == [1500.0, 2500.0, 3500.0]
+    # The numbers: `sweep` of the passive car on rigid ground on the file's roads.
+    lib = sweep(jaxsus.Model(terrain=jaxsus.Rigid()), np.load(road), "vehicle.c_s",
+                [1500.0, 2500.0, 3500.0])
+    for k in jaxsus.METRIC_NAMES:
+        np.testing.assert_allclose(obj["metrics"][k], lib.metrics[k], rtol=1e-12, atol=1e-300,
+                                   err_msg=k)
+        np.testing.assert_allclose(obj["gradient"][k], lib.gradient[k], rtol=1e-12,
+                                   atol=1e-300, err_msg=k)
 
 
 @pytest.mark.parametrize("extra, match", [
@@ -198,3 +207,19 @@ def test_cli_bad_input_is_one_line(tmp_path, capsys, extra, match):
     assert code == 2
     err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
     assert len(err) == 1 and match in err[0], err
+
+
+def test_all_devices_equal_one_device(vic_model, roads):
+    """The suite's 2 CPU devices (tests/conftest.py) split the 3 roads (one padded) against
+    one device: the same values and derivatives to rounding (measured: bitwise
+    equal; asserted to 1e-12)."""
+    import jax
+
+    assert jax.local_device_count() == 2
+    vals = [1000.0, 9000.0, 20000.0]
+    every = sweep(vic_model, roads, "K_base", vals)  # devices="auto": the sharded path
+    one = sweep(vic_model, roads, "K_base", vals, devices=jax.local_devices()[:1])
+    for k in jaxsus.METRIC_NAMES:
+        for a, b in ((every.metrics[k], one.metrics[k]), (every.gradient[k], one.gradient[k]),
+                     (every.passive[k], one.passive[k])):
+            np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-300, err_msg=k)

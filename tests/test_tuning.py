@@ -151,7 +151,18 @@ def test_a_short_run_lowers_the_heldout_loss():
     held = heldout_roads(0, road, 16, 1000, 1e-3)
     before = _heldout_loss(model, model.controller, held, Objective())
     after = _heldout_loss(model, res.vic, held, Objective())
-    assert after < before - 0.01, (before, after)  # measured 0.673 -> 0.647
+    # Measured 0.649 -> 0.584. That the drop is learnt, not luck of the roads: on each of
+    # the 16 held-out roads the RMS body acceleration relative to passive falls (measured
+    # by 0.045 to 0.09, mean 0.067), a paired t of 17 (mean over its standard error).
+    assert after < before - 0.03, (before, after)
+    sim = {name: jaxsus.simulate(eqx.tree_at(lambda m: m.controller, model, c), held).metrics
+           for name, c in (("passive", jaxsus.Passive()), ("before", model.controller),
+                           ("after", res.vic))}
+    rel = {k: np.asarray(sim[k].rms_body_acc) / np.asarray(sim["passive"].rms_body_acc)
+           for k in ("before", "after")}
+    d = rel["before"] - rel["after"]
+    assert np.all(d > 0.02), d
+    assert d.mean() / (d.std(ddof=1) / np.sqrt(d.size)) > 8, d
     assert len(res.history) == 10 and all(np.isfinite(h["loss"]) for h in res.history)
     # every iterate is an admissible VIC
     x = dict(zip(SPACE.keys, SPACE.values(jnp.asarray(res.u))))
@@ -415,3 +426,97 @@ def test_cli_tune_with_a_real_actuator_echoes_it_and_tunes_on_it(tmp_path, capsy
     m = jaxsus.simulate(model, roads).metrics
     ctrl = held["scenarios"][0]["controllers"]["vic_tuned"]
     assert float(np.mean(m.rms_force)) == pytest.approx(ctrl["rms_force"]["mean"], rel=1e-10)
+
+
+def _history_rows(path):
+    """history.csv without its wall-time column (the one thing a rerun may change)."""
+    rows = [ln.split(",") for ln in path.read_text().splitlines()]
+    wall = rows[0].index("wall_s")
+    return [[x for i, x in enumerate(r) if i != wall] for r in rows]
+
+
+def test_cli_tune_interrupted_then_resumed_is_the_uninterrupted_run(tmp_path, capsys,
+                                                                    monkeypatch):
+    """Ctrl-C in the middle of `jaxsus tune` (a KeyboardInterrupt from inside step 2, with a
+    checkpoint every step), then `--resume`: the files of the uninterrupted run, bit for bit
+    (wall times aside). Exit 130 with the message naming the checkpoint; a changed setting
+    or a torn checkpoint with --resume is one error line and writes nothing."""
+    import functools
+    import json
+
+    import jaxsus.tuning as tuning
+    import jaxsus.tuning.optimise as optimise
+    from cli_check import assert_usage_error
+    from jaxsus.cli import main
+
+    monkeypatch.setattr(tuning, "tune", functools.partial(tuning.tune, checkpoint_every=1))
+    base = ["tune", "--n-roads", "2", "--duration", "0.2", "--steps", "3", "--n-heldout", "2",
+            "--heldout-duration", "0.2", "--no-progress"]  # the shapes of the CLI test above
+    whole, cut = tmp_path / "whole", tmp_path / "cut"
+    assert main(base + ["--out", str(whole)]) == 0
+    real, calls = optimise._update, []
+
+    def interrupted(*a, **k):
+        if len(calls) == 2:  # Ctrl-C during the third step, after two were checkpointed
+            raise KeyboardInterrupt
+        calls.append(1)
+        return real(*a, **k)
+
+    monkeypatch.setattr(optimise, "_update", interrupted)
+    capsys.readouterr()
+    assert main(base + ["--out", str(cut)]) == 130
+    err = capsys.readouterr().err
+    ck = cut / "checkpoint.npz"
+    assert "Traceback" not in err
+    assert err.splitlines() == [f"jaxsus: interrupted; finished steps are in {ck}: rerun the "
+                                "command with --resume"]
+    with np.load(ck) as z:
+        assert int(z["step"]) == 2
+    assert sorted(p.name for p in cut.iterdir()) == ["checkpoint.npz"]  # no results yet
+    monkeypatch.setattr(optimise, "_update", real)
+    # Refused, in one line, writing nothing: another setting, a torn checkpoint.
+    assert_usage_error(capsys, base + ["--out", cut, "--resume", "--lr", "0.1"], tmp_path,
+                       "belongs to a tuning run with other settings")
+    assert_usage_error(capsys, base + ["--out", cut, "--resume", "--seed", "1"], tmp_path,
+                       "belongs to a tuning run with other settings")
+    torn = tmp_path / "torn"
+    torn.mkdir()
+    (torn / "checkpoint.npz").write_bytes(ck.read_bytes()[: ck.stat().st_size // 2])
+    assert_usage_error(capsys, base + ["--out", torn, "--resume"], tmp_path,
+                       "could not be read")
+    # Resumed: the one missing step runs, and every file equals the uninterrupted run's.
+    calls.clear()
+    monkeypatch.setattr(optimise, "_update", lambda *a, **k: calls.append(1) or real(*a, **k))
+    assert main(base + ["--out", str(cut), "--resume"]) == 0
+    assert len(calls) == 1
+    assert (cut / "vic_tuned.json").read_text() == (whole / "vic_tuned.json").read_text()
+    assert _history_rows(cut / "history.csv") == _history_rows(whole / "history.csv")
+    assert len(_history_rows(cut / "history.csv")) == 4  # header + 3 steps
+    held = [json.loads((d / "heldout.json").read_text()) for d in (cut, whole)]
+    assert held[0]["scenarios"] == held[1]["scenarios"]
+    np.testing.assert_array_equal(*(np.load(d / "checkpoint.npz")["u"] for d in (cut, whole)))
+
+
+def test_shipped_tuned_gains_beat_the_untuned_vic_on_heldout_roads(iso_c_roads):
+    """jaxsus/data/vic_tuned.json (`jaxsus tune`'s defaults: ISO C at 20 m/s on soft
+    ground, seed 0), read with jaxsus's data loader, scores better than the untuned `VIC()`
+    under that run's objective (`Objective()`, relative to passive) on roads it never saw:
+    tests/conftest.py's 4 roads, `generate_roads` seed 7 (tuning draws its roads from
+    fold_in keys of seed 0). Measured: loss 0.417 tuned, 0.659 untuned, no penalty active;
+    per road 0.36-0.45 tuned, 0.63-0.69 untuned (0.20 apart at least). Asserted: tuned
+    below untuned by 0.15 (the margin is 0.24), by 0.1 on every road, with no penalty."""
+    from jaxsus._data import TUNED_VIC, data_path
+
+    tuned = jaxsus.VIC.from_json(str(data_path(TUNED_VIC)))
+    assert tuned.to_dict() != VIC.to_dict()  # really other gains
+    soil = jaxsus.get_soil()  # the default soil tune trains on
+    m = {name: jaxsus.simulate(jaxsus.Model(terrain=soil, controller=c), iso_c_roads).metrics
+         for name, c in (("passive", jaxsus.Passive()), ("untuned", VIC), ("tuned", tuned))}
+    obj = Objective()
+    loss = {k: float(obj(m[k], m["passive"])) for k in ("untuned", "tuned")}
+    assert loss["tuned"] < loss["untuned"] - 0.15, loss
+    terms = obj.terms(m["tuned"], m["passive"])
+    assert all(float(terms[k]) == 0.0 for k in terms if k.startswith("penalty_")), terms
+    per_road = {k: np.asarray(m[k].rms_body_acc) / np.asarray(m["passive"].rms_body_acc)
+                for k in ("untuned", "tuned")}
+    assert np.all(per_road["tuned"] < per_road["untuned"] - 0.1), per_road
