@@ -19,6 +19,7 @@ import reference_model as ref
 import scipy.linalg
 
 import jaxsus
+from jaxsus._metrics import RANGE_METRICS
 from jaxsus.cli import main
 
 M_S, M_U, K_S, C_S, K_T = 420.0, 55.0, 40e3, 2.5e3, 230e3  # docs/model.md section 7
@@ -229,8 +230,10 @@ def test_near_ideal_actuator_approaches_the_ideal_at_first_order(name):
         b = jaxsus.simulate(jaxsus.Model(controller=ctrl, dt=dt, actuator=fast),
                             road).metrics.as_dict()
         assert float(b["saturation_fraction"]) == 0.0
+        # (the range metrics are 0 for both: this road stays inside the model's range)
+        assert all(float(a[k]) == float(b[k]) == 0.0 for k in RANGE_METRICS)
         worst.append(max(abs(float(b[k]) / float(a[k]) - 1) for k in jaxsus.METRIC_NAMES
-                         if k != "saturation_fraction"))
+                         if k != "saturation_fraction" and k not in RANGE_METRICS))
     assert worst[0] < 0.05, worst
     for coarse, fine in zip(worst, worst[1:]):
         assert coarse / fine == pytest.approx(2.0, rel=0.15), worst
@@ -244,8 +247,11 @@ def test_gradients_match_central_differences_with_limits_active(soil, bandwidth)
     # d(metrics)/d(force limit, power limit, VIC C_base, bandwidth) by jacrev against
     # central differences (relative step 1e-5; the metrics are continuous across a clip
     # switch, only their slope jumps, so a switch inside +-h costs O(h)). A third of the
-    # periods are cut. Measured worst disagreement 7.0e-9 (lag) and 5.9e-9 (no lag),
-    # asserted at 2e-7. saturation_fraction is piecewise constant: its gradient is 0.
+    # periods are cut. Measured worst disagreement 5.7e-7 (lag: vdv_body_acc against the
+    # force limit, whose derivative is 1e-6 of the others; a clip switch lies within +-h on
+    # these roads, the central difference moves 10 % between h = 1e-4 and 1e-5 of theta)
+    # and 5.9e-9 elsewhere, asserted at 2e-6. saturation_fraction is piecewise constant:
+    # its gradient is 0.
     roads = jaxsus.generate_roads(21, jaxsus.iso_road("C", 20.0), 2, 400, 1e-3)
     base = jaxsus.Model(terrain=soil, controller=jaxsus.VIC(),
                         actuator=jaxsus.Actuator(bandwidth_hz=bandwidth, force_limit=300.0,
@@ -273,7 +279,7 @@ def test_gradients_match_central_differences_with_limits_active(soil, bandwidth)
         for k in names:
             j = jaxsus.METRIC_NAMES.index(k)
             scale = abs(fd[j]) + 1e-6 * np.max(np.abs(fd)) + 1e-12
-            assert abs(J[j, i] - fd[j]) <= 2e-7 * scale, (i, k, J[j, i], fd[j])
+            assert abs(J[j, i] - fd[j]) <= 2e-6 * scale, (i, k, J[j, i], fd[j])
 
 
 def test_checkpointed_segments_and_float32_carry_the_lag(soil):
@@ -378,12 +384,12 @@ def test_actuator_from_args_without_the_options_is_ideal():
 
 def test_compare_with_an_actuator_echoes_it(capsys, tmp_path):
     assert main(["compare", "--n-roads", "1", "--duration", "0.1", "--no-plot", "--force-limit",
-                 "250", "--out-dir", str(tmp_path)]) == 0
+                 "50", "--out-dir", str(tmp_path)]) == 0
     out = capsys.readouterr().out
-    assert "actuator: no lag, force limit 250 N, no power limit" in out
+    assert "actuator: no lag, force limit 50 N, no power limit" in out
     assert "saturation_fraction" in out and "rms_force" in out
     d = json.loads((tmp_path / "compare.json").read_text())
-    assert d["config"]["actuator"] == {"bandwidth_hz": None, "force_limit": 250.0,
+    assert d["config"]["actuator"] == {"bandwidth_hz": None, "force_limit": 50.0,
                                        "power_limit": None}
     lqr = d["metrics"]["soft"]["lqr"]
-    assert lqr["saturation_fraction"][0] > 0 and lqr["rms_force"][0] <= 250.0
+    assert lqr["saturation_fraction"][0] > 0 and lqr["rms_force"][0] <= 50.0

@@ -77,7 +77,11 @@ def test_cli_warning_is_one_line(capsys, tmp_path):
     assert main(["simulate", "--road", str(roads), "--contact", "unit_delay"]) == 0
     err = capsys.readouterr().err
     lines = [ln for ln in err.splitlines() if ln.strip()]
-    assert len(lines) == 1 and lines[0].startswith("jaxsus: warning: contact='unit_delay'"), err
+    # each warning one line: the unit delay's, and the range warning its period-2
+    # oscillation earns (the wheel lifts off)
+    assert lines[0].startswith("jaxsus: warning: contact='unit_delay'"), err
+    assert len(lines) <= 2 and all(ln.startswith("jaxsus: warning: ") for ln in lines), err
+    assert len(lines) == 1 or "liftoff_fraction" in lines[1], err
 
 
 def test_riccati_inside_jit_matches_scipy_and_is_nan_without_a_solution():

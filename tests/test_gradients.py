@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 import jaxsus
+from jaxsus._metrics import RANGE_METRICS
 
 
 COMFORT_METRICS = ("wk_rms_body_acc", "vdv_body_acc")
@@ -95,7 +96,9 @@ def test_float32_gradients_agree_with_float64(short_roads):
     assert J32.dtype == np.float32 and J64.dtype == np.float64
     assert np.all(np.isfinite(J32))
     for j, k in enumerate(jaxsus.METRIC_NAMES):
-        if k == "saturation_fraction":  # the ideal actuator never saturates: 0 in both
+        # the ideal actuator never saturates, and these roads stay inside the model's range
+        # (the fractions are piecewise constant; no end stop): 0 in both
+        if k == "saturation_fraction" or k in RANGE_METRICS:
             assert np.all(J64[j] == 0) and np.all(J32[j] == 0)
             continue
         assert np.max(np.abs(J64[j])) > 0, k

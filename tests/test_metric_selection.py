@@ -67,8 +67,14 @@ def test_the_left_out_work_is_compiled_out(model, iso_c_roads):
 
     n_wk = len(jax.tree.leaves(wk_init(model.dt, iso_c_roads.dtype, check_dt=False)))
     full, core = carried(None), carried(jaxsus.CORE_METRICS)
-    assert len(full) == len(core) >= 1  # the period loop (inside a loop over blocks)
-    assert all(a - b >= n_wk + 4 for a, b in zip(full, core, strict=True))
+    assert len(full) == len(core) >= 1
+    # The period loops (the blocks' loop and the periods' loop inside it) carry the
+    # observers; the others (the exact contact's iterations) carry the same either way.
+    periods = [i for i, (a, b) in enumerate(zip(full, core, strict=True)) if a != b]
+    assert len(periods) >= 1
+    assert all(full[i] - core[i] >= n_wk + 4 for i in periods)
+    assert all(full[i] == core[i] for i in range(len(full)) if i not in periods)
+    assert all(full[i] == max(full) or full[i] > min(full) for i in periods)
 
 
 def test_gradient_of_a_selection_is_the_full_runs(model, iso_c_roads):

@@ -213,3 +213,94 @@ def test_cli_designs_writes_and_simulates(tmp_path, capsys):
     assert res  # a flat road: the car stays at rest
     assert main(["lqr", "--preview", "0.0105"]) == 2
     assert "whole number of periods" in capsys.readouterr().err
+
+
+# --- tuning a preview law ----------------------------------------------------------------
+
+def _preview_setup(n=20):
+    from jaxsus.tuning import LQObjective, PreviewSpace
+
+    ana = jaxsus.preview_lqr(None, *W_LQ, horizon=n * DT, dt=DT).controller()
+    start = jaxsus.Preview(K=jaxsus.LQR.design(None, *W_LQ).K, K_preview=np.zeros(n), dt=DT)
+    model = jaxsus.Model(terrain=jaxsus.Rigid(), controller=start)
+    return ana, start, model, LQObjective(*W_LQ), PreviewSpace.for_preview(start)
+
+
+def test_lq_objective_is_the_mean_of_mean_squares(iso_c_roads):
+    """The loss of `LQObjective` against the signals of the trajectory, squared and averaged
+    by hand."""
+    from jaxsus.tuning import batched_terms
+
+    ana, start, model, obj, space = _preview_setup()
+    roads = iso_c_roads[:2]
+    got = float(batched_terms(space, obj, model)(
+        jnp.asarray(space.from_controller(ana))[None], (roads,))["loss"][0])
+    tr = jaxsus.simulate(jaxsus.Model(terrain=jaxsus.Rigid(), controller=ana), roads,
+                         trajectory=True).trajectory
+    veh = jaxsus.Vehicle()
+    z_s, z_u = np.asarray(tr.z_s), np.asarray(tr.z_u)
+    rest = jaxsus.init_state(jaxsus.Model(terrain=jaxsus.Rigid()), jnp.zeros(()))
+    defl = (z_s - z_u) - float(rest.y[0] - rest.y[2])
+    tire = np.asarray(tr.W - veh.static_load) / float(veh.tire.k_t)
+    J = np.mean(W_LQ[0] * np.mean(np.asarray(tr.a_s) ** 2, axis=1)
+                + W_LQ[1] * np.mean(defl**2, axis=1) + W_LQ[2] * np.mean(tire**2, axis=1))
+    assert got == pytest.approx(J, rel=1e-10)
+
+
+def test_space_round_trip_and_scaling():
+    ana, start, model, obj, space = _preview_setup()
+    u = space.from_controller(ana)
+    back = space.to_controller(jnp.asarray(u), start)
+    np.testing.assert_allclose(np.asarray(back.K), np.asarray(ana.K), rtol=1e-15)
+    np.testing.assert_allclose(np.asarray(back.K_preview), np.asarray(ana.K_preview),
+                               rtol=1e-15)
+    np.testing.assert_allclose(np.abs(space.from_controller(start)[:4]), 1.0, rtol=1e-15)
+
+
+def test_gradient_tuning_closes_most_of_the_gap_to_the_analytic_law(iso_c_roads):
+    """40 Adam steps from the no-preview LQR, on fresh roads, cut the held-out gap to the
+    exact optimum (the analytic law, 0.1 s of preview: 104 gains) by most of its size
+    (measured: from 80.6 % to 14.6 %; experiments/preview_vs_analytic.py runs the full
+    204-gain problem for minutes)."""
+    from jaxsus.tuning import batched_terms, tune
+
+    ana, start, model, obj, space = _preview_setup(100)
+    road = jaxsus.iso_road("C", 20.0)
+    held = (iso_c_roads,)
+    score = batched_terms(space, obj, model)
+    J = lambda c: float(score(jnp.asarray(space.from_controller(c))[None], held)["loss"][0])  # noqa: E731
+    res = tune(model, road, objective=obj, n_roads=8, n_steps=1000, steps=40, lr=0.1,
+               progress=False)
+    gap0, gap = J(start) / J(ana) - 1, J(res.vic) / J(ana) - 1
+    assert gap0 > 0.5
+    assert 0 <= gap < 0.35 * gap0  # the analytic law is the optimum: no tuned law beats it
+
+
+def test_a_time_budget_stops_cleanly():
+    from jaxsus.tuning import tune
+
+    _, start, model, obj, _ = _preview_setup()
+    res = tune(model, jaxsus.iso_road("C", 20.0), objective=obj, n_roads=2, n_steps=200,
+               steps=10_000, lr=0.1, progress=False, time_budget=1e-3)
+    assert len(res.history) == 1  # the first step ends past the budget
+    with pytest.raises(jaxsus.JaxsusError, match="time budget must be > 0 s"):
+        tune(model, jaxsus.iso_road("C", 20.0), objective=obj, time_budget=0.0)
+
+
+def test_cli_tunes_a_preview_law_on_the_lq_objective(tmp_path, capsys):
+    out = tmp_path / "t"
+    code = main(["tune", "--controller", "preview", "--preview-horizon", "0.02",
+                 "--objective", "lq", "--lq-weights", *map(str, W_LQ), "--terrain", "rigid",
+                 "--n-roads", "2", "--duration", "0.5", "--steps", "3", "--n-heldout", "2",
+                 "--heldout-duration", "0.5", "--heldout-every", "0", "--out", str(out),
+                 "--no-progress"])
+    assert code == 0
+    txt = capsys.readouterr().out
+    assert "preview law" in txt and "LQ cost" in txt
+    c = jaxsus.Preview.from_json(str(out / "preview_tuned.json"))
+    assert c.preview_steps == 20
+    rep = json.loads((out / "heldout.json").read_text())
+    costs = {k: v["lq_cost"] for k, v in rep["scenarios"][0]["controllers"].items()}
+    assert costs["preview_lqr"] < costs["lqr"]  # preview pays on held-out roads
+    assert main(["tune", "--objective", "lq", "--out", str(tmp_path / "u")]) == 2
+    assert "--objective lq needs --lq-weights" in capsys.readouterr().err

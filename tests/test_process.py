@@ -15,7 +15,8 @@ from jaxsus._process import XLA_OPTIONS, _jaxlib_knows
 FLAG = next(iter(XLA_OPTIONS))
 KNOWN = _jaxlib_knows(FLAG)
 
-# One small simulation: its metrics as exact hex strings, and the loop body's copy count.
+# One small simulation: its metrics as exact hex strings, and the program's copy count
+# (the loop bodies' copies are what the option removes).
 PROBE = """
 import json, os
 import jax
@@ -27,9 +28,7 @@ model = jaxsus.Model(terrain=jaxsus.get_soil("sandy_loam_15"), controller=jaxsus
 m = jaxsus.simulate(model, roads, devices=None).metrics
 hlo = jax.jit(lambda mm, r: S._scan_batch(mm, r, False, None)).lower(
     S.cast_model(model, roads.dtype), roads).compile().as_text()
-body = hlo[hlo.index("%wide.region_0"):]
-body = body[:body.index("\\n}\\n")]
-print(json.dumps({"flags": os.environ.get("XLA_FLAGS", ""), "copies": body.count(" copy("),
+print(json.dumps({"flags": os.environ.get("XLA_FLAGS", ""), "copies": hlo.count(" copy("),
                   "metrics": {k: [float(x).hex() for x in getattr(m, k)] for k in m.names}}))
 """
 
@@ -116,5 +115,5 @@ def test_the_option_removes_loop_copies_and_changes_no_result():
     on = json.loads(_run(PROBE, ADD="1")[0])
     off = json.loads(_run(PROBE, ADD="0")[0])
     assert FLAG in on["flags"] and FLAG not in off["flags"]
-    assert on["copies"] < off["copies"]  # measured: 9 against 21 per period
+    assert on["copies"] < off["copies"]  # the loop bodies lose copies
     assert on["metrics"] == off["metrics"]  # every metric of every road, bit for bit

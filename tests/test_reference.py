@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 
 import jaxsus
+from jaxsus._metrics import RANGE_METRICS
 import reference_model as ref
 
 SPEC_TOL = {"passive": 0.01, "lqr": 0.01, "skyhook": 0.01, "vic": 0.02}  # the required bar
@@ -48,6 +49,9 @@ def test_metrics_match_independent_reference(vehicle, soil, roads, terrain, name
         ivp = ref.simulate_ref(road, 1e-3, name, terrain, method="solve_ivp") if i == 0 else None
         for k in jaxsus.METRIC_NAMES:
             # Zero by construction: passive applies no force; the ideal actuator never saturates.
+            if k in RANGE_METRICS:  # counts of periods (and 0 without end stops): equal
+                assert ours[k][i] == rk4[k], (k, i)
+                continue
             if (name == "passive" and (k.endswith("power") or k == "rms_force")
                     or k == "saturation_fraction"):
                 assert ours[k][i] == 0 and rk4[k] == 0

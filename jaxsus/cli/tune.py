@@ -13,7 +13,7 @@ from .._io import ensure_parent
 from .._metrics import METRIC_NAMES
 from .._road import DEFAULT_ROAD_CLASS, DEFAULT_SPEED
 from .._stats import mean_ci
-from ..controllers import make_controller
+from ..controllers import PAPER_WEIGHTS, make_controller
 from ..tuning.loss import DEFAULT_RATTLE
 from ._args import (actuator_from_args, add_actuator_options, add_dt, add_end_stops, add_soil,
                     end_stops_dict, nonnegative_float, number, positive_float, positive_int,
@@ -50,8 +50,10 @@ def _plot(history, path):
     ax = fig.subplots()
     steps = [h["step"] for h in history]
     ax.plot(steps, [h["loss"] for h in history], label="loss (with penalties)")
-    ax.plot(steps, [h["rel_rms_body_acc"] for h in history], label="RMS body acc. / passive")
-    ax.plot(steps, [h["rel_rms_tire_defl"] for h in history], label="RMS tire defl. / passive")
+    if "rel_rms_body_acc" in history[0]:  # the relative objective
+        ax.plot(steps, [h["rel_rms_body_acc"] for h in history], label="RMS body acc. / passive")
+        ax.plot(steps, [h["rel_rms_tire_defl"] for h in history],
+                label="RMS tire defl. / passive")
     if any("heldout_loss" in h for h in history):
         held = [h for h in history if "heldout_loss" in h]
         ax.plot([h["step"] for h in held], [h["heldout_loss"] for h in held], "o-",
@@ -67,21 +69,54 @@ def run(args) -> int:
     import equinox as eqx
 
     import jaxsus as js
-    from ..tuning import Objective, VICSpace, cma_es, heldout_roads, random_search, tune
+    from ..controllers.preview import horizon_steps
+    from ..tuning import (LQObjective, Objective, PreviewSpace, VICSpace, cma_es,
+                          heldout_roads, random_search, tune)
 
     if len(args.weights) not in (4, 5):
         raise js.JaxsusError(f"--weights takes 4 or 5 numbers (ACC DEFL TIRE POWER [WK]), got "
                              f"{len(args.weights)}")
     w_acc, w_defl, w_tire, w_power, w_wk = (list(args.weights) + [0.0])[:5]
-    objective = Objective(w_acc=w_acc, w_defl=w_defl, w_tire=w_tire, w_power=w_power, w_wk=w_wk,
-                          rattle=args.rattle, power_budget=args.power_budget)
+    if args.objective == "lq":
+        if args.lq_weights is None:
+            raise js.JaxsusError("--objective lq needs --lq-weights Q1 Q2 Q3 (s^4/m^2, 1/m^2, "
+                                 "1/m^2)")
+        objective = LQObjective(*args.lq_weights)
+    else:
+        objective = Objective(w_acc=w_acc, w_defl=w_defl, w_tire=w_tire, w_power=w_power,
+                              w_wk=w_wk, rattle=args.rattle, power_budget=args.power_budget)
     roads = tuple(js.iso_road(c, v) for c in args.classes for v in args.speeds)
     vehicle = vehicle_from_args(args)
     terrain = js.Rigid() if args.terrain == "rigid" else js.load_soil(args.soil)
-    vic = js.VIC.from_json(args.init) if args.init else js.VIC()
+    design_w = tuple(args.lq_weights) if args.lq_weights else PAPER_WEIGHTS
+    if args.controller == "vic":
+        if args.init in ("lqr", "preview-lqr"):
+            raise js.JaxsusError(f"--init {args.init} applies to --controller preview; for the "
+                                 "VIC give a VIC parameter file")
+        vic = js.VIC.from_json(args.init) if args.init else js.VIC()
+        space_keys = None
+    else:
+        n_ahead = horizon_steps(args.preview_horizon, args.dt, name="--preview-horizon")
+        design = js.preview_lqr(vehicle, *design_w, horizon=n_ahead * args.dt, dt=args.dt)
+        if args.init in (None, "lqr"):  # the no-preview LQR, every preview gain 0
+            vic = js.Preview(K=js.LQR.design(vehicle, *design_w).K,
+                             K_preview=np.zeros(n_ahead), dt=args.dt)
+        elif args.init == "preview-lqr":
+            vic = design.controller()
+        else:
+            vic = js.Preview.from_json(args.init)
+            if vic.preview_steps != n_ahead:
+                raise js.JaxsusError(f"--init {args.init} has {vic.preview_steps} preview "
+                                     f"gains; --preview-horizon {args.preview_horizon:g} s is "
+                                     f"{n_ahead} periods")
     model = js.Model(vehicle=vehicle, terrain=terrain, controller=vic, dt=args.dt,
                      actuator=actuator_from_args(args))
-    space = VICSpace.for_vic(vic, float(vehicle.m_s), fixed_impedance=args.fixed_impedance)
+    if args.controller == "vic":
+        space = VICSpace.for_vic(vic, float(vehicle.m_s), fixed_impedance=args.fixed_impedance)
+        space_keys = ", ".join(space.keys)
+    else:
+        space = PreviewSpace.for_preview(vic)
+        space_keys = f"K and {vic.preview_steps} preview gains over {vic.horizon_s:g} s"
     n_steps = js.n_steps_for(args.duration, args.dt)
     ck = os.path.join(args.out, "checkpoint.npz")
     if args.method == "gradient":  # what `main` says on Ctrl-C
@@ -97,10 +132,13 @@ def run(args) -> int:
     n_held = js.n_steps_for(args.heldout_duration, args.dt)
     common = dict(space=space, objective=objective, n_roads=args.n_roads, n_steps=n_steps,
                   seed=args.seed, heldout=(args.n_heldout, n_held),
-                  heldout_every=args.heldout_every, progress=not args.no_progress)
+                  heldout_every=args.heldout_every, progress=not args.no_progress,
+                  time_budget=args.time_budget)
     unit = {"gradient": "steps", "cma-es": "generations", "random": "rounds"}[args.method]
-    print(f"jaxsus tune ({args.method}): VIC ({'fixed impedance: ' if args.fixed_impedance else ''}"
-          f"{', '.join(space.keys)}) on {args.terrain} ground"
+    what = "VIC" if args.controller == "vic" else "preview law"
+    print(f"jaxsus tune ({args.method}): {what} ("
+          f"{'fixed impedance: ' if args.fixed_impedance else ''}{space_keys}), "
+          f"{args.objective} objective, on {args.terrain} ground"
           + (f" ({terrain.name})" if args.terrain == "soft" else "")
           + f", {scen}; {args.n_roads} {'fixed' if args.fixed_roads else 'fresh'} roads x "
           f"{args.duration:g} s per {'candidate' if args.method != 'gradient' else 'step'}, "
@@ -119,7 +157,8 @@ def run(args) -> int:
                             batch=args.popsize, **common)
     train_s = time.perf_counter() - t0
 
-    with open(ensure_parent(os.path.join(args.out, "vic_tuned.json")), "w") as fh:
+    tuned_name = "vic_tuned.json" if args.controller == "vic" else "preview_tuned.json"
+    with open(ensure_parent(os.path.join(args.out, tuned_name)), "w") as fh:
         json.dump(res.vic.to_dict(), fh, indent=1)
     with open(os.path.join(args.out, "history.csv"), "w", newline="") as fh:
         names = list(dict.fromkeys(k for row in res.history for k in row))  # held-out: some rows
@@ -129,12 +168,23 @@ def run(args) -> int:
     _plot(res.history, os.path.join(args.out, "loss.png"))
 
     # Held-out roads: keys no training step used (one set per scenario).
-    controllers = {"passive": make_controller("passive"),
-                   "lqr_paper": make_controller("lqr", vehicle),
-                   "vic_untuned": vic, "vic_tuned": res.vic}
+    if args.controller == "vic":
+        controllers = {"passive": make_controller("passive"),
+                       "lqr_paper": make_controller("lqr", vehicle),
+                       "vic_untuned": vic, "vic_tuned": res.vic}
+    else:
+        controllers = {"passive": make_controller("passive"),
+                       "lqr": make_controller("lqr", vehicle, lqr_weights=design_w),
+                       "preview_lqr": design.controller(),
+                       "preview_start": vic, "preview_tuned": res.vic}
     report = {"settings": {"classes": args.classes, "speeds_m_s": args.speeds,
                            "terrain": args.terrain, "soil": getattr(terrain, "name", "rigid"),
                            "n_roads": args.n_roads, "duration_s": args.duration,
+                           "controller": args.controller, "objective": args.objective,
+                           "lq_weights": args.lq_weights,
+                           "preview_horizon_s": (args.preview_horizon
+                                                 if args.controller == "preview" else None),
+                           "steps_run": len(res.history), "time_budget_s": args.time_budget,
                            "method": args.method, "steps": args.steps, "lr": args.lr,
                            "popsize": args.popsize, "seed": args.seed,
                            "train_road_seconds": res.history[-1]["road_s"],
@@ -150,10 +200,14 @@ def run(args) -> int:
         held = heldout_roads(args.seed, road, args.n_heldout, n_held, args.dt, scenario=i)
         ms = {name: js.simulate(eqx.tree_at(lambda m: m.controller, model, c),
                                 held).metrics.as_dict() for name, c in controllers.items()}
+        summaries = {name: _summary(m, ms["passive"]) for name, m in ms.items()}
+        if args.objective == "lq":
+            for name, m in ms.items():
+                summaries[name]["lq_cost"] = float(objective(js.Metrics.from_values(
+                    {k: np.asarray(m[k]) for k in objective.metric_names()[0]})))
         report["scenarios"].append({
             "road_class": args.classes[i // len(args.speeds)],
-            "speed_m_s": args.speeds[i % len(args.speeds)],
-            "controllers": {name: _summary(m, ms["passive"]) for name, m in ms.items()}})
+            "speed_m_s": args.speeds[i % len(args.speeds)], "controllers": summaries})
     with open(os.path.join(args.out, "heldout.json"), "w") as fh:
         json.dump(report, fh, indent=1)
 
@@ -170,13 +224,15 @@ def run(args) -> int:
                 return (f"{100 * s[k]['relative_to_passive']:>9.1f} % "
                         f"[{100 * lo:.1f}, {100 * hi:.1f}]")
             p = s["mean_abs_power"]
+            lq = f"   LQ cost {s['lq_cost']:.4f}" if "lq_cost" in s else ""
             print(f"{name:<13}{cell('rms_body_acc'):>24}{cell('rms_tire_defl'):>24}"
                   f"{cell('rms_susp_defl'):>24}{p['mean']:>10.1f} "
                   f"[{p['ci95'][0]:.0f}, {p['ci95'][1]:.0f}]"
-                  f"{1e3 * s['max_peak_susp_defl_m']:>10.1f}")
+                  f"{1e3 * s['max_peak_susp_defl_m']:>10.1f}{lq}")
     print(f"\ntrained in {train_s:.1f} s ({res.history[-1]['road_s']:,.0f} training "
-          f"road-seconds simulated); wrote {args.out}/vic_tuned.json (use it with "
-          f"--vic-params), history.csv, loss.png, heldout.json")
+          f"road-seconds simulated, {len(res.history)} {unit}); wrote {args.out}/{tuned_name} "
+          f"(use it with --{'vic' if args.controller == 'vic' else 'preview'}-params), "
+          "history.csv, loss.png, heldout.json")
     return 0
 
 
@@ -225,7 +281,28 @@ def register(sub) -> None:
                    help="tune only M_base, C_base, K_base with every adaptation gain 0")
     t.add_argument("--fixed-roads", action="store_true",
                    help="one fixed training set instead of fresh roads every step")
-    t.add_argument("--init", help="VIC parameter JSON to start from (default the untuned VIC)")
+    t.add_argument("--controller", choices=["vic", "preview"], default="vic",
+                   help="what to tune: the VIC (default) or the linear preview law (its 4 "
+                        "state gains and one gain per road sample ahead)")
+    t.add_argument("--preview-horizon", type=nonnegative_float("--preview-horizon"),
+                   default=0.2, metavar="SECONDS",
+                   help="preview horizon of --controller preview, s (a whole number of "
+                        "periods; default 0.2)")
+    t.add_argument("--objective", choices=["relative", "lq"], default="relative",
+                   help="relative: --weights on metrics relative to passive, with the "
+                        "constraints (default); lq: the LQ cost q1 ms(a_s) + q2 ms(defl) + "
+                        "q3 ms(tire) of --lq-weights, no constraints")
+    t.add_argument("--lq-weights", type=nonnegative_float("--lq-weights"), nargs=3,
+                   metavar=("Q1", "Q2", "Q3"), default=None,
+                   help="LQ weights (s^4/m^2, 1/m^2, 1/m^2) of --objective lq; also the "
+                        "design weights of --init lqr / preview-lqr (default the paper's)")
+    t.add_argument("--init", help="start: a VIC parameter JSON (default the untuned VIC); for "
+                   "--controller preview: lqr (the no-preview LQR, every preview gain 0; "
+                   "default), preview-lqr (the analytic design) or a preview parameter JSON")
+    t.add_argument("--time-budget", type=positive_float("--time-budget"), default=None,
+                   metavar="SECONDS", help="stop after the first step / generation / round "
+                   "past this training wall time, s, and write every output as if the run had "
+                   "ended there (default none)")
     t.add_argument("--n-heldout", type=positive_int("--n-heldout"), default=64,
                    help="held-out roads per scenario (default 64)")
     t.add_argument("--heldout-duration", type=positive_float("--heldout-duration"),

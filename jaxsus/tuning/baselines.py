@@ -28,7 +28,8 @@ from .._progress import Progress
 from .._validate import JaxsusError
 from ..controllers import VIC, Preview
 from .loss import Objective
-from .optimise import HeldOut, TuneResult, _check_counts, _scenarios, batched_terms, train_roads
+from .optimise import (HeldOut, TuneResult, _check_counts, _scenarios, batched_terms,
+                       check_time_budget, train_roads)
 from .space import PreviewSpace, VICSpace
 
 RANDOM_TAG = 2  # numpy stream of random search's candidates (training roads use fold_in tags)
@@ -54,14 +55,18 @@ def _roads(seed, k, scenarios, n_roads, n_steps, dt):
 class _Log:
     """History rows, held-out monitoring and the progress bar shared by both baselines."""
 
-    def __init__(self, label, total, held, heldout_every, progress):
+    def __init__(self, label, total, held, heldout_every, progress, time_budget=None):
         self.rows, self.held, self.every = [], held, heldout_every
+        self.budget = time_budget
         self.bar = Progress(total, label, "evaluations", enabled=progress, every_s=5.0)
         self.t0, self.held_s = time.perf_counter(), 0.0
 
-    def add(self, k, evals, road_s, u, terms, last):
+    def add(self, k, evals, road_s, u, terms, last) -> bool:
+        """Log one round; True when the time budget is spent (the caller stops)."""
         row = {"step": k, "evaluations": evals, "road_s": road_s,
                "wall_s": time.perf_counter() - self.t0 - self.held_s, **terms}  # training only
+        spent = self.budget is not None and row["wall_s"] >= self.budget
+        last = last or spent
         note = f"incumbent loss {terms['loss']:.4f}"
         if self.held is not None and ((k + 1) % self.every == 0 or last):
             t = time.perf_counter()
@@ -71,6 +76,7 @@ class _Log:
             note += f", held-out loss {h['loss']:.4f}"
         self.rows.append(row)
         self.bar.update(evals, note)
+        return spent
 
 
 def _terms_row(terms, i) -> dict:
@@ -81,7 +87,8 @@ def random_search(model: Model, road, *, space: VICSpace | None = None,
                   objective: Objective | None = None, n_roads: int = 64, n_steps: int = 10000,
                   evaluations: int = 1000, batch: int = 16, seed: int = 0,
                   heldout: tuple[int, int] | None = None, heldout_every: int = 0,
-                  progress: bool = True, sigma: float = 0.5) -> TuneResult:
+                  progress: bool = True, sigma: float = 0.5,
+                  time_budget: float | None = None) -> TuneResult:
     """Random search in the admissible box of `space` (default: the full VIC space), or
     for a space without a box (a `Preview` law's `PreviewSpace`) normal steps of `sigma`
     (in the space's scaled units) around the start.
@@ -89,8 +96,10 @@ def random_search(model: Model, road, *, space: VICSpace | None = None,
     `evaluations` candidates in rounds of `batch` (the first candidate is the start,
     `model.controller`), each scored on the same `n_roads` x `n_steps` training roads
     of `seed`; the incumbent is the best score. History: one row per round.
+    `time_budget` (s of training wall time): stop after the first round past it.
     """
     scenarios, space, objective = _setup(model, road, space, objective)
+    check_time_budget(time_budget)
     _check_counts(n_roads=(n_roads, 1), n_steps=(n_steps, 2), evaluations=(evaluations, 1),
                   batch=(batch, 1), heldout_every=(heldout_every, 0))
     dt = float(model.dt)
@@ -104,7 +113,7 @@ def random_search(model: Model, road, *, space: VICSpace | None = None,
     u0 = np.asarray(space.from_controller(model.controller))
     if boxed:
         lo, hi = np.asarray(space.lo), np.asarray(space.hi)
-    log = _Log("random search", evaluations, held, heldout_every, progress)
+    log = _Log("random search", evaluations, held, heldout_every, progress, time_budget)
     best_u, best = None, None
     done, k = 0, 0
     try:
@@ -123,7 +132,8 @@ def random_search(model: Model, road, *, space: VICSpace | None = None,
             if best is None or loss[i] < best["loss"]:
                 best_u, best = U[i], _terms_row(terms, i)
             done += m
-            log.add(k, done, done * per_eval, best_u, best, done >= evaluations)
+            if log.add(k, done, done * per_eval, best_u, best, done >= evaluations):
+                break
             k += 1
     finally:
         log.bar.close()
@@ -135,7 +145,8 @@ def cma_es(model: Model, road, *, space: VICSpace | None = None,
            objective: Objective | None = None, n_roads: int = 64, n_steps: int = 10000,
            generations: int = 100, popsize: int | None = None, sigma0: float = 1.0,
            seed: int = 0, fixed_roads: bool = False, heldout: tuple[int, int] | None = None,
-           heldout_every: int = 0, progress: bool = True) -> TuneResult:
+           heldout_every: int = 0, progress: bool = True,
+           time_budget: float | None = None) -> TuneResult:
     """CMA-ES (package `cma`) on the unconstrained vector of `space`, from `model.controller`.
 
     `popsize` candidates per generation (default CMA-ES's 4 + 3 ln(size)), `sigma0` the
@@ -143,6 +154,7 @@ def cma_es(model: Model, road, *, space: VICSpace | None = None,
     scored on the training roads of step k (or step 0 with `fixed_roads`), as `tune`
     draws them. The incumbent is the distribution mean. History: one row per generation
     (the mean's score is that generation's population mean's, not a new simulation).
+    `time_budget` (s of training wall time): stop after the first generation past it.
     """
     try:
         import cma
@@ -150,6 +162,7 @@ def cma_es(model: Model, road, *, space: VICSpace | None = None,
         raise JaxsusError("CMA-ES needs the `cma` package: pip install cma (in a jaxsus "
                           "checkout: pip install -e '.[tune]')") from None
     scenarios, space, objective = _setup(model, road, space, objective)
+    check_time_budget(time_budget)
     _check_counts(n_roads=(n_roads, 1), n_steps=(n_steps, 2), generations=(generations, 1),
                   heldout_every=(heldout_every, 0))
     if popsize is not None:
@@ -166,7 +179,7 @@ def cma_es(model: Model, road, *, space: VICSpace | None = None,
         opts["popsize"] = popsize
     es = cma.CMAEvolutionStrategy(space.from_controller(model.controller), sigma0, opts)
     pop = es.popsize
-    log = _Log("cma-es", generations * pop, held, heldout_every, progress)
+    log = _Log("cma-es", generations * pop, held, heldout_every, progress, time_budget)
     try:
         for g in range(generations):
             U = np.asarray(es.ask())
@@ -175,8 +188,9 @@ def cma_es(model: Model, road, *, space: VICSpace | None = None,
             loss = np.asarray(terms["loss"])
             es.tell(list(U), list(np.where(np.isfinite(loss), loss, NAN_LOSS)))
             mean_terms = {k: float(np.mean(v)) for k, v in terms.items()}
-            log.add(g, (g + 1) * pop, (g + 1) * pop * per_eval, np.asarray(es.mean),
-                    mean_terms, g + 1 == generations)
+            if log.add(g, (g + 1) * pop, (g + 1) * pop * per_eval, np.asarray(es.mean),
+                       mean_terms, g + 1 == generations):
+                break
     finally:
         log.bar.close()
     u = np.asarray(es.mean)

@@ -167,6 +167,11 @@ def _check_counts(**counts) -> None:
             raise JaxsusError(f"{name} must be an integer >= {lo}, got {v!r}")
 
 
+def check_time_budget(time_budget) -> None:
+    if time_budget is not None and not (np.isfinite(time_budget) and time_budget > 0):
+        raise JaxsusError(f"time budget must be > 0 s, got {time_budget}")
+
+
 def _fingerprint(settings: dict) -> str:
     return hashlib.blake2b(json.dumps(settings, sort_keys=True).encode(),
                            digest_size=16).hexdigest()
@@ -202,7 +207,7 @@ def tune(model: Model, road: Road | tuple[Road, ...], *, space: VICSpace | None 
          steps: int = 100, lr: float = 0.05, seed: int = 0, fixed_roads: bool = False,
          checkpoint: str | None = None, checkpoint_every: int = 10, stop_after: int | None = None,
          heldout: tuple[int, int] | None = None, heldout_every: int = 0,
-         progress: bool = True) -> TuneResult:
+         progress: bool = True, time_budget: float | None = None) -> TuneResult:
     """Tune `model.controller` (a `VIC`) on roads of `road` by Adam on its unconstrained vector.
 
     `road` may be a tuple of `Road`s (several classes or speeds): one gain set is trained
@@ -219,6 +224,10 @@ def tune(model: Model, road: Road | tuple[Road, ...], *, space: VICSpace | None 
     current vector on the held-out roads every k steps and at the end (monitoring only:
     nothing is selected on them), into the history as `heldout_*` and on the progress bar.
 
+    `time_budget` (s of training wall time, > 0): stop cleanly after the first step that
+    ends past it (the result and history as if `steps` had been that many; the cosine
+    schedule stays the one of `steps`).
+
     Each history row has `road_s`, the controller road-seconds simulated for training so
     far (the budget unit the baselines are compared in).
 
@@ -231,6 +240,7 @@ def tune(model: Model, road: Road | tuple[Road, ...], *, space: VICSpace | None 
                   checkpoint_every=(checkpoint_every, 1), heldout_every=(heldout_every, 0))
     if not (np.isfinite(lr) and lr > 0):
         raise JaxsusError(f"lr must be > 0, got {lr}")
+    check_time_budget(time_budget)
     if space is None:
         space = (VICSpace.for_vic(model.controller, float(model.vehicle.m_s))
                  if isinstance(model.controller, VIC) else
@@ -285,6 +295,10 @@ def tune(model: Model, road: Road | tuple[Road, ...], *, space: VICSpace | None 
             if checkpoint and ((k + 1) % checkpoint_every == 0 or k + 1 == last):
                 _save(checkpoint, fp, k + 1, u, opt_state, history)
             bar.update(k + 1, note)
+            if time_budget is not None and row["wall_s"] >= time_budget:
+                if checkpoint and (k + 1) % checkpoint_every and k + 1 != last:
+                    _save(checkpoint, fp, k + 1, u, opt_state, history)
+                break
     finally:
         bar.close()
     return TuneResult(vic=space.to_controller(u, model.controller), u=np.asarray(u),

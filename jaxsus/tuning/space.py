@@ -124,7 +124,7 @@ class PreviewSpace(eqx.Module):
 
     K = `scale_K` * u[:4] and K_j = `scale_preview` * u[4:] (SI): the scales make one
     unit of u a comparable change in every gain, so one learning rate serves them all
-    (default: the no-preview LQR's gains, and 1000 N/m per preview sample).
+    (default: the start's own state gains, and 1000 N/m per preview sample).
     """
 
     n: int = eqx.field(static=True)
@@ -134,12 +134,14 @@ class PreviewSpace(eqx.Module):
     @classmethod
     def for_preview(cls, ctrl: Preview, scale_K=None, scale_preview: float = 1000.0
                     ) -> "PreviewSpace":
-        """The space of `ctrl`'s gains; `scale_K` default: |K| of the paper-weight LQR
-        (N/m, N s/m, N/m, N s/m), so that an LQR start is u = +-1 there."""
+        """The space of `ctrl`'s gains; `scale_K` default: |K| of `ctrl` itself (N/m, N s/m,
+        N/m, N s/m; where an entry is 0, that of the paper-weight LQR), so the start is
+        u = +-1 there and a learning rate is a relative change of each gain."""
         if scale_K is None:
             from ..controllers import LQR
 
-            scale_K = np.abs(np.asarray(LQR.design().K, np.float64))
+            own = np.abs(np.asarray(ctrl.K, np.float64))
+            scale_K = np.where(own > 0, own, np.abs(np.asarray(LQR.design().K, np.float64)))
         scale_K = tuple(float(x) for x in np.asarray(scale_K, np.float64))
         if len(scale_K) != 4 or not all(math.isfinite(x) and x > 0 for x in scale_K):
             raise JaxsusError(f"scale_K must be 4 numbers > 0, got {scale_K}")
