@@ -50,9 +50,17 @@ test-min: $(VENV_MIN)/.jaxsus-installed
 	$(VENV_MIN)/bin/python -m pytest -n $(TEST_WORKERS) --dist loadfile -p no:cacheprovider \
 		-W ignore::DeprecationWarning $(MIN_TESTS)
 
-# The API reference, generated from the docstrings (a test checks it is current).
-docs: $(STAMP)
-	$(PY) docs/make_api.py
+# The documentation site: the API reference regenerated from the docstrings, the pages
+# assembled with their generated tables, figures and executed notebooks (docs/build.py),
+# then mkdocs in strict mode (a broken link fails) into site/. Installs its tools into
+# the project's venv.
+DOCS_STAMP := $(VENV)/.jaxsus-docs-installed
+$(DOCS_STAMP): $(STAMP)
+	$(PY) -m pip install -q "mkdocs>=1.6" "mkdocs-material>=9.5" "mkdocs-jupyter>=0.25"
+	touch $@
+
+docs: $(DOCS_STAMP)
+	$(PY) docs/build.py
 
 bench: $(STAMP)
 	$(PY) benchmarks/bench.py

@@ -20,8 +20,8 @@ T13 = {"soa_numba": ("forward_speedup_vs_soa_numba", "forward >= 1.5x SoA numba 
                      "all cores, the peers' six metrics)"),
        "simd_c": ("forward_ratio_vs_simd_c", "forward >= 0.7x SIMD C (float64, all cores, "
                   "the peers' six metrics)")}
-T13_F32 = "float32 >= 1.5x float64 (issue 13)"
-T13_GRAD = "gradient <= 3x forward, all cores, the peers' six metrics (headline K; issue 13)"
+T13_F32 = "float32 >= 1.5x float64"
+T13_GRAD = "gradient <= 3x forward, all cores, the peers' six metrics (headline K)"
 
 
 def _t13_grad_run(g, top, headline_K):
@@ -255,7 +255,7 @@ def _header(R):
                  f"{st['seed']}, dt {st['dt'] * 1e3:g} ms, {cfg['n_roads']} roads x "
                  f"{cfg['n_steps']} steps = {size / M:.2f} M road-steps; {st['contact']} contact, "
                  f"{st['substeps']} RK4 step per period")
-    return Section(f"jaxsus benchmark (issues 4, 13), {R['mode']} mode, {R['date']}", notes=notes)
+    return Section(f"jaxsus benchmark, {R['mode']} mode, {R['date']}", notes=notes)
 
 
 def _headline(R):
@@ -296,7 +296,7 @@ def _headline(R):
         peer = (f"{name} {S['numba_threads']} thr: {q['throughput'] / M:.2f}"
                 if q["ratio"] is not None else q["skipped"])
         which = "six metrics" if "float64_core" in fw[top] else "all metrics"  # older json
-        rows.append((f"forward float64, {_devs(top)}, {which}, vs {name} (issue 13)",
+        rows.append((f"forward float64, {_devs(top)}, {which}, vs {name}",
                      f"{_core(fw[top])['throughput'] / M:.2f}",
                      peer, "" if q["ratio"] is None else f"{q['ratio']:.2f} x",
                      f">= {_g(T[tkey])} x", _status(ok[label])))
@@ -318,7 +318,7 @@ def _headline(R):
                      _status(ratio >= T["float32_speed_ratio"])))
     if T13_F32 in ok:
         worst = min(S["f32_speed_ratio"].items(), key=lambda kv: kv[1])
-        rows.append((f"forward float32 / float64, slowest ({_devs(worst[0])}; issue 13)",
+        rows.append((f"forward float32 / float64, slowest ({_devs(worst[0])})",
                      f"{worst[1]:.2f} x", "", "", f">= {_g(T['float32_speed_ratio_issue13'])} x",
                      _status(ok[T13_F32])))
     rows.append(("float32 vs float64, max rel. metric difference", f"{S['f32_rel_diff']:.1e}", "",
@@ -343,7 +343,7 @@ def _headline(R):
             r = g["grad_over_forward_core"]
             judged = _t13_grad_run(g, top, cfg["grad_headline_K"])
             rows.append((f"  the same, six metrics (metrics=CORE_METRICS), {_devs(g['n_dev'])}"
-                         + ("; issue 13" if judged else ""),
+                         + ("; judged" if judged else ""),
                          f"{g['grad_core']['best_s']:.2f} s",
                          f"forward {g['forward_core']['best_s']:.2f} s", f"{r:.2f} x",
                          f"<= {_g(T['grad_over_forward'])} x" if judged else "",
@@ -381,9 +381,9 @@ def _headline(R):
         notes.append(f"not judged, above {_g(T['grad_over_forward'])} x: the six-metric "
                      "gradient / forward on "
                      + ", ".join(f"{_devs(n)} (remat_segment={k}): {r:.2f} x" for n, k, r in over)
-                     + ". Issue 13 judges its gradient condition as its forward targets, on "
-                     "all cores (docs/performance.md, Update 10)")
-    return Section("Headline figures (targets of issues 4 and 13: measured, not asserted)",
+                     + ". The gradient condition is judged as the forward targets are, on "
+                     "all cores")
+    return Section("Headline figures (targets: measured, not asserted)",
                    ("figure", "jaxsus", "peer (same run)", "ratio", "target", "status"), rows,
                    notes)
 
@@ -457,8 +457,8 @@ def _forward(R):
                  f"{S['speedup_1dev_vs_numba_all_threads']:.2f} x; 1 device vs numba 1 thread "
                  f"{S['speedup_1dev_vs_numba_1thread']:.2f} x")
     if _new_peers(R, top):
-        notes.append("issue-13 peers (one call of each after every numba_batch call, same process):"
-                     " SoA numba = peers_soa.py, prange over blocks of roads, roads innermost, "
+        notes.append("strongest peers (one call of each after every numba_batch call, same "
+                     "process): SoA numba = peers_soa.py, prange over blocks of roads, roads innermost, "
                      "fastmath; SIMD C = peer_simd.c, OpenMP blocks, omp simd over roads, libmvec "
                      "exp/log; both solve the contact by 2 warm-started Newton steps without "
                      "jaxsus's safeguards")
@@ -608,7 +608,7 @@ def sections(R):
     if R["grad"]:
         out.append(_gradient(R))
     out += [_agreement(R), _scaling(R),
-            Section("Targets of issues 4 and 13 (measured, not asserted)", ("target", "status"),
+            Section("Targets (measured, not asserted)", ("target", "status"),
                     [(k, _status(ok)) for k, ok in R["summary"]["targets"].items()])]
     messages = _worker_messages(R)
     if messages:

@@ -172,6 +172,7 @@ def step(model: Model, state: State, z_r, weight=1.0, observers=None, ahead=None
             obs = obs._replace(a_w=a_w)
     y_next = _rk4(model, y, force_at, z_r, stage, W)
     new = State(y=y_next, rest=state.rest, z_r0=state.z_r0, actuator=force_at(model.dt),
-                memory=model.controller.update_memory(state.memory, a_s), contact=carry,
+                memory=model.controller.update_memory(state.memory, a_s, dev, model.dt),
+                contact=carry,
                 observers=tuple(carries))
     return new, obs

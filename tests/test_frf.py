@@ -222,7 +222,7 @@ class _Remembering(jaxsus.AbstractController):
     def init_memory(self, dtype):
         return jnp.zeros((), dtype)
 
-    def update_memory(self, memory, body_acc):
+    def update_memory(self, memory, body_acc, x, dt):
         return body_acc
 
 

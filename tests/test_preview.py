@@ -304,3 +304,58 @@ def test_cli_tunes_a_preview_law_on_the_lq_objective(tmp_path, capsys):
     assert costs["preview_lqr"] < costs["lqr"]  # preview pays on held-out roads
     assert main(["tune", "--objective", "lq", "--out", str(tmp_path / "u")]) == 2
     assert "--objective lq needs --lq-weights" in capsys.readouterr().err
+
+
+# --- the VIC's tracked position reference (docs/model.md section 4.3) ---------------------
+
+def test_tracked_reference_is_the_exact_low_pass_of_the_wheel(iso_c_roads):
+    """z_ref[k+1] = z_ref[k] + (1 - exp(-2 pi f_ref dt)) ((z_u - z_u0)[k] - z_ref[k]),
+    rebuilt from the trajectory's wheel positions; the force then uses x_e = z_s - z_ref."""
+    f_ref = 0.8
+    vic = jaxsus.VIC(reference="tracked", f_ref=f_ref)
+    model = jaxsus.Model(terrain=jaxsus.Rigid(), controller=vic)
+    tr = jaxsus.simulate(model, iso_c_roads[0], trajectory=True).trajectory
+    rest = jaxsus.init_state(model, jnp.zeros(()))
+    z_s0, z_u0 = float(rest.y[0]), float(rest.y[2])
+    z_u = np.asarray(tr.z_u) - z_u0
+    g = 1 - np.exp(-2 * np.pi * f_ref * DT)
+    z_ref = np.zeros_like(z_u)
+    for k in range(1, z_u.size):
+        z_ref[k] = z_ref[k - 1] + g * (z_u[k - 1] - z_ref[k - 1])
+    # the force of each period from the VIC law with that reference, by hand
+    veh = jaxsus.Vehicle()
+    z_s, v_s, v_u = np.asarray(tr.z_s) - z_s0, np.asarray(tr.v_s), np.asarray(tr.v_u)
+    a_prev = np.r_[0.0, np.abs(np.asarray(tr.a_s))[:-1]]
+    x = jaxsus.Deviation(z_s=jnp.asarray(z_s), v_s=jnp.asarray(v_s), z_u=jnp.asarray(z_u),
+                         v_u=jnp.asarray(v_u), z_r=jnp.zeros_like(jnp.asarray(z_s)))
+    absolute = jaxsus.VIC()
+    F_hand = absolute.force(veh, x._replace(z_s=x.z_s - z_ref, z_u=x.z_u - z_ref),
+                            jnp.asarray(a_prev))
+    # x_e = z_s - z_ref while the deflection z_s - z_u is unchanged by the shift
+    np.testing.assert_allclose(np.asarray(tr.F), np.asarray(F_hand), rtol=1e-9, atol=1e-9)
+
+
+def test_tracked_reference_keeps_the_deflection_from_growing_with_the_road():
+    """On a road that rises slowly (a ramp of 0.5 m over 8 s) the absolute reference holds
+    the body down and the suspension deflects by the rise; the tracked one follows."""
+    t = DT * np.arange(8000)
+    road = 0.5 * t / t[-1]
+    defl = {}
+    for ref in ("absolute", "tracked"):
+        m = jaxsus.Model(terrain=jaxsus.Rigid(), controller=jaxsus.VIC(reference=ref))
+        defl[ref] = float(jaxsus.simulate(m, road).metrics.peak_susp_defl)
+    assert defl["tracked"] < 0.2 * defl["absolute"]
+
+
+def test_tracked_reference_round_trips_and_is_tuned():
+    from jaxsus.tuning import VICSpace
+
+    vic = jaxsus.VIC(reference="tracked", f_ref=0.3)
+    back = jaxsus.VIC.from_dict(json.loads(json.dumps(vic.to_dict())))
+    assert back.reference == "tracked" and float(back.f_ref) == 0.3
+    assert "f_ref" in VICSpace.for_vic(vic, 420.0).keys
+    assert "f_ref" not in VICSpace.for_vic(jaxsus.VIC(), 420.0).keys
+    with pytest.raises(jaxsus.JaxsusError, match="reference must be one of"):
+        jaxsus.VIC(reference="relative")
+    with pytest.raises(jaxsus.JaxsusError, match="f_ref"):
+        jaxsus.VIC(reference="tracked", f_ref=0.0)

@@ -193,16 +193,19 @@ def _optax_reference(model, road, *, n_roads, n_steps, steps, lr, seed, progress
                       optax.adam(optax.cosine_decay_schedule(lr, steps, alpha=0.1)))
     u = jnp.asarray(SPACE.from_vic(model.controller))
     state, losses = opt.init(u), []
+
+    @jax.jit  # one compile for every step (the roads are arguments)
+    def value_and_grad(u, roads, passive):
+        def loss(u):
+            m = eqx.tree_at(lambda m: m.controller, model, SPACE.to_vic(u, model.controller))
+            return obj(jaxsus.simulate(m, roads).metrics, passive)
+        return jax.value_and_grad(loss)(u)
+
     for k in range(steps):
         roads = train_roads(seed, k, road, n_roads, n_steps, float(model.dt))
         passive = jaxsus.simulate(eqx.tree_at(lambda m: m.controller, model, jaxsus.Passive()),
                                   roads).metrics
-
-        def loss(u, roads=roads, passive=passive):
-            m = eqx.tree_at(lambda m: m.controller, model, SPACE.to_vic(u, model.controller))
-            return obj(jaxsus.simulate(m, roads).metrics, passive)
-
-        val, g = jax.value_and_grad(loss)(u)
+        val, g = value_and_grad(u, roads, passive)
         upd, state = opt.update(g, state, u)
         u = optax.apply_updates(u, upd)
         losses.append(float(val))

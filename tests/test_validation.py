@@ -68,7 +68,8 @@ def test_vic_json_roundtrip(tmp_path):
     w = jaxsus.VIC.from_json(str(p))
     assert w.to_dict() == v.to_dict()
     assert set(v.to_dict()) == {"M_base", "C_base", "K_base", "alpha", "beta", "gamma", "lambda",
-                                "epsilon", "delta_ref", "a_ref", "M_range", "C_range", "K_range"}
+                                "epsilon", "delta_ref", "a_ref", "M_range", "C_range", "K_range",
+                                "f_ref", "reference"}
 
 
 def test_soil_json(tmp_path):

@@ -94,6 +94,8 @@ def run(args) -> int:
             raise js.JaxsusError(f"--init {args.init} applies to --controller preview; for the "
                                  "VIC give a VIC parameter file")
         vic = js.VIC.from_json(args.init) if args.init else js.VIC()
+        if args.vic_reference is not None:
+            vic = js.VIC.from_dict({**vic.to_dict(), "reference": args.vic_reference})
         space_keys = None
     else:
         n_ahead = horizon_steps(args.preview_horizon, args.dt, name="--preview-horizon")
@@ -281,6 +283,10 @@ def register(sub) -> None:
                    help="tune only M_base, C_base, K_base with every adaptation gain 0")
     t.add_argument("--fixed-roads", action="store_true",
                    help="one fixed training set instead of fresh roads every step")
+    t.add_argument("--vic-reference", choices=["absolute", "tracked"], default=None,
+                   help="the VIC's position reference: absolute (the paper's x_e = z_s - "
+                        "z_s0) or tracked (z_ref a low pass of the wheel, its corner f_ref "
+                        "tuned too); default the --init file's, else absolute")
     t.add_argument("--controller", choices=["vic", "preview"], default="vic",
                    help="what to tune: the VIC (default) or the linear preview law (its 4 "
                         "state gains and one gain per road sample ahead)")

@@ -5,7 +5,8 @@ calls `force(vehicle, x, memory)` with the suspension state as deviations from
 the static equilibrium on the terrain in use (a levelling system removes static
 offsets, docs/model.md section 4); the force is held over the period. After the
 period's body acceleration is known, `update_memory` stores whatever the
-controller needs next period (VIC's unit-delayed |a_s|).
+controller needs next period (VIC's unit-delayed |a_s|, and with a tracked
+reference its low-passed wheel position).
 """
 
 from __future__ import annotations
@@ -55,8 +56,9 @@ class AbstractController(eqx.Module):
         """Controller memory at k = 0 (a pytree)."""
 
     @abc.abstractmethod
-    def update_memory(self, memory, body_acc: Float[Array, ""]):
-        """Memory for the next period given this period's body acceleration a_s, m/s^2."""
+    def update_memory(self, memory, body_acc: Float[Array, ""], x: Deviation, dt):
+        """Memory for the next period given this period's body acceleration a_s (m/s^2),
+        the state `x` the period started from and the period `dt` (s)."""
 
 
 class AbstractMemorylessController(AbstractController):
@@ -65,5 +67,5 @@ class AbstractMemorylessController(AbstractController):
     def init_memory(self, dtype):
         return jnp.zeros((), dtype)  # a placeholder leaf: every controller carries one
 
-    def update_memory(self, memory, body_acc):
+    def update_memory(self, memory, body_acc, x, dt):
         return memory

@@ -109,7 +109,7 @@ class Preview(AbstractController):
     def init_memory(self, dtype):
         return jnp.zeros((), jnp.uint32)  # the period index k
 
-    def update_memory(self, memory, body_acc):
+    def update_memory(self, memory, body_acc, x, dt):
         return memory + jnp.uint32(1)
 
     # --- the parameter file: K, K_preview, dt (s), optionally horizon_s and level_gain ---

@@ -13,6 +13,14 @@ where, with d = |z_s - z_u| and a = |a_s| of the previous period,
     C_d = C_base - lambda (d - delta_ref) + epsilon (a - a_ref)
 
 each clipped to its admissible range.
+
+Position reference (`reference`): "absolute" (default, the paper's) x_e = z_s - z_s0;
+"tracked" x_e = z_s - z_ref, with z_ref a first-order low pass (corner `f_ref` Hz) of
+the wheel's displacement z_u - z_u0, updated once per period by its exact
+discretisation z_ref[k+1] = z_ref[k] + (1 - exp(-2 pi f_ref dt)) ((z_u - z_u0)[k] -
+z_ref[k]), z_ref[0] = 0. On a real road the absolute reference pulls the body towards a
+fixed height in space, so the suspension must absorb the road's slow rise and fall;
+the tracked one follows it (measurable with the suspension's own sensors).
 """
 
 from __future__ import annotations
@@ -30,12 +38,13 @@ from ._base import AbstractController, Deviation
 VIC_KEYS = {"M_base": "M_base", "C_base": "C_base", "K_base": "K_base", "alpha": "alpha",
             "beta": "beta", "gamma": "gamma", "lambda": "lambda_", "epsilon": "epsilon",
             "delta_ref": "delta_ref", "a_ref": "a_ref", "M_range": "M_range",
-            "C_range": "C_range", "K_range": "K_range"}
+            "C_range": "C_range", "K_range": "K_range", "f_ref": "f_ref"}
+REFERENCES = ("absolute", "tracked")  # the "reference" key: x_e's position reference
 # Their units (SI), the same keys.
 VIC_UNITS = {"M_base": "kg", "C_base": "N s/m", "K_base": "N/m", "alpha": "N/m^2",
              "beta": "kg s^2/m", "gamma": "kg/m", "lambda": "N s/m^2", "epsilon": "kg s/m",
              "delta_ref": "m", "a_ref": "m/s^2", "M_range": "kg", "C_range": "N s/m",
-             "K_range": "N/m"}
+             "K_range": "N/m", "f_ref": "Hz"}
 
 
 DEFAULT_M_MAX = 3000.0  # kg: upper end of the default M_range [m_s, 3000]
@@ -54,7 +63,9 @@ class VIC(AbstractController):
     `beta` kg s^2/m, `gamma` kg/m, `lambda_` N s/m^2, `epsilon` kg s/m,
     `delta_ref` m, `a_ref` m/s^2, and the admissible ranges `M_range` (kg, lo > 0;
     default None = `[m_s, 3000]` with the vehicle's own m_s, docs/model.md),
-    `C_range` (N s/m), `K_range` (N/m), each `[lo, hi]` with lo <= hi.
+    `C_range` (N s/m), `K_range` (N/m), each `[lo, hi]` with lo <= hi; `reference`
+    "absolute" (default) or "tracked" (module docstring) and `f_ref` Hz (> 0, default
+    0.5), the tracked reference's corner frequency.
     """
 
     M_base: Float[Array, ""] = eqx.field(converter=jnp.asarray, default=900.0)
@@ -70,15 +81,20 @@ class VIC(AbstractController):
     M_range: Float[Array, "2"] | None = eqx.field(converter=_range, default=None)
     C_range: Float[Array, "2"] = eqx.field(converter=_range, default=(0.0, 8000.0))
     K_range: Float[Array, "2"] = eqx.field(converter=_range, default=(0.0, 30000.0))
+    f_ref: Float[Array, ""] = eqx.field(converter=jnp.asarray, default=0.5)
+    reference: str = eqx.field(static=True, default="absolute")
 
     def __check_init__(self):
+        if self.reference not in REFERENCES:
+            raise JaxsusError(f"vic.reference must be one of {', '.join(REFERENCES)}, got "
+                              f"{self.reference!r}")
         for key, field in VIC_KEYS.items():
             v = getattr(self, field)
             if key.endswith("_range"):
                 if v is None:
                     continue
                 _check_range_pair(key, v, VIC_UNITS[key], positive=(key == "M_range"))
-            elif key in ("M_base",):
+            elif key in ("M_base", "f_ref"):
                 check_positive(f"vic.{key}", v, VIC_UNITS[key])
             elif key in ("delta_ref", "a_ref", "C_base", "K_base"):
                 check_nonnegative(f"vic.{key}", v, VIC_UNITS[key])
@@ -106,15 +122,25 @@ class VIC(AbstractController):
     def force(self, vehicle, x: Deviation, memory):
         defl = x.z_s - x.z_u
         F_e = vehicle.k_s * defl + vehicle.c_s * (x.v_s - x.v_u)
-        M_d, C_d, K_d = self.impedance(jnp.abs(defl), memory, vehicle.m_s)
+        if self.reference == "absolute":
+            a_prev, x_e = memory, x.z_s
+        else:
+            a_prev, z_ref = memory
+            x_e = x.z_s - z_ref
+        M_d, C_d, K_d = self.impedance(jnp.abs(defl), a_prev, vehicle.m_s)
         ratio = vehicle.m_s / M_d
-        return (1.0 - ratio) * F_e - ratio * (C_d * x.v_s + K_d * x.z_s)
+        return (1.0 - ratio) * F_e - ratio * (C_d * x.v_s + K_d * x_e)
 
     def init_memory(self, dtype):
-        return jnp.zeros((), dtype)  # |a_s| before the first period
+        zero = jnp.zeros((), dtype)  # |a_s| before the first period (and z_ref[0], m)
+        return zero if self.reference == "absolute" else (zero, zero)
 
-    def update_memory(self, memory, body_acc):
-        return jnp.abs(body_acc)
+    def update_memory(self, memory, body_acc, x, dt):
+        if self.reference == "absolute":
+            return jnp.abs(body_acc)
+        _, z_ref = memory
+        gain = -jnp.expm1(-2.0 * jnp.pi * self.f_ref * dt)  # 1 - exp(-2 pi f_ref dt)
+        return jnp.abs(body_acc), z_ref + gain * (x.z_u - z_ref)
 
     # --- parameter files -------------------------------------------------
     def to_dict(self) -> dict:
@@ -123,6 +149,7 @@ class VIC(AbstractController):
         for key, field in VIC_KEYS.items():
             v = getattr(self, field)
             out[key] = None if v is None else np.asarray(v).tolist()
+        out["reference"] = self.reference
         return out
 
     @classmethod
@@ -130,11 +157,18 @@ class VIC(AbstractController):
         if not isinstance(d, dict):
             raise JaxsusError(f"{source}: expected a JSON object with keys "
                               f"{', '.join(VIC_KEYS)}")
-        unknown = sorted(set(d) - set(VIC_KEYS))
+        unknown = sorted(set(d) - set(VIC_KEYS) - {"reference"})
         if unknown:
             raise JaxsusError(f"{source}: unknown key(s) {', '.join(unknown)}; "
-                              f"valid keys: {', '.join(VIC_KEYS)}")
+                              f"valid keys: {', '.join(VIC_KEYS)}, reference")
         kwargs = {}
+        d = dict(d)
+        if "reference" in d:
+            ref = d.pop("reference")
+            if ref not in REFERENCES:
+                raise JaxsusError(f"{source}: reference must be one of "
+                                  f"{', '.join(REFERENCES)}, got {ref!r}")
+            kwargs["reference"] = ref
         for key, val in d.items():
             if val is None and key == "M_range":
                 continue  # null: the default [m_s, 3000]

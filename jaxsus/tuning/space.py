@@ -28,6 +28,7 @@ _FIELD = {"lambda": "lambda_"}  # VIC field names where a JSON key is a Python k
 # Upper bounds of the adaptation gains (SI, docs/model.md section 4): 10x the defaults.
 GAIN_BOUNDS = {"alpha": 1e6, "beta": 600.0, "gamma": 2e5, "lambda": 1e6, "epsilon": 3000.0}
 REF_BOUNDS = {"delta_ref": (0.0, 0.05), "a_ref": (0.0, 10.0)}  # m, m/s^2
+F_REF_BOUNDS = (0.01, 5.0)  # Hz: the tracked reference's corner (a jaxsus choice)
 # Keep iterates strictly inside: the sigmoid never reaches 0 or 1, and neither does
 # from_vic's inverse for a value on a bound.
 _EDGE = 1e-6
@@ -64,6 +65,8 @@ class VICSpace(eqx.Module):
             bounds.update({k: (0.0, GAIN_BOUNDS[k]) for k in GAIN_KEYS})
             if refs:
                 bounds.update(REF_BOUNDS)
+        if vic.reference == "tracked":  # the tracked reference's corner is tuned too
+            bounds["f_ref"] = F_REF_BOUNDS
         for k, (lo, hi) in bounds.items():
             if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
                 raise JaxsusError(f"tuning bounds of {k} must be finite with lo < hi, got "
