@@ -460,8 +460,8 @@ def _forward(R):
         notes.append("strongest peers (one call of each after every numba_batch call, same "
                      "process): SoA numba = peers_soa.py, prange over blocks of roads, roads "
                      "innermost, fastmath; SIMD C = peer_simd.c, OpenMP blocks, omp simd over "
-                     "roads, libmvec exp/log; both solve the contact by 2 warm-started Newton steps without "
-                     "jaxsus's safeguards")
+                     "roads, libmvec exp/log; both solve the contact by 2 warm-started Newton "
+                     "steps without jaxsus's safeguards")
     return Section(f"Forward throughput ({cfg['n_roads']} roads x {cfg['n_steps']} steps)",
                    ("run", "best s", "M road-steps/s", "vs numba", "cores busy"), rows, notes)
 
