@@ -359,3 +359,14 @@ def test_tracked_reference_round_trips_and_is_tuned():
         jaxsus.VIC(reference="relative")
     with pytest.raises(jaxsus.JaxsusError, match="f_ref"):
         jaxsus.VIC(reference="tracked", f_ref=0.0)
+
+
+def test_cli_tunes_linear_state_feedback(tmp_path, capsys):
+    out = tmp_path / "lin"
+    assert main(["tune", "--controller", "linear", "--objective", "lq", "--lq-weights",
+                 *map(str, W_LQ), "--terrain", "rigid", "--n-roads", "2", "--duration", "0.5",
+                 "--steps", "2", "--n-heldout", "2", "--heldout-duration", "0.5",
+                 "--heldout-every", "0", "--out", str(out), "--no-progress"]) == 0
+    assert "linear state feedback (the 4 state gains K)" in capsys.readouterr().out
+    c = jaxsus.Preview.from_json(str(out / "linear_tuned.json"))
+    assert c.preview_steps == 0 and np.all(np.isfinite(np.asarray(c.K)))

@@ -98,7 +98,9 @@ def run(args) -> int:
             vic = js.VIC.from_dict({**vic.to_dict(), "reference": args.vic_reference})
         space_keys = None
     else:
-        n_ahead = horizon_steps(args.preview_horizon, args.dt, name="--preview-horizon")
+        # "linear": the 4 state-feedback gains alone, a preview law with no horizon
+        n_ahead = 0 if args.controller == "linear" else horizon_steps(
+            args.preview_horizon, args.dt, name="--preview-horizon")
         design = js.preview_lqr(vehicle, *design_w, horizon=n_ahead * args.dt, dt=args.dt)
         if args.init in (None, "lqr"):  # the no-preview LQR, every preview gain 0
             vic = js.Preview(K=js.LQR.design(vehicle, *design_w).K,
@@ -118,7 +120,8 @@ def run(args) -> int:
         space_keys = ", ".join(space.keys)
     else:
         space = PreviewSpace.for_preview(vic)
-        space_keys = f"K and {vic.preview_steps} preview gains over {vic.horizon_s:g} s"
+        space_keys = (f"K and {vic.preview_steps} preview gains over {vic.horizon_s:g} s"
+                      if vic.preview_steps else "the 4 state gains K")
     n_steps = js.n_steps_for(args.duration, args.dt)
     ck = os.path.join(args.out, "checkpoint.npz")
     if args.method == "gradient":  # what `main` says on Ctrl-C
@@ -137,7 +140,8 @@ def run(args) -> int:
                   heldout_every=args.heldout_every, progress=not args.no_progress,
                   time_budget=args.time_budget)
     unit = {"gradient": "steps", "cma-es": "generations", "random": "rounds"}[args.method]
-    what = "VIC" if args.controller == "vic" else "preview law"
+    what = {"vic": "VIC", "preview": "preview law", "linear": "linear state feedback"}[
+        args.controller]
     print(f"jaxsus tune ({args.method}): {what} ("
           f"{'fixed impedance: ' if args.fixed_impedance else ''}{space_keys}), "
           f"{args.objective} objective, on {args.terrain} ground"
@@ -159,7 +163,7 @@ def run(args) -> int:
                             batch=args.popsize, **common)
     train_s = time.perf_counter() - t0
 
-    tuned_name = "vic_tuned.json" if args.controller == "vic" else "preview_tuned.json"
+    tuned_name = f"{args.controller}_tuned.json"
     with open(ensure_parent(os.path.join(args.out, tuned_name)), "w") as fh:
         json.dump(res.vic.to_dict(), fh, indent=1)
     with open(os.path.join(args.out, "history.csv"), "w", newline="") as fh:
@@ -287,9 +291,11 @@ def register(sub) -> None:
                    help="the VIC's position reference: absolute (the paper's x_e = z_s - "
                         "z_s0) or tracked (z_ref a low pass of the wheel, its corner f_ref "
                         "tuned too); default the --init file's, else absolute")
-    t.add_argument("--controller", choices=["vic", "preview"], default="vic",
-                   help="what to tune: the VIC (default) or the linear preview law (its 4 "
-                        "state gains and one gain per road sample ahead)")
+    t.add_argument("--controller", choices=["vic", "preview", "linear"], default="vic",
+                   help="what to tune: the VIC (default), the linear preview law (its 4 "
+                        "state gains and one gain per road sample ahead) or linear state "
+                        "feedback (the 4 gains u = -K x, started from the LQR; written as a "
+                        "preview parameter file with no preview gains)")
     t.add_argument("--preview-horizon", type=nonnegative_float("--preview-horizon"),
                    default=0.2, metavar="SECONDS",
                    help="preview horizon of --controller preview, s (a whole number of "
