@@ -67,7 +67,8 @@ class Preview(AbstractController):
     K: Float[Array, "4"] = eqx.field(converter=jnp.asarray)
     K_preview: Float[Array, " N"] = eqx.field(converter=jnp.asarray)
     dt: float = eqx.field(static=True, default=1e-3)
-    sigma_p: Float[Array, ""] = eqx.field(converter=jnp.asarray, default=0.0)
+    # static: without noise (the default) the step draws no random numbers at all
+    sigma_p: float = eqx.field(static=True, default=0.0, converter=float)
     noise_seed: int = eqx.field(static=True, default=0)
 
     def __check_init__(self):
@@ -102,8 +103,9 @@ class Preview(AbstractController):
         if ahead is None:
             raise JaxsusError("the Preview controller needs the road ahead: run it through "
                               "jaxsus.simulate (the step serves the window)")
-        key = jax.random.fold_in(jax.random.PRNGKey(self.noise_seed), memory)
-        ahead = ahead + self.sigma_p * jax.random.normal(key, ahead.shape, ahead.dtype)
+        if self.sigma_p > 0:
+            key = jax.random.fold_in(jax.random.PRNGKey(self.noise_seed), memory)
+            ahead = ahead + self.sigma_p * jax.random.normal(key, ahead.shape, ahead.dtype)
         return u - jnp.dot(self.K_preview, ahead - x.z_r)
 
     def init_memory(self, dtype):
