@@ -21,6 +21,21 @@ if _CACHE not in ("", "0"):
     jax.config.update("jax_compilation_cache_dir", _CACHE)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+# The suite's programs are small and compiled once or twice each: a cold run spends most of
+# its time in XLA's compiler, not in the programs. Its LLVM backend optimises less here
+# (about 30 % less compile time); results agree with the optimised build to rounding, and
+# the CLI, benchmarks and experiments keep full optimisation. Only flags the installed
+# jaxlib knows are set (an unknown one aborts the process). JAXSUS_TEST_XLA_OPT=1 keeps
+# XLA's defaults.
+_FAST_COMPILE = {"xla_backend_optimization_level": "0",
+                 "xla_llvm_disable_expensive_passes": "true"}
+if os.environ.get("JAXSUS_TEST_XLA_OPT", "0") in ("", "0"):
+    from jaxsus._process import _jaxlib_knows
+
+    _flags = os.environ.get("XLA_FLAGS", "")
+    _extra = [f"--{k}={v}" for k, v in _FAST_COMPILE.items()
+              if k not in _flags and _jaxlib_knows(k)]
+    os.environ["XLA_FLAGS"] = " ".join([_flags, *_extra]).strip()  # the subprocesses too
 # Two CPU devices for the whole suite, as the CLI sets up: batches take the sharded
 # path (test_sharding.py compares it with the unsharded one).
 jaxsus.use_host_devices(2)
@@ -69,3 +84,33 @@ def _drop_compiled_programs_near_the_map_limit(request):
             fh.write(f"{os.getpid()} {request.module.__name__} {n}\n")
     if n > MAX_MAPS:
         jax.clear_caches()
+
+
+# Diagnostics: JAXSUS_TEST_COMPILE_LOG=FILE appends, per test phase, the time XLA spent
+# compiling and tracing (JAX's monitoring events), to find where a cold run's time goes.
+_COMPILE_LOG = os.environ.get("JAXSUS_TEST_COMPILE_LOG")
+if _COMPILE_LOG:
+    import collections
+
+    _durations = collections.Counter()
+    _counts = collections.Counter()
+
+    def _listen(name, secs, **_):
+        _durations[name] += secs
+        _counts[name] += 1
+
+    jax.monitoring.register_event_duration_secs_listener(_listen)
+
+    @pytest.hookimpl(wrapper=True)
+    def pytest_runtest_protocol(item, nextitem):
+        _durations.clear()
+        _counts.clear()
+        try:
+            return (yield)
+        finally:
+            with open(_COMPILE_LOG, "a") as fh:
+                comp = _durations["/jax/core/compile/backend_compile_duration"]
+                n = _counts["/jax/core/compile/backend_compile_duration"]
+                trace = (_durations["/jax/core/compile/jaxpr_trace_duration"]
+                         + _durations["/jax/core/compile/jaxpr_to_mlir_module_duration"])
+                fh.write(f"{item.nodeid}\t{n}\t{comp:.3f}\t{trace:.3f}\n")

@@ -286,9 +286,10 @@ def test_derivatives_of_the_blocked_forward_go_through_one_plain_scan(iso_c_road
     ref = run(c0)
     out, tan = jax.jit(lambda c, t: jax.jvp(run, (c,), (t,)))(c0, t0)
     for k in ref.metrics.names:  # rounding: XLA fuses the jvp program differently (the Wk
-        # high pass amplifies it to ~4e-14 in the comfort metrics)
+        # high pass amplifies it to ~4e-14 in the comfort metrics, ~2e-13 in the suite's
+        # less-optimised compile, tests/conftest.py)
         np.testing.assert_allclose(np.asarray(getattr(out.metrics, k)),
-                                   np.asarray(getattr(ref.metrics, k)), rtol=2e-13)
+                                   np.asarray(getattr(ref.metrics, k)), rtol=5e-13)
     for x, y in zip(jax.tree.leaves(out.trajectory), jax.tree.leaves(ref.trajectory),
                     strict=True):
         assert x.shape == y.shape == roads.shape  # under jit(vmap): see _blocks_forward_jvp

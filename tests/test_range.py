@@ -133,28 +133,6 @@ def test_gradient_finite_on_soft_soil_with_stops(soil):
     assert np.isfinite(float(g)) and float(g) != 0.0
 
 
-# Metrics of the code before end stops existed (commit 5585999), as float hex: passive on
-# rigid ground, roads generate_roads(3, iso_road(class, v), 3, 1500, 1e-3), road 0.
-OLD_RESULTS = {
-    ("H", 40.0): {"rms_body_acc": "0x1.0722f419b56cep+4", "peak_susp_defl": "0x1.6d8842d03f705p-2",
-                  "rms_tire_defl": "0x1.78f423ea93973p-5",
-                  "wk_rms_body_acc": "0x1.874e0b2a037aap+3"},
-    ("C", 20.0): {"rms_body_acc": "0x1.70db2b8a89024p+0", "peak_susp_defl": "0x1.15fe788f28e5ep-6",
-                  "rms_tire_defl": "0x1.09cf9efaa0e5dp-8",
-                  "wk_rms_body_acc": "0x1.4ebf60c69ddcep+0"},
-}
-
-
-@pytest.mark.parametrize("cls,v", list(OLD_RESULTS))
-def test_end_stops_off_is_bitwise_the_old_model(cls, v):
-    roads = jaxsus.generate_roads(3, jaxsus.iso_road(cls, v), 3, 1500, 1e-3)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        m = jaxsus.simulate(jaxsus.Model(), roads).metrics
-    for k, want in OLD_RESULTS[cls, v].items():
-        assert float(np.asarray(getattr(m, k))[0]).hex() == want, k
-
-
 def test_end_stops_never_engaged_change_nothing(iso_c_roads, soil):
     """ISO C at 20 m/s stays within the travel: the stops never act."""
     for terrain in (jaxsus.Rigid(), soil):

@@ -30,6 +30,10 @@ from .numbers import PAPER_MEAN_POWER_W, PAPER_PEAK_SUSP_DEFL_BOUND_M, PAPER_REL
 CONTROLLER_ORDER = ("passive", "lqr", "vic")
 DEFAULT_N_ROADS = 16
 DEFAULT_DURATION = 10.0  # s
+# Up to this many road samples (n_roads x n_steps; 10 MB of history per signal in float64)
+# the batch keeps every road's time history and one program runs per model (compilation
+# is most of a small comparison's time); beyond it, road 0 is simulated again on its own.
+ONE_PROGRAM_SAMPLES = 1_250_000
 
 
 def run_compare(*, n_roads: int = DEFAULT_N_ROADS, duration: float = DEFAULT_DURATION,
@@ -63,11 +67,17 @@ def run_compare(*, n_roads: int = DEFAULT_N_ROADS, duration: float = DEFAULT_DUR
                   file=sys.stderr, flush=True)
         model = Model(vehicle=vehicle, terrain=Rigid() if terr == "rigid" else soil,
                       controller=controllers[name], dt=dt, actuator=actuator)
-        out["metrics"].setdefault(terr, {})[name] = simulate(
-            model, roads, range_warning=False).metrics.as_dict()
-        one = simulate(model, roads[0], trajectory=True, range_warning=False)  # plotted road
-        out["traj"].setdefault(terr, {})[name] = jax.tree.map(np.asarray, one.trajectory)
-        out["t"] = np.asarray(one.t)
+        if n_roads * n_steps <= ONE_PROGRAM_SAMPLES:
+            # one compiled program: the batch keeps every road's history, road 0 is plotted
+            res = simulate(model, roads, trajectory=True, range_warning=False)
+            traj = jax.tree.map(lambda x: np.asarray(x[0]), res.trajectory)
+        else:  # the batch without histories, then the plotted road alone
+            res = simulate(model, roads, range_warning=False)
+            traj = jax.tree.map(np.asarray, simulate(model, roads[0], trajectory=True,
+                                                     range_warning=False).trajectory)
+        out["metrics"].setdefault(terr, {})[name] = res.metrics.as_dict()
+        out["traj"].setdefault(terr, {})[name] = traj
+        out["t"] = np.asarray(res.t)
     # the model's range: one warning for all six runs together
     warn_if_out_of_range({k: np.concatenate([out["metrics"][t][c][k] for t, c in jobs])
                           for k in RANGE_METRICS}, vehicle, what="road run")
