@@ -63,6 +63,7 @@ from .controllers import (
     Deviation as Deviation,
     LQR as LQR,
     LQRDesign as LQRDesign,
+    MLP as MLP,
     PAPER_WEIGHTS as PAPER_WEIGHTS,
     Passive as Passive,
     Preview as Preview,

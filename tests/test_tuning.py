@@ -81,10 +81,29 @@ def test_loss_terms_against_a_direct_computation(setup):
     p = {k: np.asarray(getattr(passive, k)) for k in jaxsus.METRIC_NAMES}
     J = [np.mean(a[k] / p[k]) for k in ("rms_body_acc", "rms_susp_defl", "rms_tire_defl")]
     P = np.mean(a["mean_abs_power"])
-    expected = (J[0] + 0.5 * J[1] + 0.25 * J[2] + 2.0 * P / 100.0
-                + 7.0 * max(np.max(a["peak_susp_defl"]) / 0.01 - 1, 0) ** 2
-                + 7.0 * max(J[2] - 1, 0) ** 2 + 7.0 * max(P / 10.0 - 1, 0) ** 2)
+    se = lambda x: np.std(x, ddof=1) / np.sqrt(len(x))  # noqa: E731
+    # the constraint values: the rattle on the max, the means with 2 standard errors spare
+    g = [np.max(a["peak_susp_defl"]) / 0.01 - 1,
+         J[2] + 2.0 * se(a["rms_tire_defl"] / p["rms_tire_defl"]) - 1,
+         (P + 2.0 * se(a["mean_abs_power"])) / 10.0 - 1]
+    base = J[0] + 0.5 * J[1] + 0.25 * J[2] + 2.0 * P / 100.0
+    # lambda = 0: the fixed quadratic penalty mu relu(g)^2
+    expected = base + sum(7.0 * max(gi, 0) ** 2 for gi in g)
     assert float(obj(m, passive)) == pytest.approx(expected, rel=1e-13)
+    # with multipliers: Powell-Hestenes-Rockafellar, (relu(l + 2 mu g)^2 - l^2) / (4 mu)
+    lam = np.array([0.3, 5.0, 0.2])
+    expected = base + sum((max(li + 14.0 * gi, 0) ** 2 - li ** 2) / 28.0
+                          for gi, li in zip(g, lam))
+    assert float(obj(m, passive, jnp.asarray(lam))) == pytest.approx(expected, rel=1e-13)
+    t = obj.terms(m, passive)
+    np.testing.assert_allclose([float(t[f"g_{c}"]) for c in ("rattle", "road_holding",
+                                                             "power")], g, rtol=1e-13)
+    # the multiplier update: relu(lambda + dual_step g)
+    np.testing.assert_allclose(np.asarray(obj.update_multipliers(lam, t)),
+                               np.maximum(lam + obj.dual_step * np.asarray(g), 0), rtol=1e-13)
+    # the fixed penalty never moves its multipliers
+    fixed = Objective(w_acc=1.0, rattle=0.01, constraints="penalty")
+    assert np.all(np.asarray(fixed.update_multipliers(lam, t)) == lam)
 
 
 def test_loss_gradient_against_central_differences(setup):
@@ -135,22 +154,39 @@ def _vic_model():
     return jaxsus.Model(terrain=jaxsus.get_soil(), controller=jaxsus.VIC())
 
 
-def _heldout_loss(model, vic, roads, obj):
+def _heldout_terms(model, vic, roads, obj, lam=None):
     passive = jaxsus.simulate(eqx.tree_at(lambda m: m.controller, model, jaxsus.Passive()),
                               roads).metrics
     m = jaxsus.simulate(eqx.tree_at(lambda m: m.controller, model, vic), roads).metrics
-    return float(obj(m, passive))
+    return {k: float(v) for k, v in obj.terms(m, passive, lam).items()}
+
+
+def _heldout_loss(model, vic, roads, obj, lam=None):
+    return _heldout_terms(model, vic, roads, obj, lam)["loss"]
+
+
+def _multiplier_update(lam, g, dual_step=20.0):
+    """The documented multiplier update, written out: lambda <- max(0, lambda + step g),
+    g the (rattle, road holding, power) constraint values; power inactive without a budget."""
+    new = np.maximum(np.asarray(lam) + dual_step * np.asarray(g), 0.0)
+    new[2] = 0.0
+    return new
 
 
 def test_a_short_run_lowers_the_heldout_loss():
     from jaxsus.tuning import heldout_roads, tune
 
     model, road = _vic_model(), jaxsus.iso_road("C", 20.0)
-    res = tune(model, road, n_roads=8, n_steps=1000, steps=10, lr=0.05, seed=0,
+    # No constraint margin: on 8 roads of 1 s the untuned VIC's tire deflection is 99.7 %
+    # of passive with a standard error of 2.6 %, so the default 2-standard-error margin
+    # binds and the first steps rightly buy road holding with comfort; this test is about
+    # the comfort gradient with the constraints inactive.
+    obj = Objective(margin_se=0.0)
+    res = tune(model, road, objective=obj, n_roads=8, n_steps=1000, steps=10, lr=0.05, seed=0,
                progress=False)
     held = heldout_roads(0, road, 16, 1000, 1e-3)
-    before = _heldout_loss(model, model.controller, held, Objective())
-    after = _heldout_loss(model, res.vic, held, Objective())
+    before = _heldout_loss(model, model.controller, held, obj)
+    after = _heldout_loss(model, res.vic, held, obj)
     # Measured 0.649 -> 0.584. That the drop is learnt, not luck of the roads: on each of
     # the 16 held-out roads the RMS body acceleration relative to passive falls (measured
     # by 0.045 to 0.09, mean 0.067), a paired t of 17 (mean over its standard error).
@@ -195,19 +231,23 @@ def _optax_reference(model, road, *, n_roads, n_steps, steps, lr, seed, progress
     state, losses = opt.init(u), []
 
     @jax.jit  # one compile for every step (the roads are arguments)
-    def value_and_grad(u, roads, passive):
+    def value_and_grad(u, roads, passive, lam):
         def loss(u):
             m = eqx.tree_at(lambda m: m.controller, model, SPACE.to_vic(u, model.controller))
-            return obj(jaxsus.simulate(m, roads).metrics, passive)
-        return jax.value_and_grad(loss)(u)
+            t = obj.terms(jaxsus.simulate(m, roads).metrics, passive, lam)
+            return t["loss"], jnp.stack([t["g_rattle"], t["g_road_holding"], t["g_power"]])
+        return jax.value_and_grad(loss, has_aux=True)(u)
+
+    lam = np.zeros(3)
 
     for k in range(steps):
         roads = train_roads(seed, k, road, n_roads, n_steps, float(model.dt))
         passive = jaxsus.simulate(eqx.tree_at(lambda m: m.controller, model, jaxsus.Passive()),
                                   roads).metrics
-        val, g = value_and_grad(u, roads, passive)
+        (val, cons), g = value_and_grad(u, roads, passive, jnp.asarray(lam))
         upd, state = opt.update(g, state, u)
         u = optax.apply_updates(u, upd)
+        lam = _multiplier_update(lam, np.asarray(cons))
         losses.append(float(val))
     return np.asarray(u), losses
 
@@ -289,14 +329,20 @@ def test_cma_es_is_the_cma_package_on_the_simulated_loss():
     # The reference: the cma package itself (seed + 1: cma reads seed 0 as "the clock"),
     # told each candidate's loss computed here by `simulate` on that generation's training
     # roads. CMA-ES ranks candidates, so equal losses to round-off give the same means.
+    # The multipliers are updated after each generation from its mean constraint values.
     es = cma.CMAEvolutionStrategy(SPACE.from_vic(model.controller), 1.0,
                                   {"seed": 6, "verbose": -9, "maxiter": 3, "popsize": 4})
+    lam = np.zeros(3)
     for g in range(3):
         U = np.asarray(es.ask())
         roads = train_roads(5, g, road, 2, 200, 1e-3)
-        losses = [_heldout_loss(model, SPACE.to_vic(jnp.asarray(u), VIC), roads, Objective())
-                  for u in U]
+        terms = [_heldout_terms(model, SPACE.to_vic(jnp.asarray(u), VIC), roads, Objective(),
+                                jnp.asarray(lam)) for u in U]
+        losses = [t["loss"] for t in terms]
         es.tell(list(U), losses)
+        assert a.history[g]["lambda_road_holding"] == pytest.approx(lam[1], rel=1e-10, abs=1e-12)
+        lam = _multiplier_update(lam, [np.mean([t[f"g_{c}"] for t in terms])
+                                       for c in ("rattle", "road_holding", "power")])
         # a history row scores the generation: its population's mean loss
         assert a.history[g]["loss"] == pytest.approx(np.mean(losses), rel=1e-10), g
     np.testing.assert_allclose(a.u, np.asarray(es.mean), rtol=1e-10, atol=1e-12)

@@ -8,12 +8,21 @@ population (candidates x roads, passive once).
 
 - `random_search`: candidates uniform in the admissible box (the start
   included), all scored on one fixed training set so that scores are
-  comparable; the incumbent is the best score so far.
+  comparable; the incumbent is the best score so far. With the augmented
+  Lagrangian (`Objective(constraints="lagrangian")`, the default) the best is
+  chosen by the feasibility rule instead: a candidate that meets every
+  constraint beats one that does not, feasible ones compare by their objective,
+  infeasible ones by their total violation (a fixed set of candidates has no
+  multipliers to update; this rule is the exact-constraint counterpart).
 - `cma_es`: CMA-ES (the maintained `cma` package, an optional dependency:
   `pip install cma`, or `pip install -e ".[tune]"` in a checkout) on the
   unconstrained vector, a fresh road set per generation shared by its
   population (noisy, as the gradient's steps are); the incumbent is the
-  distribution mean.
+  distribution mean. The multipliers of the augmented Lagrangian are updated
+  after each generation from its population's mean constraint values.
+  Spaces of over `CMA_DIAGONAL_ABOVE` parameters (an MLP policy) use the
+  diagonal (separable) CMA-ES: a full covariance of that size costs more
+  than the simulations.
 """
 
 from __future__ import annotations
@@ -26,26 +35,33 @@ import numpy as np
 from .._model import Model
 from .._progress import Progress
 from .._validate import JaxsusError
-from ..controllers import VIC, Preview
-from .loss import Objective
+from .loss import CONSTRAINTS, Objective
 from .optimise import (HeldOut, TuneResult, _check_counts, _scenarios, batched_terms,
-                       check_time_budget, train_roads)
-from .space import PreviewSpace, VICSpace
+                       check_time_budget, finish, train_roads)
+from .space import SkyhookSpace, VICSpace, default_space
 
 RANDOM_TAG = 2  # numpy stream of random search's candidates (training roads use fold_in tags)
 NAN_LOSS = 1e3  # score of a candidate whose simulation diverged (CMA-ES needs a number)
+CMA_DIAGONAL_ABOVE = 500  # parameters: beyond this CMA-ES adapts a diagonal covariance
 
 
 def _setup(model, road, space, objective):
     scenarios = _scenarios(road)
-    if not isinstance(model.controller, (VIC, Preview)):
-        raise JaxsusError("the tuning baselines need a model whose controller is a VIC or a "
-                          "Preview law")
     if space is None:
-        space = (VICSpace.for_vic(model.controller, float(model.vehicle.m_s))
-                 if isinstance(model.controller, VIC) else
-                 PreviewSpace.for_preview(model.controller))
+        space = default_space(model)
     return scenarios, space, Objective() if objective is None else objective
+
+
+def _rank_key(objective, terms):
+    """Per candidate: the score random search minimises. The loss itself, or with the
+    augmented Lagrangian the feasibility rule as one number: the objective when every
+    constraint holds, else 1e6 plus the total violation."""
+    loss = np.where(np.isfinite(terms["loss"]), np.asarray(terms["loss"]), np.inf)
+    if getattr(objective, "constraints", "penalty") != "lagrangian":
+        return loss
+    viol = np.asarray(objective.violation(terms))
+    key = np.where(viol > 0, 1e6 + viol, np.asarray(terms["objective"]))
+    return np.where(np.isfinite(loss), key, np.inf)
 
 
 def _roads(seed, k, scenarios, n_roads, n_steps, dt):
@@ -68,7 +84,7 @@ class _Log:
         spent = self.budget is not None and row["wall_s"] >= self.budget
         last = last or spent
         note = f"incumbent loss {terms['loss']:.4f}"
-        if self.held is not None and ((k + 1) % self.every == 0 or last):
+        if self.held is not None and self.every and ((k + 1) % self.every == 0 or last):
             t = time.perf_counter()
             h = self.held(u)
             self.held_s += time.perf_counter() - t
@@ -95,7 +111,8 @@ def random_search(model: Model, road, *, space: VICSpace | None = None,
 
     `evaluations` candidates in rounds of `batch` (the first candidate is the start,
     `model.controller`), each scored on the same `n_roads` x `n_steps` training roads
-    of `seed`; the incumbent is the best score. History: one row per round.
+    of `seed`; the incumbent is the best score (with the augmented Lagrangian: the
+    feasibility rule of the module docstring). History: one row per round.
     `time_budget` (s of training wall time): stop after the first round past it.
     """
     scenarios, space, objective = _setup(model, road, space, objective)
@@ -107,14 +124,15 @@ def random_search(model: Model, road, *, space: VICSpace | None = None,
     roads = _roads(seed, 0, scenarios, n_roads, n_steps, dt)
     per_eval = len(scenarios) * n_roads * n_steps * dt
     held = (HeldOut(model, scenarios, space, objective, seed, *heldout)
-            if heldout is not None and heldout_every > 0 else None)
+            if heldout is not None else None)
     rng = np.random.default_rng([seed, RANDOM_TAG])
-    boxed = isinstance(space, VICSpace)  # a box to draw from; else around the start
+    boxed = isinstance(space, (VICSpace, SkyhookSpace))  # a box to draw from; else around
+    # the start
     u0 = np.asarray(space.from_controller(model.controller))
     if boxed:
         lo, hi = np.asarray(space.lo), np.asarray(space.hi)
     log = _Log("random search", evaluations, held, heldout_every, progress, time_budget)
-    best_u, best = None, None
+    best_u, best, best_key = None, None, np.inf
     done, k = 0, 0
     try:
         while done < evaluations:
@@ -127,18 +145,18 @@ def random_search(model: Model, road, *, space: VICSpace | None = None,
             if done == 0:
                 U[0] = u0
             terms = f(jnp.asarray(U), roads)
-            loss = np.where(np.isfinite(terms["loss"]), np.asarray(terms["loss"]), np.inf)
-            i = int(np.argmin(loss))
-            if best is None or loss[i] < best["loss"]:
-                best_u, best = U[i], _terms_row(terms, i)
+            key = _rank_key(objective, terms)
+            i = int(np.argmin(key))
+            if best is None or key[i] < best_key:
+                best_u, best, best_key = U[i], _terms_row(terms, i), key[i]
             done += m
             if log.add(k, done, done * per_eval, best_u, best, done >= evaluations):
                 break
             k += 1
     finally:
         log.bar.close()
-    return TuneResult(vic=space.to_controller(jnp.asarray(best_u), model.controller), u=best_u,
-                      history=log.rows)
+    return finish(TuneResult(vic=space.to_controller(jnp.asarray(best_u), model.controller),
+                             u=best_u, history=log.rows), held, objective)
 
 
 def cma_es(model: Model, road, *, space: VICSpace | None = None,
@@ -154,6 +172,9 @@ def cma_es(model: Model, road, *, space: VICSpace | None = None,
     scored on the training roads of step k (or step 0 with `fixed_roads`), as `tune`
     draws them. The incumbent is the distribution mean. History: one row per generation
     (the mean's score is that generation's population mean's, not a new simulation).
+    The augmented Lagrangian's multipliers are updated after each generation from the
+    population's mean constraint values (`lambda_*` in the history: those it was scored
+    with). Above `CMA_DIAGONAL_ABOVE` parameters the covariance is diagonal.
     `time_budget` (s of training wall time): stop after the first generation past it.
     """
     try:
@@ -173,26 +194,31 @@ def cma_es(model: Model, road, *, space: VICSpace | None = None,
     f = batched_terms(space, objective, model)
     per_eval = len(scenarios) * n_roads * n_steps * dt
     held = (HeldOut(model, scenarios, space, objective, seed, *heldout)
-            if heldout is not None and heldout_every > 0 else None)
+            if heldout is not None else None)
     opts = {"seed": seed + 1, "verbose": -9, "maxiter": generations}  # cma: seed 0 = clock
     if popsize is not None:
         opts["popsize"] = popsize
+    if space.size > CMA_DIAGONAL_ABOVE:
+        opts["CMA_diagonal"] = True
     es = cma.CMAEvolutionStrategy(space.from_controller(model.controller), sigma0, opts)
     pop = es.popsize
     log = _Log("cma-es", generations * pop, held, heldout_every, progress, time_budget)
+    lam = np.zeros(len(CONSTRAINTS))
     try:
         for g in range(generations):
             U = np.asarray(es.ask())
             terms = f(jnp.asarray(U), _roads(seed, 0 if fixed_roads else g, scenarios, n_roads,
-                                             n_steps, dt))
+                                             n_steps, dt), lam)
             loss = np.asarray(terms["loss"])
             es.tell(list(U), list(np.where(np.isfinite(loss), loss, NAN_LOSS)))
             mean_terms = {k: float(np.mean(v)) for k, v in terms.items()}
+            mean_terms.update({f"lambda_{c}": float(x) for c, x in zip(CONSTRAINTS, lam)})
+            lam = np.asarray(objective.update_multipliers(lam, mean_terms))
             if log.add(g, (g + 1) * pop, (g + 1) * pop * per_eval, np.asarray(es.mean),
                        mean_terms, g + 1 == generations):
                 break
     finally:
         log.bar.close()
     u = np.asarray(es.mean)
-    return TuneResult(vic=space.to_controller(jnp.asarray(u), model.controller), u=u,
-                      history=log.rows)
+    return finish(TuneResult(vic=space.to_controller(jnp.asarray(u), model.controller), u=u,
+                             history=log.rows, multipliers=lam), held, objective)

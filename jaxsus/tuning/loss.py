@@ -8,13 +8,25 @@ J_x the mean over roads of the per-road ratio of RMS metric x to the passive
 suspension on the same road (J_wk: the ISO 2631-1 Wk-weighted RMS body
 acceleration, docs/model.md section 9; its term is left out when w_wk = 0, so
 the loss is then exactly the four-weight one), P the mean |power| in W (passive has none, so it
-is scaled by `POWER_REF_W`). Constraints enter as quadratic penalties
-mu relu(g)^2 on the relative violation g:
+is scaled by `POWER_REF_W`). The constraints, each as a relative value g <= 0:
 
 - rattle space: the largest peak suspension deflection over the roads (every
-  road, the true max, not a surrogate) within `rattle` m;
-- road holding: J_tire <= 1 (on average over the roads);
-- optional power budget: P <= `power_budget` W (on average).
+  road, the true max, not a surrogate) within `rattle` m: g = peak / rattle - 1;
+- road holding: J_tire <= 1 on average over the roads, held with a margin of
+  `margin_se` standard errors of that mean (its spread over the training roads,
+  so the margin shrinks as the batch grows): g = J_tire + z SE(J_tire) - 1;
+- optional power budget: P <= `power_budget` W, with the same margin.
+
+They enter by an augmented Lagrangian (Powell-Hestenes-Rockafellar form for
+inequalities) with multipliers lambda >= 0 and penalty mu:
+
+    (1 / (4 mu)) (relu(lambda + 2 mu g)^2 - lambda^2),
+
+which is mu relu(g)^2 (the fixed quadratic penalty) at lambda = 0. The tuning loop
+updates lambda <- relu(lambda + `dual_step` g) after every step (`update_multipliers`),
+so that a constraint that binds is held at g = 0 (on the training roads' average, up
+to the margin) instead of being violated by lambda* / (2 mu) as under a fixed penalty.
+`constraints="penalty"` keeps every multiplier 0: the fixed penalty.
 """
 
 from __future__ import annotations
@@ -30,6 +42,12 @@ from .._validate import JaxsusError
 POWER_REF_W = 100.0  # W: scale of the power term (passive uses none)
 DEFAULT_RATTLE = 0.075  # m (docs/model.md section 12.3)
 DEFAULT_PENALTY = 100.0  # mu: a 10 % violation costs as much as 1 unit of relative RMS
+DEFAULT_MARGIN_SE = 2.0  # standard errors: a mean constraint met at its bound holds on
+# as many held-out roads with probability ~98 % (one-sided normal)
+DEFAULT_DUAL_STEP = 20.0  # lambda per unit of g and step: a tenth of the classical 2 mu,
+# because each step measures g on fresh (noisy) roads
+CONSTRAINTS = ("rattle", "road_holding", "power")  # the multipliers' order
+CONSTRAINT_METHODS = ("lagrangian", "penalty")
 
 
 class Objective(eqx.Module):
@@ -38,7 +56,10 @@ class Objective(eqx.Module):
     **Fields:** `w_acc`, `w_defl`, `w_tire`, `w_power`, `w_wk` (>= 0, not all 0; default
     comfort only: 1, 0, 0, 0, 0; `w_wk` weighs the relative Wk-weighted RMS body acceleration
     of ISO 2631-1); `rattle` m (> 0, default 0.075); `road_holding` (keep J_tire <= 1,
-    default True); `power_budget` W (> 0) or None; `penalty` mu (> 0).
+    default True); `power_budget` W (> 0) or None; `penalty` mu (> 0); `constraints`
+    "lagrangian" (multipliers updated by the tuner, default) or "penalty" (the fixed
+    quadratic penalty); `margin_se` z (>= 0, default 2): the mean constraints are held
+    with z standard errors to spare; `dual_step` (> 0): the multiplier update's step.
     """
 
     w_acc: float = eqx.field(static=True, default=1.0)
@@ -50,6 +71,9 @@ class Objective(eqx.Module):
     road_holding: bool = eqx.field(static=True, default=True)
     power_budget: float | None = eqx.field(static=True, default=None)
     penalty: float = eqx.field(static=True, default=DEFAULT_PENALTY)
+    constraints: str = eqx.field(static=True, default="lagrangian")
+    margin_se: float = eqx.field(static=True, default=DEFAULT_MARGIN_SE)
+    dual_step: float = eqx.field(static=True, default=DEFAULT_DUAL_STEP)
 
     def __check_init__(self):
         ws = (self.w_acc, self.w_defl, self.w_tire, self.w_power, self.w_wk)
@@ -65,6 +89,14 @@ class Objective(eqx.Module):
             raise JaxsusError(f"power budget must be > 0 W, got {self.power_budget}")
         if not (math.isfinite(self.penalty) and self.penalty > 0):
             raise JaxsusError(f"penalty must be > 0, got {self.penalty}")
+        if self.constraints not in CONSTRAINT_METHODS:
+            raise JaxsusError(f"constraints must be one of {', '.join(CONSTRAINT_METHODS)}, "
+                              f"got {self.constraints!r}")
+        if not (math.isfinite(self.margin_se) and self.margin_se >= 0):
+            raise JaxsusError(f"constraint margin must be >= 0 standard errors, got "
+                              f"{self.margin_se}")
+        if not (math.isfinite(self.dual_step) and self.dual_step > 0):
+            raise JaxsusError(f"dual_step must be > 0, got {self.dual_step}")
 
     def metric_names(self) -> tuple[tuple[str, ...], tuple[str, ...]]:
         """The metrics `terms` reads: `(the controller's, passive's)`, for `simulate`'s
@@ -76,11 +108,23 @@ class Objective(eqx.Module):
         return (rel + ("peak_susp_defl", "mean_abs_power", "liftoff_fraction",
                        "end_stop_fraction") + wk, rel + wk)
 
-    def terms(self, metrics: Metrics, passive: Metrics) -> dict:
+    def terms(self, metrics: Metrics, passive: Metrics, multipliers=None) -> dict:
         """Every term of the loss (dimensionless) and the quantities behind the constraints,
         from per-road metrics of the controller and of passive on the same roads (at least
-        `metric_names()`; `rel_wk_rms_body_acc` only where both have the Wk metric)."""
+        `metric_names()`; `rel_wk_rms_body_acc` only where both have the Wk metric).
+        `multipliers`: lambda, shape (3,) in `CONSTRAINTS` order (default 0: the fixed
+        penalty). `g_*` are the constraint values (with the margin), `penalty_*` their
+        augmented-Lagrangian terms."""
         rel = lambda k: jnp.mean(getattr(metrics, k) / getattr(passive, k))
+
+        def se(x):  # standard error of the mean over the roads (0 for a single road)
+            n = x.shape[0] if x.ndim else 1
+            if n == 1:
+                return 0.0 * jnp.sum(x)
+            var = jnp.var(x, ddof=1)  # sqrt's derivative at 0 is infinite: where twice
+            pos = var > 0
+            return jnp.where(pos, jnp.sqrt(jnp.where(pos, var, 1.0)), 0.0) / math.sqrt(n)
+
         J = {"acc": rel("rms_body_acc"), "defl": rel("rms_susp_defl"),
              "tire": rel("rms_tire_defl")}
         has_wk = metrics.wk_rms_body_acc is not None and passive.wk_rms_body_acc is not None
@@ -88,11 +132,24 @@ class Objective(eqx.Module):
             J["wk"] = rel("wk_rms_body_acc")
         power = jnp.mean(metrics.mean_abs_power)
         peak = jnp.max(metrics.peak_susp_defl)
-        relu2 = lambda g: jnp.maximum(g, 0.0) ** 2
-        pen_rattle = self.penalty * relu2(peak / self.rattle - 1.0)
-        pen_tire = self.penalty * relu2(J["tire"] - 1.0) if self.road_holding else 0.0 * power
-        pen_power = (self.penalty * relu2(power / self.power_budget - 1.0)
-                     if self.power_budget is not None else 0.0 * power)
+        z = self.margin_se
+        tire_ratio = metrics.rms_tire_defl / passive.rms_tire_defl
+        g = {"rattle": peak / self.rattle - 1.0,
+             "road_holding": J["tire"] + (z * se(tire_ratio) if z else 0.0) - 1.0,
+             "power": ((power + (z * se(metrics.mean_abs_power) if z else 0.0))
+                       / self.power_budget - 1.0) if self.power_budget is not None
+             else 0.0 * power}
+        active = dict(zip(CONSTRAINTS, self.active()))
+        lam = (jnp.zeros(len(CONSTRAINTS), power.dtype) if multipliers is None
+               else jnp.asarray(multipliers, power.dtype))
+        mu = self.penalty
+
+        def lagrangian(gi, li):  # PHR: mu relu(g)^2 at lambda = 0
+            return (jnp.maximum(li + 2.0 * mu * gi, 0.0) ** 2 - li ** 2) / (4.0 * mu)
+
+        pen = {c: lagrangian(g[c], lam[i]) if active[c] else 0.0 * power
+               for i, c in enumerate(CONSTRAINTS)}
+        pen_rattle, pen_tire, pen_power = (pen[c] for c in CONSTRAINTS)
         objective = (self.w_acc * J["acc"] + self.w_defl * J["defl"] + self.w_tire * J["tire"]
                      + self.w_power * power / POWER_REF_W)
         if self.w_wk:  # static: with w_wk = 0 the loss (and its gradient) is bitwise as before
@@ -111,11 +168,48 @@ class Objective(eqx.Module):
                 out[k] = jnp.mean(getattr(metrics, k))
         return {**out, "mean_abs_power_w": power,
                 "max_peak_susp_defl_m": peak, "penalty_rattle": pen_rattle,
-                "penalty_road_holding": pen_tire, "penalty_power": pen_power}
+                "penalty_road_holding": pen_tire, "penalty_power": pen_power,
+                **{f"g_{c}": g[c] if active[c] else 0.0 * power for c in CONSTRAINTS}}
 
-    def __call__(self, metrics: Metrics, passive: Metrics):
+    def __call__(self, metrics: Metrics, passive: Metrics, multipliers=None):
         """The scalar loss."""
-        return self.terms(metrics, passive)["loss"]
+        return self.terms(metrics, passive, multipliers)["loss"]
+
+    def active(self) -> tuple[bool, ...]:
+        """Which of `CONSTRAINTS` this objective imposes."""
+        return (True, self.road_holding, self.power_budget is not None)
+
+    def update_multipliers(self, multipliers, terms):
+        """lambda <- relu(lambda + dual_step g) for each imposed constraint, from `terms`
+        (those of `terms`, or their mean over a population); unchanged (0) with
+        `constraints="penalty"`. Works on numpy and JAX arrays alike."""
+        lam = jnp.asarray(multipliers)
+        if self.constraints == "penalty":
+            return lam
+        g = jnp.stack([jnp.asarray(terms[f"g_{c}"], lam.dtype) for c in CONSTRAINTS])
+        on = jnp.asarray(self.active())
+        return jnp.where(on, jnp.maximum(lam + self.dual_step * g, 0.0), 0.0)
+
+    def violation(self, terms):
+        """The sum of relu(g) over the imposed constraints (0: every one met), from `terms`
+        (arrays broadcast: one value per candidate)."""
+        return sum(jnp.maximum(jnp.asarray(terms[f"g_{c}"]), 0.0)
+                   for c, on in zip(CONSTRAINTS, self.active()) if on)
+
+    def constraint_report(self, values: dict) -> dict:
+        """Each imposed constraint's value against its bound (no margin: the constraint as
+        stated), from `values` with keys `max_peak_susp_defl_m` (m), `rel_rms_tire_defl`
+        (mean ratio to passive) and `mean_abs_power_w` (W), e.g. the held-out terms.
+        Returns {name: {"value", "bound", "unit", "holds", "margin"}}, margin the
+        fraction of the bound to spare (negative: violated by that much)."""
+        rows = {"rattle": (values["max_peak_susp_defl_m"], self.rattle, "m"),
+                "road_holding": (values["rel_rms_tire_defl"], 1.0, "RMS tire deflection / "
+                                 "passive"),
+                "power": (values["mean_abs_power_w"], self.power_budget, "W")}
+        return {c: {"value": float(rows[c][0]), "bound": float(rows[c][1]), "unit": rows[c][2],
+                    "holds": bool(float(rows[c][0]) <= float(rows[c][1])),
+                    "margin": float(1.0 - float(rows[c][0]) / float(rows[c][1]))}
+                for c, on in zip(CONSTRAINTS, self.active()) if on}
 
 
 class LQObjective(eqx.Module):
@@ -144,7 +238,8 @@ class LQObjective(eqx.Module):
         return ("rms_body_acc", "rms_susp_defl", "rms_tire_defl", "peak_susp_defl",
                 "mean_abs_power"), ()
 
-    def terms(self, metrics: Metrics, passive=None) -> dict:
+    def terms(self, metrics: Metrics, passive=None, multipliers=None) -> dict:
+        """The loss and its three parts (no constraints: `multipliers` is ignored)."""
         ms = lambda k: jnp.mean(getattr(metrics, k) ** 2)  # noqa: E731
         parts = {"lq_acc": self.q1 * ms("rms_body_acc"),
                  "lq_defl": self.q2 * ms("rms_susp_defl"),
@@ -154,5 +249,22 @@ class LQObjective(eqx.Module):
                 "mean_abs_power_w": jnp.mean(metrics.mean_abs_power),
                 "max_peak_susp_defl_m": jnp.max(metrics.peak_susp_defl)}
 
-    def __call__(self, metrics: Metrics, passive=None):
+    def __call__(self, metrics: Metrics, passive=None, multipliers=None):
+        """The scalar loss."""
         return self.terms(metrics, passive)["loss"]
+
+    def active(self) -> tuple[bool, ...]:
+        """No constraint is imposed."""
+        return (False, False, False)
+
+    def update_multipliers(self, multipliers, terms):
+        """No constraints: the multipliers stay as they are."""
+        return jnp.asarray(multipliers)
+
+    def violation(self, terms):
+        """No constraints: 0."""
+        return 0.0 * jnp.asarray(terms["loss"])
+
+    def constraint_report(self, values: dict) -> dict:
+        """No constraints: an empty report."""
+        return {}

@@ -3,7 +3,8 @@
 A thin layer over `simulate`: each step draws its training roads from keys
 derived from the seed and the step number (so a resumed run sees exactly the
 roads the uninterrupted one saw), simulates the VIC and the passive car on
-them, and takes one optax update of `Objective` through `jax.grad`. Held-out
+them, and takes one optax update of `Objective` through `jax.grad`, then one update
+of the constraints' multipliers (the augmented Lagrangian of `loss.py`). Held-out
 roads come from a key that training never uses (docs/model.md section 12.2).
 """
 
@@ -29,8 +30,8 @@ from .._road import Road, generate_roads
 from .._simulate import simulate
 from .._validate import JaxsusError
 from ..controllers import VIC, Passive, Preview
-from .loss import Objective
-from .space import PreviewSpace, VICSpace
+from .loss import CONSTRAINTS, Objective
+from .space import VICSpace, default_space
 
 TRAIN_TAG, HELDOUT_TAG = 0, 1  # fold_in tags: training and held-out keys never meet
 REMAT_SEGMENT = 100  # periods: bounds the gradient's memory on long roads
@@ -38,15 +39,23 @@ REMAT_SEGMENT = 100  # periods: bounds the gradient's memory on long roads
 
 @dataclass
 class TuneResult:
-    """What `tune` returns: the tuned controller (`vic`: a `VIC` or a `Preview` law), its
-    vector, and the history (one dict per step)."""
+    """What `tune` and the baselines return: the tuned controller (`vic`, also
+    `controller`: a `VIC`, `Preview`, `Skyhook` or `MLP`), its vector `u`, the history
+    (one dict per step), the final multipliers (`CONSTRAINTS` order), and where held-out
+    roads were given, the final controller's held-out terms (`heldout`) and each imposed
+    constraint's held-out value against its bound (`constraints`:
+    `Objective.constraint_report`)."""
 
     vic: VIC | Preview
     u: np.ndarray
     history: list = field(default_factory=list)
+    multipliers: np.ndarray | None = None
+    heldout: dict | None = None
+    constraints: dict | None = None
 
     @property
     def controller(self):
+        """The tuned controller."""
         return self.vic
 
 
@@ -65,8 +74,9 @@ def heldout_roads(seed: int, road: Road, n_roads: int, n_steps: int, dt: float,
     return generate_roads(key, road, n_roads, n_steps, dt)
 
 
-def _loss(u, road_sets, model: Model, space: VICSpace, objective: Objective):
-    """`(loss, terms)` of vector `u` on `road_sets` (one batch of roads per scenario)."""
+def _loss(u, road_sets, model: Model, space: VICSpace, objective: Objective, lam=None):
+    """`(loss, terms)` of vector `u` on `road_sets` (one batch of roads per scenario), with
+    the constraints' multipliers `lam` (default 0)."""
     ctrl_names, passive_names = objective.metric_names()  # only what the loss reads
 
     def one(roads):
@@ -77,7 +87,7 @@ def _loss(u, road_sets, model: Model, space: VICSpace, objective: Objective):
             throw=False).metrics)
         metrics = simulate(vic_model, roads, metrics=ctrl_names, remat_segment=REMAT_SEGMENT,
                            throw=False).metrics
-        return objective.terms(metrics, passive)
+        return objective.terms(metrics, passive, lam)
 
     # Several scenarios train one robust gain set: every term averaged over them.
     terms = [one(r) for r in road_sets]
@@ -94,17 +104,22 @@ def _loss_fn(space: VICSpace, objective: Objective, model: Model):
 # arguments (traced), the space and objective static, so a second run of the same
 # shapes and configuration reuses the compiled program (tests/test_tuning_compile.py).
 @eqx.filter_jit
-def _batched_terms(U, road_sets, model, space, objective):
-    return jax.vmap(lambda u: _loss(u, road_sets, model, space, objective)[1])(U)
+def _batched_terms(U, road_sets, lam, model, space, objective):
+    return jax.vmap(lambda u: _loss(u, road_sets, model, space, objective, lam)[1])(U)
 
 
 def batched_terms(space: VICSpace, objective: Objective, model: Model):
-    """`f(U, road_sets)`: every loss term for each row of `U` (candidates x size), jitted.
+    """`f(U, road_sets, lam=None)`: every loss term for each row of `U` (candidates x size)
+    with multipliers `lam` (default 0), jitted.
 
     One compiled batch over candidates and roads; passive, which does not depend
     on `U`, is simulated once per call (vmap leaves it unbatched). Compiled once per
     shape and configuration, shared by every `f`."""
-    return lambda U, road_sets: _batched_terms(U, road_sets, model, space, objective)
+    def f(U, road_sets, lam=None):
+        lam = jnp.zeros(len(CONSTRAINTS), jnp.asarray(U).dtype) if lam is None else lam
+        return _batched_terms(U, road_sets, jnp.asarray(lam, jnp.asarray(U).dtype), model,
+                              space, objective)
+    return f
 
 
 def _cosine(lr, steps):
@@ -128,10 +143,12 @@ def _optimiser(lr, steps):
 
 
 @eqx.filter_jit
-def _update(u, opt_state, roads, lr, steps, model, space, objective):
-    (_, terms), g = jax.value_and_grad(_loss, has_aux=True)(u, roads, model, space, objective)
+def _update(u, opt_state, lam, roads, lr, steps, model, space, objective):
+    (_, terms), g = jax.value_and_grad(_loss, has_aux=True)(u, roads, model, space, objective,
+                                                            lam)
     upd, opt_state = _optimiser(lr, steps).update(g, opt_state, u)
-    return optax.apply_updates(u, upd), opt_state, terms
+    return (optax.apply_updates(u, upd), opt_state, objective.update_multipliers(lam, terms),
+            terms)
 
 
 class HeldOut:
@@ -177,10 +194,10 @@ def _fingerprint(settings: dict) -> str:
                            digest_size=16).hexdigest()
 
 
-def _save(path, fp, step, u, opt_state, history):
+def _save(path, fp, step, u, opt_state, history, lam):
     leaves = jax.tree.leaves(opt_state)
     write_npz(path, fingerprint=np.asarray(fp), step=np.asarray(step), u=np.asarray(u),
-              history=np.asarray(json.dumps(history)),
+              history=np.asarray(json.dumps(history)), lam=np.asarray(lam),
               **{f"opt_{i}": np.asarray(x) for i, x in enumerate(leaves)})
 
 
@@ -195,7 +212,7 @@ def _load(path, fp, opt_state):
             n = treedef.num_leaves
             leaves = [jnp.asarray(z[f"opt_{i}"]) for i in range(n)]
             return (int(z["step"]), np.array(z["u"]), jax.tree.unflatten(treedef, leaves),
-                    json.loads(str(z["history"])))
+                    json.loads(str(z["history"])), np.array(z["lam"]))
     except JaxsusError:
         raise
     except Exception as e:  # noqa: BLE001 - numpy raises many types for a bad file
@@ -229,27 +246,27 @@ def tune(model: Model, road: Road | tuple[Road, ...], *, space: VICSpace | None 
     schedule stays the one of `steps`).
 
     Each history row has `road_s`, the controller road-seconds simulated for training so
-    far (the budget unit the baselines are compared in).
+    far (the budget unit the baselines are compared in), and `lambda_<constraint>`, the
+    multipliers the step used (`Objective`'s augmented Lagrangian; updated after each
+    step from that step's constraint values).
 
-    **Returns:** `TuneResult` (the tuned `VIC`, its vector `u`, the per-step history).
+    **Returns:** `TuneResult` (the tuned controller, its vector `u`, the per-step history,
+    the multipliers; with `heldout`, the final held-out terms and constraint report).
     """
     scenarios = _scenarios(road)
-    if not isinstance(model.controller, (VIC, Preview)):
-        raise JaxsusError("tune needs a model whose controller is a VIC or a Preview law")
+    if space is None:
+        space = default_space(model)
     _check_counts(n_roads=(n_roads, 1), n_steps=(n_steps, 2), steps=(steps, 1),
                   checkpoint_every=(checkpoint_every, 1), heldout_every=(heldout_every, 0))
     if not (np.isfinite(lr) and lr > 0):
         raise JaxsusError(f"lr must be > 0, got {lr}")
     check_time_budget(time_budget)
-    if space is None:
-        space = (VICSpace.for_vic(model.controller, float(model.vehicle.m_s))
-                 if isinstance(model.controller, VIC) else
-                 PreviewSpace.for_preview(model.controller))
     objective = Objective() if objective is None else objective
     schedule = optax.cosine_decay_schedule(lr, steps, alpha=0.1)  # the history's lr column
     lr_steps = (jnp.asarray(float(lr)), jnp.asarray(float(steps)))  # arrays: no recompile
     u = jnp.asarray(space.from_controller(model.controller))
     opt_state = _optimiser(*lr_steps).init(u)
+    lam = jnp.zeros(len(CONSTRAINTS), u.dtype)
     settings = {"space": [space.keys, space.lo, space.hi] if isinstance(space, VICSpace)
                 else repr(space), "objective": repr(objective),
                 "model": repr(jax.tree.map(lambda x: np.asarray(x).tolist(), model)),
@@ -259,13 +276,13 @@ def tune(model: Model, road: Road | tuple[Road, ...], *, space: VICSpace | None 
     fp = _fingerprint(settings)
     start, history = 0, []
     if checkpoint and os.path.exists(checkpoint):
-        start, u_np, opt_state, history = _load(checkpoint, fp, opt_state)
-        u = jnp.asarray(u_np)
+        start, u_np, opt_state, history, lam_np = _load(checkpoint, fp, opt_state)
+        u, lam = jnp.asarray(u_np), jnp.asarray(lam_np)
     elif checkpoint:
         ensure_parent(checkpoint)
     dt = float(model.dt)
     held = (HeldOut(model, scenarios, space, objective, seed, *heldout)
-            if heldout is not None and heldout_every > 0 else None)
+            if heldout is not None else None)
     per_step = len(scenarios) * n_roads * n_steps * dt  # controller road-seconds
     bar = Progress(steps, "tune", "steps", enabled=progress, start=start, every_s=5.0)
     t0, held_s = time.perf_counter(), 0.0
@@ -274,15 +291,19 @@ def tune(model: Model, road: Road | tuple[Road, ...], *, space: VICSpace | None 
         for k in range(start, last):
             roads = tuple(train_roads(seed, 0 if fixed_roads else k, r, n_roads, n_steps, dt, i)
                           for i, r in enumerate(scenarios))
-            u, opt_state, terms = _update(u, opt_state, roads, *lr_steps, model, space, objective)
+            lam_used = np.asarray(lam)
+            u, opt_state, lam, terms = _update(u, opt_state, lam, roads, *lr_steps, model, space,
+                                               objective)
             row = {"step": k, "lr": float(schedule(k)),
                    "wall_s": time.perf_counter() - t0 - held_s,  # training only
                    "road_s": (k + 1) * per_step,
-                   **{name: float(v) for name, v in terms.items()}}
+                   **{name: float(v) for name, v in terms.items()},
+                   **{f"lambda_{c}": float(x) for c, x in zip(CONSTRAINTS, lam_used)}}
             if not np.isfinite(row["loss"]):
                 raise JaxsusError(f"tuning diverged at step {k} (non-finite loss): lower lr")
             note = f"loss {row['loss']:.4f}"
-            if held is not None and ((k + 1) % heldout_every == 0 or k + 1 == steps):
+            if held is not None and heldout_every > 0 and ((k + 1) % heldout_every == 0
+                                                            or k + 1 == steps):
                 t_held = time.perf_counter()
                 h = held(u)
                 held_s += time.perf_counter() - t_held
@@ -293,13 +314,26 @@ def tune(model: Model, road: Road | tuple[Road, ...], *, space: VICSpace | None 
                          f"peak {1e3 * h['max_peak_susp_defl_m']:.0f} mm)")
             history.append(row)
             if checkpoint and ((k + 1) % checkpoint_every == 0 or k + 1 == last):
-                _save(checkpoint, fp, k + 1, u, opt_state, history)
+                _save(checkpoint, fp, k + 1, u, opt_state, history, lam)
             bar.update(k + 1, note)
             if time_budget is not None and row["wall_s"] >= time_budget:
                 if checkpoint and (k + 1) % checkpoint_every and k + 1 != last:
-                    _save(checkpoint, fp, k + 1, u, opt_state, history)
+                    _save(checkpoint, fp, k + 1, u, opt_state, history, lam)
                 break
     finally:
         bar.close()
-    return TuneResult(vic=space.to_controller(u, model.controller), u=np.asarray(u),
-                      history=history)
+    return finish(TuneResult(vic=space.to_controller(u, model.controller), u=np.asarray(u),
+                             history=history, multipliers=np.asarray(lam)), held, objective)
+
+
+def finish(result: TuneResult, held: HeldOut | None, objective) -> TuneResult:
+    """`result` with the final vector's held-out terms and constraint report (from the
+    last history row where it scored them, else by one evaluation) when `held` is set."""
+    if held is None:
+        return result
+    last = result.history[-1] if result.history else {}
+    h = ({k[len("heldout_"):]: v for k, v in last.items() if k.startswith("heldout_")}
+         if "heldout_loss" in last else held(result.u))
+    result.heldout = h
+    result.constraints = objective.constraint_report(h)
+    return result

@@ -84,9 +84,7 @@ class VICSpace(eqx.Module):
 
     def values(self, u) -> jax.Array:
         """Field values (SI) for unconstrained `u` (shape `(size,)`): strictly inside the box."""
-        lo, hi = jnp.asarray(self.lo), jnp.asarray(self.hi)
-        s = jax.nn.sigmoid(jnp.asarray(u))
-        return lo + (hi - lo) * (_EDGE + (1.0 - 2.0 * _EDGE) * s)
+        return _box_values(self.lo, self.hi, u)
 
     def to_vic(self, u, template: VIC) -> VIC:
         """`template` with the tuned fields set from `u` (and, for a fixed impedance, every
@@ -115,11 +113,23 @@ class VICSpace(eqx.Module):
     def from_values(self, x) -> np.ndarray:
         """The `u` whose `values` are `x` (SI, shape `(size,)`; values on or past a bound are
         moved just inside it)."""
-        x = np.asarray(x, np.float64)
-        lo, hi = np.asarray(self.lo), np.asarray(self.hi)
-        s = (np.clip((x - lo) / (hi - lo), 0.0, 1.0) - _EDGE) / (1.0 - 2.0 * _EDGE)
-        s = np.clip(s, _EDGE, 1.0 - _EDGE)
-        return np.log(s) - np.log1p(-s)
+        return _box_inverse(self.lo, self.hi, x)
+
+
+def _box_values(lo, hi, u) -> jax.Array:
+    """lo + (hi - lo) sigmoid(u), kept strictly inside the box."""
+    lo, hi = jnp.asarray(lo), jnp.asarray(hi)
+    s = jax.nn.sigmoid(jnp.asarray(u))
+    return lo + (hi - lo) * (_EDGE + (1.0 - 2.0 * _EDGE) * s)
+
+
+def _box_inverse(lo, hi, x) -> np.ndarray:
+    """The u of `_box_values` for x (values on or past a bound moved just inside it)."""
+    x = np.asarray(x, np.float64)
+    lo, hi = np.asarray(lo), np.asarray(hi)
+    s = (np.clip((x - lo) / (hi - lo), 0.0, 1.0) - _EDGE) / (1.0 - 2.0 * _EDGE)
+    s = np.clip(s, _EDGE, 1.0 - _EDGE)
+    return np.log(s) - np.log1p(-s)
 
 
 class PreviewSpace(eqx.Module):
@@ -168,3 +178,100 @@ class PreviewSpace(eqx.Module):
                               f"space {self.n}")
         return np.concatenate([np.asarray(ctrl.K, np.float64) / np.asarray(self.scale_K),
                                np.asarray(ctrl.K_preview, np.float64) / self.scale_preview])
+
+
+SKYHOOK_BOUNDS = (0.0, 20000.0)  # N s/m: c_sky, up to about 2.4 x critical for the body mode
+
+
+class SkyhookSpace(eqx.Module):
+    """The search space of a `Skyhook` law: c_sky in [lo, hi] N s/m (default
+    `SKYHOOK_BOUNDS`), written c_sky = lo + (hi - lo) sigmoid(u) as `VICSpace` writes its
+    fields (static configuration)."""
+
+    keys: tuple[str, ...] = eqx.field(static=True, default=("c_sky",))
+    lo: tuple[float, ...] = eqx.field(static=True, default=(SKYHOOK_BOUNDS[0],))
+    hi: tuple[float, ...] = eqx.field(static=True, default=(SKYHOOK_BOUNDS[1],))
+
+    def __check_init__(self):
+        if not (self.keys == ("c_sky",) and len(self.lo) == len(self.hi) == 1
+                and math.isfinite(self.lo[0]) and math.isfinite(self.hi[0])
+                and 0.0 <= self.lo[0] < self.hi[0]):
+            raise JaxsusError(f"skyhook tuning bounds must be 0 <= lo < hi N s/m, got "
+                              f"[{self.lo}, {self.hi}]")
+
+    @property
+    def size(self) -> int:
+        """1: c_sky."""
+        return 1
+
+    def values(self, u) -> jax.Array:
+        """c_sky (N s/m) for unconstrained `u` (shape (1,)): strictly inside the box."""
+        return _box_values(self.lo, self.hi, u)
+
+    def from_values(self, x) -> np.ndarray:
+        """The `u` whose `values` are `x` (N s/m, shape (1,))."""
+        return _box_inverse(self.lo, self.hi, x)
+
+    def to_controller(self, u, template):
+        """`template` (a `Skyhook`) with c_sky from `u`."""
+        return eqx.tree_at(lambda c: c.c_sky, template, self.values(u)[0])
+
+    def from_controller(self, ctrl) -> np.ndarray:
+        """The `u` of `ctrl`'s c_sky."""
+        return self.from_values([float(ctrl.c_sky)])
+
+
+class MLPSpace(eqx.Module):
+    """The search space of an `MLP` policy: every weight and bias (its linear part and its
+    layers), unbounded, flattened in pytree order and divided by `scale` (default 0.01), so
+    that one unit of u is a small change of a weight (the inputs are scaled to order one,
+    the MLP's weights are of order 1 / sqrt(width)) and one learning rate serves all."""
+
+    size: int = eqx.field(static=True)
+    scale: float = eqx.field(static=True, default=0.01)
+
+    @classmethod
+    def for_mlp(cls, ctrl, scale: float = 0.01) -> "MLPSpace":
+        """The space of `ctrl`'s parameters."""
+        if not (math.isfinite(scale) and scale > 0):
+            raise JaxsusError(f"scale must be > 0, got {scale}")
+        flat, _ = _ravel(ctrl)
+        return cls(size=int(flat.shape[0]), scale=float(scale))
+
+    def to_controller(self, u, template):
+        """`template` with its parameters set from `u` (shape (size,)). Differentiable."""
+        params, static = eqx.partition(template, eqx.is_inexact_array)
+        _, unravel = jax.flatten_util.ravel_pytree(params)
+        return eqx.combine(unravel(self.scale * jnp.asarray(u)), static)
+
+    def from_controller(self, ctrl) -> np.ndarray:
+        """The `u` of `ctrl`'s parameters."""
+        flat, _ = _ravel(ctrl)
+        if flat.shape[0] != self.size:
+            raise JaxsusError(f"the MLP has {flat.shape[0]} parameters, the space {self.size}")
+        return np.asarray(flat, np.float64) / self.scale
+
+
+def _ravel(ctrl):
+    import jax.flatten_util  # noqa: F401 - registers the submodule
+
+    return jax.flatten_util.ravel_pytree(eqx.filter(ctrl, eqx.is_inexact_array))
+
+
+def default_space(model, *, fixed_impedance: bool = False):
+    """The tuning space of `model.controller`: `VICSpace.for_vic` (bases and gains, or the
+    bases only with `fixed_impedance`), `PreviewSpace.for_preview`, `SkyhookSpace()` or
+    `MLPSpace.for_mlp`; `JaxsusError` for a controller with nothing to tune."""
+    from ..controllers import MLP, Skyhook
+
+    c = model.controller
+    if isinstance(c, VIC):
+        return VICSpace.for_vic(c, float(model.vehicle.m_s), fixed_impedance=fixed_impedance)
+    if isinstance(c, Preview):
+        return PreviewSpace.for_preview(c)
+    if isinstance(c, Skyhook):
+        return SkyhookSpace()
+    if isinstance(c, MLP):
+        return MLPSpace.for_mlp(c)
+    raise JaxsusError("tuning needs a model whose controller is a VIC, a Preview law, a "
+                      f"Skyhook or an MLP, got {type(c).__name__}")
