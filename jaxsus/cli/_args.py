@@ -111,6 +111,9 @@ def add_controller_options(p) -> None:
                    help="preview law JSON (keys K, K_preview, dt, optionally horizon_s; "
                         "`jaxsus lqr --preview SECONDS --out FILE` writes one); default for "
                         "--controller preview: the LQ-optimal law for --lqr-weights over 0.2 s")
+    p.add_argument("--mlp-params", metavar="FILE",
+                   help="MLP policy JSON of --controller mlp (written by `jaxsus tune "
+                        "--controller mlp`: its structure, input scales and weights)")
     p.add_argument("--skyhook-c", type=nonnegative_float("--skyhook-c"), default=DEFAULT_C_SKY,
                    help=f"skyhook damping, N s/m (default {DEFAULT_C_SKY:g})")
     p.add_argument("--contact", default=CONTACT_MODES[0], choices=list(CONTACT_MODES))
@@ -167,13 +170,16 @@ def model_from_args(args):
         raise JaxsusError("--vic-params only applies to --controller vic")
     if getattr(args, "preview_params", None) and args.controller != "preview":
         raise JaxsusError("--preview-params only applies to --controller preview")
+    if getattr(args, "mlp_params", None) and args.controller != "mlp":
+        raise JaxsusError("--mlp-params only applies to --controller mlp")
     vehicle = vehicle_from_args(args)
     terrain = js.Rigid() if args.terrain == "rigid" else js.load_soil(args.soil)
     controller = make_controller(
         args.controller, vehicle, lqr_weights=args.lqr_weights, skyhook_c=args.skyhook_c,
         vic=js.VIC.from_json(args.vic_params) if args.vic_params else None,
         preview=js.Preview.from_json(args.preview_params)
-        if getattr(args, "preview_params", None) else None, dt=args.dt)
+        if getattr(args, "preview_params", None) else None, dt=args.dt,
+        mlp=js.MLP.from_json(args.mlp_params) if getattr(args, "mlp_params", None) else None)
     return js.Model(vehicle=vehicle, terrain=terrain, controller=controller, dt=args.dt,
                     substeps=args.substeps, contact=args.contact,
                     actuator=actuator_from_args(args))

@@ -1,4 +1,4 @@
-"""`jaxsus tune`: gradient tuning of the VIC on random roads, judged on held-out roads."""
+"""`jaxsus tune`: tuning any controller on random roads, judged on held-out roads."""
 
 from __future__ import annotations
 
@@ -14,12 +14,15 @@ from .._metrics import METRIC_NAMES
 from .._road import DEFAULT_ROAD_CLASS, DEFAULT_SPEED
 from .._stats import mean_ci
 from ..controllers import PAPER_WEIGHTS, make_controller
-from ..tuning.loss import DEFAULT_RATTLE
+from ..controllers.mlp import DEFAULT_DECIMATION, DEFAULT_DEPTH, DEFAULT_FORCE_SCALE, DEFAULT_WIDTH
+from ..tuning.loss import CONSTRAINT_METHODS, CONSTRAINTS as CONSTRAINT_NAMES
+from ..tuning.loss import DEFAULT_MARGIN_SE, DEFAULT_RATTLE
 from ._args import (actuator_from_args, add_actuator_options, add_dt, add_end_stops, add_soil,
                     end_stops_dict, nonnegative_float, number, positive_float, positive_int,
                     vehicle_from_args)
 
 DEFAULT_OUT = os.path.join("jaxsus_out", "tune")
+METHOD_WORDS = {"lagrangian": "augmented Lagrangian", "penalty": "fixed penalty"}
 HELDOUT_DURATION = 10.0  # s
 TRAIN_DURATION = HELDOUT_DURATION  # s: peaks trained on shorter roads do not generalise
 
@@ -65,12 +68,92 @@ def _plot(history, path):
     fig.savefig(ensure_parent(path), dpi=110)
 
 
+def _start(args, vehicle, design_w):
+    """The controller tuning starts from, and the analytic preview design (or None)."""
+    import jaxsus as js
+    from ..controllers.mlp import check_structure
+    from ..controllers.preview import horizon_steps
+
+    c = args.controller
+    if c == "vic":
+        if args.init in ("lqr", "preview-lqr"):
+            raise js.JaxsusError(f"--init {args.init} applies to --controller preview, linear "
+                                 "or mlp; for the VIC give a VIC parameter file")
+        vic = js.VIC.from_json(args.init) if args.init else js.VIC()
+        if args.vic_reference is not None:
+            vic = js.VIC.from_dict({**vic.to_dict(), "reference": args.vic_reference})
+        return vic, None
+    if c == "skyhook":
+        if args.init in ("lqr", "preview-lqr"):
+            raise js.JaxsusError(f"--init {args.init} applies to --controller preview, linear "
+                                 "or mlp; for skyhook give a file {\"c_sky\": N s/m}")
+        return (js.Skyhook.from_json(args.init) if args.init else js.Skyhook()), None
+    # "linear": the 4 state-feedback gains alone, a preview law with no horizon
+    n_ahead = 0 if c == "linear" else horizon_steps(
+        args.preview_horizon, args.dt, name="--preview-horizon")
+    if c == "mlp":  # the structure first: a bad option fails before any design
+        check_structure(args.mlp_width, args.mlp_depth, args.mlp_decimation, n_ahead,
+                        prefix="--mlp-")
+    design = js.preview_lqr(vehicle, *design_w, horizon=n_ahead * args.dt, dt=args.dt)
+    if c == "mlp":
+        if args.init not in (None, "lqr", "preview-lqr"):
+            start = js.MLP.from_json(args.init)
+            if start.preview_steps != n_ahead:
+                raise js.JaxsusError(f"--init {args.init} previews {start.preview_steps} "
+                                     f"periods; --preview-horizon {args.preview_horizon:g} s "
+                                     f"is {n_ahead}")
+            return start, design
+        force_scale = (args.mlp_force_scale if args.mlp_force_scale is not None else
+                       args.force_limit if args.force_limit is not None else
+                       DEFAULT_FORCE_SCALE)
+        K, Kp = ((design.K, design.K_preview) if args.init == "preview-lqr" else
+                 (js.LQR.design(vehicle, *design_w).K, np.zeros(n_ahead)))
+        return js.MLP.from_linear(K, Kp, dt=args.dt, decimation=args.mlp_decimation,
+                                  width=args.mlp_width, depth=args.mlp_depth,
+                                  force_scale=force_scale, seed=args.seed), design
+    if args.init in (None, "lqr"):  # the no-preview LQR, every preview gain 0
+        start = js.Preview(K=js.LQR.design(vehicle, *design_w).K, K_preview=np.zeros(n_ahead),
+                           dt=args.dt)
+    elif args.init == "preview-lqr":
+        start = design.controller()
+    else:
+        start = js.Preview.from_json(args.init)
+        if start.preview_steps != n_ahead:
+            raise js.JaxsusError(f"--init {args.init} has {start.preview_steps} preview "
+                                 f"gains; --preview-horizon {args.preview_horizon:g} s is "
+                                 f"{n_ahead} periods")
+    return start, design
+
+
+def _describe_space(args, start, space) -> str:
+    c = args.controller
+    if c == "vic":
+        return ", ".join(space.keys)
+    if c == "skyhook":
+        return f"c_sky in [{space.lo[0]:g}, {space.hi[0]:g}] N s/m"
+    ahead = (f" and {start.preview_steps} preview samples over {start.horizon_s:g} s"
+             if start.preview_steps else "")
+    if c == "mlp":
+        dec = f" (every {start.decimation}th read)" if start.preview_steps else ""
+        return (f"{space.size} weights: width {start.width}, depth {start.depth}, "
+                f"{start.activation}, on the state{ahead}{dec} and the last a_s, force "
+                f"bounded by {start.force_scale:g} N")
+    return f"K{ahead}" if start.preview_steps else "the 4 state gains K"
+
+
+def _constraint_values(summary: dict) -> dict:
+    """What `Objective.constraint_report` reads, from one controller's held-out summary."""
+    return {"max_peak_susp_defl_m": summary["max_peak_susp_defl_m"],
+            "rel_rms_tire_defl": summary["rms_tire_defl"].get("relative_to_passive",
+                                                              float("nan")),
+            "mean_abs_power_w": summary["mean_abs_power"]["mean"]}
+
+
 def run(args) -> int:
     import equinox as eqx
 
     import jaxsus as js
-    from ..controllers.preview import horizon_steps
-    from ..tuning import (LQObjective, Objective, PreviewSpace, VICSpace, cma_es,
+    from ..tuning import (LQObjective, Objective, cma_es, default_space,
                           heldout_roads, random_search, tune)
 
     if len(args.weights) not in (4, 5):
@@ -84,44 +167,19 @@ def run(args) -> int:
         objective = LQObjective(*args.lq_weights)
     else:
         objective = Objective(w_acc=w_acc, w_defl=w_defl, w_tire=w_tire, w_power=w_power,
-                              w_wk=w_wk, rattle=args.rattle, power_budget=args.power_budget)
+                              w_wk=w_wk, rattle=args.rattle, power_budget=args.power_budget,
+                              constraints=args.constraints, margin_se=args.constraint_margin)
     roads = tuple(js.iso_road(c, v) for c in args.classes for v in args.speeds)
     vehicle = vehicle_from_args(args)
     terrain = js.Rigid() if args.terrain == "rigid" else js.load_soil(args.soil)
     design_w = tuple(args.lq_weights) if args.lq_weights else PAPER_WEIGHTS
-    if args.controller == "vic":
-        if args.init in ("lqr", "preview-lqr"):
-            raise js.JaxsusError(f"--init {args.init} applies to --controller preview; for the "
-                                 "VIC give a VIC parameter file")
-        vic = js.VIC.from_json(args.init) if args.init else js.VIC()
-        if args.vic_reference is not None:
-            vic = js.VIC.from_dict({**vic.to_dict(), "reference": args.vic_reference})
-        space_keys = None
-    else:
-        # "linear": the 4 state-feedback gains alone, a preview law with no horizon
-        n_ahead = 0 if args.controller == "linear" else horizon_steps(
-            args.preview_horizon, args.dt, name="--preview-horizon")
-        design = js.preview_lqr(vehicle, *design_w, horizon=n_ahead * args.dt, dt=args.dt)
-        if args.init in (None, "lqr"):  # the no-preview LQR, every preview gain 0
-            vic = js.Preview(K=js.LQR.design(vehicle, *design_w).K,
-                             K_preview=np.zeros(n_ahead), dt=args.dt)
-        elif args.init == "preview-lqr":
-            vic = design.controller()
-        else:
-            vic = js.Preview.from_json(args.init)
-            if vic.preview_steps != n_ahead:
-                raise js.JaxsusError(f"--init {args.init} has {vic.preview_steps} preview "
-                                     f"gains; --preview-horizon {args.preview_horizon:g} s is "
-                                     f"{n_ahead} periods")
+    if args.fixed_impedance and args.controller != "vic":
+        raise js.JaxsusError("--fixed-impedance applies to --controller vic only")
+    vic, design = _start(args, vehicle, design_w)
     model = js.Model(vehicle=vehicle, terrain=terrain, controller=vic, dt=args.dt,
                      actuator=actuator_from_args(args))
-    if args.controller == "vic":
-        space = VICSpace.for_vic(vic, float(vehicle.m_s), fixed_impedance=args.fixed_impedance)
-        space_keys = ", ".join(space.keys)
-    else:
-        space = PreviewSpace.for_preview(vic)
-        space_keys = (f"K and {vic.preview_steps} preview gains over {vic.horizon_s:g} s"
-                      if vic.preview_steps else "the 4 state gains K")
+    space = default_space(model, fixed_impedance=args.fixed_impedance)
+    space_keys = _describe_space(args, vic, space)
     n_steps = js.n_steps_for(args.duration, args.dt)
     ck = os.path.join(args.out, "checkpoint.npz")
     if args.method == "gradient":  # what `main` says on Ctrl-C
@@ -136,12 +194,13 @@ def run(args) -> int:
     scen = ", ".join(f"ISO {c} at {v:g} m/s" for c in args.classes for v in args.speeds)
     n_held = js.n_steps_for(args.heldout_duration, args.dt)
     common = dict(space=space, objective=objective, n_roads=args.n_roads, n_steps=n_steps,
-                  seed=args.seed, heldout=(args.n_heldout, n_held),
+                  seed=args.seed,  # the final report below scores the held-out roads itself
+                  heldout=(args.n_heldout, n_held) if args.heldout_every else None,
                   heldout_every=args.heldout_every, progress=not args.no_progress,
                   time_budget=args.time_budget)
     unit = {"gradient": "steps", "cma-es": "generations", "random": "rounds"}[args.method]
-    what = {"vic": "VIC", "preview": "preview law", "linear": "linear state feedback"}[
-        args.controller]
+    what = {"vic": "VIC", "preview": "preview law", "linear": "linear state feedback",
+            "skyhook": "skyhook", "mlp": "MLP policy"}[args.controller]
     print(f"jaxsus tune ({args.method}): {what} ("
           f"{'fixed impedance: ' if args.fixed_impedance else ''}{space_keys}), "
           f"{args.objective} objective, on {args.terrain} ground"
@@ -149,7 +208,10 @@ def run(args) -> int:
           + f", {scen}; {args.n_roads} {'fixed' if args.fixed_roads else 'fresh'} roads x "
           f"{args.duration:g} s per {'candidate' if args.method != 'gradient' else 'step'}, "
           f"{args.steps} {unit}" + (f", lr {args.lr:g}" if args.method == "gradient" else
-                                     f" of {args.popsize}") + f", seed {args.seed}")
+                                     f" of {args.popsize}") + f", seed {args.seed}"
+          + ("" if args.objective == "lq" else
+             f"; constraints by {METHOD_WORDS[args.constraints]}"
+             f" with a margin of {args.constraint_margin:g} standard errors"))
     print(model.actuator.describe())
     t0 = time.perf_counter()
     if args.method == "gradient":
@@ -174,23 +236,38 @@ def run(args) -> int:
     _plot(res.history, os.path.join(args.out, "loss.png"))
 
     # Held-out roads: keys no training step used (one set per scenario).
-    if args.controller == "vic":
+    c = args.controller
+    if c == "vic":
         controllers = {"passive": make_controller("passive"),
                        "lqr_paper": make_controller("lqr", vehicle),
                        "vic_untuned": vic, "vic_tuned": res.vic}
+    elif c == "skyhook":
+        controllers = {"passive": make_controller("passive"),
+                       "lqr_paper": make_controller("lqr", vehicle),
+                       "skyhook_start": vic, "skyhook_tuned": res.vic}
     else:
         controllers = {"passive": make_controller("passive"),
-                       "lqr": make_controller("lqr", vehicle, lqr_weights=design_w),
-                       "preview_lqr": design.controller(),
-                       "preview_start": vic, "preview_tuned": res.vic}
+                       "lqr": make_controller("lqr", vehicle, lqr_weights=design_w)}
+        if design is not None and design.K_preview.size:
+            controllers["preview_lqr"] = design.controller()
+        prefix = "preview" if c in ("preview", "linear") else c
+        controllers.update({f"{prefix}_start": vic, f"{prefix}_tuned": res.vic})
+    tuned_key = list(controllers)[-1]
     report = {"settings": {"classes": args.classes, "speeds_m_s": args.speeds,
                            "terrain": args.terrain, "soil": getattr(terrain, "name", "rigid"),
                            "n_roads": args.n_roads, "duration_s": args.duration,
                            "controller": args.controller, "objective": args.objective,
                            "lq_weights": args.lq_weights,
                            "preview_horizon_s": (args.preview_horizon
-                                                 if args.controller == "preview" else None),
+                                                 if args.controller in ("preview", "mlp")
+                                                 else None),
                            "steps_run": len(res.history), "time_budget_s": args.time_budget,
+                           "constraints": (None if args.objective == "lq" else
+                                           args.constraints),
+                           "constraint_margin_se": args.constraint_margin,
+                           "multipliers": (None if res.multipliers is None else
+                                           dict(zip(CONSTRAINT_NAMES,
+                                                    np.asarray(res.multipliers).tolist()))),
                            "method": args.method, "steps": args.steps, "lr": args.lr,
                            "popsize": args.popsize, "seed": args.seed,
                            "train_road_seconds": res.history[-1]["road_s"],
@@ -211,9 +288,14 @@ def run(args) -> int:
             for name, m in ms.items():
                 summaries[name]["lq_cost"] = float(objective(js.Metrics.from_values(
                     {k: np.asarray(m[k]) for k in objective.metric_names()[0]})))
+        for sm in summaries.values():  # each constraint as stated (no margin)
+            sm["constraints"] = objective.constraint_report(_constraint_values(sm))
         report["scenarios"].append({
             "road_class": args.classes[i // len(args.speeds)],
-            "speed_m_s": args.speeds[i % len(args.speeds)], "controllers": summaries})
+            "speed_m_s": args.speeds[i % len(args.speeds)], "controllers": summaries,
+            "constraints": summaries[tuned_key]["constraints"]})
+    report["constraints_hold"] = all(v["holds"] for sc in report["scenarios"]
+                                     for v in sc["constraints"].values())
     with open(os.path.join(args.out, "heldout.json"), "w") as fh:
         json.dump(report, fh, indent=1)
 
@@ -235,16 +317,28 @@ def run(args) -> int:
                   f"{cell('rms_susp_defl'):>24}{p['mean']:>10.1f} "
                   f"[{p['ci95'][0]:.0f}, {p['ci95'][1]:.0f}]"
                   f"{1e3 * s['max_peak_susp_defl_m']:>10.1f}{lq}")
+        cons = sc["constraints"]
+        if not cons:
+            print(f"constraints of {tuned_key}: none (the LQ objective)")
+        for name, v in cons.items():
+            scale, unit_s = (1e3, " mm") if v["unit"] == "m" else (
+                (100.0, " %") if v["unit"].endswith("passive") else (1.0, " W"))
+            print(f"constraint {name:<13} {tuned_key}: held-out {scale * v['value']:.1f}"
+                  f"{unit_s} against {scale * v['bound']:g}{unit_s}: "
+                  + (f"holds ({100 * v['margin']:.1f} % of the bound to spare)" if v["holds"]
+                     else f"VIOLATED (by {-100 * v['margin']:.1f} % of the bound)"))
+    use = {"vic": "--vic-params FILE", "preview": "--preview-params FILE",
+           "linear": "--controller preview --preview-params FILE", "mlp": "--mlp-params FILE",
+           "skyhook": f"--skyhook-c {float(getattr(res.vic, 'c_sky', 0.0)):.6g}"}[c]
     print(f"\ntrained in {train_s:.1f} s ({res.history[-1]['road_s']:,.0f} training "
           f"road-seconds simulated, {len(res.history)} {unit}); wrote {args.out}/{tuned_name} "
-          f"(use it with --{'vic' if args.controller == 'vic' else 'preview'}-params), "
-          "history.csv, loss.png, heldout.json")
+          f"(use it with {use}), history.csv, loss.png, heldout.json")
     return 0
 
 
 def register(sub) -> None:
-    t = sub.add_parser("tune", help="tune the VIC by gradient on random roads; report on "
-                       "held-out roads")
+    t = sub.add_parser("tune", help="tune a controller (VIC, preview law, linear feedback, "
+                       "skyhook, MLP policy) on random roads; report on held-out roads")
     t.add_argument("--classes", nargs="+", default=[DEFAULT_ROAD_CLASS],
                    help=f"ISO 8608 classes trained jointly (default {DEFAULT_ROAD_CLASS})")
     t.add_argument("--speeds", nargs="+", type=positive_float("--speeds"),
@@ -291,15 +385,38 @@ def register(sub) -> None:
                    help="the VIC's position reference: absolute (the paper's x_e = z_s - "
                         "z_s0) or tracked (z_ref a low pass of the wheel, its corner f_ref "
                         "tuned too); default the --init file's, else absolute")
-    t.add_argument("--controller", choices=["vic", "preview", "linear"], default="vic",
+    t.add_argument("--controller", choices=["vic", "preview", "linear", "skyhook", "mlp"],
+                   default="vic",
                    help="what to tune: the VIC (default), the linear preview law (its 4 "
-                        "state gains and one gain per road sample ahead) or linear state "
+                        "state gains and one gain per road sample ahead), linear state "
                         "feedback (the 4 gains u = -K x, started from the LQR; written as a "
-                        "preview parameter file with no preview gains)")
+                        "preview parameter file with no preview gains), skyhook (c_sky) or "
+                        "an MLP policy (every weight; see --mlp-*)")
     t.add_argument("--preview-horizon", type=nonnegative_float("--preview-horizon"),
                    default=0.2, metavar="SECONDS",
-                   help="preview horizon of --controller preview, s (a whole number of "
-                        "periods; default 0.2)")
+                   help="preview horizon of --controller preview and mlp, s (a whole number "
+                        "of periods; 0: no preview; default 0.2)")
+    t.add_argument("--mlp-width", type=positive_int("--mlp-width"), default=DEFAULT_WIDTH,
+                   help=f"units per hidden layer of --controller mlp (>= 1, default "
+                        f"{DEFAULT_WIDTH})")
+    t.add_argument("--mlp-depth", type=positive_int("--mlp-depth"), default=DEFAULT_DEPTH,
+                   help=f"hidden layers of --controller mlp (>= 1, default {DEFAULT_DEPTH})")
+    t.add_argument("--mlp-decimation", type=positive_int("--mlp-decimation"),
+                   default=DEFAULT_DECIMATION,
+                   help="the MLP reads every this-many-th previewed road sample (>= 1, "
+                        f"dividing the horizon's periods; default {DEFAULT_DECIMATION})")
+    t.add_argument("--mlp-force-scale", type=positive_float("--mlp-force-scale"), default=None,
+                   metavar="N", help="F_scale of F = F_scale tanh(.), N (default the "
+                   f"--force-limit, else {DEFAULT_FORCE_SCALE:g})")
+    t.add_argument("--constraints", choices=list(CONSTRAINT_METHODS), default="lagrangian",
+                   help="how the constraints enter the relative objective: lagrangian "
+                        "(augmented Lagrangian with multiplier updates, default) or penalty "
+                        "(the fixed quadratic penalty)")
+    t.add_argument("--constraint-margin", type=nonnegative_float("--constraint-margin"),
+                   default=DEFAULT_MARGIN_SE, metavar="Z",
+                   help="hold the mean constraints (road holding, power) with Z standard "
+                        "errors of their mean over the training roads to spare (>= 0, "
+                        f"default {DEFAULT_MARGIN_SE:g})")
     t.add_argument("--objective", choices=["relative", "lq"], default="relative",
                    help="relative: --weights on metrics relative to passive, with the "
                         "constraints (default); lq: the LQ cost q1 ms(a_s) + q2 ms(defl) + "
@@ -309,8 +426,9 @@ def register(sub) -> None:
                    help="LQ weights (s^4/m^2, 1/m^2, 1/m^2) of --objective lq; also the "
                         "design weights of --init lqr / preview-lqr (default the paper's)")
     t.add_argument("--init", help="start: a VIC parameter JSON (default the untuned VIC); for "
-                   "--controller preview: lqr (the no-preview LQR, every preview gain 0; "
-                   "default), preview-lqr (the analytic design) or a preview parameter JSON")
+                   "--controller preview, linear or mlp: lqr (the no-preview LQR, every preview "
+                   "gain 0; default), preview-lqr (the analytic design) or a parameter JSON of "
+                   "that controller; for skyhook a JSON {\"c_sky\": N s/m} (default 5000)")
     t.add_argument("--time-budget", type=positive_float("--time-budget"), default=None,
                    metavar="SECONDS", help="stop after the first step / generation / round "
                    "past this training wall time, s, and write every output as if the run had "

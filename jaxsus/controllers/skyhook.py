@@ -6,7 +6,7 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from .._validate import check_nonnegative
+from .._validate import JaxsusError, check_nonnegative, read_json
 from ._base import AbstractMemorylessController
 
 
@@ -27,3 +27,19 @@ class Skyhook(AbstractMemorylessController):
 
     def force(self, vehicle, x, memory):
         return -self.c_sky * x.v_s
+
+    def to_dict(self) -> dict:
+        """The parameter file: `{"c_sky": N s/m}`."""
+        return {"c_sky": float(self.c_sky)}
+
+    @classmethod
+    def from_json(cls, path: str) -> "Skyhook":
+        """The law of a parameter file `{"c_sky": N s/m}` (as `jaxsus tune --controller
+        skyhook` writes)."""
+        d = read_json(path, "skyhook parameter file")
+        if not isinstance(d, dict) or set(d) != {"c_sky"}:
+            raise JaxsusError(f"{path}: expected a JSON object with the one key c_sky (N s/m)")
+        try:
+            return cls(c_sky=float(d["c_sky"]))
+        except (TypeError, ValueError):
+            raise JaxsusError(f"{path}: c_sky must be a number (N s/m)") from None

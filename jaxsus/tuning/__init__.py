@@ -1,9 +1,11 @@
-"""Gain tuning of the VIC and the preview law: the search spaces, the objectives, the
-gradient loop and baselines.
+"""Tuning any controller (VIC, preview law, linear feedback, skyhook, MLP policy): the
+search spaces, the objectives, the gradient loop and baselines.
 
-`VICSpace` maps any real vector inside the admissible box of the VIC's fields;
-`Objective` is the loss of docs/model.md section 12 (metrics relative to
-passive on the same roads, constraint penalties). Both are thin layers over
+`VICSpace` maps any real vector inside the admissible box of the VIC's fields
+(`PreviewSpace`, `SkyhookSpace`, `MLPSpace` those of the other controllers;
+`default_space` picks one); `Objective` is the loss of docs/model.md section 12
+(metrics relative to passive on the same roads, constraints by an augmented
+Lagrangian). Both are thin layers over
 `jaxsus.simulate`: the loss of a parameter vector is
 
     objective(simulate(model_with(space.to_vic(u, vic)), roads).metrics, passive_metrics)
@@ -16,6 +18,8 @@ road-seconds simulated for training).
 
 from .baselines import cma_es as cma_es, random_search as random_search
 from .loss import (
+    CONSTRAINTS as CONSTRAINTS,
+    DEFAULT_MARGIN_SE as DEFAULT_MARGIN_SE,
     DEFAULT_PENALTY as DEFAULT_PENALTY,
     DEFAULT_RATTLE as DEFAULT_RATTLE,
     POWER_REF_W as POWER_REF_W,
@@ -34,6 +38,9 @@ from .space import (
     BASE_KEYS as BASE_KEYS,
     GAIN_BOUNDS as GAIN_BOUNDS,
     GAIN_KEYS as GAIN_KEYS,
+    MLPSpace as MLPSpace,
     PreviewSpace as PreviewSpace,
+    SkyhookSpace as SkyhookSpace,
     VICSpace as VICSpace,
+    default_space as default_space,
 )
