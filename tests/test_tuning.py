@@ -286,8 +286,17 @@ def test_heldout_monitoring_matches_a_direct_evaluation():
     assert [h["step"] for h in rows] == [1, 3]  # every 2 steps, the last included
     assert [h["road_s"] for h in res.history] == pytest.approx([0.4, 0.8, 1.2, 1.6])
     held = heldout_roads(1, road, 3, 300, 1e-3)  # the keys the CLI's final report uses
-    assert rows[-1]["heldout_loss"] == pytest.approx(
-        _heldout_loss(model, res.vic, held, Objective()), rel=1e-12)
+    direct = _heldout_terms(model, res.vic, held, Objective())
+    assert rows[-1]["heldout_loss"] == pytest.approx(direct["loss"], rel=1e-12)
+    # the result's held-out constraint report: each constraint as stated, from a direct
+    # evaluation (peak against 75 mm, mean tire ratio against 1; no power budget)
+    assert set(res.constraints) == {"rattle", "road_holding"}
+    for name, value, bound in (("rattle", direct["max_peak_susp_defl_m"], 0.075),
+                               ("road_holding", direct["rel_rms_tire_defl"], 1.0)):
+        c = res.constraints[name]
+        assert c["value"] == pytest.approx(value, rel=1e-12) and c["bound"] == bound
+        assert c["holds"] == (value <= bound)
+        assert c["margin"] == pytest.approx(1 - value / bound, rel=1e-12)
 
 
 def test_from_values_inverts_values():

@@ -96,6 +96,9 @@ def add_model_options(p, *, controller_default: str = "passive") -> None:
     add_dt(p)
     add_soil(p)
     add_controller_options(p)
+    p.add_argument("--mlp-params", metavar="FILE",
+                   help="MLP policy JSON of --controller mlp (written by `jaxsus tune "
+                        "--controller mlp`: its structure, input scales and weights)")
 
 
 def add_controller_options(p) -> None:
@@ -111,9 +114,6 @@ def add_controller_options(p) -> None:
                    help="preview law JSON (keys K, K_preview, dt, optionally horizon_s; "
                         "`jaxsus lqr --preview SECONDS --out FILE` writes one); default for "
                         "--controller preview: the LQ-optimal law for --lqr-weights over 0.2 s")
-    p.add_argument("--mlp-params", metavar="FILE",
-                   help="MLP policy JSON of --controller mlp (written by `jaxsus tune "
-                        "--controller mlp`: its structure, input scales and weights)")
     p.add_argument("--skyhook-c", type=nonnegative_float("--skyhook-c"), default=DEFAULT_C_SKY,
                    help=f"skyhook damping, N s/m (default {DEFAULT_C_SKY:g})")
     p.add_argument("--contact", default=CONTACT_MODES[0], choices=list(CONTACT_MODES))

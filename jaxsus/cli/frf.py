@@ -63,7 +63,8 @@ def register(sub) -> None:
     c.add_argument("--terrain", default="both", choices=list(TERRAIN_CHOICES),
                    help="default both")
     add_soil(c)
-    c.add_argument("--controller", default="passive", choices=list(CONTROLLERS))
+    c.add_argument("--controller", default="passive",
+                   choices=[k for k in CONTROLLERS if k != "mlp"])
     c.add_argument("--vic-params", help="VIC parameter JSON (keys M_base ... K_range, SI units)")
     c.add_argument("--lqr-weights", type=float, nargs=3, default=list(PAPER_WEIGHTS),
                    metavar=("Q1", "Q2", "Q3"),

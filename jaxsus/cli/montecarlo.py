@@ -145,7 +145,7 @@ def register(sub) -> None:
     m.add_argument("--terrain", nargs="+", choices=list(TERRAINS),
                    default=list(DEFAULT_TERRAINS),
                    help=f"default {' '.join(DEFAULT_TERRAINS)}")
-    m.add_argument("--controllers", nargs="+", choices=list(CONTROLLERS),
+    m.add_argument("--controllers", nargs="+", choices=[c for c in CONTROLLERS if c != "mlp"],
                    default=list(DEFAULT_CONTROLLERS),
                    help=f"default {' '.join(DEFAULT_CONTROLLERS)}; passive is always run, "
                         "as the reference of the relative metrics")
