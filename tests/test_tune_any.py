@@ -216,3 +216,22 @@ def test_cli_tunes_skyhook_by_every_method(tmp_path, capsys, method):
     held = json.loads((out / "heldout.json").read_text())
     assert {"skyhook_start", "skyhook_tuned"} <= set(held["scenarios"][0]["controllers"])
     assert isinstance(held["constraints_hold"], bool)
+
+
+def test_baselines_search_the_mlp_space():
+    """CMA-ES (diagonal above 500 parameters: 1 286 here) and random search on an MLP:
+    both run on the flattened weights and return an MLP of the start's structure."""
+    from jaxsus.tuning import cma_es, random_search
+    from jaxsus.tuning.baselines import CMA_DIAGONAL_ABOVE
+
+    m = jaxsus.MLP.from_linear(jaxsus.LQR.design().K)  # no preview: 5 inputs, 32 x 2
+    model = jaxsus.Model(terrain=jaxsus.Rigid(), controller=m)
+    sp = MLPSpace.for_mlp(m)
+    assert sp.size == 1286 > CMA_DIAGONAL_ABOVE
+    road = jaxsus.iso_road("C", 20.0)
+    kw = dict(n_roads=2, n_steps=200, seed=1, progress=False)
+    res = cma_es(model, road, generations=2, popsize=4, **kw)
+    assert len(res.history) == 2 and isinstance(res.controller, jaxsus.MLP)
+    assert res.controller.width == 32 and not np.allclose(res.u, sp.from_controller(m))
+    rs = random_search(model, road, evaluations=5, batch=5, **kw)
+    assert isinstance(rs.controller, jaxsus.MLP) and len(rs.history) == 1
