@@ -71,7 +71,7 @@ def test_a_linear_start_is_the_linear_law_smoothly_bounded(iso_c_roads):
     """From the LQR with a large force scale, the MLP is the LQR (tanh barely bends)."""
     lqr = jaxsus.LQR.design()
     m = jaxsus.MLP.from_linear(lqr.K, force_scale=1e7)
-    roads = iso_c_roads[:2, :1000]
+    roads = 0.5 * iso_c_roads[:2, :1000]  # half the road: the wheel keeps contact
     a = jaxsus.simulate(jaxsus.Model(terrain=jaxsus.Rigid(), controller=m), roads).metrics
     b = jaxsus.simulate(jaxsus.Model(terrain=jaxsus.Rigid(), controller=lqr), roads).metrics
     np.testing.assert_allclose(np.asarray(a.rms_body_acc), np.asarray(b.rms_body_acc),
