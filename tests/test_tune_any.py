@@ -131,7 +131,7 @@ def test_skyhook_space_and_default_spaces():
         default_space(jaxsus.Model())
 
 
-def test_augmented_lagrangian_holds_a_constraint_the_fixed_penalty_breaks():
+def test_augmented_lagrangian_holds_a_constraint_the_fixed_penalty_breaks(tmp_path):
     """Skyhook on a rigid road, one fixed road set: minimise the RMS body acceleration
     relative to passive with the largest peak suspension deflection within 25 mm. The
     acceleration falls with c_sky and the peak grows, so the constrained optimum is the
@@ -166,6 +166,15 @@ def test_augmented_lagrangian_holds_a_constraint_the_fixed_penalty_breaks():
     assert peak <= 0.025 and peak / 0.025 - 1 > -0.02, peak  # on the constraint
     assert float(res.vic.c_sky) == pytest.approx(c_star, rel=0.05)
     assert res.multipliers[0] > 0 and res.history[-1]["lambda_rattle"] > 0  # it was used
+    # the multipliers are part of a checkpoint: killed after 60 steps (lambda > 0 by then)
+    # and resumed, the run ends where the uninterrupted one did
+    kw = dict(space=sp, objective=obj, n_roads=2, n_steps=1000, steps=100, lr=0.05,
+              fixed_roads=True, progress=False, checkpoint=str(tmp_path / "ck.npz"))
+    first = tune(model, road, stop_after=60, **kw)
+    assert first.multipliers[0] > 0
+    resumed = tune(model, road, **kw)
+    np.testing.assert_array_equal(resumed.u, res.u)
+    np.testing.assert_array_equal(resumed.multipliers, res.multipliers)
 
 
 def test_cli_tunes_an_mlp_and_simulate_reads_its_file(tmp_path, capsys):
