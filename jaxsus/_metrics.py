@@ -34,6 +34,15 @@ METRIC_UNITS = {"rms_body_acc": "m/s^2", "rms_susp_defl": "m", "peak_susp_defl":
                 "rms_force": "N", "saturation_fraction": "1", "liftoff_fraction": "1",
                 "end_stop_fraction": "1", "peak_end_stop_force": "N", "wk_rms_body_acc": "m/s^2",
                 "vdv_body_acc": "m/s^1.75"}
+# The half car's own (docs/model.md, "The half car"): body heave and pitch at the centre of
+# mass, and per wheel (trailing corner axis) sinkage and damper power.
+HALF_CAR_METRICS = ("rms_acc_cg", "rms_acc_pitch", "mean_sink", "rms_dyn_sink", "damper_power")
+HALF_CAR_UNITS = {"rms_acc_cg": "m/s^2", "rms_acc_pitch": "rad/s^2", "mean_sink": "m",
+                  "rms_dyn_sink": "m", "damper_power": "W"}
+ALL_METRIC_NAMES = METRIC_NAMES + HALF_CAR_METRICS
+METRIC_UNITS = {**METRIC_UNITS, **HALF_CAR_UNITS}
+# Per corner (a trailing corner axis on the half car): all but the body's heave and pitch.
+BODY_METRICS = ("rms_acc_cg", "rms_acc_pitch")
 # The model's range (docs/model.md section 14): where these are non-zero the model's
 # assumptions (contact kept, travel not exceeded) fail somewhere on the road.
 RANGE_METRICS = ("liftoff_fraction", "end_stop_fraction", "peak_end_stop_force")
@@ -42,21 +51,28 @@ RANGE_METRICS = ("liftoff_fraction", "end_stop_fraction", "peak_end_stop_force")
 CORE_METRICS = METRIC_NAMES[:6]
 
 
-def check_metric_names(metrics) -> tuple[str, ...]:
-    """The `metrics=` argument of `simulate` as a tuple in `METRIC_NAMES` order.
+def metric_names_for(vehicle) -> tuple[str, ...]:
+    """Every metric a vehicle's run gives: `METRIC_NAMES`, and for a vehicle of several
+    corners (the half car) also `HALF_CAR_METRICS`."""
+    return METRIC_NAMES if vehicle.n_corners == 1 else ALL_METRIC_NAMES
+
+
+def check_metric_names(metrics, available=METRIC_NAMES) -> tuple[str, ...]:
+    """The `metrics=` argument of `simulate` as a tuple in `available` order (default
+    `METRIC_NAMES`; `metric_names_for(vehicle)` for a vehicle's).
 
     None means all; a string is one name. Canonical order (and no repeats) so that the
     same selection always hits the same compiled program.
     """
     if metrics is None:
-        return METRIC_NAMES
+        return available
     names = (metrics,) if isinstance(metrics, str) else tuple(metrics)
-    bad = [k for k in names if k not in METRIC_NAMES]
+    bad = [k for k in names if k not in available]
     if bad or not names:
         got = f"unknown name(s) {bad}" if bad else "an empty selection"
         raise JaxsusError(f"metrics must be None (all) or a non-empty selection of "
-                          f"{', '.join(METRIC_NAMES)}; got {got}")
-    return tuple(k for k in METRIC_NAMES if k in names)
+                          f"{', '.join(available)}; got {got}")
+    return tuple(k for k in available if k in names)
 
 
 class Metrics(eqx.Module):
@@ -79,31 +95,38 @@ class Metrics(eqx.Module):
     peak_end_stop_force: Float[Array, "..."]  # largest |end-stop force|, N
     wk_rms_body_acc: Float[Array, "..."]  # ISO 2631-1 Wk-weighted RMS of a_s, m/s^2
     vdv_body_acc: Float[Array, "..."]  # vibration dose value of the weighted a_s, m/s^1.75
+    # the half car's (`HALF_CAR_METRICS`); None for the quarter car
+    rms_acc_cg: Float[Array, "..."] | None = None  # RMS heave acceleration at the CoM, m/s^2
+    rms_acc_pitch: Float[Array, "..."] | None = None  # RMS pitch acceleration, rad/s^2
+    mean_sink: Float[Array, "..."] | None = None  # mean sinkage z_0 per wheel, m
+    rms_dyn_sink: Float[Array, "..."] | None = None  # RMS of z_0 - z_static per wheel, m
+    damper_power: Float[Array, "..."] | None = None  # mean c_s (v_s - v_u)^2 per corner, W
 
     @classmethod
     def from_values(cls, values: dict) -> "Metrics":
         """Metrics from a name -> value mapping; names not in it are None (absent)."""
-        bad = [k for k in values if k not in METRIC_NAMES]
+        bad = [k for k in values if k not in ALL_METRIC_NAMES]
         if bad:
-            raise JaxsusError(f"unknown metric name(s) {bad}; expected some of {METRIC_NAMES}")
-        return cls(*(values.get(k) for k in METRIC_NAMES))
+            raise JaxsusError(f"unknown metric name(s) {bad}; expected some of "
+                              f"{ALL_METRIC_NAMES}")
+        return cls(*(values.get(k) for k in ALL_METRIC_NAMES))
 
     @property
     def names(self) -> tuple[str, ...]:
-        """The metrics present (not None), in `METRIC_NAMES` order."""
-        return tuple(k for k in METRIC_NAMES if getattr(self, k) is not None)
+        """The metrics present (not None), in `METRIC_NAMES` order (then `HALF_CAR_METRICS`)."""
+        return tuple(k for k in ALL_METRIC_NAMES if getattr(self, k) is not None)
 
     def select(self, names) -> "Metrics":
         """Only the metrics `names` (see `check_metric_names`); the others None."""
-        keep = check_metric_names(names)
-        return Metrics(*(getattr(self, k) if k in keep else None for k in METRIC_NAMES))
+        keep = check_metric_names(names, ALL_METRIC_NAMES)
+        return Metrics(*(getattr(self, k) if k in keep else None for k in ALL_METRIC_NAMES))
 
     def _map(self, fn, *others) -> "Metrics":
         """`fn` over every metric present in self and in all of `others`; None elsewhere."""
         def one(k):
             xs = (getattr(self, k), *(getattr(o, k) for o in others))
             return None if any(x is None for x in xs) else fn(*xs)
-        return Metrics(*(one(k) for k in METRIC_NAMES))
+        return Metrics(*(one(k) for k in ALL_METRIC_NAMES))
 
     def as_dict(self) -> dict[str, np.ndarray]:
         """The metrics present, as numpy arrays."""
@@ -115,8 +138,8 @@ class Metrics(eqx.Module):
         return self._map(lambda a, b: a / b, reference)
 
     def mean(self) -> "Metrics":
-        """Average over the road axis."""
-        return self._map(jnp.mean)
+        """Average over the road axis (the leading one: a half car's corners stay apart)."""
+        return self._map(lambda x: jnp.mean(x, axis=0) if jnp.ndim(x) > 1 else jnp.mean(x))
 
     def all_finite(self) -> Array:
         """True when every metric present is finite (for every road)."""

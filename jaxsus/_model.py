@@ -14,7 +14,7 @@ from jaxtyping import Array, Float
 
 from ._actuator import Actuator
 from ._comfort import warn_if_dt_too_coarse
-from .vehicles import Vehicle
+from .vehicles import AbstractVehicle, Vehicle
 from ._soil import AbstractTerrain, Rigid
 from ._validate import JaxsusError, check_positive, is_concrete, warn
 from .contacts import CONTACT_MODES, CONTACTS, AbstractContact, RigidContact, static_sinkage
@@ -46,7 +46,7 @@ class Model(eqx.Module):
     """Everything a simulation needs except the road: a frozen pytree.
 
     **Fields:**
-    - `vehicle`: `Vehicle`.
+    - `vehicle`: `Vehicle` (the quarter car) or `HalfCar`.
     - `terrain`: `Rigid()` or a `Soil`.
     - `controller`: `Passive()`, `LQR`, `VIC`, `Skyhook` or any `AbstractController`.
     - `dt`: control period, s (> 0). Default 1e-3 s (the ECU rate). A dt >= 5 ms warns:
@@ -85,6 +85,7 @@ class Model(eqx.Module):
                               f"force_limit=..., power_limit=...)), got "
                               f"{type(self.actuator).__name__}")
         _check_preview_dt(self.controller, self.dt)
+        _check_vehicle_dt(self.vehicle, self.controller, self.dt)
         self.contact_strategy.check(self.vehicle, self.terrain)
         _warn_if_step_too_large(self.vehicle, self.dt, self.substeps)
         warn_if_dt_too_coarse(self.dt)  # the comfort metrics' Wk band limit (section 9)
@@ -102,6 +103,21 @@ def _check_preview_dt(controller, dt) -> None:
             abs(float(controller.dt) - float(dt)) > 1e-12 * float(dt):
         raise JaxsusError(f"the Preview controller was made for dt = {controller.dt:g} s but "
                           f"the model's dt is {float(dt):g} s (its gains are per road sample)")
+
+
+def _check_vehicle_dt(vehicle, controller, dt) -> None:
+    """A half car's wheelbase delay is in periods of its own dt: the model's must match."""
+    if vehicle.n_corners == 1:
+        return
+    if not isinstance(vehicle, AbstractVehicle):
+        raise JaxsusError(f"vehicle must be a Vehicle or HalfCar, got {type(vehicle).__name__}")
+    if is_concrete(dt) and abs(float(vehicle.dt) - float(dt)) > 1e-12 * float(dt):
+        raise JaxsusError(f"the half car's wheelbase delay was made for dt = {vehicle.dt:g} s "
+                          f"but the model's dt is {float(dt):g} s: HalfCar(dt=...) must equal "
+                          "Model(dt=...)")
+    if isinstance(controller, Preview) and controller.sigma_p > 0:
+        raise JaxsusError("Preview.sigma_p > 0 (sensor noise) is not available on the half car: "
+                          "its rear preview comes from the road the front wheel met")
 
 
 # RK4's stability interval on the imaginary axis is |h omega| < 2.83; warn before it.

@@ -11,7 +11,10 @@ asked for (`observers_for`), so a run without the comfort metrics never runs the
 - `Peak`: the largest |suspension deflection|;
 - `PeakEndStop`: the largest |end-stop force| (docs/model.md section 14);
 - `Comfort`: the Wk filter (its constant coefficients are the observer's fields, not
-  scan state) and the sums of a_w^2 and a_w^4 (section 9).
+  scan state) and the sums of a_w^2 and a_w^4 (section 9);
+- `HalfCarMoments`: the half car's heave, pitch, sinkage and damper-power sums.
+
+On a vehicle of several corners (the half car) each carry has a trailing corner axis.
 
 A new metric is a new observer (or a new entry of `Moments`), and a name in
 `METRIC_NAMES`.
@@ -81,9 +84,10 @@ class Moments(AbstractObserver):
     static_load: jnp.ndarray  # W_s, N
     k_t: jnp.ndarray  # tire stiffness, N/m
     travel: jnp.ndarray  # suspension travel s_max, m (end_stop_fraction)
+    shape: tuple[int, ...] = eqx.field(static=True, default=())  # the corners': () for one
 
     def init(self, dtype):
-        return {k: jnp.zeros((), dtype) for k in self.names}
+        return {k: jnp.zeros(self.shape, dtype) for k in self.names}
 
     def update(self, carry, obs, weight):
         out = {}
@@ -102,9 +106,10 @@ class Peak(AbstractObserver):
     """The largest |z_s - z_u| over the run, m."""
 
     provides: ClassVar[tuple[str, ...]] = ("peak_susp_defl",)
+    shape: tuple[int, ...] = eqx.field(static=True, default=())  # the corners': () for one
 
     def init(self, dtype):
-        return jnp.zeros((), dtype)
+        return jnp.zeros(self.shape, dtype)
 
     def update(self, carry, obs, weight):
         return at_least(weight * jnp.abs(obs.susp_defl), carry), None
@@ -117,9 +122,10 @@ class PeakEndStop(AbstractObserver):
     """The largest |end-stop force| at a period start over the run, N (0 without stops)."""
 
     provides: ClassVar[tuple[str, ...]] = ("peak_end_stop_force",)
+    shape: tuple[int, ...] = eqx.field(static=True, default=())  # the corners': () for one
 
     def init(self, dtype):
-        return jnp.zeros((), dtype)
+        return jnp.zeros(self.shape, dtype)
 
     def update(self, carry, obs, weight):
         return at_least(weight * jnp.abs(obs.end_stop_force), carry), None
@@ -134,10 +140,11 @@ class Comfort(AbstractObserver):
 
     provides: ClassVar[tuple[str, ...]] = ("wk_rms_body_acc", "vdv_body_acc")
     coef: tuple  # 4 sections x (b0, b1, b2, a1, a2), dimensionless; constants of the run
+    shape: tuple[int, ...] = eqx.field(static=True, default=())  # the corners': () for one
 
     def init(self, dtype):
-        zero = jnp.zeros((), dtype)
-        return (zero,) * 8, ComfortSums.zeros(dtype)
+        zero = jnp.zeros(self.shape, dtype)
+        return (zero,) * 8, ComfortSums.zeros(dtype, self.shape)
 
     def update(self, carry, obs, weight):
         z_in, sums = carry
@@ -155,21 +162,64 @@ class Comfort(AbstractObserver):
         return {"wk_rms_body_acc": m.wk_rms_body_acc, "vdv_body_acc": m.vdv_body_acc}
 
 
+class HalfCarMoments(AbstractObserver):
+    """The half car's own running sums (`HALF_CAR_METRICS`, SI units): heave and pitch
+    acceleration of the body, from the corners' a_s (a_cg = (l_r a_f + l_f a_r) / L,
+    alpha = (a_f - a_r) / L), and per wheel the sinkage, its deviation from the static
+    sinkage and the damper's power c_s (v_s - v_u)^2."""
+
+    provides: ClassVar[tuple[str, ...]] = ("rms_acc_cg", "rms_acc_pitch", "mean_sink",
+                                           "rms_dyn_sink", "damper_power")
+    names: tuple[str, ...] = eqx.field(static=True)
+    l_f: jnp.ndarray  # m (the dynamics' arms, L_eff scaled)
+    l_r: jnp.ndarray  # m
+    c_s: jnp.ndarray  # N s/m per corner
+    z_static: jnp.ndarray  # static sinkage per wheel, m
+    shape: tuple[int, ...] = eqx.field(static=True, default=(2,))
+
+    def init(self, dtype):
+        return {k: jnp.zeros(() if k in ("rms_acc_cg", "rms_acc_pitch") else self.shape, dtype)
+                for k in self.names}
+
+    def update(self, carry, obs, weight):
+        a_f, a_r = obs.a_s[..., 0], obs.a_s[..., 1]
+        L = self.l_f + self.l_r
+        terms = {
+            "rms_acc_cg": lambda: ((self.l_r * a_f + self.l_f * a_r) / L)**2,
+            "rms_acc_pitch": lambda: ((a_f - a_r) / L)**2,
+            "mean_sink": lambda: obs.sinkage,
+            "rms_dyn_sink": lambda: (obs.sinkage - self.z_static)**2,
+            "damper_power": lambda: self.c_s * (obs.v_s - obs.v_u)**2,
+        }
+        return {k: carry[k] + weight * terms[k]() for k in self.names}, None
+
+    def finalise(self, carry, n_periods, dt):
+        return {k: rms(v, n_periods) if k.startswith("rms_") else v / n_periods
+                for k, v in carry.items()}
+
+
 def observers_for(names, model, dtype) -> tuple[AbstractObserver, ...]:
-    """The observers that compute the metrics `names` (a tuple of `METRIC_NAMES`) for
-    `model`, in a fixed order (so one selection is one compiled program)."""
+    """The observers that compute the metrics `names` (a tuple of `METRIC_NAMES`, and for
+    the half car `HALF_CAR_METRICS`) for `model`, in a fixed order (so one selection is one
+    compiled program)."""
     out = []
+    veh = model.vehicle
+    shape = () if veh.n_corners == 1 else (veh.n_corners,)
     moments = tuple(k for k in _TERMS if k in names)
     if moments:
-        veh = model.vehicle
         out.append(Moments(names=moments, static_load=veh.static_load, k_t=veh.tire.k_t,
-                           travel=veh.travel))
+                           travel=veh.travel, shape=shape))
     if "peak_susp_defl" in names:
-        out.append(Peak())
+        out.append(Peak(shape=shape))
     if "peak_end_stop_force" in names:
-        out.append(PeakEndStop())
+        out.append(PeakEndStop(shape=shape))
     if any(k in names for k in Comfort.provides):
-        out.append(Comfort(coef=_coefficients(model.dt, dtype)))
+        out.append(Comfort(coef=_coefficients(model.dt, dtype), shape=shape))
+    half = tuple(k for k in HalfCarMoments.provides if k in names)
+    if half:
+        z_static = model.contact_strategy.static_sinkage(veh, model.terrain)
+        out.append(HalfCarMoments(names=half, l_f=veh.l_f_eff, l_r=veh.l_r_eff,
+                                  c_s=veh.c_s * jnp.ones(shape), z_static=z_static))
     return tuple(out)
 
 

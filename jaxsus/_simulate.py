@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from ._metrics import METRIC_NAMES, RANGE_METRICS, Metrics, check_metric_names
+from ._metrics import RANGE_METRICS, Metrics, check_metric_names, metric_names_for
 from ._model import Model
 from ._observers import Comfort, finalise
 from ._range import warn_if_out_of_range
@@ -69,15 +69,21 @@ def _astype_all(arrays, dtype):
     return tuple(jnp.asarray(a).astype(dtype) for a in arrays)
 
 
+def lookahead_steps(model: Model) -> int:
+    """How many road samples after each period's the step reads: the controller's preview
+    plus the vehicle's wheelbase delay (the front wheel's road is ahead of the rear's)."""
+    return model.controller.preview_steps + model.vehicle.delay_steps
+
+
 def advance(model: Model, state, z_r, trajectory: bool = False, observers=None):
     """`step` over the road samples `z_r` (m) from `state`.
 
     `z_r` holds the n samples of the periods to run, followed by the N =
-    `model.controller.preview_steps` samples a previewing controller reads beyond them
-    (shape `(n + N,)`). Returns `(state, observations or None)`. `observers`: those
-    `state` carries (default: all metrics).
+    `lookahead_steps(model)` samples read beyond them (a previewing controller's window,
+    the half car's front wheel) (shape `(n + N,)`). Returns `(state, observations or
+    None)`. `observers`: those `state` carries (default: all metrics).
     """
-    n_ahead = model.controller.preview_steps
+    n_ahead = lookahead_steps(model)
     if n_ahead == 0:
         def body(st, zr):
             st, obs = step(model, st, zr, observers=observers)
@@ -149,7 +155,7 @@ def run(model: Model, source, n_steps: int, z_r0, *, segment: int | None = None,
     """
     src, next_ = source
     state = init_state(model, z_r0, observers)
-    n_ahead = model.controller.preview_steps
+    n_ahead = lookahead_steps(model)
 
     def seg(carry, length):
         src, st = carry
@@ -204,7 +210,8 @@ def _block_length(n: int) -> int | None:
 
 def _metrics_of_road(model: Model, z_r, trajectory: bool, block: int | None, remat: bool,
                      names):
-    return metrics_of(model, array_source(z_r), z_r.shape[0], z_r[0], segment=block,
+    return metrics_of(model, array_source(z_r), z_r.shape[0] - model.vehicle.delay_steps,
+                      model.vehicle.road_start(z_r), segment=block,
                       trajectory=trajectory, remat=remat, names=names)
 
 
@@ -247,7 +254,7 @@ def _blocks_forward_jvp(primals, tangents, *, trajectory, block, names):
 
 
 def _scan_one(model: Model, z_r, trajectory: bool, segment: int | None, names=None):
-    n = z_r.shape[0]
+    n = z_r.shape[0] - model.vehicle.delay_steps  # the periods (the half car's front is ahead)
     if segment is not None and segment < n:
         return _metrics_of_road(model, z_r, trajectory, segment, True, names)
     block = _block_length(n)
@@ -284,7 +291,10 @@ def simulate(model: Model, roads, *, metrics=None, trajectory: bool = False,
              devices="auto", range_warning: bool = True) -> SimResult:
     """Simulate one road `(n_steps,)` or a batch `(n_roads, n_steps)` of road elevations, m.
 
-    One road sample per control period `model.dt`. The computation runs in the
+    One road sample per control period `model.dt`. A `HalfCar` runs both wheels on each
+    road profile: at period k the rear wheel is on sample k and the front on sample
+    k + N_L (`vehicle.delay_steps`), so a road of n samples runs n - N_L periods; its
+    per-corner metrics have a trailing corner axis (front, rear). The computation runs in the
     roads' floating dtype (float64 or float32); the model is cast to it.
 
     **Arguments:**
@@ -323,10 +333,15 @@ def simulate(model: Model, roads, *, metrics=None, trajectory: bool = False,
                           f"got {roads.shape}")
     if roads.shape[-1] < 1:
         raise JaxsusError("roads must hold at least one sample per road")
+    n_delay = model.vehicle.delay_steps
+    if n_delay and roads.shape[-1] <= n_delay:
+        raise JaxsusError(f"a half-car road must hold more than N_L = {n_delay} samples (the "
+                          f"front wheel starts on sample N_L), got {roads.shape[-1]}")
     if remat_segment is not None and int(remat_segment) < 1:
         raise JaxsusError(f"remat_segment must be >= 1 or None, got {remat_segment}")
-    names = check_metric_names(metrics)
-    names = None if len(names) == len(METRIC_NAMES) else names  # all: nothing to drop
+    available = metric_names_for(model.vehicle)
+    names = check_metric_names(metrics, available)
+    names = None if len(names) == len(available) else names  # all: nothing to drop
     seg = None if remat_segment is None else int(remat_segment)
     devs = resolve_devices(devices)
     mesh = None
@@ -352,5 +367,5 @@ def simulate(model: Model, roads, *, metrics=None, trajectory: bool = False,
             raise JaxsusError(NONFINITE_MESSAGE)
     if range_warning and not is_traced(metrics):  # e.g. under grad some metrics are known
         warn_if_out_of_range({k: getattr(metrics, k) for k in RANGE_METRICS}, model.vehicle)
-    t = model.dt * jnp.arange(roads.shape[-1], dtype=roads.dtype)
+    t = model.dt * jnp.arange(roads.shape[-1] - n_delay, dtype=roads.dtype)
     return SimResult(metrics=metrics, trajectory=obs, t=t)

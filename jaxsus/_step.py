@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from ._metrics import METRIC_NAMES
+from ._metrics import metric_names_for
 from ._model import Model
 from ._observers import observers_for
 from .controllers import Deviation
@@ -74,14 +74,27 @@ class Observation(NamedTuple):
 
 
 def default_observers(model: Model, dtype, names=None):
-    """The metric observers for `names` (default: every metric of `METRIC_NAMES`)."""
-    return observers_for(METRIC_NAMES if names is None else names, model, dtype)
+    """The metric observers for `names` (default: every metric of the vehicle,
+    `metric_names_for(model.vehicle)`)."""
+    return observers_for(metric_names_for(model.vehicle) if names is None else names, model,
+                         dtype)
+
+
+def per_corner(vehicle, carry):
+    """A component's carry at k = 0 (made for one corner) with a trailing corner axis for
+    a vehicle of several corners (the same carry at each corner); unchanged for one."""
+    if vehicle.n_corners == 1:
+        return carry
+    n = vehicle.n_corners
+    return jax.tree.map(lambda x: jnp.broadcast_to(x, jnp.shape(x) + (n,)), carry)
 
 
 def init_state(model: Model, z_r0, observers=None) -> State:
     """Static equilibrium on the terrain in use, at rest (docs/model.md section 2).
 
-    `observers`: the metric observers the state carries (default: all metrics)."""
+    `z_r0`: the road elevation at k = 0, m (one per corner for a vehicle of several:
+    `vehicle.road_start(z_r)`). `observers`: the metric observers the state carries
+    (default: all metrics)."""
     z_r0 = jnp.asarray(z_r0)
     dtype = z_r0.dtype
     if observers is None:
@@ -90,8 +103,8 @@ def init_state(model: Model, z_r0, observers=None) -> State:
     z_static = contact.static_sinkage(veh, model.terrain).astype(dtype)
     y = veh.rest_state(z_static, z_r0)
     q_static = veh.static_tire_deflection.astype(dtype) + z_static
-    return State(y=y, rest=y, z_r0=z_r0, actuator=model.actuator.init(dtype),
-                 memory=model.controller.init_memory(dtype),
+    return State(y=y, rest=y, z_r0=z_r0, actuator=per_corner(veh, model.actuator.init(dtype)),
+                 memory=per_corner(veh, model.controller.init_memory(dtype)),
                  contact=contact.init(veh, model.terrain, z_static, q_static),
                  observers=tuple(ob.init(dtype) for ob in observers))
 
@@ -134,12 +147,16 @@ def step(model: Model, state: State, z_r, weight=1.0, observers=None, ahead=None
     `weight` (0 or 1) masks padded periods out of the metric sums. `observers`: the
     metric observers `state` was made with (default: all metrics, as `init_state`).
     `ahead`: the coming road samples z_r[k+1..k+N], m, for a controller that previews
-    N = `model.controller.preview_steps` samples (None for the others).
+    N = `model.controller.preview_steps` samples (None for the others); for a vehicle
+    whose wheels follow one another on the profile (the half car) `z_r` is the last
+    wheel's sample and `ahead` the `vehicle.delay_steps + N` samples after it.
     """
     y = state.y
     veh, act = model.vehicle, model.actuator
     if observers is None:
         observers = default_observers(model, state.z_r0.dtype)
+    # the road at each corner and each corner's preview window (the quarter car: as given)
+    z_r, ahead = veh.road_at_corners(z_r, ahead, model.controller.preview_steps)
     (z_s, v_s, z_u, v_u), = veh.corner_states(y, state.rest)
     dev = Deviation(z_s=z_s, v_s=v_s, z_u=z_u, v_u=v_u, z_r=z_r - state.z_r0,
                     preview=None if ahead is None else ahead - state.z_r0)
@@ -152,7 +169,7 @@ def step(model: Model, state: State, z_r, weight=1.0, observers=None, ahead=None
     # (cheap) instead of storing every intermediate per road and period (VIC: 19 of
     # them). No effect on the forward pass; inside the scan CSE cannot undo it.
     u, u_s, saturated = jax.checkpoint(command, prevent_cse=False)(dev, state.memory,
-                                                                   y[1] - y[3])
+                                                                   v_s - v_u)
 
     def force_at(t):
         return act.force_at(state.actuator, u_s, t)
@@ -161,7 +178,8 @@ def step(model: Model, state: State, z_r, weight=1.0, observers=None, ahead=None
     W, z0, stage, carry = model.contact_strategy.start(
         veh, model.terrain, veh.tire_compression(y, z_r), state.contact)
     a_s = veh.body_acceleration(veh.vector_field(y, F, W))
-    obs = Observation(z_s=y[0], v_s=y[1], z_u=y[2], v_u=y[3], z_r=z_r, sinkage=z0, W=W, F=F,
+    zs_abs, vs_abs, zu_abs, vu_abs = veh.corner_signals(y)
+    obs = Observation(z_s=zs_abs, v_s=vs_abs, z_u=zu_abs, v_u=vu_abs, z_r=z_r, sinkage=z0, W=W, F=F,
                       a_s=a_s, u=u, saturated=saturated, end_stop_force=veh.end_stop_force(y),
                       a_w=None)
     carries = []

@@ -7,7 +7,9 @@ the ground (its contact), an actuator between body and wheel, and a controller i
 is one file with one final class.
 
 States are tuples of arrays (not one stacked vector), so a batched scan never slices
-a strided column.
+a strided column. A vehicle with several corners (the half car) gives every per-corner
+quantity a trailing corner axis, so the contact, actuator and controller code runs on
+all corners elementwise.
 """
 
 from __future__ import annotations
@@ -56,3 +58,25 @@ class AbstractVehicle(eqx.Module):
     @abc.abstractmethod
     def body_acceleration(self, dy) -> Array:
         """The body acceleration a_s (m/s^2) at each corner, from `vector_field`'s output."""
+
+    @abc.abstractmethod
+    def corner_signals(self, y) -> tuple:
+        """Each corner's absolute `(z_s, v_s, z_u, v_u)` at state `y` (m, m/s): what a period
+        shows the observers."""
+
+    @property
+    @abc.abstractmethod
+    def delay_steps(self) -> int:
+        """The periods by which the last wheel follows the first on the one road profile
+        (0 for the quarter car's one wheel)."""
+
+    @abc.abstractmethod
+    def road_at_corners(self, z_r, ahead, n_preview: int):
+        """`(z_r at each corner, each corner's preview window or None)` from the profile
+        sample `z_r` (m) at the last wheel and the `ahead` samples after it (m; at least
+        `delay_steps + n_preview` of them, None when there are none): what the step reads
+        its road from. The window holds the `n_preview` samples ahead of each wheel."""
+
+    @abc.abstractmethod
+    def road_start(self, z_r) -> Array:
+        """The road elevation (m) at each corner at k = 0 on the profile `z_r` `(n,)`."""

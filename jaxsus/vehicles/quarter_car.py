@@ -137,5 +137,18 @@ class Vehicle(AbstractVehicle):
     def body_acceleration(self, dy):
         return dy[1]
 
+    def corner_signals(self, y):
+        return y[0], y[1], y[2], y[3]
+
+    @property
+    def delay_steps(self) -> int:
+        return 0
+
+    def road_at_corners(self, z_r, ahead, n_preview: int):
+        return z_r, ahead  # one wheel: the profile is its road, the window its preview
+
+    def road_start(self, z_r):
+        return z_r[0]
+
 
 QuarterCar = Vehicle  # the name the vehicle-model family uses
