@@ -1,4 +1,4 @@
-"""jaxsus: differentiable quarter-car active-suspension simulation on Bekker soil.
+"""jaxsus: differentiable quarter-car and half-car active-suspension simulation on Bekker soil.
 
 Importing jaxsus changes no global state: not JAX's precision, not `XLA_FLAGS`.
 Every function follows its inputs' dtype. The physics is checked in float64, which
@@ -11,7 +11,7 @@ and a float64 numpy road is converted with one warning.
 from ._validate import JaxsusError as JaxsusError
 from ._params import G as G, Tire as Tire
 from .vehicles import (AbstractVehicle as AbstractVehicle, EndStop as EndStop,
-                       QuarterCar as QuarterCar, Vehicle as Vehicle)
+                       HalfCar as HalfCar, QuarterCar as QuarterCar, Vehicle as Vehicle)
 from ._actuator import Actuator as Actuator
 from ._soil import (
     AbstractTerrain as AbstractTerrain,
@@ -72,10 +72,12 @@ from .controllers import (
     lqr_design as lqr_design,
     preview_lqr as preview_lqr,
     rigid_state_space as rigid_state_space,
+    wheelbase_preview as wheelbase_preview,
 )
 from ._riccati import RiccatiError as RiccatiError, solve_care as solve_care
 from ._metrics import (CORE_METRICS as CORE_METRICS, METRIC_NAMES as METRIC_NAMES,
-                       METRIC_UNITS as METRIC_UNITS)
+                       METRIC_UNITS as METRIC_UNITS, HALF_CAR_METRICS as HALF_CAR_METRICS,
+                       metric_names_for as metric_names_for)
 from ._metrics import Metrics as Metrics
 from ._comfort import (
     COMFORT_BANDS as COMFORT_BANDS,

@@ -172,7 +172,8 @@ def run(model: Model, source, n_steps: int, z_r0, *, segment: int | None = None,
         body = jax.checkpoint(body)
     carry, obs = jax.lax.scan(body, (src, state), None, length=n_seg)
     if trajectory:
-        obs = jax.tree.map(lambda a: a.reshape(-1), obs)
+        # (segments, periods[, corners]) -> (periods[, corners])
+        obs = jax.tree.map(lambda a: a.reshape((-1,) + a.shape[2:]), obs)
     if rest:  # the last, shorter segment
         carry, obs_rest = seg(carry, rest)
         if trajectory:
@@ -247,7 +248,8 @@ def _blocks_forward_jvp(primals, tangents, *, trajectory, block, names):
             # The blocked forward's reshape, a no-op on the values: under jit(vmap), JAX
             # (0.10) returns the observations with the batch axis misplaced when the
             # rule's outputs are batched along another axis than the function's.
-            obs = jax.tree.map(lambda a: a.reshape(-1, block).reshape(-1), obs)
+            obs = jax.tree.map(lambda a: a.reshape((-1, block) + a.shape[1:]).reshape(a.shape),
+                               obs)
         return metrics, obs
 
     return jax.jvp(plain, [p_leaves[i] for i in live], [t_leaves[i] for i in live])

@@ -8,7 +8,7 @@ from .lqr import LQR as LQR, LQRDesign as LQRDesign, lqr_design as lqr_design
 from .lqr import PAPER_WEIGHTS as PAPER_WEIGHTS, rigid_state_space as rigid_state_space
 from .passive import Passive as Passive
 from .preview import (Preview as Preview, PreviewDesign as PreviewDesign,
-                      preview_lqr as preview_lqr)
+                      preview_lqr as preview_lqr, wheelbase_preview as wheelbase_preview)
 from .skyhook import DEFAULT_C_SKY as DEFAULT_C_SKY, Skyhook as Skyhook
 from .vic import VIC as VIC
 

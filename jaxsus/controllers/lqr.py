@@ -85,21 +85,32 @@ def lqr_design(vehicle: Vehicle | None = None, q1=PAPER_WEIGHTS[0], q2=PAPER_WEI
 class LQR(AbstractMemorylessController):
     """u = F = -K x on the LQR state (docs/model.md section 4).
 
-    **Fields:** `K`: gain, shape (4,), units [N/m, N s/m, N/m, N s/m].
+    **Fields:** `K`: gain, shape (4,), units [N/m, N s/m, N/m, N s/m]; on the half car
+    (4,) for both corners alike or (4, 2), one column per corner (front, rear).
     Build it with `LQR.design(vehicle, q1, q2, q3)`.
     """
 
-    K: Float[Array, "4"] = eqx.field(converter=jnp.asarray)
+    K: Float[Array, "4 ..."] = eqx.field(converter=jnp.asarray)
 
     def __check_init__(self):
-        if is_concrete(self.K) and np.shape(self.K)[-1:] != (4,):
-            raise JaxsusError(f"LQR.K must have 4 entries, got shape {np.shape(self.K)}")
+        shape = np.shape(self.K)
+        if is_concrete(self.K) and shape[-1:] != (4,) and not (len(shape) == 2
+                                                               and shape[0] == 4):
+            raise JaxsusError(f"LQR.K must have 4 entries (or 4 per corner, shape (4, 2)), "
+                              f"got shape {shape}")
 
     @classmethod
-    def design(cls, vehicle: Vehicle | None = None, q1=PAPER_WEIGHTS[0], q2=PAPER_WEIGHTS[1],
+    def design(cls, vehicle=None, q1=PAPER_WEIGHTS[0], q2=PAPER_WEIGHTS[1],
                q3=PAPER_WEIGHTS[2]) -> "LQR":
+        """The paper's LQR for `vehicle` (default `Vehicle()`); for a `HalfCar` each corner's
+        own design (its quarter car, `vehicle.corner(i)`), K of shape (4, 2)."""
+        if vehicle is not None and vehicle.n_corners > 1:
+            return cls(K=jnp.stack([lqr_design(vehicle.corner(i), q1, q2, q3).K
+                                    for i in range(vehicle.n_corners)], axis=-1))
         return cls(K=lqr_design(vehicle, q1, q2, q3).K)
 
     def force(self, vehicle, x: Deviation, memory):
         state = jnp.stack([x.z_s - x.z_u, x.v_s, x.z_u - x.z_r, x.v_u])
-        return -jnp.dot(self.K, state)
+        if jnp.ndim(self.K) == 1:  # one gain (for every corner of the state's trailing axis)
+            return -jnp.dot(self.K, state)
+        return -jnp.sum(self.K * state, axis=0)  # one gain per corner

@@ -59,6 +59,11 @@ class Preview(AbstractController):
     **Fields:**
     - `K`: state gains on the LQR state, shape (4,), [N/m, N s/m, N/m, N s/m].
     - `K_preview`: gains on z_r[k+j] - z_r[k], j = 1..N, shape (N,), N/m.
+
+    On the half car both may have a trailing corner axis (front, rear): K (4, 2),
+    K_preview (N, 2), each corner's window the N samples ahead of its own wheel (the
+    rear's, up to N_L samples, the road the front wheel has already met:
+    `wheelbase_preview`).
     - `dt`: the control period the gains were made for, s (the model's must match).
     - `sigma_p`: preview sensor noise, m (white, independent per sample and period; 0: none).
     - `noise_seed`: the seed of the noise's own PRNG key (an int).
@@ -72,11 +77,13 @@ class Preview(AbstractController):
     noise_seed: int = eqx.field(static=True, default=0)
 
     def __check_init__(self):
-        if is_concrete(self.K) and np.shape(self.K) != (4,):
-            raise JaxsusError(f"Preview.K must have 4 entries, got shape {np.shape(self.K)}")
-        if is_concrete(self.K_preview) and np.ndim(self.K_preview) != 1:
-            raise JaxsusError("Preview.K_preview must be a 1-D array of N gains (N/m), got "
-                              f"shape {np.shape(self.K_preview)}")
+        if is_concrete(self.K) and np.shape(self.K) not in ((4,), (4, 2)):
+            raise JaxsusError(f"Preview.K must have 4 entries (or 4 per corner, shape (4, 2)), "
+                              f"got shape {np.shape(self.K)}")
+        if is_concrete(self.K_preview) and (np.ndim(self.K_preview) not in (1, 2) or (
+                np.ndim(self.K_preview) == 2 and np.shape(self.K_preview)[1] != 2)):
+            raise JaxsusError("Preview.K_preview must be a 1-D array of N gains (N/m), or N per "
+                              f"corner (shape (N, 2)), got shape {np.shape(self.K_preview)}")
         if not (math.isfinite(self.dt) and self.dt > 0):
             raise JaxsusError(f"Preview.dt must be > 0 s, got {self.dt}")
         check_nonnegative("Preview.sigma_p", self.sigma_p, "m")
@@ -96,7 +103,8 @@ class Preview(AbstractController):
 
     def force(self, vehicle, x: Deviation, memory):
         state = jnp.stack([x.z_s - x.z_u, x.v_s, x.z_u - x.z_r, x.v_u])
-        u = -jnp.dot(self.K, state)
+        # one gain for every corner of the state's trailing axis, or one per corner
+        u = -jnp.dot(self.K, state) if jnp.ndim(self.K) == 1 else -jnp.sum(self.K * state, 0)
         if self.preview_steps == 0:
             return u
         ahead = x.preview
@@ -106,7 +114,9 @@ class Preview(AbstractController):
         if self.sigma_p > 0:
             key = jax.random.fold_in(jax.random.PRNGKey(self.noise_seed), memory)
             ahead = ahead + self.sigma_p * jax.random.normal(key, ahead.shape, ahead.dtype)
-        return u - jnp.dot(self.K_preview, ahead - x.z_r)
+        if jnp.ndim(self.K_preview) == 1:
+            return u - jnp.dot(self.K_preview, ahead - x.z_r)
+        return u - jnp.sum(self.K_preview * (ahead - x.z_r), axis=0)  # per corner: (N, 2)
 
     def init_memory(self, dtype):
         return jnp.zeros((), jnp.uint32)  # the period index k
@@ -314,3 +324,29 @@ def preview_lqr(vehicle: Vehicle | None = None, q1=PAPER_WEIGHTS[0], q2=PAPER_WE
     K = np.array([Ka[0], Ka[1], Ka[0] + Ka[2], Ka[3]])
     level = float(K[2] + Kr.sum())
     return PreviewDesign(K=K, K_preview=Kr[1:].copy(), level_gain=level, dt=float(dt), P=P)
+
+
+def wheelbase_preview(vehicle, q1=PAPER_WEIGHTS[0], q2=PAPER_WEIGHTS[1], q3=PAPER_WEIGHTS[2],
+                      horizon: float | None = None, front_horizon: float = 0.0, *,
+                      f_min: float = DEFAULT_F_MIN) -> Preview:
+    """Per-corner LQ preview laws on a `HalfCar` (`preview_lqr` on each corner's quarter
+    car, rigid road): the rear corner previews `horizon` s (default: the wheelbase delay
+    N_L dt, the road between the axles, which the front wheel has already met: no
+    sensor); the front corner `front_horizon` s (default 0: no sensor, its LQR). The
+    rear's horizon may reach no further than the front wheel plus its sensor,
+    N_L dt + `front_horizon`. Returns a `Preview` with K (4, 2) and K_preview (N, 2)."""
+    if getattr(vehicle, "n_corners", 1) != 2:
+        raise JaxsusError("wheelbase_preview needs a HalfCar")
+    dt, n_l = vehicle.dt, vehicle.delay_steps
+    n_r = n_l if horizon is None else horizon_steps(horizon, dt)
+    n_f = horizon_steps(front_horizon, dt, name="front_horizon")
+    if n_r > n_l + n_f:
+        raise JaxsusError(f"the rear corner's horizon ({n_r} periods) must be at most the "
+                          f"wheelbase delay N_L = {n_l} plus the front sensor's {n_f} periods")
+    designs = [preview_lqr(vehicle.corner(i), q1, q2, q3, n * dt, dt, f_min=f_min)
+               for i, n in ((0, n_f), (1, n_r))]
+    n = max(n_f, n_r)
+    Kp = np.zeros((n, 2))
+    for i, d in enumerate(designs):
+        Kp[:len(d.K_preview), i] = d.K_preview
+    return Preview(K=np.stack([d.K for d in designs], axis=-1), K_preview=Kp, dt=dt)

@@ -1,0 +1,268 @@
+"""The half car (docs/model.md, "The half car"): every check against an independent reference.
+
+- the equivalence check: with dynamic index I_y / (M l_f l_r) = 1 and M = 2 m_s each corner
+  is the quarter car on its own road (front on samples N_L.., rear on 0..);
+- a small numpy RK4 integrator of the half car's equations (written out here, with the
+  reference contact of tests/reference_model.py) at the default dynamic index 0.496;
+- the static loads, the wheelbase delay, the metrics' definitions, gradients against
+  central finite differences, and the bad-input errors.
+"""
+
+from __future__ import annotations
+
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxsus
+import reference_model as ref
+from jaxsus import HalfCar, Model
+
+G = 9.81
+DT = 1e-3
+N_SAMPLES = 420  # road samples: 251 periods at the default N_L = 169
+SOIL = jaxsus.get_soil("sandy_loam_15")
+
+
+@pytest.fixture(scope="module")
+def roads():
+    return np.asarray(jaxsus.generate_roads(7, jaxsus.iso_road("C"), 2, N_SAMPLES, DT))
+
+
+def unit_index_car(**kw):
+    """Dynamic index 1 with the dynamics' (L_eff) arms, M = 2 m_s."""
+    hc = HalfCar(**kw)
+    return HalfCar(M=840.0, I_y=840.0 * float(hc.l_f_eff) * float(hc.l_r_eff), **kw)
+
+
+# --- the vehicle -------------------------------------------------------------------------
+
+def test_defaults_and_geometry():
+    hc = HalfCar()
+    assert hc.delay_steps == round(3.378 / (20.0 * 1e-3)) == 169
+    assert hc.wheelbase_eff == pytest.approx(169 * 0.02, rel=1e-15)  # 3.380 m
+    assert float(hc.l_f) == float(hc.l_r) == pytest.approx(3.378 / 2)
+    assert float(hc.l_f_eff) + float(hc.l_r_eff) == pytest.approx(3.380, rel=1e-14)
+    assert float(hc.dynamic_index) == pytest.approx(1190.0 / (840.0 * 1.69 * 1.69), rel=1e-12)
+    # static loads: M g l_r / L + m_u g and M g l_f / L + m_u g; their sum (M + 2 m_u) g
+    hc = HalfCar(l_f=1.633, l_r=1.745)
+    W = np.asarray(hc.static_load)
+    assert W == pytest.approx([840 * G * 1.745 / 3.378 + 55 * G, 840 * G * 1.633 / 3.378 + 55 * G],
+                              rel=1e-14)
+    assert W.sum() == pytest.approx((840 + 2 * 55) * G, rel=1e-14)
+    q = hc.corner(1)
+    assert float(q.m_s) == pytest.approx(840 * 1.633 / 3.378, rel=1e-14)
+
+
+@pytest.mark.parametrize("terrain", ["rigid", "soft"])
+def test_static_equilibrium_is_at_rest(terrain):
+    # HMMWV-like l_f != l_r: unequal corner loads and sinkages, a tilted rest; a flat road
+    # stays at rest
+    hc = HalfCar(l_f=1.633, l_r=1.745)
+    model = Model(vehicle=hc, terrain=jaxsus.Rigid() if terrain == "rigid" else SOIL)
+    res = jaxsus.simulate(model, np.full(400, 0.03), trajectory=True)
+    assert float(jnp.max(jnp.abs(res.trajectory.a_s))) < 1e-9
+    W = np.asarray(res.trajectory.W)
+    np.testing.assert_allclose(W.sum(axis=-1), (840 + 2 * 55) * G, rtol=1e-12)
+    if terrain == "soft":
+        z = np.asarray(res.metrics.mean_sink)
+        want = [ref.sinkage_ref(w, ref.DEFAULT_SOIL, 0.30, 0.90) for w in hc.static_load]
+        assert z == pytest.approx(want, rel=1e-9)
+        assert z[0] > z[1]  # the front carries more (l_f < l_r)
+
+
+# --- 15.6.1: the equivalence check -----------------------------------------------------
+
+CORE = ("rms_body_acc", "rms_susp_defl", "peak_susp_defl", "rms_tire_defl", "mean_abs_power",
+        "mean_pos_power")
+
+
+@pytest.mark.parametrize("terrain,controller", [("rigid", "passive"), ("soft", "passive"),
+                                                ("rigid", "vic"), ("soft", "vic"),
+                                                ("soft", "lqr")])
+def test_unit_dynamic_index_is_two_quarter_cars(roads, terrain, controller):
+    hc = unit_index_car()
+    n_l = hc.delay_steps
+    ter = jaxsus.Rigid() if terrain == "rigid" else SOIL
+    ctrl = {"passive": jaxsus.Passive(), "vic": jaxsus.VIC(),
+            "lqr": jaxsus.LQR.design(hc)}[controller]
+    ctrl_q = ctrl if controller != "lqr" else jaxsus.LQR.design(jaxsus.Vehicle())
+    half = jaxsus.simulate(Model(vehicle=hc, terrain=ter, controller=ctrl), roads).metrics
+    n = N_SAMPLES - n_l
+    front = jaxsus.simulate(Model(terrain=ter, controller=ctrl_q), roads[:, n_l:]).metrics
+    rear = jaxsus.simulate(Model(terrain=ter, controller=ctrl_q), roads[:, :n]).metrics
+    for k in CORE + ("wk_rms_body_acc", "rms_force"):
+        h = np.asarray(getattr(half, k))
+        for i, q in enumerate((front, rear)):
+            want = np.asarray(getattr(q, k))
+            scale = np.maximum(np.abs(want), 1e-300)
+            err = np.max(np.abs(h[:, i] - want) / scale) if want.any() else np.abs(h[:, i]).max()
+            assert err < 1e-9, (k, i, err)
+
+
+# --- an independent numpy reference of the equations of motion -------------------------
+
+def half_car_ref(road, dt, n_l, p, soil=None, K=None):
+    """RK4 of the half car (docs/model.md), force held over the period, road held: one
+    profile, rear on sample k, front on k + n_l. `p`: dict of M, I_y, l_f, l_r, m_u, k_s,
+    c_s, k_t, width, diameter; `K`: per-corner LQR gains (2, 4) or None (passive).
+    Returns per-period signals."""
+    M, I_y, lf, lr = p["M"], p["I_y"], p["l_f"], p["l_r"]
+    m_u, k_s, c_s, k_t = p["m_u"], p["k_s"], p["c_s"], p["k_t"]
+    L = lf + lr
+    Ws = M * G * np.array([lr, lf]) / L + m_u * G
+    qs = Ws / k_t
+
+    def tire(q):
+        if soil is None:
+            return np.array([ref.contact_rigid_ref(x, k_t) for x in q])
+        return np.array([ref.contact_ref(x, k_t, soil, p["width"], p["diameter"]) for x in q])
+
+    def corner(x):
+        zb, vb, th, om, zuf, vuf, zur, vur = x
+        return (np.array([zb + lf * th, zb - lr * th]), np.array([vb + lf * om, vb - lr * om]),
+                np.array([zuf, zur]), np.array([vuf, vur]))
+
+    def deriv(x, F, zr):
+        zs, vs, zu, vu = corner(x)
+        W = tire(qs + zr - zu)[:, 0]
+        f = -k_s * (zs - zu) - c_s * (vs - vu) + F
+        ab = (f[0] + f[1]) / M
+        al = (lf * f[0] - lr * f[1]) / I_y
+        au = (-f + W - Ws) / m_u
+        return np.array([x[1], ab, x[3], al, vu[0], au[0], vu[1], au[1]]), W
+
+    zr0 = np.array([road[n_l], road[0]])
+    z_star = (np.array([ref.sinkage_ref(w, soil, p["width"], p["diameter"]) for w in Ws])
+              if soil is not None else np.zeros(2))
+    zu0 = zr0 - z_star
+    x = np.array([(lr * zu0[0] + lf * zu0[1]) / L, 0.0, (zu0[0] - zu0[1]) / L, 0.0,
+                  zu0[0], 0.0, zu0[1], 0.0])
+    rest = corner(x)
+    out = {k: [] for k in ("a_s", "defl", "tire", "a_cg", "alpha", "F", "vrel", "sink")}
+    for k in range(len(road) - n_l):
+        zr = np.array([road[k + n_l], road[k]])
+        zs, vs, zu, vu = corner(x)
+        if K is None:
+            F = np.zeros(2)
+        else:
+            st = np.stack([zs - rest[0] - (zu - rest[2]), vs, (zu - rest[2]) - (zr - zr0), vu])
+            F = -np.einsum("ci,ic->c", K, st)
+        dx, W = deriv(x, F, zr)
+        out["a_s"].append([dx[1] + lf * dx[3], dx[1] - lr * dx[3]])
+        out["a_cg"].append(dx[1])
+        out["alpha"].append(dx[3])
+        out["defl"].append(zs - zu)
+        out["tire"].append((W - Ws) / k_t)
+        out["F"].append(F)
+        out["vrel"].append(vs - vu)
+        out["sink"].append(tire(qs + zr - zu)[:, 1])
+        k1 = dx
+        k2 = deriv(x + 0.5 * dt * k1, F, zr)[0]
+        k3 = deriv(x + 0.5 * dt * k2, F, zr)[0]
+        k4 = deriv(x + dt * k3, F, zr)[0]
+        x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return {k: np.asarray(v) for k, v in out.items()}
+
+
+def _rms(x, axis=0):
+    return np.sqrt(np.mean(np.square(x), axis=axis))
+
+
+@pytest.mark.parametrize("terrain,controller", [("rigid", "passive"), ("rigid", "lqr"),
+                                                ("soft", "passive")])
+def test_against_numpy_reference(roads, terrain, controller):
+    hc = HalfCar(l_f=1.633, l_r=1.745, m_u=np.array([55.0, 60.0]))  # index 0.50, unequal
+    road = roads[0, :300]
+    p = {"M": 840.0, "I_y": 1190.0, "l_f": float(hc.l_f_eff), "l_r": float(hc.l_r_eff),
+         "m_u": np.array([55.0, 60.0]), "k_s": 40e3, "c_s": 2.5e3, "k_t": 230e3,
+         "width": 0.30, "diameter": 0.90}
+    K = None
+    ctrl = jaxsus.Passive()
+    if controller == "lqr":  # per corner: the reference LQR of each corner's quarter car
+        Ks = []
+        for i, lever in enumerate((1.745, 1.633)):
+            v = dict(ref.DEFAULT_VEHICLE, m_s=840.0 * lever / 3.378, m_u=p["m_u"][i])
+            Ks.append(ref.lqr_ref(v)[0])
+        K = np.array(Ks)
+        ctrl = jaxsus.LQR.design(hc)
+        assert np.asarray(ctrl.K).T == pytest.approx(K, rel=1e-8)
+        ctrl = jaxsus.LQR(K=K.T)  # the same gains in both
+    soil = None if terrain == "rigid" else ref.DEFAULT_SOIL
+    r = half_car_ref(road, DT, hc.delay_steps, p, soil, K)
+    m = jaxsus.simulate(Model(vehicle=hc, terrain=jaxsus.Rigid() if soil is None else SOIL,
+                              controller=ctrl), road).metrics
+    want = {"rms_body_acc": _rms(r["a_s"]), "rms_susp_defl": _rms(r["defl"]),
+            "peak_susp_defl": np.abs(r["defl"]).max(0), "rms_tire_defl": _rms(r["tire"]),
+            "rms_acc_cg": _rms(r["a_cg"]), "rms_acc_pitch": _rms(r["alpha"]),
+            "damper_power": np.mean(2.5e3 * r["vrel"]**2, axis=0),
+            "mean_abs_power": np.mean(np.abs(r["F"] * r["vrel"]), axis=0),
+            "mean_sink": np.mean(r["sink"], axis=0)}
+    for k, v in want.items():
+        got = np.asarray(getattr(m, k))
+        assert got == pytest.approx(v, rel=1e-9, abs=1e-15), k
+
+
+# --- gradients ---------------------------------------------------------------------------
+
+def test_gradients_match_central_differences(roads):
+    road = jnp.asarray(roads[0, :260])
+
+    def f(x):  # (M, I_y, VIC C_base) -> rms_acc_cg + rms_acc_pitch on soft soil
+        hc = HalfCar(M=x[0], I_y=x[1])
+        model = Model(vehicle=hc, terrain=SOIL, controller=jaxsus.VIC(C_base=x[2]))
+        m = jaxsus.simulate(model, road, metrics=("rms_acc_cg", "rms_acc_pitch")).metrics
+        return m.rms_acc_cg + m.rms_acc_pitch
+
+    x0 = jnp.array([840.0, 1190.0, 2500.0])
+    g = np.asarray(jax.jit(jax.grad(f))(x0))
+    f = jax.jit(f)
+    for i in range(3):
+        h = 1e-5 * float(x0[i])
+        e = jnp.zeros(3).at[i].set(h)
+        fd = (float(f(x0 + e)) - float(f(x0 - e))) / (2 * h)
+        assert g[i] == pytest.approx(fd, rel=1e-5), i
+
+
+# --- the metric selection, the trajectory ----------------------------------------------
+
+def test_metric_names_and_selection(roads):
+    model = Model(vehicle=HalfCar())
+    assert set(jaxsus.HALF_CAR_METRICS) <= set(jaxsus.metric_names_for(model.vehicle))
+    m = jaxsus.simulate(model, roads[:, :300], metrics=("rms_acc_pitch", "rms_body_acc")).metrics
+    assert m.names == ("rms_body_acc", "rms_acc_pitch")
+    assert np.shape(m.rms_body_acc) == (2, 2) and np.shape(m.rms_acc_pitch) == (2,)
+    with pytest.raises(jaxsus.JaxsusError, match="rms_acc_cg"):
+        jaxsus.simulate(Model(), roads[:, :300], metrics="rms_acc_cg")
+    full = jaxsus.simulate(model, roads[:, :300], trajectory=True)
+    assert full.t.shape == (300 - 169,)
+    assert full.trajectory.a_s.shape == (2, 300 - 169, 2)
+    # the rear wheel's road is the profile, the front's N_L samples ahead
+    assert np.array_equal(np.asarray(full.trajectory.z_r)[:, :, 1], roads[:, :131])
+    assert np.array_equal(np.asarray(full.trajectory.z_r)[:, :, 0], roads[:, 169:300])
+
+
+# --- bad input ---------------------------------------------------------------------------
+
+@pytest.mark.parametrize("kwargs,match", [
+    ({"M": -1.0}, r"half_car.M must be in \(0, inf\) kg"),
+    ({"I_y": 0.0}, r"half_car.I_y must be in \(0, inf\)"),
+    ({"l_f": 1.0, "l_r": 2.0}, r"half_car.l_f \+ l_r must equal L = 3.378 m"),
+    ({"l_f": -1.0, "l_r": 4.378}, r"half_car.l_f must be in \(0, inf\) m"),
+    ({"L": 0.05}, r"wheelbase delay N_L = round\(L / \(v dt\)\) must be in \[3, inf\)"),
+    ({"speed": 0.0}, r"half_car.speed must be in \(0, inf\) m/s"),
+    ({"m_u": [55.0, 55.0, 55.0]}, r"half_car.m_u must be one number or one per corner"),
+    ({"k_s": [40e3, -1.0]}, r"half_car.k_s must be in \(0, inf\) N/m"),
+])
+def test_bad_input(kwargs, match):
+    with pytest.raises(jaxsus.JaxsusError, match=match):
+        HalfCar(**kwargs)
+
+
+def test_bad_model_and_road():
+    with pytest.raises(jaxsus.JaxsusError, match="HalfCar\\(dt=...\\) must equal"):
+        Model(vehicle=HalfCar(), dt=2e-3)
+    with pytest.raises(jaxsus.JaxsusError, match="more than N_L = 169 samples"):
+        jaxsus.simulate(Model(vehicle=HalfCar()), np.zeros(169))
