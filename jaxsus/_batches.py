@@ -16,7 +16,8 @@ import warnings
 import numpy as np
 
 from ._checkpoint import fingerprint, resume_or_start, save
-from ._metrics import METRIC_NAMES, RANGE_METRICS, Metrics, check_metric_names
+from ._metrics import (ALL_METRIC_NAMES, RANGE_METRICS, Metrics, check_metric_names,
+                       metric_names_for, metric_shape)
 from ._model import Model
 from ._progress import Progress
 from ._range import warn_if_out_of_range
@@ -61,10 +62,12 @@ def simulate_batches(model: Model, roads, *, metrics=None, batch_size: int = DEF
     n_roads, n_steps = roads.shape
     bs = min(bs, n_roads)
 
-    names = check_metric_names(metrics)
+    names = check_metric_names(metrics, metric_names_for(model.vehicle))
     # the selection is part of the run: a checkpoint of another selection is another run's
     fp = fingerprint(model, roads, names) if checkpoint else ""
-    done, out = resume_or_start(checkpoint, fp, n_roads, roads.dtype, progress, names=names)
+    shapes = {k: metric_shape(k, model.vehicle) for k in names}
+    done, out = resume_or_start(checkpoint, fp, n_roads, roads.dtype, progress, names=names,
+                                shapes=shapes)
 
     n_batches = -(-n_roads // bs)
     bar = Progress(n_roads, "simulate", "roads", enabled=progress and n_batches > 1,
@@ -88,12 +91,16 @@ def simulate_batches(model: Model, roads, *, metrics=None, batch_size: int = DEF
             bar.update(done)
     finally:
         bar.close()
-    bad = np.flatnonzero(~np.all([np.isfinite(out[k]) for k in names], axis=0))
+    def finite(k):  # per road (all of a half car's corners)
+        f = np.isfinite(out[k])
+        return f if f.ndim == 1 else f.all(axis=tuple(range(1, f.ndim)))
+
+    bad = np.flatnonzero(~np.all([finite(k) for k in names], axis=0))
     if bad.size:
         shown = ", ".join(str(i) for i in bad[:10]) + (", ..." if bad.size > 10 else "")
         warnings.warn(f"{bad.size} of {n_roads} road(s) diverged (non-finite metrics): "
                       f"road {shown}. Check dt, gains and ranges.", RuntimeWarning, stacklevel=2)
     # the model's range: one warning for the whole run, not one per batch
-    ok = np.all([np.isfinite(out[k]) for k in names], axis=0)
+    ok = np.all([finite(k) for k in names], axis=0)
     warn_if_out_of_range({k: out[k][ok] for k in RANGE_METRICS if k in out}, model.vehicle)
-    return Metrics(**{k: out.get(k) for k in METRIC_NAMES})
+    return Metrics(**{k: out.get(k) for k in ALL_METRIC_NAMES})

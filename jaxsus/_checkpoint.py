@@ -75,7 +75,8 @@ def save(path: str, fp: str, done: int, out: dict) -> None:
     write_npz(path, fingerprint=np.asarray(fp), done=np.asarray(done), **out)
 
 
-def _load(path: str, fp: str, n_roads: int, names=METRIC_NAMES) -> tuple[int, dict]:
+def _load(path: str, fp: str, n_roads: int, names=METRIC_NAMES, shapes=None
+          ) -> tuple[int, dict]:
     try:
         # our own handle: np.load leaks the one it opens when the file is not a zip
         with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as z:
@@ -87,23 +88,26 @@ def _load(path: str, fp: str, n_roads: int, names=METRIC_NAMES) -> tuple[int, di
     except Exception as e:  # noqa: BLE001 - numpy raises many types for a bad file
         raise JaxsusError(f"checkpoint {path} could not be read ({e}); delete it to start "
                           "over") from None
-    if out is None or any(v.shape != (n_roads,) for v in out.values()):
+    shapes = shapes or {}
+    if out is None or any(v.shape != (n_roads,) + shapes.get(k, ()) for k, v in out.items()):
         raise JaxsusError(f"checkpoint {path} belongs to another run (different model, roads "
                           "or jaxsus version); delete it or choose another checkpoint path")
     return done, out
 
 
 def resume_or_start(checkpoint, fp, n: int, dtype, progress: bool, what: str = "roads",
-                    names=METRIC_NAMES):
+                    names=METRIC_NAMES, shapes=None):
     """`(done, per-road arrays of the metrics `names`)`: from `checkpoint` (fingerprint `fp`)
     if it exists, else nothing done and NaN arrays of length `n` (the checkpoint's folder
-    created)."""
+    created). `shapes`: name -> one road's value's shape (default (): a number; the half
+    car's per-corner metrics (2,))."""
+    shapes = shapes or {}
     if checkpoint and os.path.exists(checkpoint):
-        done, out = _load(checkpoint, fp, n, names)
+        done, out = _load(checkpoint, fp, n, names, shapes)
         if progress:
             print(f"resuming from {checkpoint}: {done}/{n} {what} already done",
                   file=sys.stderr, flush=True)
         return done, out
     if checkpoint:
         ensure_parent(checkpoint)
-    return 0, {k: np.full(n, np.nan, dtype) for k in names}
+    return 0, {k: np.full((n,) + shapes.get(k, ()), np.nan, dtype) for k in names}

@@ -57,6 +57,12 @@ def metric_names_for(vehicle) -> tuple[str, ...]:
     return METRIC_NAMES if vehicle.n_corners == 1 else ALL_METRIC_NAMES
 
 
+def metric_shape(name: str, vehicle) -> tuple[int, ...]:
+    """The shape of one road's value of metric `name` for `vehicle`: () for the quarter car
+    and the half car's heave and pitch, (corners,) for its per-corner metrics."""
+    return () if vehicle.n_corners == 1 or name in BODY_METRICS else (vehicle.n_corners,)
+
+
 def check_metric_names(metrics, available=METRIC_NAMES) -> tuple[str, ...]:
     """The `metrics=` argument of `simulate` as a tuple in `available` order (default
     `METRIC_NAMES`; `metric_names_for(vehicle)` for a vehicle's).

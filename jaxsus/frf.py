@@ -121,16 +121,63 @@ class Linearisation(eqx.Module):
 
 @jax.jit
 def _response(A, B, C, D, f_hz):
-    # C (sI - A)^-1 B + D at s = j 2 pi f: one 4x4 solve per frequency.
+    # C (sI - A)^-1 B + D at s = j 2 pi f: one n x n solve per frequency (n = 4, 8).
     s = 2j * math.pi * f_hz
-    M = s[..., None, None] * jnp.eye(4, dtype=s.dtype) - A.astype(s.dtype)
-    rhs_ = jnp.broadcast_to(B.astype(s.dtype), s.shape + (4,))[..., None]
+    n = A.shape[0]
+    M = s[..., None, None] * jnp.eye(n, dtype=s.dtype) - A.astype(s.dtype)
+    rhs_ = jnp.broadcast_to(B.astype(s.dtype), s.shape + (n,))[..., None]
     return jnp.linalg.solve(M, rhs_)[..., 0] @ C.astype(s.dtype) + D
+
+
+class HalfCarLinearisation(eqx.Module):
+    """The linearised half car about its static equilibrium (SI units).
+
+    y' = A y + B (z_r,f, z_r,r), y the deviations of (z_b, v_b, theta, omega, z_u,f,
+    z_u,r, v_u,f, v_u,r) from rest; one road profile, met by the rear wheel `delay` s
+    after the front (L_eff / v), so with the front's road z(t) the rear's is z(t - delay).
+
+    **Fields:** `A` (8, 8); `B` (8, 2) (front, rear); `k_eq` (2,) dW/dq per wheel at rest,
+    N/m; `delay` s.
+    """
+
+    A: Float[Array, "8 8"]
+    B: Float[Array, "8 2"]
+    k_eq: Float[Array, "2"]
+    delay: float = eqx.field(static=True)
+
+    def response(self, f_hz, output: str = "heave") -> Complex[Array, "..."]:
+        """H(j 2 pi f) of `output` over the front wheel's road z: "heave" a_cg / z
+        (1/s^2) or "pitch" alpha / z (rad/(m s^2)), at frequencies `f_hz` (Hz), the rear
+        wheel's road delayed by `delay`."""
+        if output not in HALF_CAR_OUTPUTS:
+            raise JaxsusError(f"output must be one of {', '.join(HALF_CAR_OUTPUTS)}, got "
+                              f"{output!r}")
+        row = HALF_CAR_ROWS[output]
+        f_hz = jnp.asarray(f_hz, dtype=jnp.result_type(float))
+        s = 2j * math.pi * f_hz
+        H_f = _response(self.A, self.B[:, 0], self.A[row], self.B[row, 0], f_hz)
+        H_r = _response(self.A, self.B[:, 1], self.A[row], self.B[row, 1], f_hz)
+        return H_f + H_r * jnp.exp(-s * self.delay)
+
+    def gain_db(self, f_hz, output: str = "heave") -> Float[Array, "..."]:
+        """|H| in dB (20 log10) re 1 s^-2 (heave) or 1 rad/(m s^2) (pitch)."""
+        return 20.0 * jnp.log10(jnp.abs(self.response(f_hz, output)))
+
+    def modes(self) -> list[dict]:
+        """Oscillatory modes (eigenvalue pairs of A), by frequency: `f_hz` (|lambda| / 2 pi)
+        and `damping_ratio` (-Re/|lambda|)."""
+        return Linearisation.modes(self)
+
+
+HALF_CAR_OUTPUTS = ("heave", "pitch")  # a_cg / z (1/s^2), alpha / z (rad/(m s^2))
+HALF_CAR_ROWS = {"heave": 1, "pitch": 3}  # the rows of dv_b/dt and domega/dt in A
+HALF_CAR_UNITS = {"heave": "dB re 1 s^-2", "pitch": "dB re 1 rad m^-1 s^-2"}
 
 
 def rest_state(model: Model) -> State:
     """The static equilibrium on the terrain in use, road at 0 (where a simulation starts)."""
-    return init_state(model, jnp.zeros((), jnp.result_type(float)))
+    shape = () if model.vehicle.n_corners == 1 else (model.vehicle.n_corners,)
+    return init_state(model, jnp.zeros(shape, jnp.result_type(float)))
 
 
 def linearise(model: Model) -> Linearisation:
@@ -156,12 +203,18 @@ def linearise(model: Model) -> Linearisation:
         if any(bool(jnp.any(x != 0)) for x in jax.tree.leaves(d_memory)):
             raise JaxsusError(f"{name}'s force at rest depends on its memory: the "
                               "continuous-time linearisation would miss that delay")
+    if model.vehicle.n_corners > 1:
+        veh = model.vehicle
+        return HalfCarLinearisation(A=A, B=B, k_eq=k_eq,
+                                    delay=veh.wheelbase_eff / veh.speed)
     return Linearisation(A=A, B=B, C=A[1], D=B[1], k_eq=k_eq)
 
 
 @eqx.filter_jit
 def _jacobians(model: Model):
     rest = rest_state(model)
+    if model.vehicle.n_corners > 1:
+        return _jacobians_flat(model, rest)
     y0 = jnp.stack(rest.y)
     # The memory is differentiated too, only to check that the force at rest ignores it.
     leaves = jax.tree.leaves(rest.memory)
@@ -178,6 +231,29 @@ def _jacobians(model: Model):
     veh = model.vehicle
     q0 = veh.tire_compression(rest.y, rest.z_r0)
     k_eq = jax.grad(lambda q: contact(q, veh.tire, model.terrain)[0])(q0)
+    return A, B, k_eq, f(y0, rest.z_r0, rest.memory), d_memory
+
+
+def _jacobians_flat(model: Model, rest: State):
+    """`_jacobians` for a state of arrays of several shapes (the half car's corners): the
+    state flattened to one vector (`ravel_pytree`), the road one sample per corner."""
+    from jax.flatten_util import ravel_pytree
+
+    y0, unravel = ravel_pytree(rest.y)
+    leaves = jax.tree.leaves(rest.memory)
+    with_memory = bool(leaves) and all(eqx.is_inexact_array(x) for x in leaves)
+
+    def f(y, z_r, memory):
+        return ravel_pytree(rhs(model, rest._replace(memory=memory), unravel(y), z_r))[0]
+
+    if with_memory:
+        A, B, d_memory = jax.jacfwd(f, argnums=(0, 1, 2))(y0, rest.z_r0, rest.memory)
+    else:
+        A, B = jax.jacfwd(f, argnums=(0, 1))(y0, rest.z_r0, rest.memory)
+        d_memory = None
+    veh = model.vehicle
+    q0 = veh.tire_compression(rest.y, rest.z_r0)
+    k_eq = jax.grad(lambda q: contact(q, veh.tire, model.terrain)[0].sum())(q0)
     return A, B, k_eq, f(y0, rest.z_r0, rest.memory), d_memory
 
 
@@ -246,6 +322,9 @@ def simulated_frf(model: Model, *, n_roads: int = DEFAULT_N_ROADS,
                   label: str = "frf") -> SimulatedFRF:
     """H1 = S_{z_r a_s} / S_{z_r z_r} from `n_roads` random roads of `duration` s each.
 
+    For a `HalfCar`, a dict output -> `SimulatedFRF` of "heave" (a_cg) and "pitch"
+    (alpha) over the front wheel's road (the rear's the same profile N_L periods later).
+
     The roads are `generate_roads(seed, road, ...)` (default `small_amplitude_road()`),
     run through `simulate` with trajectories; the spectra are Welch's (Hann window,
     `nperseg` periods per segment, default 32.768 s worth, at most the road length), from
@@ -263,28 +342,44 @@ def simulated_frf(model: Model, *, n_roads: int = DEFAULT_N_ROADS,
     if nperseg is None:
         nperseg = int(round(DEFAULT_SEGMENT_S / dt))
     nperseg = min(int(nperseg), n_steps)
-    roads = np.asarray(generate_roads(seed, road, int(n_roads), n_steps, dt))
+    veh = model.vehicle
+    half = veh.n_corners > 1
+    # the half car: the front wheel's road is the input, N_L samples ahead of the rear's
+    roads = np.asarray(generate_roads(seed, road, int(n_roads), n_steps + veh.delay_steps, dt))
     batch = max(1, min(int(batch_size), len(roads)))
     bar = Progress(len(roads), label, "roads", enabled=progress)
-    Sxy = Sxx = Syy = 0.0
+    names = HALF_CAR_OUTPUTS if half else ("a_s",)
+    Sxy, Sxx, Syy = ({k: 0.0 for k in names} for _ in range(3))
     for i in range(0, len(roads), batch):
         chunk = roads[i:i + batch]
         n_real = len(chunk)
         if n_real < batch:  # one shape for every batch: one compilation
             chunk = np.concatenate([chunk, np.repeat(chunk[-1:], batch - n_real, axis=0)])
         obs = simulate(model, chunk, trajectory=True).trajectory
-        f, xy, xx, yy = _spectra(obs.z_r, obs.a_s, 1.0 / dt, nperseg)
-        Sxy = Sxy + np.asarray(xy)[:n_real].sum(0)
-        Sxx = Sxx + np.asarray(xx)[:n_real].sum(0)
-        Syy = Syy + np.asarray(yy)[:n_real].sum(0)
+        if half:
+            a_f, a_r = obs.a_s[..., 0], obs.a_s[..., 1]
+            l_f, l_r = veh.l_f_eff, veh.l_r_eff
+            x = obs.z_r[..., 0]
+            ys = {"heave": (l_r * a_f + l_f * a_r) / (l_f + l_r),
+                  "pitch": (a_f - a_r) / (l_f + l_r)}
+        else:
+            x, ys = obs.z_r, {"a_s": obs.a_s}
+        for k, y in ys.items():
+            f, xy, xx, yy = _spectra(x, y, 1.0 / dt, nperseg)
+            Sxy[k] = Sxy[k] + np.asarray(xy)[:n_real].sum(0)
+            Sxx[k] = Sxx[k] + np.asarray(xx)[:n_real].sum(0)
+            Syy[k] = Syy[k] + np.asarray(yy)[:n_real].sum(0)
         bar.update(i + n_real)
     bar.close()
     f = np.asarray(f)
     keep = (f > 0) & (f <= f_max)
-    H = Sxy[keep] / Sxx[keep]
-    coh = np.abs(Sxy[keep]) ** 2 / (Sxx[keep] * Syy[keep])
-    return SimulatedFRF(f_hz=f[keep], H=H, coherence=coh, n_roads=int(n_roads),
-                        duration_s=n_steps * dt, nperseg=nperseg, road=road)
+    out = {}
+    for k in names:
+        H = Sxy[k][keep] / Sxx[k][keep]
+        coh = np.abs(Sxy[k][keep]) ** 2 / (Sxx[k][keep] * Syy[k][keep])
+        out[k] = SimulatedFRF(f_hz=f[keep], H=H, coherence=coh, n_roads=int(n_roads),
+                              duration_s=n_steps * dt, nperseg=nperseg, road=road)
+    return out if half else out["a_s"]
 
 
 @functools.partial(jax.jit, static_argnums=(2, 3))
@@ -307,13 +402,19 @@ def run_frf(models: dict[str, Model], *, simulate_estimate: bool = True, seed: i
     `models`: terrain name ("rigid", "soft") -> `Model`. Returns terrain ->
     {"model", "lin", "f_hz", "H", "peaks_hz", "peaks_db", "sim" (a `SimulatedFRF` or None),
     "passive" (the passive car's linearisation on that terrain, for reference, when the
-    model's controller is not passive and `passive_reference`)}.
+    model's controller is not passive and `passive_reference`)}. For a `HalfCar`:
+    {"model", "lin" (a `HalfCarLinearisation`), "f_hz", "outputs": {"heave" | "pitch":
+    {"H", "peaks_hz", "peaks_db", "sim"}}, "passive"}.
     """
     from .controllers import Passive
 
     f = frequency_grid() if f_hz is None else np.asarray(f_hz, dtype=float)
     out = {}
     for name, model in models.items():
+        if model.vehicle.n_corners > 1:
+            out[name] = _half_car_entry(name, model, f, simulate_estimate, seed, n_roads,
+                                        duration, progress, passive_reference)
+            continue
         lin = linearise(model)
         H = np.asarray(lin.response(f))
         pk_f, pk_g = find_peaks(f, 20 * np.log10(np.abs(H)))
@@ -326,6 +427,29 @@ def run_frf(models: dict[str, Model], *, simulate_estimate: bool = True, seed: i
                                          progress=progress, label=f"frf {name}")
         out[name] = entry
     return out
+
+
+def _half_car_entry(name, model, f, simulate_estimate, seed, n_roads, duration, progress,
+                    passive_reference) -> dict:
+    from .controllers import Passive
+
+    lin = linearise(model)
+    sims = (simulated_frf(model, n_roads=n_roads, duration=duration, seed=seed,
+                          progress=progress, label=f"frf {name}") if simulate_estimate else {})
+    outputs = {}
+    for k in HALF_CAR_OUTPUTS:
+        H = np.asarray(lin.response(f, k))
+        pk_f, pk_g = find_peaks(f, 20 * np.log10(np.abs(H)))
+        outputs[k] = {"H": H, "peaks_hz": pk_f, "peaks_db": pk_g, "sim": sims.get(k)}
+    passive = None
+    if passive_reference and not isinstance(model.controller, Passive):
+        passive = linearise(eqx.tree_at(lambda m: m.controller, model, Passive()))
+    return {"model": model, "lin": lin, "f_hz": f, "outputs": outputs, "passive": passive,
+            "sim": None}
+
+
+def _is_half(entry) -> bool:
+    return "outputs" in entry
 
 
 def body_and_wheel_peaks(entry: dict) -> dict:
@@ -376,9 +500,15 @@ def simulated_near(entry: dict, f0: float) -> float:
 
 def frf_json(result: dict) -> dict:
     """The `--json` object: terrain -> {f_hz, gain_db, peaks_hz, peaks_db (the
-    linearisation), simulated: {f_hz, gain_db, coherence, ...} or null, ...}; Hz, dB re 1 s^-2."""
+    linearisation), simulated: {f_hz, gain_db, coherence, ...} or null, ...}; Hz, dB re 1 s^-2.
+    For the half car the same per output: terrain -> {"heave": {f_hz, gain_db, peaks_hz,
+    peaks_db, unit, simulated}, "pitch": {...}, modes, k_eq_n_per_m (front, rear),
+    delay_s, wheelbase_eff_m, speed_m_s, ...}."""
     out = {}
     for name, e in result.items():
+        if _is_half(e):
+            out[name] = _half_car_json(e)
+            continue
         d = {"controller": _controller_name(e), "soil": None if _is_rigid(e) else
              e["model"].terrain.name,
              "f_hz": e["f_hz"].tolist(), "gain_db": _gain_db(e["H"]).tolist(),
@@ -392,6 +522,50 @@ def frf_json(result: dict) -> dict:
             "roughness_m3": float(sim.road.roughness), "speed_m_s": float(sim.road.speed)}
         out[name] = d
     return out
+
+
+def _sim_json(sim):
+    return None if sim is None else {
+        "f_hz": sim.f_hz.tolist(), "gain_db": sim.gain_db.tolist(),
+        "coherence": sim.coherence.tolist(), "n_roads": sim.n_roads,
+        "duration_s": sim.duration_s, "nperseg": sim.nperseg,
+        "roughness_m3": float(sim.road.roughness), "speed_m_s": float(sim.road.speed)}
+
+
+def _half_car_json(e) -> dict:
+    veh, lin = e["model"].vehicle, e["lin"]
+    d = {"controller": _controller_name(e), "vehicle": "half",
+         "soil": None if _is_rigid(e) else e["model"].terrain.name,
+         "speed_m_s": veh.speed, "delay_steps": veh.delay_steps, "delay_s": lin.delay,
+         "wheelbase_eff_m": veh.wheelbase_eff,
+         "k_eq_n_per_m": np.asarray(lin.k_eq).tolist(), "modes": lin.modes()}
+    for k, o in e["outputs"].items():
+        d[k] = {"unit": HALF_CAR_UNITS[k], "f_hz": e["f_hz"].tolist(),
+                "gain_db": _gain_db(o["H"]).tolist(), "peaks_hz": o["peaks_hz"].tolist(),
+                "peaks_db": o["peaks_db"].tolist(), "simulated": _sim_json(o["sim"])}
+    return d
+
+
+def half_car_table(result: dict) -> str:
+    """The half car's modes and its heave and pitch peaks per terrain (`run_frf`'s result),
+    with the simulated estimate at each peak where there is one."""
+    lines = []
+    for name, e in result.items():
+        veh = e["model"].vehicle
+        lines.append(f"{_label(name, e)}: modes " + ", ".join(
+            f"{m['f_hz']:.3f} Hz (zeta {m['damping_ratio']:.2f})" for m in e["lin"].modes())
+            + f"; rear road {veh.delay_steps} periods after the front (L_eff "
+              f"{veh.wheelbase_eff:.3f} m at {veh.speed:g} m/s)")
+        for k, o in e["outputs"].items():
+            sim = o["sim"]
+            pk = []
+            for fk, gk in zip(o["peaks_hz"], o["peaks_db"]):
+                txt = f"{fk:.2f} Hz {gk:.1f} dB"
+                if sim is not None:
+                    txt += f" (sim {float(sim.gain_db[np.argmin(np.abs(sim.f_hz - fk))]):.1f})"
+                pk.append(txt)
+            lines.append(f"  {k:<6} peaks ({HALF_CAR_UNITS[k]}): " + ("; ".join(pk) or "none"))
+    return "\n".join(lines)
 
 
 def frf_table(result: dict, reference: dict | None = None) -> str:
@@ -489,6 +663,42 @@ def plot_frf(result: dict, path: str, reference: dict | None = None) -> str:
     return path
 
 
+
+
+def plot_half_car_frf(result: dict, path: str) -> str:
+    """The half car's heave |a_cg / z| and pitch |alpha / z| in dB against frequency (the
+    front wheel's road z, the rear's delayed by L_eff / v): the linearisation per terrain
+    (lines, peaks marked), the simulated H1 estimate (dots), the passive car for reference
+    (dotted, when the controller is another). Writes a PNG; returns `path`."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(9, 7.5), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(2, 1, sharex=True)
+    for ax, k in zip(axes, HALF_CAR_OUTPUTS):
+        for name, e in result.items():
+            c, where, o = FRF_COLORS.get(name), _label(name, e), e["outputs"][k]
+            ax.semilogx(e["f_hz"], _gain_db(o["H"]), color=c, lw=1.6,
+                        label=f"{where}: linearisation")
+            if e["passive"] is not None:
+                ax.semilogx(e["f_hz"], _gain_db(np.asarray(e["passive"].response(e["f_hz"], k))),
+                            color=c, lw=1.0, ls=":", label=f"{where}: passive, for reference")
+            sim = o["sim"]
+            if sim is not None:
+                pick = _log_thinned(sim.f_hz, 60)
+                ax.semilogx(sim.f_hz[pick], sim.gain_db[pick], "o", color=c, ms=3.5,
+                            mfc="none", mew=0.8, label=f"{where}: simulated H1")
+            ax.plot(o["peaks_hz"], o["peaks_db"], "v", color=c, ms=7, mec="k")
+        ax.set(ylabel=f"|{'a_cg' if k == 'heave' else 'alpha'} / z| [{HALF_CAR_UNITS[k]}]",
+               title=f"half car, {k}: road at the front wheel, the rear's "
+                     f"{next(iter(result.values()))['lin'].delay * 1e3:.0f} ms later")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=7.5, loc="lower left")
+    f = next(iter(result.values()))["f_hz"]
+    axes[1].set(xlabel="frequency f [Hz]", xlim=(f[0], f[-1]))
+    fig.savefig(ensure_parent(path), dpi=110)
+    return path
 
 
 def _draw_reference(ax, P: dict) -> None:

@@ -266,3 +266,116 @@ def test_bad_model_and_road():
         Model(vehicle=HalfCar(), dt=2e-3)
     with pytest.raises(jaxsus.JaxsusError, match="more than N_L = 169 samples"):
         jaxsus.simulate(Model(vehicle=HalfCar()), np.zeros(169))
+
+
+# --- 15.6.2 and 15.6.3: the frequency response and the modes ------------------------
+
+def quarter_car_H_ref(f_hz, m_s, m_u, k_s, c_s, k_eq):
+    """a_s / z_r of the passive quarter car, from its two equations of motion (numpy)."""
+    out = []
+    for f in f_hz:
+        s = 2j * np.pi * f
+        ks = k_s + c_s * s
+        Mx = np.array([[m_s * s**2 + ks, -ks], [-ks, m_u * s**2 + ks + k_eq]])
+        z_s, _ = np.linalg.solve(Mx, np.array([0.0, k_eq]))
+        out.append(s**2 * z_s)
+    return np.array(out)
+
+
+@pytest.mark.parametrize("terrain", ["rigid", "soft"])
+def test_frf_closed_form_at_unit_dynamic_index(terrain):
+    from jaxsus import frf
+
+    hc = unit_index_car()
+    ter = jaxsus.Rigid() if terrain == "rigid" else SOIL
+    lin = frf.linearise(Model(vehicle=hc, terrain=ter))
+    k_t = 230e3
+    if terrain == "rigid":
+        k_eq = k_t
+    else:
+        W_s = (420.0 + 55.0) * G
+        k_soil = ref.k_soil_ref(W_s, ref.DEFAULT_SOIL, 0.30, 0.90)
+        k_eq = k_t * k_soil / (k_t + k_soil)
+    assert np.asarray(lin.k_eq) == pytest.approx([k_eq, k_eq], rel=1e-9)
+    f = np.geomspace(0.3, 30.0, 200)
+    Hq = quarter_car_H_ref(f, 420.0, 55.0, 40e3, 2.5e3, k_eq)
+    tau = hc.wheelbase_eff / 20.0
+    assert lin.delay == pytest.approx(tau, rel=1e-15)
+    w = 2 * np.pi * f
+    heave, pitch = np.asarray(lin.response(f, "heave")), np.asarray(lin.response(f, "pitch"))
+    delay = np.exp(-1j * w * tau)
+    np.testing.assert_allclose(heave, Hq * (1 + delay) / 2, rtol=1e-9, atol=1e-9 * abs(Hq).max())
+    np.testing.assert_allclose(pitch, Hq * (1 - delay) / hc.wheelbase_eff, rtol=1e-9,
+                               atol=1e-9 * abs(Hq).max())
+    # the magnitudes of docs/model.md: |cos(w L_eff / 2v)| and 2 |sin(.)| / L_eff
+    np.testing.assert_allclose(np.abs(heave), np.abs(Hq) * np.abs(np.cos(w * tau / 2)),
+                               rtol=1e-8, atol=1e-9 * abs(Hq).max())
+    np.testing.assert_allclose(np.abs(pitch), np.abs(Hq) * 2 * np.abs(np.sin(w * tau / 2))
+                               / hc.wheelbase_eff, rtol=1e-8, atol=1e-9 * abs(Hq).max())
+
+
+def half_car_A_ref(M, I_y, lf, lr, m_u, k_s, c_s, k_eq):
+    """The 8 x 8 state matrix of the passive half car, (z_b, v_b, th, om, z_uf, z_ur,
+    v_uf, v_ur), written out from its equations of motion."""
+    A = np.zeros((8, 8))
+    arm = np.array([lf, -lr])
+    A[0, 1] = A[2, 3] = A[4, 6] = A[5, 7] = 1.0
+    for c in range(2):
+        # f_c = -k_s (z_b + arm th - z_u) - c_s (v_b + arm om - v_u) on the body
+        row_f = np.zeros(8)
+        row_f[[0, 2, 4 + c]] = -k_s, -k_s * arm[c], k_s
+        row_f[[1, 3, 6 + c]] = -c_s, -c_s * arm[c], c_s
+        A[1] += row_f / M
+        A[3] += arm[c] * row_f / I_y
+        A[6 + c] += -row_f / m_u
+        A[6 + c, 4 + c] -= k_eq[c] / m_u
+    return A
+
+
+@pytest.mark.parametrize("terrain,undamped,want", [
+    # docs/model.md (the half car's modes): bounce, pitch, wheel hop front and rear, Hz
+    ("rigid", True, [1.431, 2.029, 11.17, 11.19]),
+    ("rigid", False, [1.463, 2.132]),
+    ("soft", True, [1.317, 1.860, 8.24, 8.29]),
+])
+def test_eigenfrequencies(terrain, undamped, want):
+    from jaxsus import frf
+
+    c_s = 1e-9 if undamped else 2.5e3
+    hc = HalfCar(c_s=c_s)
+    ter = jaxsus.Rigid() if terrain == "rigid" else SOIL
+    lin = frf.linearise(Model(vehicle=hc, terrain=ter))
+    modes = lin.modes()
+    got = [m["f_hz"] for m in modes]
+    assert got[:len(want)] == pytest.approx(want, abs=0.006)
+    if not undamped:
+        assert [m["damping_ratio"] for m in modes[:2]] == pytest.approx([0.24, 0.35], abs=0.005)
+    # and the eigenvalues of the matrix written out by hand
+    A = half_car_A_ref(840.0, 1190.0, hc.wheelbase_eff / 2, hc.wheelbase_eff / 2, 55.0, 40e3,
+                       c_s, np.asarray(lin.k_eq))
+    lam = np.linalg.eigvals(A)
+    lam = lam[lam.imag > 0]
+    np.testing.assert_allclose(sorted(np.abs(lam) / (2 * np.pi)), got, rtol=1e-10)
+
+
+def test_frf_json_layout_and_simulated_estimate():
+    from jaxsus import frf
+
+    model = Model(vehicle=HalfCar())
+    f = np.geomspace(0.5, 20.0, 300)
+    res = frf.run_frf({"rigid": model}, simulate_estimate=False, f_hz=f)
+    obj = frf.frf_json(res)["rigid"]
+    for k in ("heave", "pitch"):
+        assert set(obj[k]) >= {"f_hz", "gain_db", "peaks_hz", "peaks_db"}
+        assert obj[k]["simulated"] is None
+    assert obj["delay_steps"] == 169 and obj["wheelbase_eff_m"] == pytest.approx(3.38)
+    assert [m["f_hz"] for m in obj["modes"]][:2] == pytest.approx([1.463, 2.132], abs=6e-4)
+    # the simulated H1 estimate agrees with the linearisation where the response is smooth
+    # (Welch segments long against the wheelbase delay: the delayed input stays inside)
+    sim = frf.simulated_frf(model, n_roads=1, duration=16.384, nperseg=16384)
+    for k in ("heave", "pitch"):
+        s = sim[k]
+        lin_db = np.asarray(res["rigid"]["lin"].gain_db(s.f_hz, k))
+        band = (s.f_hz > 1.0) & (s.f_hz < 20.0) & (s.coherence > 0.97)
+        assert band.sum() > 20
+        assert np.median(np.abs(s.gain_db[band] - lin_db[band])) < 0.3, k
