@@ -19,7 +19,7 @@ from ._soil import AbstractTerrain, Rigid
 from ._validate import JaxsusError, check_positive, is_concrete, warn
 from .contacts import CONTACT_MODES, CONTACTS, AbstractContact, RigidContact, static_sinkage
 from .contacts._base import concrete_floats
-from .controllers import AbstractController, Passive, Preview
+from .controllers import AbstractController, CoupledPreview, Passive, Preview
 
 DEFAULT_DT = 1e-3  # s: the ECU rate
 TERRAINS = ("rigid", "soft")  # `Rigid()` or a `Soil`
@@ -99,7 +99,7 @@ class Model(eqx.Module):
 
 def _check_preview_dt(controller, dt) -> None:
     """A preview law's gains are per road sample: its period must be the model's."""
-    if isinstance(controller, Preview) and is_concrete(dt) and \
+    if isinstance(controller, (Preview, CoupledPreview)) and is_concrete(dt) and \
             abs(float(controller.dt) - float(dt)) > 1e-12 * float(dt):
         raise JaxsusError(f"the Preview controller was made for dt = {controller.dt:g} s but "
                           f"the model's dt is {float(dt):g} s (its gains are per road sample)")

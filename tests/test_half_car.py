@@ -379,3 +379,113 @@ def test_frf_json_layout_and_simulated_estimate():
         band = (s.f_hz > 1.0) & (s.f_hz < 20.0) & (s.coherence > 0.97)
         assert band.sum() > 20
         assert np.median(np.abs(s.gain_db[band] - lin_db[band])) < 0.3, k
+
+
+# --- the coupled half-car LQ design with wheelbase preview ---------------------------
+
+def coupled_problem_ref(M, I_y, lf, lr, m_u, k_s, c_s, k_t, n_l, n_f, dt, q, f_min=0.01):
+    """The augmented discrete LQ problem of the coupled design, written out here: the
+    half car's continuous matrices, their zero-order hold (scipy's expm), the profile's
+    shift register z[k..k+n_l+n_f] (rear on 0, front on n_l, AR(1) at the end), and the
+    sum of both corners' quarter-car costs."""
+    import scipy.linalg
+
+    q1, q2, q3 = q
+    A = half_car_A_ref(M, I_y, lf, lr, m_u, k_s, c_s, [k_t, k_t])
+    arm = np.array([lf, -lr])
+    B_F = np.zeros((8, 2))
+    B_F[1] = 1 / M
+    B_F[3] = arm / I_y
+    B_F[6, 0] = B_F[7, 1] = -1 / m_u
+    B_r = np.zeros((8, 2))
+    B_r[6, 0] = B_r[7, 1] = k_t / m_u
+    E = scipy.linalg.expm(np.block([[A, B_F, B_r], [np.zeros((4, 12))]]) * dt)
+    Ad, Bd = E[:8, :8], E[:8, 8:]
+    n = n_l + n_f
+    nx = 8 + n + 1
+    Aa = np.zeros((nx, nx))
+    Aa[:8, :8] = Ad
+    Aa[:8, 8 + n_l] += Bd[:, 2]
+    Aa[:8, 8] += Bd[:, 3]
+    Aa[8:8 + n, 9:9 + n] = np.eye(n)
+    Aa[-1, -1] = np.exp(-2 * np.pi * f_min * dt)
+    Ba = np.zeros((nx, 2))
+    Ba[:8] = Bd[:, :2]
+    # corner accelerations a = Ca X + D F; deflections and tire deflections
+    Ca = np.zeros((2, nx))
+    Ca[:, :8] = A[[1]] + arm[:, None] * A[[3]]
+    D = B_F[[1]] + arm[:, None] * B_F[[3]]
+    Q = q1 * Ca.T @ Ca
+    for c, road in ((0, 8 + n_l), (1, 8)):
+        d = np.zeros(nx)
+        d[[0, 2, 4 + c]] = 1.0, arm[c], -1.0
+        t = np.zeros(nx)
+        t[[4 + c, road]] = 1.0, -1.0
+        Q = Q + q2 * np.outer(d, d) + q3 * np.outer(t, t)
+    return Aa, Ba, Q, q1 * D.T @ D, q1 * Ca.T @ D
+
+
+@pytest.mark.parametrize("n_front", [0, 20])
+def test_coupled_design_against_scipy_dare(n_front):
+    import scipy.linalg
+
+    hc = HalfCar(speed=20.0, dt=2e-3)  # N_L = 84
+    q = (1.0, 3e4, 3e4)
+    des = jaxsus.half_car_preview_lqr(hc, *q, front_horizon=n_front * 2e-3)
+    lf = lr = hc.wheelbase_eff / 2
+    A, B, Q, R, S = coupled_problem_ref(840.0, 1190.0, lf, lr, 55.0, 40e3, 2.5e3, 230e3,
+                                        hc.delay_steps, n_front, 2e-3, q)
+    P = scipy.linalg.solve_discrete_are(A, B, Q, R, s=S)
+    G = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A + S.T)
+    np.testing.assert_allclose(des.P, P, rtol=1e-7, atol=1e-9 * np.abs(P).max())
+    np.testing.assert_allclose(des.K_abs, G, rtol=1e-7, atol=1e-8 * np.abs(G).max())
+    assert des.K_road.shape == (2, hc.delay_steps + n_front)
+    assert np.all(np.abs(des.level_gain) < 1e-2 * np.abs(des.K_state).max())
+
+
+def test_coupled_design_decouples_at_unit_dynamic_index():
+    # dynamic index 1: the two quarter cars' preview laws, the rear's over the wheelbase
+    hc = unit_index_car(dt=2e-3)
+    n_l, n_f, dt = hc.delay_steps, 10, 2e-3
+    des = jaxsus.half_car_preview_lqr(hc, front_horizon=n_f * dt)
+    rear = jaxsus.preview_lqr(jaxsus.Vehicle(), horizon=(n_l + n_f) * dt, dt=dt)
+    front = jaxsus.preview_lqr(jaxsus.Vehicle(), horizon=n_f * dt, dt=dt)
+    arm = hc.wheelbase_eff / 2
+    # the quarter-car laws in absolute coordinates: K on (z_s, v_s, z_u, v_u), then z_r[k+j]
+    def absolute(d):
+        K = d.K
+        Ka = np.array([K[0], K[1], K[2] - K[0], K[3]])
+        Kr = np.concatenate([[d.level_gain - K[2] - d.K_preview.sum()], d.K_preview])
+        return Ka, Kr
+    (Kf, Krf), (Kr_, Krr) = absolute(front), absolute(rear)
+    G = des.K_abs
+    want_f = [Kf[0], Kf[1], arm * Kf[0], arm * Kf[1], Kf[2], 0.0, Kf[3], 0.0]
+    want_r = [Kr_[0], Kr_[1], -arm * Kr_[0], -arm * Kr_[1], 0.0, Kr_[2], 0.0, Kr_[3]]
+    scale = np.abs(G[:, :8]).max()
+    np.testing.assert_allclose(G[0, :8], want_f, rtol=1e-6, atol=1e-8 * scale)
+    np.testing.assert_allclose(G[1, :8], want_r, rtol=1e-6, atol=1e-8 * scale)
+    road_f = np.zeros(n_l + n_f + 1)
+    road_f[n_l:] = Krf
+    np.testing.assert_allclose(G[0, 8:], road_f, rtol=1e-6, atol=1e-8 * np.abs(Krr).max())
+    np.testing.assert_allclose(G[1, 8:], Krr, rtol=1e-6, atol=1e-8 * np.abs(Krr).max())
+
+
+def test_coupled_and_wheelbase_preview_run_and_pay(roads):
+    # on a rigid road the wheelbase preview lowers the LQ cost of the rear corner, the
+    # coupled law that of both
+    hc = HalfCar()
+    model = lambda c: Model(vehicle=hc, controller=c)  # noqa: E731
+    q = (1.0, 3e4, 3e4)
+    names = ("rms_body_acc", "rms_susp_defl", "rms_tire_defl")
+
+    def cost(c):
+        m = jaxsus.simulate(model(c), roads, metrics=names).metrics
+        return (q[0] * np.asarray(m.rms_body_acc)**2 + q[1] * np.asarray(m.rms_susp_defl)**2
+                + q[2] * np.asarray(m.rms_tire_defl)**2).mean(axis=0)
+
+    lqr = cost(jaxsus.wheelbase_preview(hc, *q, horizon=0.0))
+    wb = cost(jaxsus.wheelbase_preview(hc, *q))
+    coupled = cost(jaxsus.half_car_preview_lqr(hc, *q).controller())
+    no_preview = cost(jaxsus.half_car_preview_lqr(hc, *q, wheelbase=False).controller())
+    assert wb[1] < 0.9 * lqr[1]  # the rear corner's cost
+    assert coupled.sum() < 0.9 * no_preview.sum() and coupled.sum() < wb.sum()

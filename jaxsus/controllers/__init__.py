@@ -7,12 +7,19 @@ from ._base import (AbstractController as AbstractController,
 from .lqr import LQR as LQR, LQRDesign as LQRDesign, lqr_design as lqr_design
 from .lqr import PAPER_WEIGHTS as PAPER_WEIGHTS, rigid_state_space as rigid_state_space
 from .passive import Passive as Passive
+from .preview import DEFAULT_HORIZON
 from .preview import (Preview as Preview, PreviewDesign as PreviewDesign,
                       preview_lqr as preview_lqr, wheelbase_preview as wheelbase_preview)
+from .half_car_lq import (CoupledPreview as CoupledPreview,
+                          CoupledPreviewDesign as CoupledPreviewDesign,
+                          half_car_preview_lqr as half_car_preview_lqr,
+                          half_car_state_space as half_car_state_space)
 from .skyhook import DEFAULT_C_SKY as DEFAULT_C_SKY, Skyhook as Skyhook
 from .vic import VIC as VIC
 
-CONTROLLERS = {"passive": Passive, "lqr": LQR, "vic": VIC, "skyhook": Skyhook, "preview": Preview}
+CONTROLLERS = {"passive": Passive, "lqr": LQR, "vic": VIC, "skyhook": Skyhook, "preview": Preview,
+               "wheelbase": Preview, "coupled": CoupledPreview}
+HALF_CAR_ONLY = ("wheelbase", "coupled")  # the half car's rear preview comes from its front
 
 
 def make_controller(name: str, vehicle=None, *, vic: VIC | None = None,
@@ -22,9 +29,26 @@ def make_controller(name: str, vehicle=None, *, vic: VIC | None = None,
     uses: "passive"; "lqr" designed for `vehicle` (default `Vehicle()`) with `lqr_weights`
     (q1, q2, q3); "vic" the given `vic` or the untuned default; "skyhook" with `skyhook_c`
     (N s/m); "preview" the given `preview` law or, without one, the LQ-optimal preview
-    law for `lqr_weights` over 0.2 s at the period `dt` (s) (`preview_lqr`)."""
+    law for `lqr_weights` over 0.2 s at the period `dt` (s) (`preview_lqr`; on a
+    `HalfCar` per corner, the front's from a 0.2 s sensor, the rear's over the wheelbase
+    and that sensor's 0.2 s: `wheelbase_preview`). The half car's own: "wheelbase" the
+    per-corner LQ laws, the rear's previewing the road between the axles (no sensor);
+    "coupled" the coupled half-car LQ law with that wheelbase preview
+    (`half_car_preview_lqr`)."""
     if name not in CONTROLLERS:
         raise JaxsusError(f"controller must be one of {list(CONTROLLERS)}, got {name!r}")
+    half = vehicle is not None and vehicle.n_corners > 1
+    if name in HALF_CAR_ONLY and not half:
+        raise JaxsusError(f"controller {name!r} needs the half car (--vehicle half): its rear "
+                          "corner previews the road the front wheel has met")
+    if name == "wheelbase":
+        return wheelbase_preview(vehicle, *lqr_weights)
+    if name == "coupled":
+        return half_car_preview_lqr(vehicle, *lqr_weights).controller()
+    if name == "preview" and half and preview is None:
+        return wheelbase_preview(vehicle, *lqr_weights,
+                                 horizon=vehicle.delay_steps * vehicle.dt + DEFAULT_HORIZON,
+                                 front_horizon=DEFAULT_HORIZON)
     if name == "passive":
         return Passive()
     if name == "lqr":
