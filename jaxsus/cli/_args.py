@@ -131,13 +131,71 @@ def add_end_stops(p) -> None:
                         "default: the travel is then only reported (end_stop_fraction)")
 
 
+VEHICLES = ("quarter", "half")
+
+
+def add_vehicle(p, *, speed: bool = True) -> None:
+    """--vehicle quarter|half|FILE.json (and --speed, the half car's, unless the command has
+    its own): what `vehicle_from_args` reads."""
+    from .._road import DEFAULT_SPEED
+
+    p.add_argument("--vehicle", default="quarter", metavar="quarter|half|FILE.json",
+                   help="quarter (default), half (the half car: heave, pitch, front and rear "
+                        "corners on one road) or a half-car JSON file (keys M, I_y, l_f, l_r, "
+                        "m_u, k_s, c_s, k_t, b, D; SI; missing keys keep the defaults)")
+    if speed:
+        p.add_argument("--speed", type=positive_float("--speed"), default=DEFAULT_SPEED,
+                       help="forward speed, m/s, for the half car: the rear wheel meets the "
+                            "front's road N_L = round(L / (speed dt)) periods later; a road "
+                            f"file is sampled at dx = speed dt (default {DEFAULT_SPEED:g})")
+
+
 def vehicle_from_args(args):
-    """The default `Vehicle`, with the end stops of `--end-stops` when given (or where the
-    parser has no such option, none)."""
+    """The vehicle of `--vehicle` (default the quarter car `Vehicle`), with the end stops of
+    `--end-stops` when given (or where the parser has no such option, none)."""
     import jaxsus as js
 
     travel = getattr(args, "end_stops", None)
-    return js.Vehicle(end_stop=None if travel is None else js.EndStop(travel=travel))
+    end_stop = None if travel is None else js.EndStop(travel=travel)
+    which = getattr(args, "vehicle", "quarter")
+    if which == "quarter":
+        return js.Vehicle(end_stop=end_stop)
+    speed, dt = getattr(args, "speed", None), args.dt
+    if speed is None:
+        from .._road import DEFAULT_SPEED as speed
+    if which == "half":
+        return js.HalfCar(end_stop=end_stop, speed=speed, dt=dt)
+    if str(which).endswith(".json"):
+        return js.HalfCar.from_json(which, end_stop=end_stop, speed=speed, dt=dt)
+    raise JaxsusError(f"--vehicle must be quarter, half or a half-car .json file, got {which!r}")
+
+
+def is_half(vehicle) -> bool:
+    return vehicle.n_corners > 1
+
+
+def flatten_corners(metrics: dict) -> dict:
+    """Per-road metrics with a trailing corner axis (the half car's) as two entries each,
+    `NAME_front` and `NAME_rear`; the others as they are."""
+    from ..vehicles.half_car import CORNERS
+
+    out = {}
+    for k, v in metrics.items():
+        v = np.asarray(v)
+        if v.ndim == 2:
+            for i, c in enumerate(CORNERS):
+                out[f"{k}_{c}"] = v[:, i]
+        else:
+            out[k] = v
+    return out
+
+
+def metric_unit(name: str) -> str:
+    """The unit of a metric, also of a corner's (`NAME_front`, `NAME_rear`)."""
+    from .._metrics import METRIC_UNITS
+
+    base = name.removesuffix("_front").removesuffix("_rear")
+    return METRIC_UNITS[name] if name in METRIC_UNITS else METRIC_UNITS[base]
 
 
 def describe_end_stops(vehicle) -> str:

@@ -14,10 +14,11 @@ import time
 
 from .._io import check_writable_dir, ensure_parent
 from ..controllers import CONTROLLERS, DEFAULT_C_SKY, PAPER_WEIGHTS
-from ..frf import DEFAULT_DURATION, DEFAULT_N_ROADS, frf_json, frf_table, plot_frf
+from ..frf import (DEFAULT_DURATION, DEFAULT_N_ROADS, frf_json, frf_table, half_car_table,
+                   plot_frf, plot_half_car_frf)
 from ..paper.numbers import PAPER_FREQUENCY
-from ._args import (add_dt, add_soil, describe_devices, model_from_args, nonnegative_float,
-                    positive_float, positive_int)
+from ._args import (add_dt, add_soil, add_vehicle, describe_devices, model_from_args,
+                    nonnegative_float, positive_float, positive_int)
 
 DEFAULT_OUT_DIR = "jaxsus_out"
 TERRAIN_CHOICES = ("rigid", "soft", "both")
@@ -42,16 +43,27 @@ def run(args) -> int:
     obj = frf_json(result)
     with open(jpath, "w") as fh:
         json.dump(obj, fh)
-    ppath = plot_frf(result, os.path.join(args.out_dir, "frf.png"), reference=PAPER_FREQUENCY)
+    half = next(iter(models.values())).vehicle.n_corners > 1
+    if half:
+        ppath = plot_half_car_frf(result, os.path.join(args.out_dir, "frf.png"))
+    else:
+        ppath = plot_frf(result, os.path.join(args.out_dir, "frf.png"),
+                         reference=PAPER_FREQUENCY)
     if args.json:
         print(json.dumps(obj))
         print(f"wrote {jpath}\nwrote {ppath}", file=sys.stderr)
         return 0
     sim = "" if args.no_sim else (f"; simulated H1 from {args.n_roads} road(s) x "
                                   f"{args.duration:g} s on {describe_devices()}")
-    print(f"frequency response a_s / z_r of {args.controller}: linearisation about the static "
-          f"equilibrium{sim}")
-    print(frf_table(result, reference=PAPER_FREQUENCY))
+    if half:
+        print(f"half-car frequency response (heave a_cg / z, pitch alpha / z, z the front "
+              f"wheel's road) of {args.controller}: linearisation about the static "
+              f"equilibrium{sim}")
+        print(half_car_table(result))
+    else:
+        print(f"frequency response a_s / z_r of {args.controller}: linearisation about the "
+              f"static equilibrium{sim}")
+        print(frf_table(result, reference=PAPER_FREQUENCY))
     print(f"\nwrote {jpath}\nwrote {ppath}")
     print(f"done in {time.perf_counter() - t0:.1f} s")
     return 0
@@ -71,6 +83,7 @@ def register(sub) -> None:
     c.add_argument("--skyhook-c", type=nonnegative_float("--skyhook-c"), default=DEFAULT_C_SKY,
                    help=f"skyhook damping, N s/m (default {DEFAULT_C_SKY:g})")
     add_dt(c)
+    add_vehicle(c)
     c.add_argument("--n-roads", type=positive_int("--n-roads"), default=DEFAULT_N_ROADS,
                    help=f"roads of the simulated estimate (default {DEFAULT_N_ROADS})")
     c.add_argument("--duration", type=positive_float("--duration"), default=DEFAULT_DURATION,

@@ -15,11 +15,17 @@ def run(args) -> int:
     check_suffix(args.out, ROAD_FILE_SUFFIXES, "--out")  # before the work, naming the flag
     road = js.iso_road(args.road_class, args.speed, args.f_min, args.gain)
     n_steps = js.n_steps_for(args.duration, args.dt)
+    extra = ""
+    if args.wheelbase is not None:  # the half car's front wheel runs N_L samples ahead
+        n_l = js.HalfCar(L=args.wheelbase, speed=args.speed, dt=args.dt).delay_steps
+        n_steps += n_l
+        extra = f" (the duration's periods + N_L = {n_l} for the half car's front wheel)"
     roads = js.generate_roads(args.seed, road, args.n_roads, n_steps, args.dt)
     js.save_roads(args.out, roads)
     print(f"wrote {args.out}: {args.n_roads} ISO 8608 class {args.road_class.upper()} road(s), "
-          f"{n_steps} samples each (dt {args.dt:g} s, {args.speed:g} m/s, seed {args.seed}), "
-          f"elevation in m; RMS {np.sqrt(np.mean(np.asarray(roads) ** 2)) * 1e3:.1f} mm")
+          f"{n_steps} samples each{extra} (dt {args.dt:g} s, {args.speed:g} m/s, seed "
+          f"{args.seed}), elevation in m; RMS "
+          f"{np.sqrt(np.mean(np.asarray(roads) ** 2)) * 1e3:.1f} mm")
     return 0
 
 
@@ -38,5 +44,10 @@ def register(sub) -> None:
                    help=f"Hz (default {DEFAULT_F_MIN:g})")
     r.add_argument("--gain", choices=list(GAINS), default=GAINS[0],
                    help="iso: ISO 8608 PSD (default); paper: the paper's literal gain (2x PSD)")
+    r.add_argument("--wheelbase", type=positive_float("--wheelbase"), nargs="?", const=3.378,
+                   default=None, metavar="L",
+                   help="add the N_L = round(L / (speed dt)) samples a half car of wheelbase L "
+                        "m (default 3.378) needs: its front wheel runs N_L samples ahead of the "
+                        "rear, so the road then runs --duration s of periods")
     r.add_argument("--out", required=True, help="output .npy or .csv")
     r.set_defaults(func=run)

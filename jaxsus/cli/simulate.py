@@ -11,10 +11,10 @@ import numpy as np
 
 from .._batches import DEFAULT_BATCH_SIZE
 from .._io import check_suffix, check_writable_dir, ensure_parent
-from .._metrics import CORE_METRICS, METRIC_NAMES, METRIC_UNITS, check_metric_names
+from .._metrics import ALL_METRIC_NAMES, CORE_METRICS, METRIC_NAMES, check_metric_names
 from .._validate import JaxsusError
-from ._args import (add_model_options, describe_devices, describe_end_stops, end_stops_dict,
-                    model_from_args, positive_int)
+from ._args import (add_model_options, add_vehicle, describe_devices, describe_end_stops,
+                    end_stops_dict, flatten_corners, metric_unit, model_from_args, positive_int)
 
 METRICS_SUFFIXES = (".csv", ".json")
 
@@ -24,19 +24,19 @@ def _col(k: str) -> int:
     return max(17, len(k) + 2)
 
 
-def parse_metrics(text: str) -> tuple[str, ...]:
+def parse_metrics(text: str, available=METRIC_NAMES) -> tuple[str, ...]:
     """`--metrics`: "all", "core" (the six of docs/model.md section 6) or comma-separated
-    names."""
+    names of `available` (the vehicle's: `metric_names_for`)."""
     t = text.strip()
     if t == "all":
-        return METRIC_NAMES
+        return available
     if t == "core":
         return CORE_METRICS
     try:
-        return check_metric_names([k.strip() for k in t.split(",") if k.strip()])
+        return check_metric_names([k.strip() for k in t.split(",") if k.strip()], available)
     except JaxsusError as e:
         raise JaxsusError(f"--metrics must be all, core or comma-separated names "
-                          f"({', '.join(METRIC_NAMES)}); got {text!r}") from e
+                          f"({', '.join(available)}); got {text!r}") from e
 
 
 def write_metrics(path, metrics, actuator=None, vehicle=None) -> None:
@@ -44,7 +44,10 @@ def write_metrics(path, metrics, actuator=None, vehicle=None) -> None:
     (with the units and, when given, the actuator: `Actuator.to_dict()`, and the vehicle's
     end stops: None or travel and stiffness). `metrics`: a dict of the metrics computed,
     each an array of one value per road."""
-    names = [k for k in METRIC_NAMES if k in metrics]
+    names = [k for k in ALL_METRIC_NAMES if k in metrics]
+    if any(np.ndim(metrics[k]) == 2 for k in names):  # the half car's corners
+        metrics = flatten_corners({k: metrics[k] for k in names})
+        names = list(metrics)
     ext = check_suffix(path, METRICS_SUFFIXES)
     ensure_parent(path)
     if ext == ".json":
@@ -52,12 +55,12 @@ def write_metrics(path, metrics, actuator=None, vehicle=None) -> None:
         if vehicle is not None:
             extra["end_stops"] = end_stops_dict(vehicle)
         with open(path, "w") as fh:
-            json.dump({"units": {k: METRIC_UNITS[k] for k in names}, **extra,
+            json.dump({"units": {k: metric_unit(k) for k in names}, **extra,
                        **{k: np.asarray(metrics[k], np.float64).tolist() for k in names}}, fh)
         return
     cols = np.column_stack([np.arange(len(metrics[names[0]]))]
                            + [np.asarray(metrics[k], np.float64) for k in names])
-    header = ",".join(["road"] + [f"{k} [{METRIC_UNITS[k]}]" for k in names])
+    header = ",".join(["road"] + [f"{k} [{metric_unit(k)}]" for k in names])
     np.savetxt(path, cols, delimiter=",", header=header, comments="",
                fmt=["%d"] + ["%.17g"] * len(names))
 
@@ -68,10 +71,13 @@ def run(args) -> int:
     if args.out is not None:
         check_suffix(args.out, METRICS_SUFFIXES)  # before the run, not after it
         check_writable_dir(os.path.dirname(os.path.abspath(args.out)))
-    names = parse_metrics(args.metrics)  # before loading anything: a typo fails at once
+    half = args.vehicle != "quarter"
+    # before loading anything: a typo fails at once
+    names = parse_metrics(args.metrics, ALL_METRIC_NAMES if half else METRIC_NAMES)
     roads = js.load_roads(args.road)
     model = model_from_args(args)
-    n_roads, n_steps = roads.shape
+    n_roads, n_samples = roads.shape
+    n_steps = n_samples - model.vehicle.delay_steps  # the half car's front runs ahead
     t0 = time.perf_counter()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -79,7 +85,7 @@ def run(args) -> int:
                                       checkpoint=args.checkpoint,
                                       progress=not args.no_progress and not args.json).as_dict()
     elapsed = time.perf_counter() - t0
-    finite = np.all([np.isfinite(metrics[k]) for k in names], axis=0)
+    finite = np.all([np.isfinite(v) for v in flatten_corners(metrics).values()], axis=0)
     if not finite.any():  # one error line, not the per-road warning as well
         raise js.JaxsusError("non-finite metrics on every road (the run diverged: check dt, "
                              "gains and ranges)")
@@ -87,19 +93,29 @@ def run(args) -> int:
         warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     if args.out:
         write_metrics(args.out, metrics, model.actuator, model.vehicle)
+    flat = flatten_corners({k: metrics[k] for k in names})  # NAME_front, NAME_rear
     if args.json:
-        print(json.dumps({**{k: np.asarray(metrics[k], dtype=np.float64).tolist()
-                             for k in names}, "actuator": model.actuator.to_dict(),
-                          "end_stops": end_stops_dict(model.vehicle)}))
+        extra = {}
+        if half:
+            veh = model.vehicle
+            extra = {"vehicle": {"kind": "half", "delay_steps": veh.delay_steps,
+                                 "wheelbase_m": veh.L, "wheelbase_eff_m": veh.wheelbase_eff,
+                                 "speed_m_s": veh.speed}}
+        print(json.dumps({**{k: np.asarray(v, dtype=np.float64).tolist()
+                             for k, v in flat.items()}, "actuator": model.actuator.to_dict(),
+                          "end_stops": end_stops_dict(model.vehicle), **extra}))
         return 0
+    names, metrics = list(flat), flat
     soil = f" ({model.terrain.name})" if args.terrain == "soft" else ""
     print(f"{args.controller} on {args.terrain} ground{soil}: {n_roads} road(s) x {n_steps} "
           f"periods of {args.dt:g} s ({n_steps * args.dt:g} s), {elapsed:.2f} s wall on "
           f"{describe_devices()}")
+    if half:
+        print(model.vehicle.describe())
     print(model.actuator.describe())
     print(describe_end_stops(model.vehicle))
     print(f"{'road':>5}" + "".join(f"{k:>{_col(k)}}" for k in names))
-    print(f"{'':>5}" + "".join(f"{'[' + METRIC_UNITS[k] + ']':>{_col(k)}}" for k in names))
+    print(f"{'':>5}" + "".join(f"{'[' + metric_unit(k) + ']':>{_col(k)}}" for k in names))
     for i in range(n_roads) if args.out is None else ():
         print(f"{i:>5}" + "".join(f"{metrics[k][i]:>{_col(k)}.6g}" for k in names))
     if n_roads > 1 or args.out:
@@ -112,8 +128,11 @@ def run(args) -> int:
 def register(sub) -> None:
     s = sub.add_parser("simulate", help="simulate roads from a file; print the metrics")
     s.add_argument("--road", required=True, help="road file .npy/.csv, (n_roads, n_steps) or "
-                   "(n_steps,), elevation in m, one sample per period")
+                   "(n_steps,), elevation in m, one sample per period (the half car: the "
+                   "ground profile at dx = speed dt, the rear wheel on sample k and the front "
+                   "on k + N_L; a row of n samples runs n - N_L periods)")
     add_model_options(s)
+    add_vehicle(s)
     s.add_argument("--metrics", default="all", help="which metrics: all (default), core (the "
                    "six of docs/model.md section 6, without the actuator and ISO 2631 ones: "
                    "1.2-1.4 x faster on one CPU device) or comma-separated names of "

@@ -34,6 +34,10 @@ DEFAULT_PITCH_INERTIA = 1190.0  # kg m^2: I_y = M k_y^2, k_y = 1.19 m
 DEFAULT_HALF_CAR_SPEED = 20.0  # m/s
 MIN_DELAY_STEPS = 3  # N_L below this is refused: the wheelbase must span a few samples
 CORNERS = ("front", "rear")
+# The parameter file's keys and their units; those one may give per corner.
+HALF_CAR_KEYS = {"M": "kg", "I_y": "kg m^2", "l_f": "m", "l_r": "m", "m_u": "kg", "k_s": "N/m",
+                 "c_s": "N s/m", "k_t": "N/m", "b": "m", "D": "m"}
+PER_CORNER_KEYS = ("m_u", "k_s", "c_s", "k_t", "b", "D")
 # The per-corner parameters (scalars: both corners alike; or one value per corner).
 CORNER_FIELDS = {"m_u": "kg", "k_s": "N/m", "c_s": "N s/m"}
 TIRE_FIELDS = {"k_t": "N/m", "width": "m", "diameter": "m"}
@@ -263,6 +267,48 @@ class HalfCar(AbstractVehicle):
 
     def road_start(self, z_r):
         return jnp.stack([z_r[..., self.delay_steps], z_r[..., 0]], axis=-1)
+
+    # --- parameter files ------------------------------------------------------------
+    @classmethod
+    def from_dict(cls, d: dict, *, speed=DEFAULT_HALF_CAR_SPEED, dt=1e-3,
+                  end_stop: EndStop | None = None, source: str = "half-car parameters"
+                  ) -> "HalfCar":
+        """A half car from a JSON object with keys `M`, `I_y`, `l_f`, `l_r` (L = l_f + l_r)
+        and per corner (a number or [front, rear]) `m_u`, `k_s`, `c_s`, `k_t`, `b` (tire
+        width), `D` (wheel diameter); SI units; missing keys keep the defaults."""
+        if not isinstance(d, dict):
+            raise JaxsusError(f"{source}: expected a JSON object with keys "
+                              f"{', '.join(HALF_CAR_KEYS)}")
+        unknown = sorted(set(d) - set(HALF_CAR_KEYS))
+        if unknown:
+            raise JaxsusError(f"{source}: unknown key(s) {', '.join(unknown)}; valid keys: "
+                              f"{', '.join(HALF_CAR_KEYS)}")
+        vals = {}
+        for k, v in d.items():
+            try:
+                arr = np.asarray(v, dtype=float)
+            except (TypeError, ValueError):
+                raise JaxsusError(f"{source}: {k} must be a number ({HALF_CAR_KEYS[k]})"
+                                  ) from None
+            if arr.shape != () and not (k in PER_CORNER_KEYS and arr.shape == (2,)):
+                what = "a number or [front, rear]" if k in PER_CORNER_KEYS else "a number"
+                raise JaxsusError(f"{source}: {k} must be {what} ({HALF_CAR_KEYS[k]}), got {v!r}")
+            vals[k] = arr
+        l_f = float(vals.get("l_f", 0.5 * DEFAULT_WHEELBASE))
+        l_r = float(vals.get("l_r", 0.5 * DEFAULT_WHEELBASE))
+        tire = Tire(k_t=vals.get("k_t", 230e3), width=vals.get("b", 0.30),
+                    diameter=vals.get("D", 0.90))
+        return cls(M=vals.get("M", DEFAULT_BODY_MASS), I_y=vals.get("I_y", DEFAULT_PITCH_INERTIA),
+                   l_f=l_f, l_r=l_r, L=l_f + l_r, m_u=vals.get("m_u", 55.0),
+                   k_s=vals.get("k_s", 40e3), c_s=vals.get("c_s", 2.5e3), tire=tire,
+                   end_stop=end_stop, speed=speed, dt=dt)
+
+    @classmethod
+    def from_json(cls, path: str, **kwargs) -> "HalfCar":
+        """`from_dict` of the JSON file `path` (`speed`, `dt`, `end_stop` as there)."""
+        from .._validate import read_json
+
+        return cls.from_dict(read_json(path, "half-car parameter file"), source=path, **kwargs)
 
     def describe(self) -> str:
         """One line: the geometry and the wheelbase delay."""
