@@ -489,3 +489,33 @@ def test_coupled_and_wheelbase_preview_run_and_pay(roads):
     no_preview = cost(jaxsus.half_car_preview_lqr(hc, *q, wheelbase=False).controller())
     assert wb[1] < 0.9 * lqr[1]  # the rear corner's cost
     assert coupled.sum() < 0.9 * no_preview.sum() and coupled.sum() < wb.sum()
+
+
+# --- the command line ----------------------------------------------------------------
+
+def test_cli_simulate_and_frf(tmp_path, capsys, roads):
+    import json
+
+    from jaxsus.cli import main
+
+    road = tmp_path / "r.npy"
+    np.save(road, roads[:, :300])
+    spec = tmp_path / "half.json"
+    spec.write_text(json.dumps({"M": 900.0, "l_f": 1.633, "l_r": 1.745, "m_u": [55.0, 60.0]}))
+    assert main(["simulate", "--vehicle", str(spec), "--road", str(road), "--terrain", "rigid",
+                 "--metrics", "rms_body_acc,rms_acc_cg", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert set(out) >= {"rms_body_acc_front", "rms_body_acc_rear", "rms_acc_cg"}
+    assert out["vehicle"]["delay_steps"] == 169
+    want = jaxsus.simulate(Model(vehicle=HalfCar.from_json(str(spec))), roads[:, :300]).metrics
+    assert out["rms_body_acc_rear"] == pytest.approx(np.asarray(want.rms_body_acc)[:, 1],
+                                                     rel=1e-12)
+    assert main(["frf", "--vehicle", "half", "--no-sim", "--json", "--terrain", "rigid",
+                 "--out", str(tmp_path / "frf")]) == 0
+    obj = json.loads(capsys.readouterr().out)["rigid"]
+    assert {"heave", "pitch", "modes"} <= set(obj)
+    assert min(obj["heave"]["gain_db"]) < 0  # the wheelbase filter's nulls
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"mass": 900.0}))
+    assert main(["simulate", "--vehicle", str(bad), "--road", str(road)]) != 0
+    assert "unknown key(s) mass" in capsys.readouterr().err
