@@ -193,6 +193,9 @@ def montecarlo(classes: Sequence[str], speeds: Sequence[float], terrains: Sequen
     **Returns:** a `MonteCarloResult`. A diverged road keeps its non-finite metrics in
     `metrics`, is left out of its rows, and a `RuntimeWarning` says how many.
     """
+    if vehicle is not None and vehicle.n_corners > 1:
+        raise JaxsusError("montecarlo runs the quarter car; the half car's Monte Carlo is not "
+                          "available yet")
     classes = [str(c).upper() for c in _unique("classes", classes)]
     for c in classes:
         if c not in ISO_CLASSES:

@@ -197,6 +197,9 @@ def sweep(model: Model, roads, param: str, values, *, fixed: bool = False,
     """
     if not isinstance(model, Model):
         raise JaxsusError(f"model must be a jaxsus Model, got {type(model).__name__}")
+    if model.vehicle.n_corners > 1:
+        raise JaxsusError("sweep runs the quarter car; the half car's sweep is not available "
+                          "yet (vmap simulate over HalfCar parameters instead)")
     check_param(model, param, fixed=fixed)
     vals = np.atleast_1d(np.asarray(values, dtype=np.float64))
     if vals.ndim != 1 or vals.size < 1:

@@ -328,13 +328,15 @@ def preview_lqr(vehicle: Vehicle | None = None, q1=PAPER_WEIGHTS[0], q2=PAPER_WE
 
 def wheelbase_preview(vehicle, q1=PAPER_WEIGHTS[0], q2=PAPER_WEIGHTS[1], q3=PAPER_WEIGHTS[2],
                       horizon: float | None = None, front_horizon: float = 0.0, *,
-                      f_min: float = DEFAULT_F_MIN) -> Preview:
+                      f_min: float = DEFAULT_F_MIN, k_t=None) -> Preview:
     """Per-corner LQ preview laws on a `HalfCar` (`preview_lqr` on each corner's quarter
     car, rigid road): the rear corner previews `horizon` s (default: the wheelbase delay
     N_L dt, the road between the axles, which the front wheel has already met: no
     sensor); the front corner `front_horizon` s (default 0: no sensor, its LQR). The
     rear's horizon may reach no further than the front wheel plus its sensor,
-    N_L dt + `front_horizon`. Returns a `Preview` with K (4, 2) and K_preview (N, 2)."""
+    N_L dt + `front_horizon`. `k_t` (N/m, one or one per corner) replaces the tire
+    stiffness (the linearised soft model's k_eq, `jaxsus.frf.linearise(...).k_eq`).
+    Returns a `Preview` with K (4, 2) and K_preview (N, 2)."""
     if getattr(vehicle, "n_corners", 1) != 2:
         raise JaxsusError("wheelbase_preview needs a HalfCar")
     dt, n_l = vehicle.dt, vehicle.delay_steps
@@ -343,7 +345,8 @@ def wheelbase_preview(vehicle, q1=PAPER_WEIGHTS[0], q2=PAPER_WEIGHTS[1], q3=PAPE
     if n_r > n_l + n_f:
         raise JaxsusError(f"the rear corner's horizon ({n_r} periods) must be at most the "
                           f"wheelbase delay N_L = {n_l} plus the front sensor's {n_f} periods")
-    designs = [preview_lqr(vehicle.corner(i), q1, q2, q3, n * dt, dt, f_min=f_min)
+    k_ts = [None, None] if k_t is None else list(np.broadcast_to(np.asarray(k_t, float), (2,)))
+    designs = [preview_lqr(vehicle.corner(i), q1, q2, q3, n * dt, dt, f_min=f_min, k_t=k_ts[i])
                for i, n in ((0, n_f), (1, n_r))]
     n = max(n_f, n_r)
     Kp = np.zeros((n, 2))
