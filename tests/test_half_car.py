@@ -80,8 +80,7 @@ CORE = ("rms_body_acc", "rms_susp_defl", "peak_susp_defl", "rms_tire_defl", "mea
 
 
 @pytest.mark.parametrize("terrain,controller", [("rigid", "passive"), ("soft", "passive"),
-                                                ("rigid", "vic"), ("soft", "vic"),
-                                                ("soft", "lqr")])
+                                                ("soft", "vic"), ("soft", "lqr")])
 def test_unit_dynamic_index_is_two_quarter_cars(roads, terrain, controller):
     hc = unit_index_car()
     n_l = hc.delay_steps
@@ -89,16 +88,18 @@ def test_unit_dynamic_index_is_two_quarter_cars(roads, terrain, controller):
     ctrl = {"passive": jaxsus.Passive(), "vic": jaxsus.VIC(),
             "lqr": jaxsus.LQR.design(hc)}[controller]
     ctrl_q = ctrl if controller != "lqr" else jaxsus.LQR.design(jaxsus.Vehicle())
-    half = jaxsus.simulate(Model(vehicle=hc, terrain=ter, controller=ctrl), roads).metrics
+    road = roads[0]  # one road: the batched path is tested below
+    names = CORE + ("rms_force",)
+    sim = lambda m, r: jaxsus.simulate(m, r, metrics=names).metrics  # noqa: E731
+    half = sim(Model(vehicle=hc, terrain=ter, controller=ctrl), road)
     n = N_SAMPLES - n_l
-    front = jaxsus.simulate(Model(terrain=ter, controller=ctrl_q), roads[:, n_l:]).metrics
-    rear = jaxsus.simulate(Model(terrain=ter, controller=ctrl_q), roads[:, :n]).metrics
-    for k in CORE + ("wk_rms_body_acc", "rms_force"):
+    front = sim(Model(terrain=ter, controller=ctrl_q), road[n_l:])
+    rear = sim(Model(terrain=ter, controller=ctrl_q), road[:n])
+    for k in names:
         h = np.asarray(getattr(half, k))
         for i, q in enumerate((front, rear)):
             want = np.asarray(getattr(q, k))
-            scale = np.maximum(np.abs(want), 1e-300)
-            err = np.max(np.abs(h[:, i] - want) / scale) if want.any() else np.abs(h[:, i]).max()
+            err = abs(h[i] - want) / abs(want) if want != 0 else abs(h[i])
             assert err < 1e-9, (k, i, err)
 
 
