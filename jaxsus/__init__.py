@@ -81,6 +81,7 @@ from .controllers import (
 from ._riccati import RiccatiError as RiccatiError, solve_care as solve_care
 from ._metrics import (CORE_METRICS as CORE_METRICS, METRIC_NAMES as METRIC_NAMES,
                        METRIC_UNITS as METRIC_UNITS, HALF_CAR_METRICS as HALF_CAR_METRICS,
+                       HALF_CAR_UNITS as HALF_CAR_UNITS,
                        metric_names_for as metric_names_for)
 from ._metrics import Metrics as Metrics
 from ._comfort import (

@@ -40,7 +40,7 @@ HALF_CAR_METRICS = ("rms_acc_cg", "rms_acc_pitch", "mean_sink", "rms_dyn_sink", 
 HALF_CAR_UNITS = {"rms_acc_cg": "m/s^2", "rms_acc_pitch": "rad/s^2", "mean_sink": "m",
                   "rms_dyn_sink": "m", "damper_power": "W"}
 ALL_METRIC_NAMES = METRIC_NAMES + HALF_CAR_METRICS
-METRIC_UNITS = {**METRIC_UNITS, **HALF_CAR_UNITS}
+ALL_METRIC_UNITS = {**METRIC_UNITS, **HALF_CAR_UNITS}
 # Per corner (a trailing corner axis on the half car): all but the body's heave and pitch.
 BODY_METRICS = ("rms_acc_cg", "rms_acc_pitch")
 # The model's range (docs/model.md section 14): where these are non-zero the model's

@@ -192,10 +192,10 @@ def flatten_corners(metrics: dict) -> dict:
 
 def metric_unit(name: str) -> str:
     """The unit of a metric, also of a corner's (`NAME_front`, `NAME_rear`)."""
-    from .._metrics import METRIC_UNITS
+    from .._metrics import ALL_METRIC_UNITS as units
 
     base = name.removesuffix("_front").removesuffix("_rear")
-    return METRIC_UNITS[name] if name in METRIC_UNITS else METRIC_UNITS[base]
+    return units[name] if name in units else units[base]
 
 
 def describe_end_stops(vehicle) -> str:
