@@ -24,9 +24,13 @@ def range_warning(metrics: dict, end_stops: bool, travel: float, what: str = "ro
     `end_stops`: whether the run models end stops (then exceeding the travel is physics,
     not a warning); `travel`: s_max, m; `what`: what one value is ("road", "run")."""
     parts, bad = [], None
+    def per_road(x):  # the half car's corners: a road counts once (its worst corner)
+        x = np.atleast_1d(np.asarray(x, np.float64))
+        return x if x.ndim == 1 else x.max(axis=tuple(range(1, x.ndim)))
+
     lift = metrics.get("liftoff_fraction")
     if lift is not None:
-        lift = np.atleast_1d(np.asarray(lift, np.float64))
+        lift = per_road(lift)
         off = lift > LIFTOFF_WARN_FRACTION
         bad = off
         if off.any():
@@ -34,7 +38,7 @@ def range_warning(metrics: dict, end_stops: bool, travel: float, what: str = "ro
                          f"on {off.sum()} (liftoff_fraction up to {lift.max():.2f})")
     stop = metrics.get("end_stop_fraction")
     if stop is not None and not end_stops:
-        stop = np.atleast_1d(np.asarray(stop, np.float64))
+        stop = per_road(stop)
         over = stop > 0
         bad = over if bad is None else bad | over
         if over.any():

@@ -520,3 +520,11 @@ def test_cli_simulate_and_frf(tmp_path, capsys, roads):
     bad.write_text(json.dumps({"mass": 900.0}))
     assert main(["simulate", "--vehicle", str(bad), "--road", str(road)]) != 0
     assert "unknown key(s) mass" in capsys.readouterr().err
+
+
+def test_range_warning_counts_roads_not_corners():
+    from jaxsus._range import range_warning
+
+    msg = range_warning({"liftoff_fraction": np.array([[0.5, 0.2], [0.0, 0.0], [0.0, 0.3]])},
+                        False, 0.075)
+    assert msg.startswith("2 of 3 roads outside the model's range")
