@@ -44,6 +44,19 @@ def road_mesh(devices=None) -> Mesh:
     return Mesh(np.array(devs), (ROAD_AXIS,))
 
 
+def replicate(tree, devices="auto"):
+    """`tree`'s arrays replicated on the mesh `simulate` runs a batch on (when that has
+    several devices), where a step's outputs that come from such a run live.
+
+    A loop that feeds a compiled step's outputs back as its inputs (the tuner's parameters
+    and optimiser state) then compiles the step once: started from single-device arrays
+    it compiles once for those and again for its own replicated outputs."""
+    devs = resolve_devices(devices)
+    if devs is None or len(devs) < 2:
+        return tree
+    return jax.device_put(tree, NamedSharding(road_mesh(devs), P()))
+
+
 def road_sharding(mesh: Mesh) -> NamedSharding:
     """One block of roads per device of `mesh` (the batch axis split, time kept whole)."""
     return NamedSharding(mesh, P(ROAD_AXIS))

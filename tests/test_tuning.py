@@ -244,7 +244,9 @@ def _optax_reference(model, road, *, n_roads, n_steps, steps, lr, seed, progress
         roads = train_roads(seed, k, road, n_roads, n_steps, float(model.dt))
         passive = jaxsus.simulate(eqx.tree_at(lambda m: m.controller, model, jaxsus.Passive()),
                                   roads).metrics
-        (val, cons), g = value_and_grad(u, roads, passive, jnp.asarray(lam))
+        # u through numpy: every call's inputs placed alike (one compile)
+        (val, cons), g = value_and_grad(jnp.asarray(np.asarray(u)), roads, passive,
+                                        jnp.asarray(lam))
         upd, state = opt.update(g, state, u)
         u = optax.apply_updates(u, upd)
         lam = _multiplier_update(lam, np.asarray(cons))

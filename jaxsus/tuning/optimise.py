@@ -27,6 +27,7 @@ from .._io import ensure_parent
 from .._model import Model
 from .._progress import Progress
 from .._road import Road, generate_roads
+from .._sharding import replicate
 from .._simulate import simulate
 from .._validate import JaxsusError
 from ..controllers import VIC, Passive, Preview
@@ -280,6 +281,8 @@ def tune(model: Model, road: Road | tuple[Road, ...], *, space: VICSpace | None 
         u, lam = jnp.asarray(u_np), jnp.asarray(lam_np)
     elif checkpoint:
         ensure_parent(checkpoint)
+    # where the step's outputs will live: the step compiles once, not twice
+    u, opt_state, lam = replicate((u, opt_state, lam))
     dt = float(model.dt)
     held = (HeldOut(model, scenarios, space, objective, seed, *heldout)
             if heldout is not None else None)
