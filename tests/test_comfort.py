@@ -302,8 +302,12 @@ def test_metric_names_units_and_fields_line_up():
     from jaxsus._metrics import Metrics
     from jaxsus._observers import Comfort, Moments, observers_for
 
-    # relative_to / mean build Metrics positionally in METRIC_NAMES order.
-    assert tuple(f.name for f in dataclasses.fields(Metrics)) == jaxsus.METRIC_NAMES
+    # relative_to / mean build Metrics positionally in METRIC_NAMES order (the half car's
+    # own metrics after them, None for the quarter car).
+    from jaxsus._metrics import HALF_CAR_METRICS
+
+    assert tuple(f.name for f in dataclasses.fields(Metrics)) == (jaxsus.METRIC_NAMES
+                                                                  + HALF_CAR_METRICS)
     assert jaxsus.METRIC_NAMES[-2:] == COMFORT
     assert list(jaxsus.METRIC_UNITS) == list(jaxsus.METRIC_NAMES)
     assert jaxsus.METRIC_UNITS["wk_rms_body_acc"] == "m/s^2"
