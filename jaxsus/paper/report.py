@@ -407,6 +407,7 @@ def _fmt(x: dict, pct: bool = True, unit: str = "") -> str:
 def summary_rows(mc: dict, frf: dict, ident: dict) -> list[dict]:
     """The paper's numbers (docs/model.md section 8) beside ours: rows of `quantity`,
     `paper`, `ours` (untuned VIC / LQR), `tuned` (the tuned VIC, or '-'), `why`."""
+    from .._soil import DEFAULT_SOIL, get_soil
     from ..controllers import PAPER_WEIGHTS
     from .numbers import (PAPER_FREQUENCY as PF, PAPER_MEAN_POWER_W as PW,
                           PAPER_PEAK_SUSP_DEFL_BOUND_M as PB, PAPER_RELATIVE_TO_PASSIVE as PR,
@@ -429,7 +430,8 @@ def summary_rows(mc: dict, frf: dict, ident: dict) -> list[dict]:
         _fmt(rel["vic"]["rms_body_acc"]), _fmt(rel["vic_tuned"]["rms_body_acc"]),
         "The paper gives no VIC gains and no admissible ranges (its Table 3 is missing): the "
         "untuned row uses our documented defaults, the tuned row minimises our own comfort "
-        "loss under rattle-space and road-holding penalties, neither aimed at 53.1 %.")
+        f"loss under rattle-space and road-holding penalties, neither aimed at "
+        f"{100 * PR['rms_body_acc']['vic']:.1f} %.")
     row("RMS susp. defl., VIC / passive", f"{100 * PR['rms_susp_defl']['vic']:.1f} %",
         _fmt(rel["vic"]["rms_susp_defl"]), _fmt(rel["vic_tuned"]["rms_susp_defl"]),
         "K_d acts on the body's absolute displacement, so the deflection follows the road's "
@@ -459,13 +461,14 @@ def summary_rows(mc: dict, frf: dict, ident: dict) -> list[dict]:
         f"The paper's literal road gain doubles the PSD, which would double a linear "
         f"controller's power, not cut it: the gap is its LQR weights on our vehicle (a far "
         f"firmer body control here, {100 * rel['lqr']['rms_body_acc']['mean']:.0f} % body "
-        "acceleration against its 90.1 %) and a mean power the paper does not define (ours is "
-        "the mean of |F (v_s - v_u)|).")
+        f"acceleration against its {100 * PR['rms_body_acc']['lqr']:.1f} %) and a mean power "
+        "the paper does not define (ours is the mean of |F (v_s - v_u)|).")
     row("mean actuator power, VIC [W]", f"{PW['vic']:.1f}", _fmt(pw["vic"], False, " W"),
         _fmt(pw["vic_tuned"], False, " W"),
         "As for LQR, plus the VIC's unknown gains: a stiffer or more damped impedance "
         "(the tuned file) pushes harder on the body and spends more power.")
-    row("VIC power / LQR power", f"{100 * PW['vic'] / PW['lqr']:.1f} % (48.6 % less)",
+    row("VIC power / LQR power",
+        f"{100 * PW['vic'] / PW['lqr']:.1f} % ({100 * (1 - PW['vic'] / PW['lqr']):.1f} % less)",
         _fmt(soft["vic"]["power_relative_to_lqr"]),
         _fmt(soft["vic_tuned"]["power_relative_to_lqr"]),
         "A ratio of two controllers whose gains both differ from the paper's (its LQR weights "
@@ -487,8 +490,8 @@ def summary_rows(mc: dict, frf: dict, ident: dict) -> list[dict]:
     row("wheel-hop peak, soft soil [dB re 1 s^-2]", f"~{PF['wheel_hop_peak_db_soft']:g}",
         num(db["soft"][1], "{:.1f}"), "-",
         "The soil's tangent stiffness in series with the tire lowers k_eq; how far depends on "
-        "the identified soil of Table 1 (missing: only n = 1.18 survives) versus our default "
-        "soil.")
+        f"the identified soil of Table 1 (missing: only n = {PAPER_SOIL_N:g} survives) versus "
+        "our default soil.")
     shift = [None if (a is None or b is None) else b - a for a, b in zip(hz["rigid"], hz["soft"])]
     row("soft soil shifts both resonances", "lower (both)",
         "body " + num(shift[0], "{:+.2f} Hz") + ", wheel " + num(shift[1], "{:+.2f} Hz"), "-",
@@ -497,9 +500,9 @@ def summary_rows(mc: dict, frf: dict, ident: dict) -> list[dict]:
     ci = ident["ci95"].get("n")
     n_txt = f"{ident['n']:.3f}" + (f" [{ci[0]:.3f}, {ci[1]:.3f}]" if ci else "")
     row("Bekker exponent n (plate tests, WLS)", f"{PAPER_SOIL_N:g}", n_txt, "-",
-        "The shipped plate data are synthetic, drawn from our default soil sandy_loam_15 "
-        "(n = 0.7), because the paper's measurements (Table 1) are missing; the interval is "
-        "the bootstrap's.")
+        f"The shipped plate data are synthetic, drawn from our default soil {DEFAULT_SOIL} "
+        f"(n = {get_soil(DEFAULT_SOIL).n:g}), because the paper's measurements (Table 1) are "
+        "missing; the interval is the bootstrap's.")
     return rows
 
 
