@@ -26,12 +26,18 @@ count can be chosen before JAX starts):
     against the forward time in the same process, and peak RSS;
   * scaling: throughput against batch size, one line per device count (and
     numba for reference), plotted to `scaling.png`.
+  * the tuning step as `jaxsus tune` runs it (issue 29, `tune_step.py`): the gradient
+    step and the forward-only loss at 1-4096 roads x 10 s (1-64 x 2 s in quick mode),
+    the two-scan and the fused loss alternating, with the fixed cost per period (fit
+    time = a + b * roads).
 
 Writes `bench.json` (every number), `bench.txt` (the printed report),
 `bench.md` (the same report in Markdown) and `scaling.png` to the output
 directory (default `benchmarks/out/`); prints the report to stdout (`--json`:
 the JSON instead) and one progress line per measurement to stderr. Nothing is
-asserted: the targets of issues 4 and 13 are reported as met or not met.
+asserted: the targets of issues 4, 13 and 29 are reported as met or not met (issue 29's
+gradient target: gradient throughput at least 0.5 x the SoA numba peer's forward
+throughput in the same run, replacing "gradient at most 3 x the forward").
 
 On CPU the devices are XLA host devices
 (`XLA_FLAGS=--xla_force_host_platform_device_count=n`, set in each child). On

@@ -1,5 +1,5 @@
-"""What the benchmark measures: the problem sizes of each mode and the targets of issues 4
-and 13.
+"""What the benchmark measures: the problem sizes of each mode and the targets of issues 4,
+13 and 29.
 
 Kept free of JAX imports: the parent process and the numba worker read it too.
 The soil and the metric names come from `jaxsus` itself, where JAX is loaded anyway.
@@ -18,6 +18,8 @@ CONFIGS = {
         "scaling_batches": [16, 64, 256, 1024, 4096], "scaling_steps": 2000, "scaling_repeats": 3,
         "numpy_steps": 2000, "ivp_steps": 1000,
         "processes": 3,  # fresh processes per forward and headline-gradient measurement
+        # issue 29: the tuning step as `jaxsus tune` runs it (benchmarks/tune_step.py)
+        "tune_sizes": [1, 16, 64, 256, 1024, 4096], "tune_duration": 10.0, "tune_repeats": 3,
     },
     "quick": {
         "n_roads": 128, "n_steps": 2000, "repeats": 2,
@@ -26,12 +28,17 @@ CONFIGS = {
         "scaling_batches": [16, 64, 256], "scaling_steps": 500, "scaling_repeats": 2,
         "numpy_steps": 1000, "ivp_steps": 200,
         "processes": 1,
+        "tune_sizes": [1, 16, 64], "tune_duration": 2.0, "tune_repeats": 2,
     },
 }
 
 TARGETS = {
     "forward_speedup_vs_numba": 3.0,  # >=
-    "grad_over_forward": 3.0,  # <=
+    # issue 29 (replaces "gradient <= 3 x the forward", which rewarded a slower forward):
+    # gradient throughput at 1024 roads x 10 s (all cores, headline remat_segment, the
+    # peers' six metrics) / the SoA numba peer's forward throughput in the same run
+    "grad_vs_soa_numba_forward": 0.5,  # >=
+    "tune_step_64_s": 0.15,  # <= s: a 64-road x 10 s tuning gradient step (jaxsus tune's)
     "compile_s": 10.0,  # <=
     "float32_speed_ratio": 1.0,  # >= (f32 throughput / f64 throughput)
     "float32_rel_diff": 0.01,  # <=

@@ -21,7 +21,11 @@ T13 = {"soa_numba": ("forward_speedup_vs_soa_numba", "forward >= 1.5x SoA numba 
        "simd_c": ("forward_ratio_vs_simd_c", "forward >= 0.7x SIMD C (float64, all cores, "
                   "the peers' six metrics)")}
 T13_F32 = "float32 >= 1.5x float64"
-T13_GRAD = "gradient <= 3x forward, all cores, the peers' six metrics (headline K)"
+# issue 29: a gradient target that a faster forward cannot fail (it replaced "gradient <= 3x
+# forward", which made a faster forward unwelcome)
+T29_GRAD = ("gradient throughput >= 0.5x SoA numba forward throughput (all cores, the peers' "
+            "six metrics, headline K, same run)")
+T29_STEP = "tuning gradient step, 64 roads x 10 s <= 0.15 s (jaxsus tune's)"
 
 
 def _t13_grad_run(g, top, headline_K):
@@ -98,6 +102,11 @@ def summarize(R, device_counts):
     S["compile_grad_s"] = None if head is None else head["grad"]["compile_s"]
     t13 = [g for g in gr if _t13_grad_run(g, top, R["config"]["grad_headline_K"])]
     S["grad_headline_all_cores_core"] = t13[0]["grad_over_forward_core"] if t13 else None
+    # issue 29: that gradient's throughput against the SoA numba peer's forward, same run
+    soa = S["soa_numba"]["throughput"]
+    S["grad_all_cores_core_throughput"] = t13[0]["grad_core"]["throughput"] if t13 else None
+    S["grad_vs_soa_numba_forward"] = (None if not t13 or soa is None
+                                      else S["grad_all_cores_core_throughput"] / soa)
     S["grad_over_forward"] = {f"{g['n_dev']}dev_K={g['K']}": g["grad_over_forward"] for g in gr}
     S["grad_over_forward_core"] = {f"{g['n_dev']}dev_K={g['K']}": g["grad_over_forward_core"]
                                    for g in gr if "grad_over_forward_core" in g}
@@ -126,14 +135,11 @@ def summarize(R, device_counts):
             "in_process": fw[top].get("sharded_vs_unsharded"),
             "across_processes": R["agreement"].get(f"jaxsus_{top}dev_vs_{one}dev_processes")}
     T = {**TARGETS, **R["targets"]}  # an older bench.json lacks the newer targets
-    gh = S["grad_headline"]
     S["targets"] = {
         "forward >= 3x numba (float64, all cores)": S["speedup_vs_numba_all_cores"]
         >= T["forward_speedup_vs_numba"],
-        "gradient <= 3x forward (headline K)": bool(gh and gh["grad_over_forward"]
-                                                    <= T["grad_over_forward"]),
-        T13_GRAD: (None if S["grad_headline_all_cores_core"] is None  # not measured
-                   else S["grad_headline_all_cores_core"] <= T["grad_over_forward"]),
+        T29_GRAD: (None if S["grad_vs_soa_numba_forward"] is None  # not measured
+                   else S["grad_vs_soa_numba_forward"] >= T["grad_vs_soa_numba_forward"]),
         "first-call compile <= 10 s (forward)": S["compile_forward_s"] <= T["compile_s"],
         "first-call compile <= 10 s (gradient)": bool(S["compile_grad_s"] is not None
                                                       and S["compile_grad_s"] <= T["compile_s"]),
@@ -148,6 +154,11 @@ def summarize(R, device_counts):
         S["targets"][label] = None if r is None else r >= T[tkey]
     S["targets"][T13_F32] = (min(S["f32_speed_ratio"].values())
                              >= T["float32_speed_ratio_issue13"])
+    ts = tune_step_summary(R.get("tune_step"))
+    if ts is not None:
+        S["tune_step"] = ts
+        S["targets"][T29_STEP] = (None if ts["step_64_s"] is None
+                                  else ts["step_64_s"] <= T["tune_step_64_s"])
     if len(device_counts) > 1:
         ss = S["sharded_vs_unsharded"]
         S["targets"]["sharded == unsharded (bit-identical or <= 1e-14, a few ulp)"] = bool(
@@ -337,17 +348,23 @@ def _headline(R):
             continue  # the headline K, and the default (no remat, as in the README)
         rows.append((f"gradient / forward time, remat_segment={g['K']}, {_devs(g['n_dev'])}",
                      f"{g['grad']['best_s']:.2f} s", f"forward {g['forward']['best_s']:.2f} s",
-                     f"{g['grad_over_forward']:.2f} x", f"<= {_g(T['grad_over_forward'])} x",
-                     _status(g["grad_over_forward"] <= T["grad_over_forward"])))
+                     f"{g['grad_over_forward']:.2f} x", "shown, not a target", ""))
         if "grad_over_forward_core" in g:
             r = g["grad_over_forward_core"]
-            judged = _t13_grad_run(g, top, cfg["grad_headline_K"])
-            rows.append((f"  the same, six metrics (metrics=CORE_METRICS), {_devs(g['n_dev'])}"
-                         + ("; judged" if judged else ""),
+            rows.append((f"  the same, six metrics (metrics=CORE_METRICS), {_devs(g['n_dev'])}",
                          f"{g['grad_core']['best_s']:.2f} s",
-                         f"forward {g['forward_core']['best_s']:.2f} s", f"{r:.2f} x",
-                         f"<= {_g(T['grad_over_forward'])} x" if judged else "",
-                         _status(r <= T["grad_over_forward"]) if judged else ""))
+                         f"forward {g['forward_core']['best_s']:.2f} s", f"{r:.2f} x", "", ""))
+    if S.get("grad_vs_soa_numba_forward") is not None:
+        rows.append((f"gradient throughput, {_devs(top)}, six metrics, remat_segment="
+                     f"{cfg['grad_headline_K']} (M road-steps/s)",
+                     f"{S['grad_all_cores_core_throughput'] / M:.2f}",
+                     f"SoA numba forward: {S['soa_numba']['throughput'] / M:.2f}",
+                     f"{S['grad_vs_soa_numba_forward']:.2f} x",
+                     f">= {_g(T['grad_vs_soa_numba_forward'])} x", _status(ok[T29_GRAD])))
+    if S.get("tune_step") and S["tune_step"]["step_64_s"] is not None:
+        rows.append(("tuning gradient step, 64 roads x 10 s (jaxsus tune's)",
+                     f"{S['tune_step']['step_64_s']:.3f} s", "", "",
+                     f"<= {_g(T['tune_step_64_s'])} s", _status(ok[T29_STEP])))
     rows.append((f"first call - steady call, simulate ({_devs(one)}, fresh process)",
                  f"{S['compile_forward_s']:.1f} s", "", "", f"<= {_g(T['compile_s'])} s",
                  _status(ok["first-call compile <= 10 s (forward)"])))
@@ -373,16 +390,9 @@ def _headline(R):
     rows.append(("recompilation on 2nd and later calls",
                  ", ".join(S["recompiled_on_later_calls"]) or "none", "", "", "none",
                  _status(ok["no recompilation on later calls"])))
-    notes = []
-    over = [(g["n_dev"], g["K"], g["grad_over_forward_core"]) for g in R["grad"]
-            if "grad_over_forward_core" in g and not _t13_grad_run(g, top, cfg["grad_headline_K"])
-            and g["grad_over_forward_core"] > T["grad_over_forward"]]
-    if over:
-        notes.append(f"not judged, above {_g(T['grad_over_forward'])} x: the six-metric "
-                     "gradient / forward on "
-                     + ", ".join(f"{_devs(n)} (remat_segment={k}): {r:.2f} x" for n, k, r in over)
-                     + ". The gradient condition is judged as the forward targets are, on "
-                     "all cores")
+    notes = ["gradient / forward is shown, not a target (issue 29): it made a faster forward "
+             "unwelcome. The gradient is judged by its throughput against the SoA numba peer's "
+             "forward throughput in the same run."]
     return Section("Headline figures (targets: measured, not asserted)",
                    ("figure", "jaxsus", "peer (same run)", "ratio", "target", "status"), rows,
                    notes)
@@ -546,6 +556,57 @@ def _gradient(R):
                     "peak RSS, forward only (MB)", "peak RSS with gradient (MB)"), rows, notes)
 
 
+def tune_step_summary(T):
+    """The tuning step's figures from `R["tune_step"]` (benchmarks/tune_step.py's dict), or
+    None: the 64-road step of the variant `jaxsus tune` runs (and every variant's), the
+    fixed costs per period."""
+    if not T or "variants" not in T:
+        return None
+    long = T["duration_s"] >= 10.0  # the target is stated at 10 s roads
+    out = {"default": T.get("default", "two-scan"), "variants": {}}
+    for v, r in T["variants"].items():
+        step64 = (r["grad_s"][T["sizes"].index(64)] if 64 in T["sizes"] and long else None)
+        out["variants"][v] = {"step_64_s": step64,
+                              "grad_fixed_us_per_period": r["grad_fit"]["fixed_us_per_period"],
+                              "forward_fixed_us_per_period":
+                              r["forward_fit"]["fixed_us_per_period"]}
+    out["step_64_s"] = out["variants"][out["default"]]["step_64_s"]
+    return out
+
+
+def tune_step_section(T):
+    """The tuning step section from benchmarks/tune_step.py's dict (also written on its own
+    as benchmarks/out/tune_step.md, which docs/performance.md includes)."""
+    n = T["n_periods"]
+    rows = []
+    for v, r in T["variants"].items():
+        for i, size in enumerate(T["sizes"]):
+            g, f = r["grad_s"][i], r["forward_s"][i]
+            rows.append((v + (" (jaxsus tune's)" if v == T.get("default") else ""), str(size),
+                         f"{g:.3f}", f"{size * n / g / M:.2f}", f"{f:.3f}",
+                         f"{size * n / f / M:.2f}"))
+    notes = []
+    for v, r in T["variants"].items():
+        for k, name in (("grad", "gradient step"), ("forward", "forward-only loss")):
+            q = r[f"{k}_fit"]
+            one = q["one_road_us_per_period"]
+            notes.append(f"{v}, {name}: fixed cost {q['fixed_us_per_period']:.1f} us per period "
+                         f"(least-squares time = a + b roads over {T['sizes']}; a / periods), "
+                         f"{1e6 * q['b_s_per_road'] / n:.3f} us per road and period"
+                         + ("" if one is None else f"; 1 road: {one:.1f} us per period"))
+    notes.append("gradient step = `optimise._update` (value and gradient of the loss: the "
+                 "controller run and passive on the same roads, then the optax and multiplier "
+                 "updates), float64, remat segments of 100 periods, all cores (one XLA device "
+                 f"per core: {T['devices']}); forward = the loss alone, jitted. Variants timed "
+                 "in one process, alternating call by call, best of "
+                 f"{T.get('repeats', '?')}; two-scan = controller and passive as two scans, "
+                 "fused = both in one batch (optimise.fused_metrics)")
+    return Section(f"Tuning step as jaxsus tune runs it ({T['duration_s']:g} s roads at "
+                   f"{1e3 * T.get('dt', 1e-3):g} ms, {n} periods)",
+                   ("loss", "roads", "gradient step s", "M road-steps/s", "forward s",
+                    "M road-steps/s"), rows, notes)
+
+
 def _agreement(R):
     rows = [(k, f"{a['max_rel_diff']:.2e}", str(a.get("bit_identical", "")))
             for k, a in R["agreement"].items()]
@@ -607,6 +668,8 @@ def sections(R):
     out = [_header(R), _headline(R), _forward(R), _compile(R)]
     if R["grad"]:
         out.append(_gradient(R))
+    if R.get("tune_step"):
+        out.append(tune_step_section(R["tune_step"]))
     out += [_agreement(R), _scaling(R),
             Section("Targets (measured, not asserted)", ("target", "status"),
                     [(k, _status(ok)) for k, ok in R["summary"]["targets"].items()])]

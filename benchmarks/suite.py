@@ -161,6 +161,14 @@ def run_benchmark(quick, device_counts, out_dir):
             res["n_dev"] = n
             R["grad"].append(res)
 
+        # --- the tuning step as `jaxsus tune` runs it (issue 29), all cores
+        top = max(device_counts)
+        R["tune_step"] = run.run(
+            "tune_step", {"sizes": cfg["tune_sizes"], "duration": cfg["tune_duration"],
+                          "repeats": cfg["tune_repeats"], "variants": ["two-scan", "fused"]},
+            f"tuning step (jaxsus tune's), {top} device(s), {cfg['tune_sizes']} roads x "
+            f"{cfg['tune_duration']:g} s", n_dev=top)
+
         # --- scaling
         R["scaling"] = {}
         for n in device_counts:

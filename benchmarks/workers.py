@@ -315,8 +315,19 @@ def worker_numba(a):
     return out
 
 
+def worker_tune_step(a):
+    """The tuning step as `jaxsus tune` runs it (tune_step.py), at a["sizes"] roads."""
+    import jaxsus
+
+    jaxsus.configure(host_devices=None)  # float64 and jaxsus's XLA option, as the CLI
+    import tune_step
+
+    return tune_step.measure(a["sizes"], a["duration"], a["repeats"], a["variants"],
+                             progress=lambda m: log("  " + m))
+
+
 WORKERS = {"forward": worker_forward, "grad": worker_grad, "scaling": worker_scaling,
-           "numba": worker_numba}
+           "numba": worker_numba, "tune_step": worker_tune_step}
 
 
 def main(kind, args_path, result_path):

@@ -30,6 +30,7 @@ from .._road import Road, generate_roads
 from .._simulate import simulate
 from .._validate import JaxsusError
 from ..controllers import VIC, Passive, Preview
+from ..controllers._base import AbstractController
 from .loss import CONSTRAINTS, Objective
 from .space import VICSpace, default_space
 
@@ -74,14 +75,69 @@ def heldout_roads(seed: int, road: Road, n_roads: int, n_steps: int, dt: float,
     return generate_roads(key, road, n_roads, n_steps, dt)
 
 
-def _loss(u, road_sets, model: Model, space: VICSpace, objective: Objective, lam=None):
+class _LaneSwitch(AbstractController):
+    """`inner`'s force where `on` is 1, none (passive) where it is 0: one batch holds the
+    controller's lanes and passive's lanes (`fused_metrics`). `on` is a scalar array,
+    vmapped over; the memory is `inner`'s in every lane (passive lanes never read it)."""
+
+    inner: AbstractController
+    on: jax.Array
+
+    @property
+    def preview_steps(self):  # noqa: D401 - the inner controller's
+        """`inner`'s preview length."""
+        return self.inner.preview_steps
+
+    def force(self, vehicle, x, memory):
+        """`inner`'s force in the controller's lanes, exactly 0 in passive's."""
+        return jnp.where(self.on > 0, self.inner.force(vehicle, x, memory), 0.0)
+
+    def init_memory(self, dtype):
+        """`inner`'s."""
+        return self.inner.init_memory(dtype)
+
+    def update_memory(self, memory, body_acc, x, dt):
+        """`inner`'s."""
+        return self.inner.update_memory(memory, body_acc, x, dt)
+
+
+def fused_metrics(model: Model, roads, ctrl_names, passive_names, remat_segment=None):
+    """`(controller metrics, passive metrics)` of `model` on `roads`, in one compiled batch:
+    the controller's lanes and passive's lanes side by side in one scan (a `_LaneSwitch`
+    vmapped over on = 1, 0), instead of two scans. Passive's metrics are `stop_gradient`
+    (no gradient flows to or through them). Equal to two `simulate` calls to rounding
+    (tests/test_tune_step.py)."""
+    names = tuple(dict.fromkeys(tuple(ctrl_names) + tuple(passive_names)))
+
+    def lane(on):
+        m = eqx.tree_at(lambda m: m.controller, model, _LaneSwitch(model.controller, on))
+        return simulate(m, roads, metrics=names, remat_segment=remat_segment,
+                        throw=False).metrics
+
+    both = jax.vmap(lane)(jnp.asarray([1.0, 0.0], jnp.asarray(roads).dtype))
+    ctrl = jax.tree.map(lambda a: a[0], both.select(ctrl_names))
+    passive = jax.lax.stop_gradient(jax.tree.map(lambda a: a[1], both.select(passive_names)))
+    return ctrl, passive
+
+
+FUSED = False  # the default of `_loss`'s `fused` (benchmarks/tune_step.py measures both)
+
+
+def _loss(u, road_sets, model: Model, space: VICSpace, objective: Objective, lam=None,
+          fused=None):
     """`(loss, terms)` of vector `u` on `road_sets` (one batch of roads per scenario), with
-    the constraints' multipliers `lam` (default 0)."""
+    the constraints' multipliers `lam` (default 0). `fused`: passive and the controller in
+    one batch (`fused_metrics`) instead of two scans (default `FUSED`)."""
     ctrl_names, passive_names = objective.metric_names()  # only what the loss reads
+    fused = FUSED if fused is None else fused
 
     def one(roads):
         vic_model = eqx.tree_at(lambda m: m.controller, model,
                                 space.to_controller(u, model.controller))
+        if fused and passive_names:
+            metrics, passive = fused_metrics(vic_model, roads, ctrl_names, passive_names,
+                                             REMAT_SEGMENT)
+            return objective.terms(metrics, passive, lam)
         passive = None if not passive_names else jax.lax.stop_gradient(simulate(eqx.tree_at(
             lambda m: m.controller, model, Passive()), roads, metrics=passive_names,
             throw=False).metrics)
@@ -143,9 +199,9 @@ def _optimiser(lr, steps):
 
 
 @eqx.filter_jit
-def _update(u, opt_state, lam, roads, lr, steps, model, space, objective):
+def _update(u, opt_state, lam, roads, lr, steps, model, space, objective, fused=None):
     (_, terms), g = jax.value_and_grad(_loss, has_aux=True)(u, roads, model, space, objective,
-                                                            lam)
+                                                            lam, fused)
     upd, opt_state = _optimiser(lr, steps).update(g, opt_state, u)
     return (optax.apply_updates(u, upd), opt_state, objective.update_multipliers(lam, terms),
             terms)

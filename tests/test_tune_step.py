@@ -1,0 +1,68 @@
+"""The fused tuning loss (passive and the controller in one batch) against the two-scan
+loss it replaces (`jaxsus.tuning.optimise._loss`, `fused=False`, the reference)."""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxsus
+from jaxsus.tuning import CONSTRAINTS, Objective, VICSpace, optimise
+
+
+@pytest.fixture(scope="module")
+def setup():
+    model = jaxsus.Model(terrain=jaxsus.get_soil(), controller=jaxsus.VIC())
+    space = VICSpace.for_vic(model.controller, float(model.vehicle.m_s))
+    road = jaxsus.iso_road("C")
+    # two scenarios, 3 roads each (an odd batch: padded on the suite's two devices), 350
+    # periods (remat segments of 100 with a shorter last one)
+    road_sets = tuple(jaxsus.generate_roads(k, road, 3, 350, 1e-3) for k in (5, 6))
+    u = jnp.asarray(space.from_controller(model.controller)) + 0.2
+    return model, space, road_sets, u
+
+
+@pytest.mark.parametrize("objective", [
+    Objective(),  # the default `jaxsus tune` loss
+    Objective(w_acc=1.0, w_defl=0.3, w_tire=0.3, w_power=0.5, w_wk=0.5, rattle=0.012,
+              power_budget=20.0)])  # every term, the Wk filter and active constraints
+def test_fused_loss_and_gradient_equal_the_two_scan_loss(setup, objective):
+    model, space, road_sets, u = setup
+    lam = jnp.asarray([0.3, 2.0, 0.1])[:len(CONSTRAINTS)]
+
+    def value_and_grad(fused):  # one program: the loss, its terms and its gradient
+        return jax.jit(jax.value_and_grad(
+            lambda u: optimise._loss(u, road_sets, model, space, objective, lam, fused=fused),
+            has_aux=True))(u)
+
+    (v_ref, t_ref), g_ref = value_and_grad(False)
+    (v, t), g = value_and_grad(True)
+    assert float(v) == pytest.approx(float(v_ref), rel=1e-12, abs=0)
+    assert set(t) == set(t_ref)
+    for k in t_ref:
+        np.testing.assert_allclose(np.asarray(t[k]), np.asarray(t_ref[k]), rtol=1e-12,
+                                   atol=1e-15, err_msg=k)
+    assert np.all(np.isfinite(np.asarray(g_ref))) and np.any(np.asarray(g_ref) != 0)
+    np.testing.assert_allclose(np.asarray(g), np.asarray(g_ref), rtol=1e-12,
+                               atol=1e-12 * float(jnp.max(jnp.abs(g_ref))))
+
+
+def test_fused_metrics_passive_lanes_are_passive(setup):
+    """The passive half of the fused batch is the passive car (simulated with `Passive`),
+    and carries no gradient."""
+    model, _, road_sets, _ = setup
+    roads = road_sets[0]
+    names = ("rms_body_acc", "rms_tire_defl", "peak_susp_defl")
+    ctrl, passive = optimise.fused_metrics(model, roads, names, names, 100)
+    ref_p = jaxsus.simulate(jaxsus.Model(terrain=model.terrain), roads, metrics=names).metrics
+    ref_c = jaxsus.simulate(model, roads, metrics=names).metrics
+    for k in names:
+        np.testing.assert_allclose(np.asarray(getattr(passive, k)),
+                                   np.asarray(getattr(ref_p, k)), rtol=1e-12)
+        np.testing.assert_allclose(np.asarray(getattr(ctrl, k)),
+                                   np.asarray(getattr(ref_c, k)), rtol=1e-12)
+    g = jax.grad(lambda s: jnp.sum(optimise.fused_metrics(
+        eqx.tree_at(lambda m: m.controller.C_base, model, s), roads, names, names,
+        100)[1].rms_body_acc))(jnp.asarray(2000.0))
+    assert float(g) == 0.0
