@@ -600,7 +600,9 @@ def tune_step_section(T):
                  f"per core: {T['devices']}); forward = the loss alone, jitted. Variants timed "
                  "in one process, alternating call by call, best of "
                  f"{T.get('repeats', '?')}; two-scan = controller and passive as two scans, "
-                 "fused = both in one batch (optimise.fused_metrics)")
+                 "remat segments of 100 periods (before issue 29); auto = what jaxsus tune "
+                 "runs: up to 64 roads x 10 s passive in the controller's batch "
+                 "(optimise.fused_metrics) and no remat, above that two-scan")
     return Section(f"Tuning step as jaxsus tune runs it ({T['duration_s']:g} s roads at "
                    f"{1e3 * T.get('dt', 1e-3):g} ms, {n} periods)",
                    ("loss", "roads", "gradient step s", "M road-steps/s", "forward s",

@@ -165,7 +165,7 @@ def run_benchmark(quick, device_counts, out_dir):
         top = max(device_counts)
         R["tune_step"] = run.run(
             "tune_step", {"sizes": cfg["tune_sizes"], "duration": cfg["tune_duration"],
-                          "repeats": cfg["tune_repeats"], "variants": ["two-scan", "fused"]},
+                          "repeats": cfg["tune_repeats"], "variants": ["two-scan", "auto"]},
             f"tuning step (jaxsus tune's), {top} device(s), {cfg['tune_sizes']} roads x "
             f"{cfg['tune_duration']:g} s", n_dev=top)
 

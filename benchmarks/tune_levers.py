@@ -6,8 +6,11 @@
 Each lever against the current way, on the same machine in the same run (this machine
 is shared: only figures from one run compare), best of `--rounds`:
 
-  * `fused`: passive and the controller in one batch (`optimise.fused_loss`) against two
+  * `fused`: passive and the controller in one batch (`optimise.fused_metrics`) against two
     scans: in one process, alternating call by call (`tune_step.py`'s variants);
+  * `no_remat`: the gradient storing every period (no remat segments: nothing recomputed)
+    against remat segments of 100 periods, two scans and fused: in one process,
+    alternating call by call;
   * `xla_fusion`: XLA's CPU multi-output fusion and loop hoisting (fewer kernels per
     period) against XLA's defaults: fresh processes, alternating;
   * `devices`: the batch on 1 XLA CPU device against both cores (2 devices, the sharded
@@ -101,12 +104,18 @@ def main(argv=None):
     p.add_argument("--rounds", type=int, default=3)
     p.add_argument("--repeats", type=int, default=3, help="calls per process (best of)")
     p.add_argument("--candidates", type=int, default=4)
-    p.add_argument("--levers", default="fused,xla_fusion,devices,candidates")
+    p.add_argument("--levers", default="fused,no_remat,xla_fusion,devices,candidates")
+    p.add_argument("--merge", action="store_true",
+                   help="add to the levers already in --json (each lever's figures are from "
+                        "one run; the levers need not be)")
     p.add_argument("--json", default=os.path.join(HERE, "out", "tune_levers.json"))
     args = p.parse_args(argv)
     log = lambda m: print(m, flush=True)  # noqa: E731
     levers = args.levers.split(",")
     R = {"roads": args.roads, "duration_s": args.duration, "rounds": args.rounds}
+    if args.merge and os.path.exists(args.json):
+        with open(args.json) as fh:
+            R = {**json.load(fh), **R}
     a = dict(roads=args.roads, duration=args.duration, repeats=args.repeats)
     if "fused" in levers:
         runs = [_step_process(variants="two-scan,fused", **a) for _ in range(args.rounds)]
@@ -114,6 +123,16 @@ def main(argv=None):
                           for r in runs]
         R["fused"] = _pair("fused", pick("two-scan"), pick("fused"), "two_scans", "fused",
                            log)
+    if "no_remat" in levers:
+        runs = [_step_process(variants="two-scan,no-remat,fused-no-remat", **a)
+                for _ in range(args.rounds)]
+        pick = lambda v: [{k: r["variants"][v][k][0] for k in ("grad_s", "forward_s")}  # noqa
+                          for r in runs]
+        R["no_remat"] = _pair("no_remat", pick("two-scan"), pick("no-remat"), "remat_100",
+                              "no_remat", log)
+        R["fused_no_remat"] = _pair("fused_no_remat", pick("two-scan"),
+                                    pick("fused-no-remat"), "two_scans_remat_100",
+                                    "fused_no_remat", log)
     if "xla_fusion" in levers or "devices" in levers:
         sides = {}
         if "xla_fusion" in levers:
@@ -141,7 +160,10 @@ def main(argv=None):
         fh.write(markdown(R) + "\n")
 
 
-LEVERS = {"fused": "passive and controller in one batch (A) vs two scans (B = current)",
+LEVERS = {"fused": "passive and controller in one batch (A) vs two scans (B, before issue 29)",
+          "no_remat": "no remat, every period stored (A) vs remat segments of 100 (B)",
+          "fused_no_remat": "both: one batch, no remat (A, jaxsus tune's now at <= 64 roads x "
+                            "10 s) vs two scans with remat (B)",
           "xla_fusion": "XLA multi-output fusion + loop hoisting (A) vs XLA defaults (B)",
           "one_device": "1 XLA CPU device (A) vs both cores, 2 devices (B = jaxsus tune's)"}
 

@@ -13,7 +13,9 @@ CPU device per core, unless `--devices` says otherwise):
 
 at each batch of `--sizes` roads x `--duration` s. Each variant of the loss
 (`--variants`: `two-scan` the controller run and a stop_gradient passive run as two
-scans; `fused` both in one batch, `optimise.fused_loss`) is timed in the same process,
+scans, remat segments of 100 periods, as before issue 29; `auto` what `jaxsus tune` runs
+now: at most 64 roads x 10 s passive in the controller's batch (`optimise.fused_metrics`) and
+no remat; `VARIANTS` lists the others) is timed in the same process,
 alternating call by call, best of `--repeats` (a same-run A/B: this machine is shared,
 so only figures from the same run compare).
 
@@ -31,6 +33,17 @@ import sys
 import time
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+
+
+# The loss variants: `_loss`'s keywords. "two-scan": the controller run (remat segments of
+# 100 periods) and a passive run, as before issue 29; "no-remat": the same without remat
+# (every period's values stored); "fused": passive in the controller's batch; "auto":
+# `_loss`'s defaults, what `jaxsus tune` runs.
+VARIANTS = {"two-scan": {"fused": False, "remat": 100},
+            "no-remat": {"fused": False, "remat": None},
+            "fused": {"fused": True, "remat": 100},
+            "fused-no-remat": {"fused": True, "remat": None},
+            "auto": {}}
 
 
 def fit_fixed_cost(sizes, times, n_periods):
@@ -67,16 +80,16 @@ def measure(sizes, duration, repeats, variants, seed=0, progress=print):
     lr_steps = (jnp.asarray(0.05), jnp.asarray(100.0))
     opt_state0 = optimise._optimiser(*lr_steps).init(u0)
     lam = jnp.zeros(len(CONSTRAINTS), u0.dtype)
-    fwd = {v: jax.jit(lambda u, r, fused=(v == "fused"): optimise._loss(
-        u, r, model, space, objective, lam, fused=fused)[0]) for v in variants}
+    fwd = {v: jax.jit(lambda u, r, kw=VARIANTS[v]: optimise._loss(
+        u, r, model, space, objective, lam, **kw)[0]) for v in variants}
 
     def step(v, roads):
         return optimise._update(u0, opt_state0, lam, roads, *lr_steps, model, space,
-                                objective, fused=(v == "fused"))
+                                objective, **VARIANTS[v])
 
     out = {"n_periods": n, "duration_s": duration, "dt": float(model.dt),
            "devices": len(jax.devices()), "repeats": repeats,
-           "default": "fused" if optimise.FUSED else "two-scan", "sizes": list(sizes),
+           "default": "auto" if "auto" in variants else None, "sizes": list(sizes),
            "variants": {v: {"grad_s": [], "forward_s": [], "loss": []} for v in variants}}
     for n_roads in sizes:
         roads = (train_roads(seed, 0, road, n_roads, n, model.dt),)
@@ -114,7 +127,8 @@ def main(argv=None):
     p.add_argument("--sizes", default="1,16,64,256,1024,4096", help="roads, comma-separated")
     p.add_argument("--duration", type=float, default=10.0, help="s per road")
     p.add_argument("--repeats", type=int, default=3)
-    p.add_argument("--variants", default="two-scan,fused")
+    p.add_argument("--variants", default="two-scan,auto",
+                   help=f"comma-separated, of {', '.join(VARIANTS)}")
     p.add_argument("--devices", type=int, default=None, help="XLA CPU devices (default all)")
     p.add_argument("--json", default=None, help="write the figures here")
     p.add_argument("--md", default=None,

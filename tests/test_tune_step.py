@@ -1,5 +1,6 @@
-"""The fused tuning loss (passive and the controller in one batch) against the two-scan
-loss it replaces (`jaxsus.tuning.optimise._loss`, `fused=False`, the reference)."""
+"""The tuning loss's faster forms (passive and the controller in one batch; no remat on
+small batches) against the two-scan loss with remat segments they replace
+(`jaxsus.tuning.optimise._loss` with `fused=False, remat=100`, the reference)."""
 
 import equinox as eqx
 import jax
@@ -23,21 +24,34 @@ def setup():
     return model, space, road_sets, u
 
 
-@pytest.mark.parametrize("objective", [
+OBJECTIVES = (
     Objective(),  # the default `jaxsus tune` loss
     Objective(w_acc=1.0, w_defl=0.3, w_tire=0.3, w_power=0.5, w_wk=0.5, rattle=0.012,
-              power_budget=20.0)])  # every term, the Wk filter and active constraints
-def test_fused_loss_and_gradient_equal_the_two_scan_loss(setup, objective):
+              power_budget=20.0))  # every term, the Wk filter and active constraints
+REFERENCE = {"fused": False, "remat": 100}  # the two-scan loss with remat, as before issue 29
+_ref_cache = {}
+
+
+def _value_and_grad(setup, objective, kw):
+    """One program: the loss, its terms and its gradient at the setup's vector."""
     model, space, road_sets, u = setup
     lam = jnp.asarray([0.3, 2.0, 0.1])[:len(CONSTRAINTS)]
+    return jax.jit(jax.value_and_grad(
+        lambda u: optimise._loss(u, road_sets, model, space, objective, lam, **kw),
+        has_aux=True))(u)
 
-    def value_and_grad(fused):  # one program: the loss, its terms and its gradient
-        return jax.jit(jax.value_and_grad(
-            lambda u: optimise._loss(u, road_sets, model, space, objective, lam, fused=fused),
-            has_aux=True))(u)
 
-    (v_ref, t_ref), g_ref = value_and_grad(False)
-    (v, t), g = value_and_grad(True)
+@pytest.mark.parametrize("which, kw", [
+    (0, {"fused": True, "remat": 100}),  # passive in the controller's batch
+    (0, {"fused": False, "remat": None}),  # no remat: every period stored
+    (0, {}),  # what `jaxsus tune` runs (its defaults)
+    (1, {})])
+def test_loss_and_gradient_equal_the_two_scan_loss(setup, which, kw):
+    objective = OBJECTIVES[which]
+    if which not in _ref_cache:
+        _ref_cache[which] = _value_and_grad(setup, objective, REFERENCE)
+    (v_ref, t_ref), g_ref = _ref_cache[which]
+    (v, t), g = _value_and_grad(setup, objective, kw)
     assert float(v) == pytest.approx(float(v_ref), rel=1e-12, abs=0)
     assert set(t) == set(t_ref)
     for k in t_ref:
@@ -46,6 +60,16 @@ def test_fused_loss_and_gradient_equal_the_two_scan_loss(setup, objective):
     assert np.all(np.isfinite(np.asarray(g_ref))) and np.any(np.asarray(g_ref) != 0)
     np.testing.assert_allclose(np.asarray(g), np.asarray(g_ref), rtol=1e-12,
                                atol=1e-12 * float(jnp.max(jnp.abs(g_ref))))
+
+
+def test_remat_by_batch_size():
+    small = np.zeros((4, 1000))
+    assert optimise.small_batch(small)
+    assert optimise.remat_segment_for(small) is None
+    big = np.zeros((1, optimise.SMALL_BATCH_ROAD_STEPS + 1))
+    assert optimise.remat_segment_for(big) == optimise.REMAT_SEGMENT
+    assert optimise.remat_segment_for(small, 50) == 50
+    assert optimise.remat_segment_for(big, None) is None
 
 
 def test_fused_metrics_passive_lanes_are_passive(setup):

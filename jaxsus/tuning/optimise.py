@@ -36,6 +36,28 @@ from .space import VICSpace, default_space
 
 TRAIN_TAG, HELDOUT_TAG = 0, 1  # fold_in tags: training and held-out keys never meet
 REMAT_SEGMENT = 100  # periods: bounds the gradient's memory on long roads
+# A small batch (at most this many road-steps per scenario: 64 roads x 10 s, `jaxsus
+# tune`'s default) costs mostly a fixed cost per period, not arithmetic: there the loss
+# runs passive in the controller's batch (one scan, `fused_metrics`) and its gradient
+# stores every period instead of recomputing remat segments (a third fewer kernels per
+# period; memory about 0.7 kB per lane and period in float64 on CPU, two lanes per road).
+# Larger batches: two scans, remat segments of `REMAT_SEGMENT` (memory bounded).
+# docs/performance.md, "The tuning step".
+SMALL_BATCH_ROAD_STEPS = 655_360
+
+
+def small_batch(roads) -> bool:
+    """Is `roads` (n_roads, n_steps) a small batch (`SMALL_BATCH_ROAD_STEPS`)?"""
+    return int(np.prod(np.shape(roads))) <= SMALL_BATCH_ROAD_STEPS
+
+
+def remat_segment_for(roads, segment="auto"):
+    """The remat segment of the gradient over `roads` (n_roads, n_steps): `segment` itself
+    unless it is "auto", which is None (no remat) for a `small_batch` and `REMAT_SEGMENT`
+    above."""
+    if segment != "auto":
+        return segment
+    return None if small_batch(roads) else REMAT_SEGMENT
 
 
 @dataclass
@@ -120,28 +142,28 @@ def fused_metrics(model: Model, roads, ctrl_names, passive_names, remat_segment=
     return ctrl, passive
 
 
-FUSED = False  # the default of `_loss`'s `fused` (benchmarks/tune_step.py measures both)
-
-
 def _loss(u, road_sets, model: Model, space: VICSpace, objective: Objective, lam=None,
-          fused=None):
+          fused=None, remat="auto"):
     """`(loss, terms)` of vector `u` on `road_sets` (one batch of roads per scenario), with
     the constraints' multipliers `lam` (default 0). `fused`: passive and the controller in
-    one batch (`fused_metrics`) instead of two scans (default `FUSED`)."""
+    one batch (`fused_metrics`) instead of two scans (None: for a `small_batch`). `remat`:
+    the controller run's remat segment (`remat_segment_for`; "auto" by the batch's size).
+    All forms agree to rounding (tests/test_tune_step.py)."""
     ctrl_names, passive_names = objective.metric_names()  # only what the loss reads
-    fused = FUSED if fused is None else fused
 
     def one(roads):
+        segment = remat_segment_for(roads, remat)
+        fuse = small_batch(roads) if fused is None else fused
         vic_model = eqx.tree_at(lambda m: m.controller, model,
                                 space.to_controller(u, model.controller))
-        if fused and passive_names:
+        if fuse and passive_names:
             metrics, passive = fused_metrics(vic_model, roads, ctrl_names, passive_names,
-                                             REMAT_SEGMENT)
+                                             segment)
             return objective.terms(metrics, passive, lam)
         passive = None if not passive_names else jax.lax.stop_gradient(simulate(eqx.tree_at(
             lambda m: m.controller, model, Passive()), roads, metrics=passive_names,
             throw=False).metrics)
-        metrics = simulate(vic_model, roads, metrics=ctrl_names, remat_segment=REMAT_SEGMENT,
+        metrics = simulate(vic_model, roads, metrics=ctrl_names, remat_segment=segment,
                            throw=False).metrics
         return objective.terms(metrics, passive, lam)
 
@@ -199,9 +221,10 @@ def _optimiser(lr, steps):
 
 
 @eqx.filter_jit
-def _update(u, opt_state, lam, roads, lr, steps, model, space, objective, fused=None):
+def _update(u, opt_state, lam, roads, lr, steps, model, space, objective, fused=None,
+            remat="auto"):
     (_, terms), g = jax.value_and_grad(_loss, has_aux=True)(u, roads, model, space, objective,
-                                                            lam, fused)
+                                                            lam, fused, remat)
     upd, opt_state = _optimiser(lr, steps).update(g, opt_state, u)
     return (optax.apply_updates(u, upd), opt_state, objective.update_multipliers(lam, terms),
             terms)
