@@ -18,6 +18,9 @@ Measures, on the default device (the first GPU where JAX has one):
     e.g. the CPU) and XLA's compiled memory analysis of each program (arguments, outputs,
     temporaries), which every backend gives.
 
+Order: 1e3 and 1e4 roads (every dtype, forward and gradient), the tuning step, then 1e5
+and 1e6, so that the guard, if anything, cuts the largest sizes.
+
 Batches larger than `--chunk` roads (forward) or `--grad-chunk` roads (gradient) run as
 several calls of that size, their times summed (1e6 float64 roads x 10 s would be 80 GB
 of roads alone); each chunk's roads are generated on the device before its call is
@@ -40,7 +43,7 @@ import time
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 FULL = {"duration_s": 10.0, "sizes": [1_000, 10_000, 100_000, 1_000_000],
-        "tune_sizes": [64, 256, 1024, 4096], "chunk": 131_072, "grad_chunk": 32_768,
+        "tune_sizes": [64, 256, 1024, 4096], "chunk": 131_072, "grad_chunk": 65_536,
         "repeats": 3, "dtypes": ["float32", "float64"]}
 # CI: one size in two chunks, float32 (the tuning step covers float64): three programs
 SMOKE = {"duration_s": 0.02, "sizes": [4], "tune_sizes": [2], "chunk": 2, "grad_chunk": 2,
@@ -94,7 +97,7 @@ def run(cfg, budget_s, log=print):
     import jax.numpy as jnp
 
     import jaxsus as js
-    from jaxsus.tuning import CONSTRAINTS, Objective, VICSpace, optimise, train_roads
+    from jaxsus.tuning import Objective, VICSpace, optimise
 
     guard = Guard(budget_s)
     model = js.Model(terrain=js.load_soil(js.DEFAULT_SOIL), controller=js.VIC())
@@ -119,7 +122,7 @@ def run(cfg, budget_s, log=print):
         n_chunks = -(-n_roads // m)
         rate = last_rate.get((kind, dtype))
         projected = None if rate is None else n_chunks * m * n / rate * 1.5
-        if projected is not None and not guard.fits(projected + 30.0):
+        if projected is not None and not guard.fits(projected + 60.0):  # + a compile
             R["skipped"].append({"kind": kind, "n_roads": n_roads, "dtype": dtype,
                                  "projected_s": projected, "left_s": guard.left()})
             log(f"skip {kind} {dtype} {n_roads} roads: projected {projected:.0f} s, "
@@ -150,18 +153,33 @@ def run(cfg, budget_s, log=print):
             + (f", device peak {peak / 2**30:.2f} GiB" if peak else ""))
 
     u0 = jnp.asarray(space.from_controller(model.controller))
-    for dtype in cfg["dtypes"]:
-        dt_ = jnp.dtype(dtype)
-        for n_roads in cfg["sizes"]:
-            measure("forward", n_roads, dtype, cfg["chunk"],
-                    lambda r: js.simulate(model, r, throw=False, range_warning=False).metrics)
-        uu = u0.astype(dt_)
-        grad = jax.value_and_grad(lambda u, r: optimise._loss(u, (r,), model, space,
-                                                              objective)[0])
-        for n_roads in cfg["sizes"]:
-            measure("gradient", n_roads, dtype, cfg["grad_chunk"], lambda r, g=grad, u=uu: g(u, r))
+    grad = jax.value_and_grad(lambda u, r: optimise._loss(u, (r,), model, space, objective)[0])
 
-    # the tuning step, float64, as `jaxsus tune` runs it
+    def sizes(which):  # every dtype at one size before the next size: the guard cuts the top
+        for n_roads in which:
+            for dtype in cfg["dtypes"]:
+                uu = u0.astype(jnp.dtype(dtype))
+                measure("forward", n_roads, dtype, cfg["chunk"],
+                        lambda r: js.simulate(model, r, throw=False,
+                                              range_warning=False).metrics)
+                measure("gradient", n_roads, dtype, cfg["grad_chunk"],
+                        lambda r, u=uu: grad(u, r))
+
+    small = [s_ for s_ in cfg["sizes"] if s_ <= 10_000]
+    sizes(small)
+    tune_steps(R, cfg, u0, guard, last_rate, model, space, objective, road, n, log)
+    sizes([s_ for s_ in cfg["sizes"] if s_ not in small])
+    R["wall_s"] = time.perf_counter() - guard.t0
+    return R
+
+
+def tune_steps(R, cfg, u0, guard, last_rate, model, space, objective, road, n, log):
+    """The tuning step, float64, as `jaxsus tune` runs it, at `cfg["tune_sizes"]` roads."""
+    import jax
+    import jax.numpy as jnp
+
+    from jaxsus.tuning import CONSTRAINTS, optimise, train_roads
+
     lr_steps = (jnp.asarray(0.05), jnp.asarray(100.0))
     opt_state = optimise._optimiser(*lr_steps).init(u0)
     lam = jnp.zeros(len(CONSTRAINTS), u0.dtype)
@@ -188,11 +206,10 @@ def run(cfg, budget_s, log=print):
                                "road_steps_per_s": n_roads * n / best, "memory": _memory()})
         log(f"tune_step float64 {n_roads} roads x {cfg['duration_s']:g} s: {best:.3f} s "
             f"(first call {first:.1f} s)")
-    R["wall_s"] = time.perf_counter() - guard.t0
-    return R
 
 
 def main(argv=None):
+    """The command line (the module docstring)."""
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--cpu-smoke", action="store_true",
                    help="tiny sizes on the CPU (a few seconds): the CI check of this script")

@@ -563,7 +563,8 @@ def tune_step_summary(T):
     if not T or "variants" not in T:
         return None
     long = T["duration_s"] >= 10.0  # the target is stated at 10 s roads
-    out = {"default": T.get("default", "two-scan"), "variants": {}}
+    default = T.get("default") if T.get("default") in T["variants"] else next(iter(T["variants"]))
+    out = {"default": default, "variants": {}}
     for v, r in T["variants"].items():
         step64 = (r["grad_s"][T["sizes"].index(64)] if 64 in T["sizes"] and long else None)
         out["variants"][v] = {"step_64_s": step64,
@@ -596,7 +597,7 @@ def tune_step_section(T):
                          + ("" if one is None else f"; 1 road: {one:.1f} us per period"))
     notes.append("gradient step = `optimise._update` (value and gradient of the loss: the "
                  "controller run and passive on the same roads, then the optax and multiplier "
-                 "updates), float64, remat segments of 100 periods, all cores (one XLA device "
+                 "updates), float64, all cores (one XLA device "
                  f"per core: {T['devices']}); forward = the loss alone, jitted. Variants timed "
                  "in one process, alternating call by call, best of "
                  f"{T.get('repeats', '?')}; two-scan = controller and passive as two scans, "

@@ -98,6 +98,7 @@ def candidates_ab(roads, duration, K, rounds, log):
 
 
 def main(argv=None):
+    """The command line (the module docstring)."""
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--roads", type=int, default=64)
     p.add_argument("--duration", type=float, default=10.0)

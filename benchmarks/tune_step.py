@@ -123,6 +123,7 @@ def measure(sizes, duration, repeats, variants, seed=0, progress=print):
 
 
 def main(argv=None):
+    """The command line (the module docstring)."""
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--sizes", default="1,16,64,256,1024,4096", help="roads, comma-separated")
     p.add_argument("--duration", type=float, default=10.0, help="s per road")

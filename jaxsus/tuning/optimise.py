@@ -183,7 +183,9 @@ def _loss_fn(space: VICSpace, objective: Objective, model: Model):
 # shapes and configuration reuses the compiled program (tests/test_tuning_compile.py).
 @eqx.filter_jit
 def _batched_terms(U, road_sets, lam, model, space, objective):
-    return jax.vmap(lambda u: _loss(u, road_sets, model, space, objective, lam)[1])(U)
+    # two scans: passive, which does not depend on U, then runs once for all candidates
+    return jax.vmap(lambda u: _loss(u, road_sets, model, space, objective, lam,
+                                    fused=False)[1])(U)
 
 
 def batched_terms(space: VICSpace, objective: Objective, model: Model):
