@@ -27,7 +27,7 @@ count can be chosen before JAX starts):
   * scaling: throughput against batch size, one line per device count (and
     numba for reference), plotted to `scaling.png`.
   * the tuning step as `jaxsus tune` runs it (issue 29, `tune_step.py`): the gradient
-    step and the forward-only loss at 1-4096 roads x 10 s (1-64 x 2 s in quick mode),
+    step and the forward-only loss at 1-4096 roads x 10 s (16 and 64 x 2 s in quick mode),
     the two-scan and the fused loss alternating, with the fixed cost per period (fit
     time = a + b * roads).
 

@@ -28,7 +28,7 @@ CONFIGS = {
         "scaling_batches": [16, 64, 256], "scaling_steps": 500, "scaling_repeats": 2,
         "numpy_steps": 1000, "ivp_steps": 200,
         "processes": 1,
-        "tune_sizes": [1, 16, 64], "tune_duration": 2.0, "tune_repeats": 2,
+        "tune_sizes": [16, 64], "tune_duration": 2.0, "tune_repeats": 2,
     },
 }
 

@@ -152,6 +152,7 @@ def main(argv=None):
         import jaxsus
 
         jaxsus.configure()
+        R["candidate_rounds"] = args.rounds
         R["candidates"] = candidates_ab(args.roads, args.duration, args.candidates,
                                         args.rounds, log)
     os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
@@ -171,10 +172,10 @@ LEVERS = {"fused": "passive and controller in one batch (A) vs two scans (B, bef
 
 def markdown(R):
     """The levers' A/B as a Markdown table (docs/performance.md includes it)."""
-    L = [f"Levers on the tuning step, {R['roads']} roads x {R['duration_s']:g} s, same-run "
-         f"A/B, best of {R['rounds']} rounds (s; ratio = A / B)", "",
-         "| lever | gradient step A | B | A / B | forward A | B | A / B |",
-         "|---|---|---|---|---|---|---|"]
+    L = [f"Levers on the tuning step, {R['roads']} roads x {R['duration_s']:g} s, each a "
+         "same-run A/B, best of its rounds (s; ratio = A / B)", "",
+         "| lever | rounds | gradient step A | B | A / B | forward A | B | A / B |",
+         "|---|---|---|---|---|---|---|---|"]
     for k, name in LEVERS.items():
         if k not in R:
             continue
@@ -182,14 +183,15 @@ def markdown(R):
         (b_g, a_g), (b_f, a_f) = [[v for kk, v in R[k][part].items()
                                    if kk != "rounds" and "/" not in kk]
                                   for part in ("grad_s", "forward_s")]
-        L.append(f"| {name} | {a_g:.3f} | {b_g:.3f} | {a_g / b_g:.2f} | {a_f:.3f} | {b_f:.3f} "
-                 f"| {a_f / b_f:.2f} |")
+        rounds = len(next(iter(R[k]["grad_s"]["rounds"].values())))
+        L.append(f"| {name} | {rounds} | {a_g:.3f} | {b_g:.3f} | {a_g / b_g:.2f} "
+                 f"| {a_f:.3f} | {b_f:.3f} | {a_f / b_f:.2f} |")
     if "candidates" in R:
         c = R["candidates"]
         L += ["", f"Several candidates in one compiled batch (forward-only loss, "
               f"`optimise.batched_terms`): {c['K']} candidates x {R['roads']} roads in one call "
               f"{c['one_batch']:.3f} s, as {c['K']} calls {c['separate']:.3f} s "
-              f"({c['one_batch/separate']:.2f} x)."]
+              f"({c['one_batch/separate']:.2f} x), best of {R.get('candidate_rounds', 3)}."]
     return "\n".join(L)
 
 
