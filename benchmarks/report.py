@@ -601,7 +601,7 @@ def tune_step_section(T):
                  f"per core: {T['devices']}); forward = the loss alone, jitted. Variants timed "
                  "in one process, alternating call by call, best of "
                  f"{T.get('repeats', '?')}; two-scan = controller and passive as two scans, "
-                 "remat segments of 100 periods (before issue 29); auto = what jaxsus tune "
+                 "remat segments of 100 periods (the former loss); auto = what jaxsus tune "
                  "runs: up to 64 roads x 10 s passive in the controller's batch "
                  "(optimise.fused_metrics) and no remat, above that two-scan")
     return Section(f"Tuning step as jaxsus tune runs it ({T['duration_s']:g} s roads at "

@@ -162,7 +162,7 @@ def main(argv=None):
         fh.write(markdown(R) + "\n")
 
 
-LEVERS = {"fused": "passive and controller in one batch (A) vs two scans (B, before issue 29)",
+LEVERS = {"fused": "passive and controller in one batch (A) vs two scans (B, the former loss)",
           "no_remat": "no remat, every period stored (A) vs remat segments of 100 (B)",
           "fused_no_remat": "both: one batch, no remat (A, jaxsus tune's now at <= 64 roads x "
                             "10 s) vs two scans with remat (B)",
