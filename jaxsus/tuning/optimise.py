@@ -31,11 +31,34 @@ from .._sharding import replicate
 from .._simulate import simulate
 from .._validate import JaxsusError
 from ..controllers import VIC, Passive, Preview
+from ..controllers._base import AbstractController
 from .loss import CONSTRAINTS, Objective
 from .space import VICSpace, default_space
 
 TRAIN_TAG, HELDOUT_TAG = 0, 1  # fold_in tags: training and held-out keys never meet
 REMAT_SEGMENT = 100  # periods: bounds the gradient's memory on long roads
+# A small batch (at most this many road-steps per scenario: 64 roads x 10 s, `jaxsus
+# tune`'s default) costs mostly a fixed cost per period, not arithmetic: there the loss
+# runs passive in the controller's batch (one scan, `fused_metrics`) and its gradient
+# stores every period instead of recomputing remat segments (a third fewer kernels per
+# period; memory about 0.7 kB per lane and period in float64 on CPU, two lanes per road).
+# Larger batches: two scans, remat segments of `REMAT_SEGMENT` (memory bounded).
+# docs/performance.md, "The tuning step".
+SMALL_BATCH_ROAD_STEPS = 655_360
+
+
+def small_batch(roads) -> bool:
+    """Is `roads` (n_roads, n_steps) a small batch (`SMALL_BATCH_ROAD_STEPS`)?"""
+    return int(np.prod(np.shape(roads))) <= SMALL_BATCH_ROAD_STEPS
+
+
+def remat_segment_for(roads, segment="auto"):
+    """The remat segment of the gradient over `roads` (n_roads, n_steps): `segment` itself
+    unless it is "auto", which is None (no remat) for a `small_batch` and `REMAT_SEGMENT`
+    above."""
+    if segment != "auto":
+        return segment
+    return None if small_batch(roads) else REMAT_SEGMENT
 
 
 @dataclass
@@ -75,18 +98,73 @@ def heldout_roads(seed: int, road: Road, n_roads: int, n_steps: int, dt: float,
     return generate_roads(key, road, n_roads, n_steps, dt)
 
 
-def _loss(u, road_sets, model: Model, space: VICSpace, objective: Objective, lam=None):
+class _LaneSwitch(AbstractController):
+    """`inner`'s force where `on` is 1, none (passive) where it is 0: one batch holds the
+    controller's lanes and passive's lanes (`fused_metrics`). `on` is a scalar array,
+    vmapped over; the memory is `inner`'s in every lane (passive lanes never read it)."""
+
+    inner: AbstractController
+    on: jax.Array
+
+    @property
+    def preview_steps(self):  # noqa: D401 - the inner controller's
+        """`inner`'s preview length."""
+        return self.inner.preview_steps
+
+    def force(self, vehicle, x, memory):
+        """`inner`'s force in the controller's lanes, exactly 0 in passive's."""
+        return jnp.where(self.on > 0, self.inner.force(vehicle, x, memory), 0.0)
+
+    def init_memory(self, dtype):
+        """`inner`'s."""
+        return self.inner.init_memory(dtype)
+
+    def update_memory(self, memory, body_acc, x, dt):
+        """`inner`'s."""
+        return self.inner.update_memory(memory, body_acc, x, dt)
+
+
+def fused_metrics(model: Model, roads, ctrl_names, passive_names, remat_segment=None):
+    """`(controller metrics, passive metrics)` of `model` on `roads`, in one compiled batch:
+    the controller's lanes and passive's lanes side by side in one scan (a `_LaneSwitch`
+    vmapped over on = 1, 0), instead of two scans. Passive's metrics are `stop_gradient`
+    (no gradient flows to or through them). Equal to two `simulate` calls to rounding
+    (tests/test_tune_step.py)."""
+    names = tuple(dict.fromkeys(tuple(ctrl_names) + tuple(passive_names)))
+
+    def lane(on):
+        m = eqx.tree_at(lambda m: m.controller, model, _LaneSwitch(model.controller, on))
+        return simulate(m, roads, metrics=names, remat_segment=remat_segment,
+                        throw=False).metrics
+
+    both = jax.vmap(lane)(jnp.asarray([1.0, 0.0], jnp.asarray(roads).dtype))
+    ctrl = jax.tree.map(lambda a: a[0], both.select(ctrl_names))
+    passive = jax.lax.stop_gradient(jax.tree.map(lambda a: a[1], both.select(passive_names)))
+    return ctrl, passive
+
+
+def _loss(u, road_sets, model: Model, space: VICSpace, objective: Objective, lam=None,
+          fused=None, remat="auto"):
     """`(loss, terms)` of vector `u` on `road_sets` (one batch of roads per scenario), with
-    the constraints' multipliers `lam` (default 0)."""
+    the constraints' multipliers `lam` (default 0). `fused`: passive and the controller in
+    one batch (`fused_metrics`) instead of two scans (None: for a `small_batch`). `remat`:
+    the controller run's remat segment (`remat_segment_for`; "auto" by the batch's size).
+    All forms agree to rounding (tests/test_tune_step.py)."""
     ctrl_names, passive_names = objective.metric_names()  # only what the loss reads
 
     def one(roads):
+        segment = remat_segment_for(roads, remat)
+        fuse = small_batch(roads) if fused is None else fused
         vic_model = eqx.tree_at(lambda m: m.controller, model,
                                 space.to_controller(u, model.controller))
+        if fuse and passive_names:
+            metrics, passive = fused_metrics(vic_model, roads, ctrl_names, passive_names,
+                                             segment)
+            return objective.terms(metrics, passive, lam)
         passive = None if not passive_names else jax.lax.stop_gradient(simulate(eqx.tree_at(
             lambda m: m.controller, model, Passive()), roads, metrics=passive_names,
             throw=False).metrics)
-        metrics = simulate(vic_model, roads, metrics=ctrl_names, remat_segment=REMAT_SEGMENT,
+        metrics = simulate(vic_model, roads, metrics=ctrl_names, remat_segment=segment,
                            throw=False).metrics
         return objective.terms(metrics, passive, lam)
 
@@ -106,7 +184,9 @@ def _loss_fn(space: VICSpace, objective: Objective, model: Model):
 # shapes and configuration reuses the compiled program (tests/test_tuning_compile.py).
 @eqx.filter_jit
 def _batched_terms(U, road_sets, lam, model, space, objective):
-    return jax.vmap(lambda u: _loss(u, road_sets, model, space, objective, lam)[1])(U)
+    # two scans: passive, which does not depend on U, then runs once for all candidates
+    return jax.vmap(lambda u: _loss(u, road_sets, model, space, objective, lam,
+                                    fused=False)[1])(U)
 
 
 def batched_terms(space: VICSpace, objective: Objective, model: Model):
@@ -144,9 +224,10 @@ def _optimiser(lr, steps):
 
 
 @eqx.filter_jit
-def _update(u, opt_state, lam, roads, lr, steps, model, space, objective):
+def _update(u, opt_state, lam, roads, lr, steps, model, space, objective, fused=None,
+            remat="auto"):
     (_, terms), g = jax.value_and_grad(_loss, has_aux=True)(u, roads, model, space, objective,
-                                                            lam)
+                                                            lam, fused, remat)
     upd, opt_state = _optimiser(lr, steps).update(g, opt_state, u)
     return (optax.apply_updates(u, upd), opt_state, objective.update_multipliers(lam, terms),
             terms)
