@@ -1,0 +1,94 @@
+"""The preview experiments (issue 28) in --quick mode: each script runs, writes its outputs,
+and its numbers agree with an independent computation where one exists.
+
+Each script runs in its own process (it configures JAX before JAX starts, as the CLI
+does), at tiny sizes.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def _run(script: str, *args: str, timeout: float = 300) -> str:
+    env = {**os.environ, "PYTHONPATH": ROOT}
+    r = subprocess.run([sys.executable, os.path.join(ROOT, "experiments", script), *args],
+                       capture_output=True, text=True, timeout=timeout, env=env, cwd=ROOT)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    return r.stdout
+
+
+@pytest.mark.parametrize("script", ["preview_worth.py", "preview_soft.py",
+                                    "preview_figure.py", "preview_vs_analytic.py"])
+def test_help(script):
+    env = {**os.environ, "PYTHONPATH": ROOT}
+    r = subprocess.run([sys.executable, os.path.join(ROOT, "experiments", script), "--help"],
+                       capture_output=True, text=True, timeout=120, env=env)
+    assert r.returncode == 0 and "--quick" in r.stdout, r.stderr
+
+
+@pytest.fixture(scope="module")
+def out(tmp_path_factory):
+    return str(tmp_path_factory.mktemp("experiments_out"))
+
+
+def test_preview_worth_quick_matches_scipy(out):
+    """Horizon 0: the closed-form cost is sigma_w^2 P[-1, -1] with P from scipy's discrete
+    Riccati solver on the augmented matrices (not jaxsus's doubling solver); preview never
+    raises the optimal cost; the noise-free simulated costs are finite and positive."""
+    from scipy.linalg import solve_discrete_are
+
+    import jaxsus as js
+    from jaxsus.controllers.preview import preview_system
+
+    _run("preview_worth.py", "--quick", "--weights", "comfort", "--out", out)
+    with open(os.path.join(out, "preview_worth_quick.json")) as fh:
+        data = json.load(fh)
+    r = data["results"]["comfort"]
+    q = r["weights"]
+    A, B, Q, R, S = preview_system(js.Vehicle(), *q, 0, 1e-3)
+    P = solve_discrete_are(A, B, Q, R, s=S)
+    road = js.iso_road("C", 20.0)  # the OU step, from the road's own parameters
+    a = 2 * math.pi * float(road.f_min)
+    phi = math.exp(-a * 1e-3)
+    var_w = float(road.sigma) ** 2 * (1 - phi**2) / (2 * a)
+    assert r["closed_form"][0] == pytest.approx(var_w * P[-1, -1], rel=1e-8)
+    assert np.all(np.diff(r["closed_form"]) <= 1e-12)
+    assert all(np.isfinite(v) and v > 0 for v in r["simulated"]["0"])
+    assert set(r["simulated"]) == {"0", "0.001"}
+    for ext in ("md", "png"):
+        assert os.path.getsize(os.path.join(out, f"preview_worth_quick.{ext}")) > 0
+
+
+def test_preview_soft_quick(out):
+    """Experiment 3 at tiny sizes: the grid, one tuned law, the table's verdict columns;
+    the grid's best LQR is within both constraints on the same held-out roads."""
+    _run("preview_soft.py", "--quick", "--laws", "preview", "--out", out)
+    with open(os.path.join(out, "preview_soft_quick.json")) as fh:
+        res = json.load(fh)
+    assert len(res["lqr_grid"]) >= 1 and res["target_rel_acc"] == 0.30
+    best = res["lqr_best"]
+    if best is not None:
+        assert best["rel_tire"] <= 1.0 and best["max_peak_m"] <= 0.075
+        assert res["lqr_weights_used"] == [best["q2_over_q1"], best["q3_over_q1"]]
+    run = res["runs"]["preview"]
+    assert len(run["tuned_K_preview"]) == len(run["analytic_K_preview"]) == 10
+    assert os.path.exists(os.path.join(out, "preview_soft_quick", "preview",
+                                       "preview_tuned.json"))
+    md = open(os.path.join(out, "preview_soft_quick.md")).read()
+    assert "against target 30 %" in md and "linear preview law" in md
+
+
+def test_preview_figure_quick(out):
+    """Experiment 5 draws what the others wrote (here: the two quick runs above)."""
+    _run("preview_figure.py", "--quick", "--out", out)
+    assert os.path.getsize(os.path.join(out, "preview_figure_quick.png")) > 10_000
