@@ -27,8 +27,6 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(__file__))
 
-from preview_soft import plot_pareto  # noqa: E402
-
 
 def _load(path):
     if not os.path.exists(path):
@@ -55,6 +53,7 @@ def main(argv=None) -> int:
 
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
+    from preview_soft import plot_pareto  # after --help: it starts JAX
 
     ncol = max(2, len(soft))
     fig = Figure(figsize=(6.5 * ncol, 10), layout="constrained")

@@ -22,7 +22,8 @@ the real actuator (10 Hz bandwidth, 1.5 kN force limit). On the 64 held-out road
    most 30 % of passive (45 % with the actuator) with every constraint held.
 
     python experiments/preview_soft.py [--actuator] [--budget 240] [--vic-budget 150]
-                                       [--n-grid 12] [--quick] [--out experiments/out]
+                                       [--n-grid 12] [--n-local 8] [--quick]
+                                       [--out experiments/out]
 
 Seeds: tuning seed 0 (training keys and the MLP's initial hidden weights), held-out
 seed 0. Writes preview_soft[_actuator].json (the grid, every run's held-out report,
@@ -64,18 +65,24 @@ TARGET = {False: 0.30, True: 0.45}  # held-out RMS body acceleration / passive (
 HORIZON = 0.2  # s
 RATIO_RANGE = (1e-1, 1e7)  # q2/q1, q3/q1 (as lqr_pareto.py)
 ANCHOR = (268.0, 2.15e4)  # lqr_pareto.py's best under the constraints (no actuator)
-# Training seconds per gradient step on this 2-core machine (docs/tuning.md's runs: MLP
-# 100 steps in 333 s, VIC 100 in 124 s; the preview law as the MLP): sets --steps so
-# that the cosine schedule ends near the time budget, which stops the run if slower.
-STEP_S = {"preview": 3.3, "mlp": 3.5}
+# A fine local grid around the front's feasible corner (where the coarse grid's best
+# feasible designs lie too far apart): q2/q1 x q3/q1, 8 x 8 log points.
+LOCAL = ((30.0, 3e3), (5e3, 3e5), 8)
+# Training seconds per gradient step on this 2-core machine, shared (experiment 3's runs:
+# preview 72 steps in 112 s, MLP about 3.6 s): sets --steps so that the cosine schedule
+# ends near the time budget, which stops the run if it is slower.
+STEP_S = {"preview": 1.6, "mlp": 3.6}
 LAWS = {"preview": "linear preview law (204 gains), tuned",
         "mlp": "MLP policy with preview (1 946 weights), tuned", "vic": "VIC, tuned"}
 
 
-def lqr_grid(model, held, n_grid: int):
+def lqr_grid(model, held, n_grid: int, n_local: int = LOCAL[2]):
     """Every stabilising LQR of the log grid (and the anchor) on `held`: relative metrics."""
     ratios = np.geomspace(*RATIO_RANGE, n_grid)
-    designs = [(float(a), float(b)) for a in ratios for b in ratios] + [ANCHOR]
+    (l2, h2), (l3, h3), _ = LOCAL
+    designs = ([(float(a), float(b)) for a in ratios for b in ratios] + [ANCHOR]
+               + [(float(a), float(b)) for a in np.geomspace(l2, h2, n_local)
+                  for b in np.geomspace(l3, h3, n_local)])
     keep, gains = [], []
     for r2, r3 in designs:
         try:
@@ -104,7 +111,9 @@ def lqr_grid(model, held, n_grid: int):
 def tune_one(law: str, args, weights, out_dir: str) -> dict:
     """One `jaxsus tune` run (in-process); its held-out report and wall time."""
     budget = args.vic_budget if law == "vic" else args.budget
-    steps = 100 if law == "vic" else max(2, int(budget / STEP_S[law]))  # vic: the default
+    given = getattr(args, f"{law}_steps", None)
+    steps = (100 if law == "vic" else given if given  # vic: the default
+             else max(2, int(budget / STEP_S[law])))
     argv = ["tune", "--controller", law, "--out", out_dir, "--seed", str(args.seed),
             "--time-budget", f"{budget:g}", "--steps", str(steps), "--heldout-every", "0"]
     if law != "vic":
@@ -183,7 +192,10 @@ def _table(res: dict) -> str:
     lines.append("")
     lines.append(f"{len(res['lqr_grid'])} stabilising LQR designs "
                  f"({res['n_grid']}^2 log grid of q2/q1, q3/q1 in [{RATIO_RANGE[0]:g}, "
-                 f"{RATIO_RANGE[1]:g}] s^-4, plus {ANCHOR[0]:g}, {ANCHOR[1]:g}), "
+                 f"{RATIO_RANGE[1]:g}] s^-4, plus {ANCHOR[0]:g}, {ANCHOR[1]:g} and a "
+                 f"{res.get('n_local', LOCAL[2])}^2 log grid of q2/q1 in "
+                 f"[{LOCAL[0][0]:g}, {LOCAL[0][1]:g}], "
+                 f"q3/q1 in [{LOCAL[1][0]:g}, {LOCAL[1][1]:g}]), "
                  f"{res['n_feasible']} within both constraints; held-out {res['held_roads']} "
                  f"roads x {res['held_duration_s']:g} s. Whole script: {res['wall_s']:.0f} s.")
     return "\n".join(lines)
@@ -257,10 +269,16 @@ def main(argv=None) -> int:
                    help="training time budget of the preview and MLP runs, s (default 240)")
     p.add_argument("--vic-budget", type=float, default=150.0,
                    help="training time budget of the VIC run, s (default 150)")
+    for law in ("preview", "mlp"):
+        p.add_argument(f"--{law}-steps", type=int, default=None,
+                       help=f"gradient steps of the {law} run (default: the budget over an "
+                       f"estimated {STEP_S[law]:g} s per step)")
     p.add_argument("--laws", nargs="+", default=list(LAWS), choices=list(LAWS),
                    help="which controllers to tune (default all)")
     p.add_argument("--horizon", type=float, default=HORIZON, help="preview horizon, s")
     p.add_argument("--n-grid", type=int, default=12, help="LQR grid points per weight ratio")
+    p.add_argument("--n-local", type=int, default=LOCAL[2],
+                   help="points per ratio of the fine grid near the feasible front (default 8)")
     p.add_argument("--seed", type=int, default=0, help="tuning seed (default 0)")
     p.add_argument("--quick", action="store_true",
                    help="tiny sizes (2 roads x 0.5 s, 2 steps, a 3 x 3 grid): a smoke run")
@@ -269,7 +287,8 @@ def main(argv=None) -> int:
                    help="measure nothing: re-render the table and figure from the JSON")
     args = p.parse_args(argv)
     if args.quick:
-        args.n_grid, args.budget, args.vic_budget, args.horizon = 3, 5.0, 5.0, 0.01
+        args.n_grid, args.n_local, args.budget, args.vic_budget = 3, 2, 5.0, 5.0
+        args.horizon = 0.01
     stem = os.path.join(args.out, "preview_soft" + ("_actuator" if args.actuator else "")
                         + ("_quick" if args.quick else ""))
     if args.report_only:
@@ -281,9 +300,12 @@ def main(argv=None) -> int:
             json.dump(res, fh, indent=1, default=lambda o: np.asarray(o).tolist())
     table = _table(res)
     with open(stem + ".md", "w") as fh:
+        steps = "".join(f" --{law}-steps {run['settings']['steps']}"
+                        for law, run in res["runs"].items() if law != "vic")
         fh.write(f"Generated by `python experiments/preview_soft.py"
                  f"{' --actuator' if args.actuator else ''} --budget {res['budget_s']:g} "
-                 f"--vic-budget {res['vic_budget_s']:g}{' --quick' if args.quick else ''}`; "
+                 f"--vic-budget {res['vic_budget_s']:g}{steps}"
+                 f"{' --quick' if args.quick else ''}`; "
                  f"{res['title']}.\n\n" + table + "\n")
     _plot(res, stem + ".png")
     print(table)
@@ -298,7 +320,7 @@ def measure(args, stem: str) -> dict:
     model = default_model(actuator)
     held_shape = (2, 500) if args.quick else (64, js.n_steps_for(10.0, model.dt))
     held = heldout_roads(0, default_road(), *held_shape, model.dt)
-    rows, best = lqr_grid(model, held, args.n_grid)
+    rows, best = lqr_grid(model, held, args.n_grid, args.n_local)
     weights = ((best["q2_over_q1"], best["q3_over_q1"]) if best is not None else ANCHOR)
     print(f"best no-preview LQR within both constraints: q2/q1 {weights[0]:.3g}, "
           f"q3/q1 {weights[1]:.3g}" + ("" if best is None else
@@ -330,6 +352,7 @@ def measure(args, stem: str) -> dict:
         else ", ideal actuator"))
     return {"title": title, "actuator": args.actuator, "target_rel_acc": TARGET[args.actuator],
             "budget_s": args.budget, "vic_budget_s": args.vic_budget, "n_grid": args.n_grid,
+            "n_local": args.n_local,
             "held_roads": held_shape[0], "held_duration_s": float(held_shape[1] * model.dt),
             "lqr_grid": rows, "lqr_best": best, "lqr_weights_used": list(weights),
             "n_feasible": sum(r["rel_tire"] <= 1 and r["max_peak_m"] <= DEFAULT_RATTLE

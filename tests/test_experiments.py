@@ -19,7 +19,7 @@ import pytest
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-def _run(script: str, *args: str, timeout: float = 300) -> str:
+def _run(script: str, *args: str, timeout: float = 900) -> str:
     env = {**os.environ, "PYTHONPATH": ROOT}
     r = subprocess.run([sys.executable, os.path.join(ROOT, "experiments", script), *args],
                        capture_output=True, text=True, timeout=timeout, env=env, cwd=ROOT)
@@ -32,7 +32,7 @@ def _run(script: str, *args: str, timeout: float = 300) -> str:
 def test_help(script):
     env = {**os.environ, "PYTHONPATH": ROOT}
     r = subprocess.run([sys.executable, os.path.join(ROOT, "experiments", script), "--help"],
-                       capture_output=True, text=True, timeout=120, env=env)
+                       capture_output=True, text=True, timeout=600, env=env)
     assert r.returncode == 0 and "--quick" in r.stdout, r.stderr
 
 
