@@ -1,6 +1,7 @@
 """Every tuned law on the LQR Pareto front, and the tuned preview kernels against the analytic.
 
-Issue 28's experiment 5: measures nothing, it draws what experiments 1, 3 and 4 wrote
+The preview experiments' figure (docs/tuning.md, experiment 5): measures nothing, it
+draws what experiments 1, 3 and 4 wrote
 (experiments/out/preview_soft.json, preview_soft_actuator.json, preview_vs_analytic*.json):
 
 - top: the LQR family on soft soil (comfort against road holding, held-out roads), ideal
@@ -61,13 +62,16 @@ def main(argv=None) -> int:
     axes = fig.subplots(2, ncol, squeeze=False)
     for ax, (_, r) in zip(axes[0], soft):
         plot_pareto(ax, r)
+    for ax in axes[0][len(soft):]:
+        ax.set_visible(False)
     # Bottom row: the rigid-road kernels (all weight sets on one axis), then soft soil.
     ax = axes[1][0]
     for (_name, r), ls in zip(rigid, ("-", "--")):
         for w, res in r.items():
             j = np.arange(1, len(res["analytic"]["K_preview"]) + 1) * 1e-3
             ax.plot(j, res["analytic"]["K_preview"], "k", ls=ls, lw=2,
-                    label=f"analytic optimum, weights {w}")
+                    label=f"analytic optimum, weights {w} "
+                          f"({', '.join(f'{x:g}' for x in res['weights'])})")
             if "gradient" in res["methods"]:
                 ax.plot(j, res["methods"]["gradient"]["K_preview"], "C3", ls=ls, lw=1,
                         label=f"gradient-tuned, weights {w}")

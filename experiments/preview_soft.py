@@ -1,6 +1,7 @@
 """Preview on soft soil, with and without a real actuator: tuned laws against the best LQR.
 
-Issue 28's experiments 3 and 4. Scenario: `jaxsus tune`'s default (ISO C, 20 m/s,
+The preview experiments 3 and 4 of docs/tuning.md. Scenario: `jaxsus tune`'s default
+(ISO C, 20 m/s,
 sandy loam 15 %, relative objective: RMS body acceleration relative to passive, the
 largest peak within the 0.075 m rattle space, RMS tire deflection no worse than passive,
 both by the augmented Lagrangian with its 2-standard-error margin); `--actuator` adds
@@ -61,7 +62,7 @@ from jaxsus.cli import main as cli  # noqa: E402
 from jaxsus.tuning import DEFAULT_RATTLE, heldout_roads  # noqa: E402
 
 BANDWIDTH_HZ, FORCE_LIMIT_N = 10.0, 1500.0
-TARGET = {False: 0.30, True: 0.45}  # held-out RMS body acceleration / passive (issue 28)
+TARGET = {False: 0.30, True: 0.45}  # held-out RMS body acceleration / passive: the targets
 HORIZON = 0.2  # s
 RATIO_RANGE = (1e-1, 1e7)  # q2/q1, q3/q1 (as lqr_pareto.py)
 ANCHOR = (268.0, 2.15e4)  # lqr_pareto.py's best under the constraints (no actuator)

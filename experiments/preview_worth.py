@@ -1,6 +1,7 @@
 """How much preview is worth: the LQ-optimal cost against the horizon, and sensor noise.
 
-Issue 28's experiment 2, on the rigid road (ISO C, 20 m/s), where `jaxsus.preview_lqr`
+The preview experiment 2 of docs/tuning.md, on the rigid road (ISO C, 20 m/s), where
+`jaxsus.preview_lqr`
 is the exact optimum of the LQ cost q1 ms(a_s) + q2 ms(z_s - z_u) + q3 ms(tire):
 
 - for each horizon T_p in 0 ... 0.5 s (dt 1 ms, so up to 500 previewed samples) and each

@@ -1,4 +1,4 @@
-"""The preview experiments (issue 28) in --quick mode: each script runs, writes its outputs,
+"""The preview experiments (docs/tuning.md) in --quick mode: each script runs, writes its outputs,
 and its numbers agree with an independent computation where one exists.
 
 Each script runs in its own process (it configures JAX before JAX starts, as the CLI
