@@ -92,3 +92,16 @@ def test_preview_figure_quick(out):
     """Experiment 5 draws what the others wrote (here: the two quick runs above)."""
     _run("preview_figure.py", "--quick", "--out", out)
     assert os.path.getsize(os.path.join(out, "preview_figure_quick.png")) > 10_000
+
+
+def test_preview_vs_analytic_quick_stem(out):
+    """The second weight set's outputs go under their own stem; the start (no preview)
+    costs more than the analytic law on the same held-out roads."""
+    _run("preview_vs_analytic.py", "--quick", "--budget", "2", "--weights", "road_holding",
+         "--stem", "pva_rh", "--out", out)
+    with open(os.path.join(out, "pva_rh_quick.json")) as fh:
+        r = json.load(fh)["road_holding"]
+    assert r["weights"] == [1.0, 268.0, 2.15e4]
+    assert r["start_heldout"] > r["analytic_heldout"] > 0
+    md = open(os.path.join(out, "pva_rh_quick.md")).read()
+    assert "--stem pva_rh" in md
