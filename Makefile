@@ -3,7 +3,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.jaxsus-installed
 
-.PHONY: install compare lint test test-min bench bench-quick docs clean
+.PHONY: install compare lint test test-min scripts-smoke bench bench-quick docs clean
 
 $(STAMP): pyproject.toml jaxsus/_version.py
 	python3 -m venv $(VENV)
@@ -26,7 +26,12 @@ lint: $(STAMP)
 # (docs/testing.md).
 TEST_WORKERS ?= 2
 test: lint
-	$(PY) -m pytest -n $(TEST_WORKERS) --dist loadfile
+	$(PY) -m pytest -n $(TEST_WORKERS) --dist loadfile -m "not scripts"
+
+# The experiment and benchmark scripts end to end at tiny sizes (their --quick and
+# --cpu-smoke modes), as the notebooks are smoke-run: CI runs both.
+scripts-smoke: $(STAMP)
+	$(PY) -m pytest -n $(TEST_WORKERS) --dist loadfile -m scripts
 
 # The oldest versions pyproject.toml accepts (jax 0.6.1 is the first with
 # jax.shard_map(check_vma=); equinox 0.12.2 the first that imports with it), in their

@@ -23,7 +23,8 @@ if _CACHE not in ("", "0"):
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 # The suite's programs are small and compiled once or twice each: a cold run spends most of
 # its time in XLA's compiler, not in the programs. Its LLVM backend optimises less here
-# (about 30 % less compile time); results agree with the optimised build to rounding, and
+# (in one comparison on a loaded machine, about 20 % less CPU time for the whole suite; no
+# gain measurable on single tests); results agree with the optimised build to rounding, and
 # the CLI, benchmarks and experiments keep full optimisation. Only flags the installed
 # jaxlib knows are set (an unknown one aborts the process). JAXSUS_TEST_XLA_OPT=1 keeps
 # XLA's defaults.

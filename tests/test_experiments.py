@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+pytestmark = pytest.mark.scripts  # make scripts-smoke (CI), not make test
 
 
 def _run(script: str, *args: str, timeout: float = 900) -> str:

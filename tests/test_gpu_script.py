@@ -6,7 +6,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parent.parent
+pytestmark = pytest.mark.scripts  # make scripts-smoke (CI), not make test
 
 
 def test_gpu_script_cpu_smoke(tmp_path):
