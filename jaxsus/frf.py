@@ -212,34 +212,16 @@ def linearise(model: Model) -> Linearisation:
 
 @eqx.filter_jit
 def _jacobians(model: Model):
-    rest = rest_state(model)
-    if model.vehicle.n_corners > 1:
-        return _jacobians_flat(model, rest)
-    y0 = jnp.stack(rest.y)
-    # The memory is differentiated too, only to check that the force at rest ignores it.
-    leaves = jax.tree.leaves(rest.memory)
-    with_memory = bool(leaves) and all(eqx.is_inexact_array(x) for x in leaves)
-
-    def f(y, z_r, memory):
-        return jnp.stack(rhs(model, rest._replace(memory=memory), tuple(y), z_r))
-
-    if with_memory:
-        A, B, d_memory = jax.jacfwd(f, argnums=(0, 1, 2))(y0, rest.z_r0, rest.memory)
-    else:
-        A, B = jax.jacfwd(f, argnums=(0, 1))(y0, rest.z_r0, rest.memory)
-        d_memory = None
-    veh = model.vehicle
-    q0 = veh.tire_compression(rest.y, rest.z_r0)
-    k_eq = jax.grad(lambda q: contact(q, veh.tire, model.terrain)[0])(q0)
-    return A, B, k_eq, f(y0, rest.z_r0, rest.memory), d_memory
-
-
-def _jacobians_flat(model: Model, rest: State):
-    """`_jacobians` for a state of arrays of several shapes (the half car's corners): the
-    state flattened to one vector (`ravel_pytree`), the road one sample per corner."""
+    """A, B (the vector field's Jacobians in the state and the road at rest), k_eq, the
+    vector field at rest and its derivative in the controller's memory (None without
+    memory). The state (a tuple of arrays of any shape: one corner's scalars, or the half
+    car's corners) is flattened to one vector (`ravel_pytree`), the road one sample per
+    corner."""
     from jax.flatten_util import ravel_pytree
 
+    rest = rest_state(model)
     y0, unravel = ravel_pytree(rest.y)
+    # The memory is differentiated too, only to check that the force at rest ignores it.
     leaves = jax.tree.leaves(rest.memory)
     with_memory = bool(leaves) and all(eqx.is_inexact_array(x) for x in leaves)
 
