@@ -38,6 +38,27 @@ from .contacts import (
     static_soil_stiffness as static_soil_stiffness,
     unit_delay_contact as unit_delay_contact,
 )
+from . import rut_soil as rut_soil  # soil with memory: the column law, window, contact solve
+from .rut_soil import (
+    RutSoil as RutSoil,
+    column_calibration as column_calibration,
+    column_modulus as column_modulus,
+)
+from . import multipass as multipass  # the steady soil bin and the multi-pass study
+from .multipass import (
+    MultipassResult as MultipassResult,
+    PassResult as PassResult,
+    SoilBin as SoilBin,
+    equivalent_soil as equivalent_soil,
+    multipass_json as multipass_json,
+    multipass_table as multipass_table,
+    plot_multipass as plot_multipass,
+    soil_bin as soil_bin,
+    soil_bin_at_loads as soil_bin_at_loads,
+    steady_sinkage as steady_sinkage,
+    steady_window as steady_window,
+    write_equivalent_soils as write_equivalent_soils,
+)
 from ._road import (
     DEFAULT_F_MIN as DEFAULT_F_MIN,
     DEFAULT_ROAD_CLASS as DEFAULT_ROAD_CLASS,

@@ -161,6 +161,19 @@ CASES = [
     ("soil-test --points 0 --out {out}/p.csv", "n_points must be an integer"),
     ("soil-test --z-max -1 --out {out}/p.csv", "z_max must be in (0, inf) m"),
     ("soil-test --out {blocked}/p.csv", "cannot create the folder"),
+    # multipass
+    ("multipass --passes 0 --out {out}", "--passes must be >= 1"),
+    ("multipass --passes 1.5 --out {out}", "--passes must be an integer"),
+    ("multipass --load 0 --out {out}", "--load must be > 0"),
+    ("multipass --load -4000 --out {out}", "--load must be > 0"),
+    ("multipass --unloading-stiffness 0 --out {out}", "--unloading-stiffness must be > 0"),
+    ("multipass --unloading-stiffness nan --out {out}", "--unloading-stiffness must be > 0"),
+    ("multipass --unloading-slope -1 --out {out}", "--unloading-slope must be >= 0"),
+    ("multipass --cell-size 0 --out {out}", "--cell-size must be > 0"),
+    ("multipass --cell-size -0.005 --out {out}", "--cell-size must be > 0"),
+    ("multipass --soil mud --out {out}", "unknown soil 'mud'"),
+    ("multipass --soil {bad} --out {out}", "is not valid JSON"),
+    ("multipass --passes 1 --out {blocked}", "cannot write to --out"),
 ]
 
 

@@ -8,13 +8,13 @@ import warnings
 
 from .._validate import JaxsusError
 from .._version import __version__
-from . import (compare, frf, identify, lqr, montecarlo, paper, road, simulate, soil_test, soils,
-               sweep, tune)
+from . import (compare, frf, identify, lqr, montecarlo, multipass, paper, road, simulate,
+               soil_test, soils, sweep, tune)
 from ._args import EXIT_USAGE, Parser
 
 # Order of `jaxsus --help`. A new subcommand is a module with `register(subparsers)`.
 SUBCOMMANDS = (simulate, road, lqr, compare, sweep, frf, montecarlo, paper, soils, identify,
-               soil_test, tune)
+               soil_test, multipass, tune)
 
 
 def build_parser() -> Parser:

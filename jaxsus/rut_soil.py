@@ -1,0 +1,399 @@
+"""Soil with memory ("rut soil"): ground columns that remember their deepest penetration.
+
+Every ground cell along the wheel track is an independent vertical soil column whose
+state `zeta` (m) is the deepest penetration it has ever had below the undisturbed
+surface. Loading past `zeta` follows Bekker's virgin curve `p = k_w d^n`; below it the
+column unloads and reloads along Wong's straight line of slope `k_u(zeta)`; the rut a
+wheel leaves is the rebound surface `s = zeta - p_max / k_u`. docs/rut-soil.md states
+the model; this module holds its primitives:
+
+- the column law `RutSoil.pressure`, the unloading stiffness `RutSoil.unloading_stiffness`,
+  the plastic work `RutSoil.plastic_work` and the rebound depth `RutSoil.rebound_depth`;
+- the column modulus `k_w = c_B (k_c / b + k_phi)` calibrated so that a wheel rolling on
+  virgin ground carries exactly the memoryless model's eq. 18 (`column_calibration`);
+- the vertical soil force on a rigid wheel over a window of cells around its bottom
+  dead centre, with its analytic slope (`RutSoil.window_force`);
+- the contact solve with the tire in series (`RutSoil.contact`) and under a given load
+  (`RutSoil.sinkage_under_load`): a safeguarded Newton iteration with a fixed iteration
+  count and implicit gradients;
+- the column update `RutSoil.update_window` (`zeta <- max(zeta, d)`).
+
+Every primitive is a pure `jax.numpy` function of arrays with fixed shapes (the window
+has `RutSoil.n_cells` cells, a static number), so it can run inside a jitted
+`lax.scan`. The steady soil bin and the multi-pass study built on them are
+`jaxsus.multipass`.
+"""
+
+from __future__ import annotations
+
+import math
+from functools import partial
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.scipy.special import gammaln
+from jaxtyping import Array, Float
+
+from ._params import Tire
+from ._soil import Soil, get_soil, sinkage, wheel_coefficient
+from ._validate import JaxsusError, check_nonnegative, check_positive
+
+DEFAULT_UNLOADING_STIFFNESS = 4e8  # k_0, Pa/m
+DEFAULT_UNLOADING_SLOPE = 0.0  # A_u, Pa/m^2
+DEFAULT_CELL_SIZE = 5e-3  # m
+DEFAULT_WINDOW_FRONT = 0.30  # m ahead of the bottom dead centre
+DEFAULT_WINDOW_REAR = 0.10  # m behind it
+NEWTON_ITERATIONS = 20  # safeguarded Newton steps of every contact solve (a fixed count)
+
+
+def _pow(x, n):
+    """x^n for x > 0 and 0 elsewhere, with a finite gradient everywhere (double where)."""
+    pos = x > 0
+    xs = jnp.where(pos, x, 1.0)
+    return jnp.where(pos, jnp.exp(n * jnp.log(xs)), 0.0)
+
+
+def column_calibration(n) -> tuple[Array, Array]:
+    """`(B, c_B)`: the beta function B(n+1, 1/2) = Gamma(n+1) Gamma(1/2) / Gamma(n+3/2) and
+    the column-modulus factor c_B = 2 (3 - n) / (3 B) that makes a rigid wheel rolling on
+    virgin ground (no rear contact) carry exactly eq. 18 (dimensionless; n the Bekker
+    exponent)."""
+    n = jnp.asarray(n)
+    B = jnp.exp(gammaln(n + 1.0) + gammaln(0.5) - gammaln(n + 1.5))
+    return B, 2.0 * (3.0 - n) / (3.0 * B)
+
+
+def column_modulus(soil: Soil, width) -> Float[Array, ""]:
+    """k_w = c_B (k_c / b + k_phi), N/m^(n+2): the modulus of one soil column under a
+    wheel of width b (m), see `column_calibration`."""
+    return column_calibration(soil.n)[1] * soil.modulus(width)
+
+
+def _line_integral(A, B, xa, xb, dA, dB):
+    """`(I, dI/dz)` with I = int_xa^xb max(0, A - B x^2) dx (0 <= xa <= xb, B > 0), and dA,
+    dB the slopes of A and B in z. The edge h where the integrand reaches 0 moves with z,
+    but the integrand vanishes there (or h sits on a fixed bound): its derivative drops out,
+    so h is held constant (also for autodiff, which would see sqrt(A) at A = 0)."""
+    pos = A > 0
+    x0 = jnp.where(pos, jnp.sqrt(jnp.where(pos, A, 1.0) / B), 0.0)
+    h = jax.lax.stop_gradient(jnp.clip(x0, xa, xb))
+    span, cube = h - xa, (h ** 3 - xa ** 3) / 3.0
+    return A * span - B * cube, dA * span - dB * cube
+
+
+class RutSoil(eqx.Module):
+    """A soil with memory: Bekker soil columns with Wong's unloading line (SI units).
+
+    **Fields:**
+    - `soil`: the Bekker `Soil` (n, k_c, k_phi); default the library's default soil.
+    - `k_0`: unloading stiffness per unit area, Pa/m (> 0). Default 4e8.
+    - `A_u`: growth of the unloading stiffness with the past maximum sinkage, Pa/m^2 (>= 0):
+      k_u = k_0 + A_u zeta. Default 0 (a constant unloading stiffness).
+    - `cell_size`: ground cell length along the track, m (> 0; static: it fixes the window's
+      shape). Default 5 mm.
+    - `window_front`, `window_rear`: how far ahead of and behind the wheel's bottom dead
+      centre the contact window reaches, m (> 0; static). Defaults 0.30 and 0.10.
+
+    The window has `n_rear` cells behind the bottom dead centre, one at it and `n_front`
+    ahead (`n_cells` in all, offsets `offsets()`); a window state `zeta` is an array of
+    `n_cells` past maxima, rear first.
+
+    **Methods** (pure `jnp`, widths and diameters in m, a `Tire` for the wheel's geometry
+    and k_t): `column_modulus(width)`, `unloading_stiffness(zeta, width)`,
+    `pressure(d, zeta, width)` (the column law), `rebound_depth(zeta, width)`,
+    `plastic_work(zeta_in, zeta_out, width)`, `penetration(z, diameter)`,
+    `update_window(zeta, z, tire)`, `window_force(z, zeta, tire)` -> (W_soil, dW_soil/dz),
+    `contact(q, zeta, tire, z_guess)` -> (W, z) with the tire in series,
+    `sinkage_under_load(load, zeta, tire, z_guess)` -> z. docs/rut-soil.md states each.
+    """
+
+    soil: Soil = eqx.field(default_factory=get_soil)
+    k_0: Float[Array, ""] = eqx.field(converter=jnp.asarray, default=DEFAULT_UNLOADING_STIFFNESS)
+    A_u: Float[Array, ""] = eqx.field(converter=jnp.asarray, default=DEFAULT_UNLOADING_SLOPE)
+    cell_size: float = eqx.field(static=True, converter=float, default=DEFAULT_CELL_SIZE)
+    window_front: float = eqx.field(static=True, converter=float, default=DEFAULT_WINDOW_FRONT)
+    window_rear: float = eqx.field(static=True, converter=float, default=DEFAULT_WINDOW_REAR)
+
+    def __check_init__(self):
+        if not isinstance(self.soil, Soil):
+            raise JaxsusError(f"rut_soil.soil must be a Soil, got {type(self.soil).__name__}")
+        check_positive("rut_soil.k_0", self.k_0, "Pa/m")
+        check_nonnegative("rut_soil.A_u", self.A_u, "Pa/m^2")
+        check_positive("rut_soil.cell_size", self.cell_size, "m")
+        check_positive("rut_soil.window_front", self.window_front, "m")
+        check_positive("rut_soil.window_rear", self.window_rear, "m")
+
+    # -- the window's shape (static) ----------------------------------------------------
+    @property
+    def n_front(self) -> int:
+        """Cells ahead of the bottom dead centre: ceil(window_front / cell_size)."""
+        return max(1, math.ceil(round(self.window_front / self.cell_size, 9)))
+
+    @property
+    def n_rear(self) -> int:
+        """Cells behind the bottom dead centre: ceil(window_rear / cell_size)."""
+        return max(1, math.ceil(round(self.window_rear / self.cell_size, 9)))
+
+    @property
+    def n_cells(self) -> int:
+        """Cells in the window: n_rear + 1 + n_front."""
+        return self.n_rear + 1 + self.n_front
+
+    def offsets(self) -> np.ndarray:
+        """Cell centres relative to the bottom dead centre, m, rear (negative) first."""
+        return (np.arange(self.n_cells) - self.n_rear) * self.cell_size
+
+    # -- one column -----------------------------------------------------------------------
+    def column_modulus(self, width) -> Float[Array, ""]:
+        """k_w = c_B (k_c / b + k_phi), N/m^(n+2), for a wheel of width b (m)."""
+        return column_modulus(self.soil, width)
+
+    def unloading_stiffness(self, zeta, width) -> Float[Array, "..."]:
+        """k_u(zeta) = max(k_0 + A_u zeta, p_max / zeta) for zeta > 0, k_0 at zeta = 0, Pa/m.
+        The guard keeps the rebound surface at or below the undisturbed one."""
+        return self._k_u(jnp.asarray(zeta), self.column_modulus(width))[0]
+
+    def _k_u(self, zeta, k_w):
+        """`(k_u, dk_u/dzeta)` at past maxima `zeta`."""
+        n = self.soil.n
+        pos = zeta > 0
+        zs = jnp.where(pos, zeta, 1.0)
+        lin = self.k_0 + self.A_u * zeta
+        guard = k_w * jnp.exp((n - 1.0) * jnp.log(zs))  # p_max / zeta
+        use_lin = lin >= guard
+        k_u = jnp.where(pos & ~use_lin, guard, lin)
+        dk_u = jnp.where(pos & ~use_lin, (n - 1.0) * guard / zs, self.A_u)
+        return k_u, dk_u
+
+    def pressure(self, d, zeta, width) -> Float[Array, "..."]:
+        """The column law p(d; zeta), Pa, at penetration `d` (m) of a column whose past
+        maximum is `zeta` (m): k_w d^n on the virgin curve (d >= zeta); else the unloading
+        line min(k_w d^n, max(0, p_max - k_u (zeta - d))), p_max = k_w zeta^n."""
+        d, zeta = jnp.asarray(d), jnp.asarray(zeta)
+        k_w = self.column_modulus(width)
+        p_max = k_w * _pow(zeta, self.soil.n)
+        k_u = self._k_u(zeta, k_w)[0]
+        virgin = k_w * _pow(d, self.soil.n)
+        line = jnp.maximum(p_max - k_u * (zeta - d), 0.0)
+        return jnp.where(d >= zeta, virgin, jnp.minimum(virgin, line))
+
+    def rebound_depth(self, zeta, width) -> Float[Array, "..."]:
+        """s = zeta - p_max / k_u(zeta), m: the permanent rut depth of a column with past
+        maximum `zeta` (m) once unloaded (0 for zeta = 0; never above the undisturbed
+        surface, also not by rounding where the guard k_u = p_max / zeta acts)."""
+        zeta = jnp.asarray(zeta)
+        k_w = self.column_modulus(width)
+        s = zeta - k_w * _pow(zeta, self.soil.n) / self._k_u(zeta, k_w)[0]
+        return jnp.maximum(s, 0.0)
+
+    def plastic_work(self, zeta_in, zeta_out, width) -> Float[Array, "..."]:
+        """e(zeta_in, zeta_out), J/m^2: the work per unit area to take a column from the rest
+        state of past maximum `zeta_in` to that of `zeta_out` (both at zero stress, m):
+        k_w (zeta_out^(n+1) - zeta_in^(n+1)) / (n+1) + p_in^2 / (2 k_u,in)
+        - p_out^2 / (2 k_u,out); 0 when zeta_out = zeta_in."""
+        zi, zo = jnp.asarray(zeta_in), jnp.asarray(zeta_out)
+        n = self.soil.n
+        k_w = self.column_modulus(width)
+
+        def stored(z):  # k_w z^(n+1)/(n+1) - p^2 / (2 k_u): work in, minus the elastic rebound
+            p = k_w * _pow(z, n)
+            return k_w * _pow(z, n + 1.0) / (n + 1.0) - p * p / (2.0 * self._k_u(z, k_w)[0])
+        return stored(zo) - stored(zi)
+
+    # -- the window -----------------------------------------------------------------------
+    def penetration(self, z, diameter) -> Float[Array, "n_cells"]:
+        """d_m = z - x_m^2 / D, m: how deep the wheel's lowest point at sinkage `z` (m)
+        reaches into each window cell (the wheel surface as the parabola x^2 / D)."""
+        x = jnp.asarray(self.offsets(), dtype=jnp.result_type(z, float))
+        return z - x * x / diameter
+
+    def update_window(self, zeta, z, tire: Tire) -> Float[Array, "n_cells"]:
+        """The window's past maxima after the wheel has been at sinkage `z` (m):
+        zeta <- max(zeta, d_m)."""
+        return jnp.maximum(zeta, self.penetration(z, tire.diameter))
+
+    def window_force(self, z, zeta, tire: Tire) -> tuple[Array, Array]:
+        """`(W_soil, dW_soil/dz)`: the vertical soil force on a rigid wheel at sinkage `z`
+        (m) over a window of past maxima `zeta` (`n_cells`, m), N, and its analytic slope,
+        N/m (docs/rut-soil.md):
+
+        - front arc (cells at and ahead of the bottom dead centre): g(z) S_f / S_0, with
+          g(z) eq. 18's load, S_f the trapezoid sum of the column pressures and S_0 the
+          same sum on virgin ground (so a virgin front arc carries exactly g(z));
+        - the rear half of the bottom-dead-centre cell: the analytic integral of the
+          unloading line from the current maximum max(zeta_0, z);
+        - every rear cell: the analytic integral of its unloading line over the cell
+          (from the line through its centre where it is loaded past its maximum), at most
+          the cell length times the virgin pressure at its centre.
+        """
+        z = jnp.asarray(z)
+        zeta = jnp.asarray(zeta)
+        n, b, D, dx = self.soil.n, tire.width, tire.diameter, self.cell_size
+        k_w = self.column_modulus(b)
+        x = jnp.asarray(self.offsets(), dtype=jnp.result_type(z, zeta))
+        d = z - x * x / D
+        p_max = k_w * _pow(zeta, n)
+        k_u, _ = self._k_u(zeta, k_w)
+        offset = p_max - k_u * zeta  # the line is offset + k_u d (section on float32)
+        virgin = k_w * _pow(d, n)
+        dvirgin = n * k_w * _pow(d, n - 1.0)
+        is_rear = np.arange(self.n_cells) < self.n_rear  # static masks
+        w = np.where(is_rear, 0.0, 1.0)
+        w[self.n_rear] = 0.5
+
+        # Front arc.
+        line_raw = offset + k_u * d
+        line = jnp.maximum(line_raw, 0.0)
+        reload = d < zeta
+        on_line = reload & (line < virgin)
+        p = jnp.where(reload, jnp.minimum(virgin, line), virgin)
+        dp = jnp.where(on_line, jnp.where(line_raw > 0, k_u, 0.0), dvirgin)
+        S_f, dS_f = jnp.sum(w * p), jnp.sum(w * dp)
+        S_0, dS_0 = jnp.sum(w * virgin), jnp.sum(w * dvirgin)
+        C, m = wheel_coefficient(self.soil, b, D)
+        g, dg = C * _pow(z, m), m * C * _pow(z, m - 1.0)
+        has = S_0 > 0
+        S_0s = jnp.where(has, S_0, 1.0)
+        front = jnp.where(has, g * S_f / S_0s, 0.0)
+        dfront = jnp.where(has, dg * S_f / S_0s + g * (dS_f * S_0 - S_f * dS_0) / (S_0s * S_0s),
+                           0.0)
+
+        # Rear half of the bottom-dead-centre cell: the line from the current maximum.
+        i0 = self.n_rear
+        zeta_0 = zeta[i0]
+        past = z > zeta_0
+        top = jnp.maximum(zeta_0, z)
+        k_u0, dk_u0 = self._k_u(top, k_w)
+        A0 = k_w * _pow(top, n) - k_u0 * (top - z)
+        dA0 = jnp.where(past, n * k_w * _pow(z, n - 1.0), k_u0)
+        dB0 = jnp.where(past, dk_u0 / D, 0.0)
+        zero = jnp.zeros_like(z)
+        I0, dI0 = _line_integral(A0, k_u0 / D, zero, zero + 0.5 * dx, dA0, dB0)
+
+        # Rear cells: each one's line over the cell, capped by the virgin pressure.
+        r = slice(0, self.n_rear)
+        xr = jnp.abs(x[r])
+        past_r = d[r] > zeta[r]
+        A = jnp.where(past_r, virgin[r] + k_u[r] * xr * xr / D, offset[r] + k_u[r] * z)
+        dA = jnp.where(past_r, dvirgin[r], k_u[r])
+        line_int, dline = _line_integral(A, k_u[r] / D, xr - 0.5 * dx, xr + 0.5 * dx, dA, 0.0)
+        cap = dx * virgin[r]
+        under = line_int <= cap
+        I_r = jnp.where(under, line_int, cap)
+        dI_r = jnp.where(under, dline, dx * dvirgin[r])
+
+        W = front + b * (I0 + jnp.sum(I_r))
+        dW = dfront + b * (dI0 + jnp.sum(dI_r))
+        return W, dW
+
+    # -- the contact solves ---------------------------------------------------------------
+    def contact(self, q, zeta, tire: Tire, z_guess=None, *,
+                iterations: int = NEWTON_ITERATIONS) -> tuple[Array, Array]:
+        """`(W, z)`: tire force (N) and sinkage (m) with the tire in series, at tire
+        compression `q` against the undisturbed surface (m) over the window `zeta`.
+
+        z solves k_t (q - z) = W_soil(z; zeta) on [0, q] (a safeguarded Newton iteration,
+        `iterations` steps from `z_guess`, default q; the answer does not depend on the
+        guess); W = k_t (q - z). q <= 0 is lift-off: W = 0, z = 0. Gradients by implicit
+        differentiation (in q, the tire, the soil and the window)."""
+        q = jnp.asarray(q)
+        pos = q > 0
+        q_safe = jnp.where(pos, q, 1.0)
+        zero = jnp.zeros_like(q_safe)
+        guess = q_safe if z_guess is None else jax.lax.stop_gradient(jnp.asarray(z_guess))
+        guess = jnp.clip(guess, 0.0, q_safe)
+        z = _root(_tire_residual, (q_safe, self, jnp.asarray(zeta), tire), zero,
+                  jax.lax.stop_gradient(q_safe), guess, iterations)
+        W = tire.k_t * (q_safe - z)
+        return jnp.where(pos, W, 0.0), jnp.where(pos, z, 0.0)
+
+    def sinkage_under_load(self, load, zeta, tire: Tire, z_guess=None, *,
+                           iterations: int = NEWTON_ITERATIONS) -> Float[Array, ""]:
+        """Sinkage z, m, of a rigid wheel carrying the vertical load `load` (N) over the
+        window `zeta`: the root of W_soil(z; zeta) = load (a safeguarded Newton iteration
+        in a bracket found on a fixed grid above the window's deepest cell; implicit
+        gradients). A load <= 0 gives 0."""
+        load = jnp.asarray(load)
+        zeta = jnp.asarray(zeta)
+        pos = load > 0
+        W = jnp.where(pos, load, 1.0)
+        sg = jax.lax.stop_gradient
+        z_e = sg(sinkage(self.soil, W, tire.width, tire.diameter))  # eq. 18's sinkage
+        cand = sg(jnp.max(zeta)) + z_e * 2.0 ** jnp.arange(-2.0, 6.0, dtype=z_e.dtype)
+        Wc = sg(jax.vmap(lambda c: self.window_force(c, zeta, tire)[0])(cand))
+        above = Wc >= sg(W)
+        hi = jnp.where(jnp.any(above), jnp.min(jnp.where(above, cand, jnp.inf)), cand[-1])
+        lo = jnp.maximum(jnp.max(jnp.where(above, 0.0, cand)), 0.0)
+        guess = 0.5 * (lo + hi) if z_guess is None else sg(jnp.asarray(z_guess))
+        guess = jnp.clip(guess, lo, hi)
+        z = _root(_load_residual, (W, self, zeta, tire), lo, hi, guess, iterations)
+        return jnp.where(pos, z, 0.0)
+
+
+def _tire_residual(z, theta):
+    q, rut, zeta, tire = theta
+    W, dW = rut.window_force(z, zeta, tire)
+    return tire.k_t * (q - z) - W, -tire.k_t - dW
+
+
+def _load_residual(z, theta):
+    load, rut, zeta, tire = theta
+    W, dW = rut.window_force(z, zeta, tire)
+    return load - W, -dW
+
+
+def _rtsafe(residual, theta, lo, hi, guess, iterations):
+    """Root of a decreasing `residual(z, theta) -> (f, df/dz)` with f(lo) >= 0 >= f(hi), for
+    a fixed number of iterations: Newton's step where it stays in the bracket and at least
+    halves the step before last (Numerical Recipes' rtsafe), else the Illinois regula falsi
+    point of the bracket (not bisection: W_soil's slope jumps by an order of magnitude where
+    a column reaches its past maximum, and a bracket straddling such a kink keeps failing
+    Newton's test; regula falsi with the Illinois halving leaves the kink behind in a few
+    steps and converges superlinearly on the smooth piece)."""
+    f_lo, f_hi = residual(lo, theta)[0], residual(hi, theta)[0]
+    eps = jnp.finfo(jnp.result_type(guess)).eps
+
+    def body(_, c):
+        z, lo, hi, f_lo, f_hi, last, dx_old, dx = c
+        f, s = residual(z, theta)
+        up = f > 0  # the root lies above z
+        # Illinois: an end kept twice in a row has its residual halved.
+        f_lo = jnp.where(up, f, jnp.where(last < 0, 0.5 * f_lo, f_lo))
+        f_hi = jnp.where(up, jnp.where(last > 0, 0.5 * f_hi, f_hi), f)
+        lo, hi = jnp.where(up, z, lo), jnp.where(up, hi, z)
+        last = jnp.where(up, 1, -1).astype(jnp.int32)
+        falling = s < 0
+        zn = z - jnp.where(falling, f / jnp.where(falling, s, -1.0), 0.0)
+        # A converged iterate stays put (its Newton step is at rounding level), so the fixed
+        # count never moves it away again.
+        settled = jnp.abs(zn - z) <= 4.0 * eps * jnp.abs(z)
+        ok = falling & (zn >= lo) & (zn <= hi) & (
+            settled | (jnp.abs(2.0 * f) <= jnp.abs(dx_old * s)))
+        span = f_lo - f_hi
+        falsi = jnp.where(span > 0, lo + (hi - lo) * f_lo / jnp.where(span > 0, span, 1.0),
+                          0.5 * (lo + hi))
+        z_new = jnp.where(ok, zn, jnp.clip(falsi, lo, hi))
+        return z_new, lo, hi, f_lo, f_hi, last, dx, z_new - z
+
+    width = hi - lo
+    start = (guess, lo, hi, f_lo, f_hi, jnp.zeros((), jnp.int32), width, width)
+    return jax.lax.fori_loop(0, iterations, body, start)[0]
+
+
+@partial(jax.custom_jvp, nondiff_argnums=(0, 5))
+def _root(residual, theta, lo, hi, guess, iterations):
+    return _rtsafe(residual, theta, lo, hi, guess, iterations)
+
+
+@_root.defjvp
+def _root_jvp(residual, iterations, primals, tangents):
+    # Implicit function theorem: f(z(theta), theta) = 0 gives dz = -(df/dtheta . dtheta) / f'.
+    # The bracket and the guess change the iteration, not the root: their tangents drop.
+    theta, lo, hi, guess = primals
+    z = _root(residual, theta, lo, hi, guess, iterations)
+    slope = residual(z, theta)[1]
+    _, df = jax.jvp(lambda th: residual(z, th)[0], (theta,), (tangents[0],))
+    ok = slope != 0
+    return z, jnp.where(ok, -df / jnp.where(ok, slope, 1.0), 0.0)
