@@ -34,8 +34,9 @@ nav:
       - Ride comfort: comfort.md
       - Actuators: actuators.md
       - Soil identification: identification.md
+      - Rut soil and multi-pass: rut-soil.md
   - Commands:
-      - simulate, road, lqr, soils: commands.md
+      - simulate, road, lqr, soils, multipass: commands.md
       - compare and paper: paper.md
       - tune: tuning.md
       - sweep: sweep.md

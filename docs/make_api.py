@@ -19,7 +19,8 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 import jaxsus  # noqa: E402
 
 PATH = os.path.join(os.path.dirname(__file__), "api.md")
-SUBPACKAGES = ("tuning", "identification", "paper", "frf", "sweep", "montecarlo")
+SUBPACKAGES = ("tuning", "identification", "paper", "frf", "sweep", "montecarlo", "rut_soil",
+               "multipass")
 
 
 def public(module) -> list[str]:
