@@ -65,7 +65,9 @@ BANDWIDTH_HZ, FORCE_LIMIT_N = 10.0, 1500.0
 TARGET = {False: 0.30, True: 0.45}  # held-out RMS body acceleration / passive: the targets
 HORIZON = 0.2  # s
 RATIO_RANGE = (1e-1, 1e7)  # q2/q1, q3/q1 (as lqr_pareto.py)
-ANCHOR = (268.0, 2.15e4)  # lqr_pareto.py's best under the constraints (no actuator)
+# One extra design point: lqr_pareto.py's best under the constraints on the road generator
+# of an earlier release (today's best, 645 and 2.15e4, lies inside LOCAL's grid below).
+ANCHOR = (268.0, 2.15e4)
 # A fine local grid around the front's feasible corner (where the coarse grid's best
 # feasible designs lie too far apart): q2/q1 x q3/q1, 8 x 8 log points.
 LOCAL = ((30.0, 3e3), (5e3, 3e5), 8)
