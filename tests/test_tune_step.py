@@ -18,7 +18,9 @@ def setup():
     space = VICSpace.for_vic(model.controller, float(model.vehicle.m_s))
     road = jaxsus.iso_road("C")
     # two scenarios, 3 roads each (an odd batch: padded on the suite's two devices), 350
-    # periods (remat segments of 100 with a shorter last one)
+    # periods (remat segments of 100 with a shorter last one); the default objective's
+    # variants run on the first scenario alone (each variant is a program to compile),
+    # the full objective on both
     road_sets = tuple(jaxsus.generate_roads(k, road, 3, 350, 1e-3) for k in (5, 6))
     u = jnp.asarray(space.from_controller(model.controller)) + 0.2
     return model, space, road_sets, u
@@ -35,6 +37,7 @@ _ref_cache = {}
 def _value_and_grad(setup, objective, kw):
     """One program: the loss, its terms and its gradient at the setup's vector."""
     model, space, road_sets, u = setup
+    road_sets = road_sets if objective is OBJECTIVES[1] else road_sets[:1]
     lam = jnp.asarray([0.3, 2.0, 0.1])[:len(CONSTRAINTS)]
     return jax.jit(jax.value_and_grad(
         lambda u: optimise._loss(u, road_sets, model, space, objective, lam, **kw),
