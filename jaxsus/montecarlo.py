@@ -41,10 +41,11 @@ from ._actuator import Actuator
 from ._batches import DEFAULT_BATCH_SIZE
 from ._checkpoint import fingerprint, resume_or_start, save
 from ._io import ensure_parent, json_safe
-from ._metrics import METRIC_NAMES, RANGE_METRICS
+from ._metrics import RANGE_METRICS, metric_names_for, metric_shape
 from ._range import warn_if_out_of_range
 from ._model import DEFAULT_DT, TERRAINS, Model
 from .vehicles import Vehicle
+from .vehicles.half_car import CORNERS
 from ._progress import Progress
 from ._road import (
     DEFAULT_F_MIN,
@@ -55,7 +56,7 @@ from ._road import (
     road_stream_next,
 )
 from ._sharding import resolve_devices, road_mesh, run_sharded
-from ._simulate import cast_model, lookahead_source, metrics_of
+from ._simulate import cast_model, lookahead_source, lookahead_steps, metrics_of
 from ._soil import DEFAULT_SOIL, AbstractTerrain, Rigid, get_soil
 from ._stats import mean_ci, t975 as t975  # t975: this module's API before _stats existed
 from ._validate import JaxsusError
@@ -74,13 +75,15 @@ class MonteCarloResult:
 
     **Fields:**
     - `rows`: one dict per (class, speed, terrain, controller) asked for, in that nesting
-      order: `class`, `speed` (m/s), `terrain`, `controller`, `n_roads` (roads with
+      order (a half car's per-corner metrics as NAME_front and NAME_rear): `class`,
+      `speed` (m/s), `terrain`, `controller`, `n_roads` (roads with
       finite metrics for this controller and passive), `mean` (metric -> SI value),
       `ci95` (metric -> [lo, hi], Student-t interval of the mean; None for one road),
       `relative_to_passive` (metric -> mean of per-road ratios; None where passive is
       0 on some road, e.g. power and force).
     - `metrics`: `(class, speed, terrain, controller)` -> metric -> per-road numpy array
-      `(n_roads,)` (passive included even when not asked for).
+      `(n_roads,)` (the half car's per-corner ones `(n_roads, 2)`; passive included even
+      when not asked for).
     - `config`: the run's settings (JSON-ready).
     """
 
@@ -120,13 +123,19 @@ def _scan_stream(args, idx, n_steps: int, segment: int):
     """
     model, road, key, dt = args
     dtype = dt.dtype
+    n_delay = model.vehicle.delay_steps  # the half car's front wheel: N_L samples ahead
+    n_ahead = lookahead_steps(model)
 
     def one(i):
-        zero = jnp.zeros((), dtype)  # z_r[0] = 0: every stream starts at the mean level
         source = stream_source(road, key, i, dt, dtype)
-        if model.controller.preview_steps:  # the stream drawn ahead of the car
-            source = lookahead_source(source, n_steps, model.controller.preview_steps)
-        metrics, _ = metrics_of(model, source, n_steps, zero, segment=segment)
+        if n_delay:  # each wheel's start: the profile's samples 0 (rear) and N_L (front)
+            _, head = road_stream_next(road_stream(key, i), road, n_delay + 1, dt)
+            z_r0 = model.vehicle.road_start(head.astype(dtype))
+        else:
+            z_r0 = jnp.zeros((), dtype)  # z_r[0] = 0: every stream starts at the mean level
+        if n_ahead:  # the stream drawn ahead of the car (preview, the half car's front)
+            source = lookahead_source(source, n_steps + n_delay, n_ahead)
+        metrics, _ = metrics_of(model, source, n_steps, z_r0, segment=segment)
         return metrics
 
     return jax.vmap(one)(idx)
@@ -151,6 +160,25 @@ def _unique(name, values) -> list:
     if len(set(vals)) != len(vals):
         raise JaxsusError(f"{name}: duplicate values in {vals}")
     return vals
+
+
+def _flat(metrics: dict) -> dict:
+    """Per-road metrics with the half car's corner axis as NAME_front, NAME_rear."""
+    out = {}
+    for k, v in metrics.items():
+        v = np.asarray(v)
+        if v.ndim == 2:
+            for c, name in enumerate(CORNERS):
+                out[f"{k}_{name}"] = v[:, c]
+        else:
+            out[k] = v
+    return out
+
+
+def _finite_roads(metrics: dict) -> np.ndarray:
+    """Per road: every metric (every corner) finite."""
+    return np.all([np.isfinite(np.asarray(v)).reshape(len(v), -1).all(axis=1)
+                   for v in metrics.values()], axis=0)
 
 
 def _row_stats(x: np.ndarray, p: np.ndarray, ok: np.ndarray) -> tuple[float, list, object]:
@@ -180,9 +208,13 @@ def montecarlo(classes: Sequence[str], speeds: Sequence[float], terrains: Sequen
     - `n_roads`, `duration` (s), `seed`: realisation i of every combination is road i of
       `generate_roads(seed, iso_road(class, speed, f_min, gain), n_roads, n_steps, dt)`,
       `n_steps = round(duration / dt)`.
-    - `vehicle`, `vic` (the VIC used for "vic"), `soil` (the soft terrain: a `Soil` or a
-      built-in name; default the library's), `actuator` (every controller's; default
-      ideal), `lqr_weights`, `skyhook_c`, `contact`, `substeps`: as in `Model`.
+    - `vehicle` (a `Vehicle`, or a `HalfCar`: run at each of `speeds` as
+      `dataclasses.replace(vehicle, speed=v)`, its own wheelbase delay; realisation i is
+      then road i of `generate_roads(...)` with N_L more samples, the rear wheel on sample
+      k and the front on k + N_L), `vic` (the VIC used for "vic"), `soil` (the soft
+      terrain: a `Soil` or a built-in name; default the library's), `actuator` (every
+      controller's; default ideal), `lqr_weights`, `skyhook_c`, `contact`, `substeps`: as
+      in `Model`.
     - `batch_size`: roads per compiled call; `segment`: periods per road segment. Memory
       ~ batch_size x segment; neither changes the results.
     - `checkpoint`: optional `.npz` path, written after every batch; an existing one of
@@ -193,9 +225,6 @@ def montecarlo(classes: Sequence[str], speeds: Sequence[float], terrains: Sequen
     **Returns:** a `MonteCarloResult`. A diverged road keeps its non-finite metrics in
     `metrics`, is left out of its rows, and a `RuntimeWarning` says how many.
     """
-    if vehicle is not None and vehicle.n_corners > 1:
-        raise JaxsusError("montecarlo runs the quarter car; the half car's Monte Carlo is not "
-                          "available yet")
     classes = [str(c).upper() for c in _unique("classes", classes)]
     for c in classes:
         if c not in ISO_CLASSES:
@@ -228,18 +257,31 @@ def montecarlo(classes: Sequence[str], speeds: Sequence[float], terrains: Sequen
         raise JaxsusError(f"checkpoint must be a .npz file, got {checkpoint}")
 
     vehicle = Vehicle() if vehicle is None else vehicle
+    half = vehicle.n_corners > 1
+    if half and vehicle.dt != float(dt):
+        raise JaxsusError(f"the half car's dt ({vehicle.dt:g} s) must equal dt ({dt:g} s)")
     if soil is None or isinstance(soil, str):
         soil = get_soil(DEFAULT_SOIL if soil is None else soil)
     actuator = Actuator() if actuator is None else actuator
     run_ctrls = [REFERENCE] + [c for c in controllers if c != REFERENCE]
+    # The half car runs at each speed as its own car (its wheelbase delay N_L = round(L /
+    # (v dt)) is static); the quarter car is one model for every speed.
+    vehicles = {v: dataclasses.replace(vehicle, speed=v) if half else vehicle for v in speeds}
     models = {}
     for terr in terrains:
         ground = Rigid() if terr == "rigid" else soil
         for c in run_ctrls:
-            ctrl = make_controller(c, vehicle, vic=vic, lqr_weights=lqr_weights,
-                                   skyhook_c=skyhook_c, dt=dt)
-            models[terr, c] = Model(vehicle=vehicle, terrain=ground, controller=ctrl, dt=dt,
-                                    substeps=substeps, contact=contact, actuator=actuator)
+            for v in speeds:
+                if not half and v != speeds[0]:
+                    models[terr, c, v] = models[terr, c, speeds[0]]
+                    continue
+                ctrl = make_controller(c, vehicles[v], vic=vic, lqr_weights=lqr_weights,
+                                       skyhook_c=skyhook_c, dt=dt)
+                models[terr, c, v] = Model(vehicle=vehicles[v], terrain=ground, controller=ctrl,
+                                           dt=dt, substeps=substeps, contact=contact,
+                                           actuator=actuator)
+    names = metric_names_for(vehicle)
+    shapes = {k: metric_shape(k, vehicle) for k in names}
     roads = {(c, v): iso_road(c, v, f_min=f_min, gain=gain) for c in classes for v in speeds}
 
     wide = jnp.result_type(float)
@@ -257,9 +299,10 @@ def montecarlo(classes: Sequence[str], speeds: Sequence[float], terrains: Sequen
             spec = np.array([float(r.roughness), float(r.speed), float(r.f_min),
                              float(r.gain == "paper"), *np.asarray(key, np.float64),
                              n_roads, n_steps, float(dt)], np.float64)
-            h.update(fingerprint(cast_model(models[terr, ctrl], wide), spec).encode())
+            h.update(fingerprint(cast_model(models[terr, ctrl, v], wide), spec).encode())
         fp = h.hexdigest()
-    done, out = resume_or_start(checkpoint, fp, n_total, wide, progress, "road runs")
+    done, out = resume_or_start(checkpoint, fp, n_total, wide, progress, "road runs",
+                                names=names, shapes=shapes)
 
     devs = resolve_devices(devices)
     mesh = road_mesh(devs) if devs is not None and len(devs) > 1 else None
@@ -275,9 +318,9 @@ def montecarlo(classes: Sequence[str], speeds: Sequence[float], terrains: Sequen
             hi = min(lo + bs, n_roads)
             # Same shape every call (one compilation per model): pad with the last index.
             idx = np.minimum(np.arange(lo, lo + bs), hi - 1).astype(np.uint32)
-            m = _run_batch(cast[terr, ctrl], roads[c, v], key, dt_w, jnp.asarray(idx),
+            m = _run_batch(cast[terr, ctrl, v], roads[c, v], key, dt_w, jnp.asarray(idx),
                            n_steps, int(segment), mesh)
-            for k in METRIC_NAMES:
+            for k in names:
                 out[k][done:done + hi - lo] = np.asarray(m[k])[:hi - lo]
             done += hi - lo
             if checkpoint:
@@ -288,26 +331,27 @@ def montecarlo(classes: Sequence[str], speeds: Sequence[float], terrains: Sequen
 
     per_road = {}
     for j, job in enumerate(jobs):
-        per_road[job] = {k: out[k][j * n_roads:(j + 1) * n_roads].copy() for k in METRIC_NAMES}
+        per_road[job] = {k: out[k][j * n_roads:(j + 1) * n_roads].copy() for k in names}
     rows, n_bad = [], 0
     for c in classes:
         for v in speeds:
             for terr in terrains:
                 ref = per_road[c, v, terr, REFERENCE]
-                ref_ok = np.all([np.isfinite(ref[k]) for k in METRIC_NAMES], axis=0)
+                ref_ok = _finite_roads(ref)
+                ref_flat = _flat(ref)
                 for ctrl in controllers:
                     m = per_road[c, v, terr, ctrl]
-                    fin = np.all([np.isfinite(m[k]) for k in METRIC_NAMES], axis=0)
+                    fin = _finite_roads(m)
                     n_bad += int(np.sum(~fin))
                     ok = fin & ref_ok
                     row = {"class": c, "speed": v, "terrain": terr, "controller": ctrl,
                            "n_roads": int(ok.sum()), "mean": {}, "ci95": {},
                            "relative_to_passive": {}}
-                    for k in METRIC_NAMES:
+                    for k, x in _flat(m).items():  # the half car's corners: NAME_front ...
                         row["mean"][k], row["ci95"][k], row["relative_to_passive"][k] = (
-                            _row_stats(m[k], ref[k], ok))
+                            _row_stats(x, ref_flat[k], ok))
                     rows.append(row)
-    fin = np.all([np.isfinite(out[k]) for k in METRIC_NAMES], axis=0)
+    fin = _finite_roads(out)
     # the model's range: one warning for every road run of every combination together
     warn_if_out_of_range({k: out[k][fin] for k in RANGE_METRICS}, vehicle, what="road run")
     if n_bad:
@@ -319,12 +363,17 @@ def montecarlo(classes: Sequence[str], speeds: Sequence[float], terrains: Sequen
               "seed": int(seed), "f_min_hz": float(f_min), "gain": gain,
               "soil": getattr(soil, "name", str(soil)), "contact": contact,
               "substeps": int(substeps), "actuator": actuator.to_dict(),
-              "end_stops": _end_stops(vehicle)}
+              "end_stops": _end_stops(vehicle),
+              "vehicle": (" | ".join(vehicles[v].describe() for v in speeds) if half
+                          else "quarter")}
     return MonteCarloResult(rows=rows, metrics=per_road, config=config)
 
 
-# The figures' metrics (those present in METRIC_NAMES): title, display scale and unit.
-MAIN_METRICS = {"rms_body_acc": ("RMS body acceleration", 1.0, "m/s$^2$"),
+# The figures' metrics (those the rows have): title, display scale and unit.
+MAIN_METRICS = {"rms_acc_cg": ("RMS heave acceleration at the CoM (half car)", 1.0,
+                               "m/s$^2$"),
+                "rms_acc_pitch": ("RMS pitch acceleration (half car)", 1.0, "rad/s$^2$"),
+                "rms_body_acc": ("RMS body acceleration", 1.0, "m/s$^2$"),
                 "wk_rms_body_acc": ("Wk-weighted RMS body acc. (ISO 2631)", 1.0, "m/s$^2$"),
                 "rms_susp_defl": ("RMS suspension deflection", 1e3, "mm"),
                 "rms_tire_defl": ("RMS dynamic tire deflection", 1e3, "mm"),
@@ -393,7 +442,7 @@ def plot_montecarlo(result: MonteCarloResult, out_dir: str) -> list[str]:
     terrains = list(dict.fromkeys(r["terrain"] for r in rows))
     ctrls = list(dict.fromkeys(r["controller"] for r in rows))
     c_ref, v_ref = _reference(classes, DEFAULT_ROAD_CLASS), _reference(speeds, DEFAULT_SPEED)
-    keys = [k for k in MAIN_METRICS if k in METRIC_NAMES]
+    keys = [k for k in MAIN_METRICS if k in rows[0]["mean"]]  # the half car's: its body's
     n_rows = len(keys) + RANGE_MAP_ROWS
     cfg = result.config
     index = {(r["class"], r["speed"], r["terrain"], r["controller"]): r for r in rows}

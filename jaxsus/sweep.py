@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._metrics import METRIC_NAMES, METRIC_UNITS, RANGE_METRICS
+from ._metrics import ALL_METRIC_UNITS, RANGE_METRICS, metric_names_for, metric_shape
 from ._range import warn_if_out_of_range
 from ._model import Model
 from ._progress import Progress
@@ -35,13 +35,32 @@ DEFAULT_SWEEP_BATCH = 4096  # (value, road) runs per compiled call; past ~1000 t
 # The VIC keys of docs/model.md section 4 that are numbers (the ranges are pairs).
 VIC_PARAMS = tuple(k for k in _VIC_FIELDS if not k.endswith("_range"))
 VEHICLE_PARAMS = ("vehicle.m_s", "vehicle.m_u", "vehicle.k_s", "vehicle.c_s", "vehicle.k_t")
+# The half car's (`HalfCar`): the body's mass, pitch inertia, centre of mass (l_f with
+# l_r = L - l_f, or l_r with l_f = L - l_r) and wheelbase (l_f / L kept), and the corners'
+# m_u, k_s, c_s, k_t (both corners the same value).
+HALF_CAR_VEHICLE_PARAMS = ("vehicle.M", "vehicle.I_y", "vehicle.l_f", "vehicle.l_r",
+                           "vehicle.L", "vehicle.m_u", "vehicle.k_s", "vehicle.c_s",
+                           "vehicle.k_t")
 SOIL_PARAMS = ("soil.n", "soil.k_c", "soil.k_phi")
-SWEEP_PARAMS = VIC_PARAMS + VEHICLE_PARAMS + SOIL_PARAMS
+SWEEP_PARAMS = VIC_PARAMS + VEHICLE_PARAMS + SOIL_PARAMS + tuple(
+    k for k in HALF_CAR_VEHICLE_PARAMS if k not in VEHICLE_PARAMS)
+# The wheelbase is static (it sets the delay N_L in whole samples): swept value by value,
+# without a derivative (the metrics depend on L only through N_L: piecewise constant).
+STATIC_PARAMS = ("vehicle.L",)
 
 PARAM_UNITS = {**{k: _VIC_UNITS[k] for k in VIC_PARAMS},
                "vehicle.m_s": "kg", "vehicle.m_u": "kg", "vehicle.k_s": "N/m",
                "vehicle.c_s": "N s/m", "vehicle.k_t": "N/m",
-               "soil.n": "1", "soil.k_c": "N/m^(n+1)", "soil.k_phi": "N/m^(n+2)"}
+               "soil.n": "1", "soil.k_c": "N/m^(n+1)", "soil.k_phi": "N/m^(n+2)",
+               "vehicle.M": "kg", "vehicle.I_y": "kg m^2", "vehicle.l_f": "m",
+               "vehicle.l_r": "m", "vehicle.L": "m"}
+
+
+def sweep_params_for(vehicle) -> tuple[str, ...]:
+    """The parameters `sweep` takes for `vehicle`: the VIC's, the vehicle's (the quarter
+    car's `VEHICLE_PARAMS` or the half car's `HALF_CAR_VEHICLE_PARAMS`) and the soil's."""
+    veh = HALF_CAR_VEHICLE_PARAMS if vehicle.n_corners > 1 else VEHICLE_PARAMS
+    return VIC_PARAMS + veh + SOIL_PARAMS
 
 # What --fixed-impedance zeroes: K_d, M_d, C_d are then the (clipped) base values.
 ADAPTATION_GAINS = ("alpha", "beta", "gamma", "lambda", "epsilon")
@@ -52,7 +71,22 @@ _PATHS = {**{k: (("controller",), _VIC_FIELDS[k]) for k in VIC_PARAMS},
           "vehicle.k_s": (("vehicle",), "k_s"), "vehicle.c_s": (("vehicle",), "c_s"),
           "vehicle.k_t": (("vehicle", "tire"), "k_t"),
           "soil.n": (("terrain",), "n"), "soil.k_c": (("terrain",), "k_c"),
-          "soil.k_phi": (("terrain",), "k_phi")}
+          "soil.k_phi": (("terrain",), "k_phi"),
+          "vehicle.M": (("vehicle",), "M"), "vehicle.I_y": (("vehicle",), "I_y"),
+          "vehicle.l_f": (("vehicle",), "l_f"), "vehicle.l_r": (("vehicle",), "l_r"),
+          "vehicle.L": (("vehicle",), "L")}
+# Moving the centre of mass at a fixed wheelbase: the other arm follows.
+_OTHER_ARM = {"vehicle.l_f": "l_r", "vehicle.l_r": "l_f"}
+
+
+def _set(model, param: str, value):
+    """`model` with the leaf of `param` set to `value` (traced; the half car's arms keep
+    l_f + l_r = L)."""
+    if param in _OTHER_ARM:
+        name, other = _PATHS[param][1], _OTHER_ARM[param]
+        return eqx.tree_at(lambda m: (getattr(m.vehicle, name), getattr(m.vehicle, other)),
+                           model, (value, model.vehicle.L - value))
+    return eqx.tree_at(_getter(param), model, value)
 
 
 def _getter(param: str):
@@ -70,6 +104,15 @@ def _replaced(model: Model, param: str, value) -> Model:
     """`model` with `param` = `value`, rebuilt through the constructors so that every
     construction check (ranges, warnings) of the library applies to the value."""
     path, name = _PATHS[param]
+    if param in _OTHER_ARM:
+        veh = model.vehicle
+        v = dataclasses.replace(veh, **{name: value, _OTHER_ARM[param]: veh.L - value})
+        return dataclasses.replace(model, vehicle=v)
+    if param == "vehicle.L":  # the centre of mass at the same fraction of the wheelbase
+        veh = model.vehicle
+        frac = float(veh.l_f) / veh.L
+        v = dataclasses.replace(veh, L=value, l_f=frac * value, l_r=(1.0 - frac) * value)
+        return dataclasses.replace(model, vehicle=v)
 
     def rebuild(obj, rest):
         if not rest:
@@ -87,8 +130,13 @@ def fixed_impedance(vic: VIC) -> VIC:
 def check_param(model: Model, param: str, *, fixed: bool = False) -> None:
     """`JaxsusError` unless `param` can be swept on `model` (a VIC key needs a VIC, a soil
     key soft soil; a gain cannot be swept with the gains fixed at 0)."""
-    if param not in SWEEP_PARAMS:
-        raise JaxsusError(f"unknown sweep parameter {param!r}; valid: {', '.join(SWEEP_PARAMS)}")
+    valid = sweep_params_for(model.vehicle)
+    if param not in valid:
+        what = "the half car" if model.vehicle.n_corners > 1 else "the quarter car"
+        known = "unknown sweep parameter" if param not in SWEEP_PARAMS else (
+            f"sweep parameter {param!r} does not apply to {what};")
+        raise JaxsusError(f"{known}{'' if param in SWEEP_PARAMS else f' {param!r};'} valid "
+                          f"for {what}: {', '.join(valid)}")
     if param in VIC_PARAMS and not isinstance(model.controller, VIC):
         raise JaxsusError(f"parameter {param} belongs to the VIC; the controller is "
                           f"{type(model.controller).__name__} (use --controller vic)")
@@ -108,7 +156,9 @@ class SweepResult:
     **Fields:**
     - `param`, `unit`: the swept parameter and its unit.
     - `values`: `(n_values,)`.
-    - `metrics`: metric name (every one of `METRIC_NAMES`) -> `(n_values, n_roads)`.
+    - `metrics`: metric name (every one of `METRIC_NAMES`; the half car's: also
+      `HALF_CAR_METRICS`, per-corner ones with a trailing corner axis) -> `(n_values,
+      n_roads[, 2])`.
     - `gradient`: the same names -> d metric / d param, `(n_values, n_roads)`, metric
       unit per parameter unit.
     - `passive`: the same names -> `(n_roads,)`, the passive car of the unswept model
@@ -142,7 +192,8 @@ class SweepResult:
         return {"param": self.param, "unit": self.unit,
                 "values": np.asarray(self.values, np.float64).tolist(),
                 "metrics": lists(self.metrics), "gradient": lists(self.gradient),
-                "passive": lists(self.passive), "units": dict(METRIC_UNITS),
+                "passive": lists(self.passive),
+                "units": {k: ALL_METRIC_UNITS[k] for k in self.metrics},
                 "fixed_impedance": self.fixed_impedance, "info": dict(self.info)}
 
 
@@ -150,11 +201,8 @@ class SweepResult:
 def _value_batch(model, roads, values, param, devices):
     """Metrics and their tangents for every value x road: vmap over values of the jvp of
     `simulate` (which batches and shards the roads itself)."""
-    get = _getter(param)
-
     def metrics_at(v):
-        return simulate(eqx.tree_at(get, model, v), roads, throw=False,
-                        devices=devices).metrics
+        return simulate(_set(model, param, v), roads, throw=False, devices=devices).metrics
 
     def one(v):
         return jax.jvp(metrics_at, (v,), (jnp.ones_like(v),))
@@ -179,6 +227,11 @@ def sweep(model: Model, roads, param: str, values, *, fixed: bool = False,
     - `param`: a VIC key of docs/model.md section 4 (`M_base` ... `a_ref`; needs a `VIC`),
       `vehicle.m_s`, `vehicle.m_u`, `vehicle.k_s`, `vehicle.c_s`, `vehicle.k_t` (the
       tire's), or `soil.n`, `soil.k_c`, `soil.k_phi` (needs soft soil). See `SWEEP_PARAMS`.
+      On a `HalfCar` (`sweep_params_for`): `vehicle.M`, `vehicle.I_y`, `vehicle.l_f` (l_r =
+      L - l_f), `vehicle.l_r` (l_f = L - l_r), `vehicle.L` (l_f / L kept; static: one run
+      per value on the same periods, gradient NaN) and the corners' `vehicle.m_u`,
+      `vehicle.k_s`, `vehicle.c_s`, `vehicle.k_t` (both corners); roads hold N_L more
+      samples than periods, at the car's speed.
     - `values`: 1-D, SI units; each is checked by the same constructor checks as a model
       built with it (e.g. masses > 0, soil.n in (0, 3)).
     - `fixed`: fixed impedance, the paper's Figs 7-9 setting: the VIC's adaptation gains
@@ -197,9 +250,6 @@ def sweep(model: Model, roads, param: str, values, *, fixed: bool = False,
     """
     if not isinstance(model, Model):
         raise JaxsusError(f"model must be a jaxsus Model, got {type(model).__name__}")
-    if model.vehicle.n_corners > 1:
-        raise JaxsusError("sweep runs the quarter car; the half car's sweep is not available "
-                          "yet (vmap simulate over HalfCar parameters instead)")
     check_param(model, param, fixed=fixed)
     vals = np.atleast_1d(np.asarray(values, dtype=np.float64))
     if vals.ndim != 1 or vals.size < 1:
@@ -227,14 +277,18 @@ def sweep(model: Model, roads, param: str, values, *, fixed: bool = False,
 
     passive = simulate(dataclasses.replace(model, controller=Passive()), roads, throw=False,
                        devices=devices, range_warning=False).metrics.as_dict()
+    names = metric_names_for(model.vehicle)
+    shape = {k: metric_shape(k, model.vehicle) for k in names}
+    if param in STATIC_PARAMS:
+        return _static_sweep(model, roads, param, vals, passive, names, shape, fixed, devices)
 
     # Tiles of rb roads x vb values; the last of each is padded (a repeated road or
     # value, dropped afterwards), so every call has one shape and compiles once.
     rb = min(n_roads, int(batch_size))
     vb = max(1, min(n_values, int(batch_size) // rb))
     n_rt, n_vt = math.ceil(n_roads / rb), math.ceil(n_values / vb)
-    metrics = {k: np.empty((n_values, n_roads)) for k in METRIC_NAMES}
-    grads = {k: np.empty((n_values, n_roads)) for k in METRIC_NAMES}
+    metrics = {k: np.empty((n_values, n_roads) + shape[k]) for k in names}
+    grads = {k: np.empty((n_values, n_roads) + shape[k]) for k in names}
     bar = Progress(n_values * n_roads, f"sweep {param}", "runs",
                    enabled=progress and n_rt * n_vt > 1, every_s=5.0)
     done = 0
@@ -248,7 +302,7 @@ def sweep(model: Model, roads, param: str, values, *, fixed: bool = False,
                 v0, v1 = j * vb, min(n_values, (j + 1) * vb)
                 vt = np.concatenate([vals[v0:v1], np.repeat(vals[v1 - 1], vb - (v1 - v0))])
                 prim, tang = _value_batch(model, rt, jnp.asarray(vt, roads.dtype), param, devs)
-                for k in METRIC_NAMES:
+                for k in names:
                     metrics[k][v0:v1, r0:r1] = np.asarray(getattr(prim, k))[:v1 - v0, :r1 - r0]
                     grads[k][v0:v1, r0:r1] = np.asarray(getattr(tang, k))[:v1 - v0, :r1 - r0]
                 done += (v1 - v0) * (r1 - r0)
@@ -256,17 +310,61 @@ def sweep(model: Model, roads, param: str, values, *, fixed: bool = False,
     finally:
         bar.close()
 
-    _report_nonfinite(param, vals, metrics, grads)
+    return _finish(model, roads, param, vals, metrics, grads, passive, fixed, n_rt * n_vt)
+
+
+def _finish(model, roads, param, vals, metrics, grads, passive, fixed, calls,
+            derivative=True) -> SweepResult:
+    _report_nonfinite(param, vals, metrics, grads if derivative else metrics)
     # the model's range: one warning for every (value, road) run together
-    fin = np.all([np.isfinite(metrics[k]) for k in METRIC_NAMES], axis=0)
+    fin = np.all([_per_run(np.isfinite(v)) for v in metrics.values()], axis=0)
     warn_if_out_of_range({k: metrics[k][fin] for k in RANGE_METRICS}, model.vehicle,
                          what="run")
-    info = {"n_roads": int(n_roads), "n_steps": int(roads.shape[1]),
+    info = {"n_roads": int(roads.shape[0]),
+            "n_steps": int(roads.shape[1]) - model.vehicle.delay_steps,
             "dt_s": float(model.dt), "controller": type(model.controller).__name__,
             "terrain": getattr(model.terrain, "name", "rigid"),
-            "compiled_calls": n_rt * n_vt}
+            "compiled_calls": calls}
+    if model.vehicle.n_corners > 1:
+        info["vehicle"] = model.vehicle.describe()
     return SweepResult(param=param, unit=PARAM_UNITS[param], values=vals, metrics=metrics,
                        gradient=grads, passive=passive, fixed_impedance=bool(fixed), info=info)
+
+
+def _per_run(x):
+    """(values, roads[, corners]) -> (values, roads): all over the half car's corners."""
+    x = np.asarray(x)
+    return x if x.ndim == 2 else x.all(axis=tuple(range(2, x.ndim)))
+
+
+def _static_sweep(model, roads, param, vals, passive, names, shape, fixed, devices):
+    """A static parameter (the half car's wheelbase L): one `simulate` per value, each on
+    the same periods (the roads trimmed so that n - N_L is the shortest wheelbase's), no
+    derivative (NaN: the metrics are piecewise constant in L, through N_L); passive is the
+    unswept car's on the same periods."""
+    models = [_replaced(model, param, float(v)) for v in vals]
+    # every value's and the unswept car's (passive's) periods the same
+    n_max = max([m.vehicle.delay_steps for m in models] + [model.vehicle.delay_steps])
+    n = roads.shape[1]
+    if n <= n_max:
+        raise JaxsusError(f"the roads hold {n} samples; the longest wheelbase swept needs more "
+                          f"than N_L = {n_max}")
+    metrics = {k: np.empty((vals.size, roads.shape[0]) + shape[k]) for k in names}
+    for i, m in enumerate(models):
+        r = roads[:, :n - n_max + m.vehicle.delay_steps]
+        out = simulate(m, r, throw=False, devices=devices, range_warning=False).metrics
+        for k in names:
+            metrics[k][i] = np.asarray(getattr(out, k))
+    grads = {k: np.full_like(v, np.nan) for k, v in metrics.items()}
+    info_roads = roads[:, :n - n_max + model.vehicle.delay_steps]
+    # passive of the unswept car on the same periods
+    passive = simulate(dataclasses.replace(model, controller=Passive()), info_roads,
+                       throw=False, devices=devices, range_warning=False).metrics.as_dict()
+    res = _finish(model, info_roads, param, vals, metrics, grads, passive, fixed, len(models),
+                  derivative=False)
+    res.info["derivative"] = ("none: the wheelbase sets N_L = round(L / (v dt)) whole samples "
+                              "(gradient NaN)")
+    return res
 
 
 def _warn_if_clipped(model: Model, param: str, vals: np.ndarray) -> None:
@@ -285,7 +383,7 @@ def _warn_if_clipped(model: Model, param: str, vals: np.ndarray) -> None:
 
 
 def _report_nonfinite(param, vals, metrics, grads) -> None:
-    ok = np.all([np.isfinite(metrics[k]) & np.isfinite(grads[k]) for k in METRIC_NAMES],
+    ok = np.all([_per_run(np.isfinite(metrics[k]) & np.isfinite(grads[k])) for k in metrics],
                 axis=0)  # (n_values, n_roads)
     if ok.all():
         return
@@ -299,6 +397,15 @@ def _report_nonfinite(param, vals, metrics, grads) -> None:
 
 PLOT_METRICS = (("rms_body_acc", "RMS body acceleration"),
                 ("rms_susp_defl", "RMS suspension deflection"))
+# The half car's: its body's heave at the centre of mass and its pitch (one value per road).
+HALF_CAR_PLOT_METRICS = (("rms_acc_cg", "RMS heave acceleration at the CoM"),
+                         ("rms_acc_pitch", "RMS pitch acceleration"))
+
+
+def plot_metrics_for(result) -> tuple:
+    """The two metrics `plot_sweep` and `jaxsus sweep` show: `PLOT_METRICS`, or for a half
+    car's sweep `HALF_CAR_PLOT_METRICS`."""
+    return HALF_CAR_PLOT_METRICS if "rms_acc_cg" in result.metrics else PLOT_METRICS
 
 
 def _tangent_halfwidth(x: np.ndarray) -> float:
@@ -331,7 +438,7 @@ def plot_sweep(results, path: str, *, title: str | None = None) -> str:
     FigureCanvasAgg(fig)
     axes = fig.subplots(1, 2)
     colors = ("tab:red", "tab:blue", "tab:green", "tab:purple")
-    for ax, (name, label) in zip(axes, PLOT_METRICS):
+    for ax, (name, label) in zip(axes, plot_metrics_for(results[0][1])):
         for (lab, r), c in zip(results, colors):
             x = r.values
             rel = 100 * r.relative(name)  # (values, roads)

@@ -220,14 +220,31 @@ def end_stops_dict(vehicle):
     return {"travel_m": float(es.travel), "stiffness_n_per_m": float(k)}
 
 
+# The controllers whose gains --preview-params reads (the half car's: a per-corner Preview
+# law, or the coupled law's K_state / K_road file, as `jaxsus tune` writes them).
+PREVIEW_PARAMS_FOR = ("preview", "wheelbase", "coupled")
+
+
+def _preview_params(args):
+    import jaxsus as js
+
+    path = getattr(args, "preview_params", None)
+    if not path:
+        return None
+    if args.controller == "coupled":
+        return js.CoupledPreview.from_json(path)
+    return js.Preview.from_json(path)
+
+
 def model_from_args(args):
     """The `Model` the model options describe (default vehicle)."""
     import jaxsus as js
 
     if args.vic_params and args.controller != "vic":
         raise JaxsusError("--vic-params only applies to --controller vic")
-    if getattr(args, "preview_params", None) and args.controller != "preview":
-        raise JaxsusError("--preview-params only applies to --controller preview")
+    if getattr(args, "preview_params", None) and args.controller not in PREVIEW_PARAMS_FOR:
+        raise JaxsusError("--preview-params only applies to --controller "
+                          + ", ".join(PREVIEW_PARAMS_FOR))
     if getattr(args, "mlp_params", None) and args.controller != "mlp":
         raise JaxsusError("--mlp-params only applies to --controller mlp")
     vehicle = vehicle_from_args(args)
@@ -235,8 +252,7 @@ def model_from_args(args):
     controller = make_controller(
         args.controller, vehicle, lqr_weights=args.lqr_weights, skyhook_c=args.skyhook_c,
         vic=js.VIC.from_json(args.vic_params) if args.vic_params else None,
-        preview=js.Preview.from_json(args.preview_params)
-        if getattr(args, "preview_params", None) else None, dt=args.dt,
+        preview=_preview_params(args), dt=args.dt,
         mlp=js.MLP.from_json(args.mlp_params) if getattr(args, "mlp_params", None) else None)
     return js.Model(vehicle=vehicle, terrain=terrain, controller=controller, dt=args.dt,
                     substeps=args.substeps, contact=args.contact,

@@ -14,6 +14,7 @@ from ._args import (
     add_dt,
     add_end_stops,
     add_soil,
+    add_vehicle,
     positive_float,
     positive_int,
     vehicle_from_args,
@@ -27,17 +28,20 @@ def run(args) -> int:
     from ..paper import compare_json, compare_table, plot_compare, run_compare
 
     soil = js.load_soil(args.soil)
+    vehicle = vehicle_from_args(args)  # a bad --vehicle fails before the folder is made
     check_writable_dir(args.out_dir, "--out-dir")  # now, not after the simulations
     t0 = time.perf_counter()
     res = run_compare(n_roads=args.n_roads, duration=args.duration, dt=args.dt, seed=args.seed,
                       soil=soil, actuator=actuator_from_args(args),
-                      vehicle=vehicle_from_args(args), progress=True)
+                      vehicle=vehicle, progress=True)
     print(compare_table(res))
     jpath = ensure_parent(os.path.join(args.out_dir, "compare.json"))
     with open(jpath, "w") as fh:
         json.dump(compare_json(res), fh, indent=1)
     print(f"\nwrote {jpath}")
-    if not args.no_plot:
+    if args.vehicle != "quarter":
+        print("no figure for the half car (compare.png plots the quarter car's signals)")
+    elif not args.no_plot:
         print(f"wrote {plot_compare(res, os.path.join(args.out_dir, 'compare.png'))}")
     print(f"done in {time.perf_counter() - t0:.1f} s")
     return 0
@@ -54,6 +58,7 @@ def register(sub) -> None:
     add_soil(c)
     add_actuator_options(c)
     add_end_stops(c)
+    add_vehicle(c, speed=False)  # the comparison's speed: the library's default
     c.add_argument("--out-dir", default=DEFAULT_OUT_DIR,
                    help=f"folder for compare.json and compare.png (default {DEFAULT_OUT_DIR}; "
                         "created if missing)")

@@ -9,7 +9,7 @@ import time
 
 from .._batches import DEFAULT_BATCH_SIZE
 from .._io import check_writable_dir, ensure_parent
-from .._metrics import METRIC_NAMES, METRIC_UNITS, RANGE_METRICS
+from .._metrics import RANGE_METRICS
 from .._model import TERRAINS
 from ..controllers import CONTROLLERS
 from ..montecarlo import (
@@ -24,7 +24,9 @@ from ._args import (
     add_controller_options,
     add_dt,
     add_soil,
+    add_vehicle,
     describe_devices,
+    metric_unit,
     positive_float,
     positive_int,
     vehicle_from_args,
@@ -51,8 +53,11 @@ def shown_metrics(rows, relative: bool = False) -> list[str]:
     nothing)."""
     def nonzero(k):
         return any(r["mean"][k] not in (0.0, None) for r in rows)
-    return [k for k in METRIC_NAMES
-            if k not in RANGE_METRICS or (not relative and nonzero(k))]
+
+    def base(k):  # the half car's NAME_front, NAME_rear
+        return k.removesuffix("_front").removesuffix("_rear")
+    return [k for k in rows[0]["mean"]
+            if base(k) not in RANGE_METRICS or (not relative and nonzero(k))]
 
 
 def _table(rows, cell, units: bool) -> list[str]:
@@ -60,7 +65,7 @@ def _table(rows, cell, units: bool) -> list[str]:
     row of the metrics' units under the names (not for the dimensionless ratios)."""
     names = shown_metrics(rows, relative=not units)
     head = [["class", "v", "terrain", "controller", "roads", *names],
-            ["", "[m/s]", "", "", "", *((f"[{METRIC_UNITS[k]}]" if units else "")
+            ["", "[m/s]", "", "", "", *((f"[{metric_unit(k)}]" if units else "")
                                        for k in names)]]
     body = [[r["class"], f"{r['speed']:g}", r["terrain"], r["controller"], str(r["n_roads"]),
              *(cell(r, k) for k in names)] for r in rows]
@@ -73,7 +78,8 @@ def format_table(res) -> str:
     metric, then the relative-to-passive values."""
     cfg = res.config
     return "\n".join(
-        [f"Monte Carlo: {cfg['n_roads']} roads x {cfg['duration_s']:g} s (dt {cfg['dt_s']:g} s, "
+        ([cfg["vehicle"]] if cfg.get("vehicle", "quarter") != "quarter" else [])
+        + [f"Monte Carlo: {cfg['n_roads']} roads x {cfg['duration_s']:g} s (dt {cfg['dt_s']:g} s, "
          f"seed {cfg['seed']}, soil {cfg['soil']}); the same roads for every class, speed, "
          "terrain and controller", "", "mean +- half the 95 % interval of the mean"]
         + _table(res.rows, _cell, True)
@@ -151,6 +157,7 @@ def register(sub) -> None:
                         "as the reference of the relative metrics")
     add_soil(m)
     add_controller_options(m)
+    add_vehicle(m, speed=False)  # the half car runs at each of --speeds
     m.add_argument("--n-roads", type=positive_int("--n-roads"), default=DEFAULT_N_ROADS,
                    help=f"road realisations per combination (default {DEFAULT_N_ROADS})")
     m.add_argument("--duration", type=positive_float("--duration"), default=DEFAULT_DURATION,

@@ -14,6 +14,7 @@ from .._road import DEFAULT_ROAD_CLASS, DEFAULT_SPEED
 from .._validate import JaxsusError
 from ._args import (
     add_model_options,
+    add_vehicle,
     describe_devices,
     model_from_args,
     number,
@@ -41,24 +42,29 @@ def _values(args) -> np.ndarray:
     return np.linspace(lo, hi, args.n)
 
 
-def _roads(args, dt: float):
+def _roads(args, dt: float, extra: int = 0):
+    """The roads (`extra` more samples each: the half car's front wheel runs N_L ahead) and
+    where they came from."""
     import jaxsus as js
 
-    given = [_FLAG[k] for k in _ROAD_GEN if getattr(args, k) is not None]
+    # the half car's --speed is its own too (a road file is sampled at dx = speed dt)
+    given = [_FLAG[k] for k in _ROAD_GEN if getattr(args, k) is not None
+             and not (k == "speed" and args.vehicle != "quarter")]
     if args.road is not None:
         if given:
             raise JaxsusError(f"--road takes its roads from the file: drop {', '.join(given)}")
         return js.load_roads(args.road), f"roads from {args.road}"
     o = {k: _ROAD_GEN[k] if getattr(args, k) is None else getattr(args, k) for k in _ROAD_GEN}
     road = js.iso_road(o["road_class"], o["speed"])
-    roads = js.generate_roads(o["seed"], road, o["n_roads"], js.n_steps_for(o["duration"], dt),
-                              dt)
+    roads = js.generate_roads(o["seed"], road, o["n_roads"],
+                              js.n_steps_for(o["duration"], dt) + extra, dt)
     return roads, (f"ISO {o['road_class'].upper()} at {o['speed']:g} m/s, seed {o['seed']}")
 
 
 def _table(res) -> str:
-    from ..sweep import PLOT_METRICS
+    from ..sweep import plot_metrics_for
 
+    PLOT_METRICS = plot_metrics_for(res)
     head = f"{res.param + ' [' + res.unit + ']':>22}"
     cols = []
     for name, _ in PLOT_METRICS:
@@ -67,13 +73,15 @@ def _table(res) -> str:
     # the model's range (docs/model.md section 14): its fractions only where non-zero
     shown = [k for k in ("liftoff_fraction", "end_stop_fraction")
              if np.any(np.nan_to_num(res.metrics[k]) != 0)]
+    grad = np.any(np.isfinite(res.gradient[PLOT_METRICS[0][0]]))
     cols += [f"{k + ' %':>20}" for k in shown]
     lines = [head + "".join(cols)]
     for i, v in enumerate(res.values):
         row = f"{v:>22.6g}"
         for name, _ in PLOT_METRICS:
             row += f"{100 * res.relative(name)[i].mean():>14.2f}"
-            row += f"{100 * res.relative_gradient(name)[i].mean():>20.4g}"
+            row += (f"{100 * res.relative_gradient(name)[i].mean():>20.4g}" if grad
+                    else f"{'-':>20}")
         for k in shown:  # absolute: a share of the periods, not a ratio to passive
             row += f"{100 * np.mean(res.metrics[k][i]):>20.2f}"
         lines.append(row)
@@ -86,7 +94,11 @@ def run(args) -> int:
     model = model_from_args(args)
     check_param(model, args.param, fixed=args.fixed_impedance)  # before generating roads
     values = _values(args)
-    roads, where = _roads(args, float(model.dt))
+    extra = model.vehicle.delay_steps
+    if args.param == "vehicle.L":  # the longest wheelbase's delay
+        extra = max([extra] + [int(round(v / (model.vehicle.speed * float(model.dt))))
+                               for v in values])
+    roads, where = _roads(args, float(model.dt), extra)
     check_writable_dir(args.out)  # now, not after the sweep
     stem = "sweep_" + args.param.replace(".", "_")
     t0 = time.perf_counter()
@@ -107,9 +119,14 @@ def run(args) -> int:
         mode = " (fixed impedance)" if args.fixed_impedance else ""
         terrain = f"soft ({model.terrain.name})" if args.terrain == "soft" else "rigid"
         n_roads, n_steps = np.shape(roads)
+        n_steps = res.info["n_steps"]  # periods (the half car's front runs N_L ahead)
         print(f"{args.controller}{mode} on {terrain} ground, {where}: {values.size} value(s) "
               f"x {n_roads} road(s) x {n_steps * float(model.dt):g} s, {elapsed:.1f} s wall on "
               f"{describe_devices()}")
+        if "vehicle" in res.info:
+            print(res.info["vehicle"])
+        if "derivative" in res.info:
+            print(f"derivative: {res.info['derivative']}")
         print("mean over roads, % of passive; d/dp in % per " + res.unit)
         print(_table(res))
     print(f"wrote {jpath}", file=log)
@@ -134,11 +151,13 @@ def register(sub) -> None:
                    help=f"s per road (default {DEFAULT_DURATION:g})")
     s.add_argument("--seed", type=int, help="(default 0)")
     add_model_options(s, controller_default="vic")
+    add_vehicle(s, speed=False)  # the half car's speed: --speed (the generated roads')
     s.add_argument("--fixed-impedance", action="store_true",
                    help="VIC adaptation gains alpha, beta, gamma, lambda, epsilon = 0 "
                         "(constant K_d, M_d, C_d: the paper's Figs 7-9)")
     s.add_argument("--param", required=True, metavar="NAME",
-                   help="parameter to sweep: " + ", ".join(SWEEP_PARAMS))
+                   help="parameter to sweep: " + ", ".join(SWEEP_PARAMS) + " (vehicle.m_s "
+                        "the quarter car's; vehicle.M, I_y, l_f, l_r, L the half car's)")
     g = s.add_mutually_exclusive_group(required=True)
     g.add_argument("--values", type=number("--values", lo=-np.inf), nargs="+", metavar="V",
                    help="values, SI units")

@@ -10,16 +10,16 @@ import time
 import numpy as np
 
 from .._io import ensure_parent
-from .._metrics import METRIC_NAMES
 from .._road import DEFAULT_ROAD_CLASS, DEFAULT_SPEED
 from .._stats import mean_ci
 from ..controllers import PAPER_WEIGHTS, make_controller
 from ..controllers.mlp import DEFAULT_DECIMATION, DEFAULT_DEPTH, DEFAULT_FORCE_SCALE, DEFAULT_WIDTH
 from ..tuning.loss import CONSTRAINT_METHODS, CONSTRAINTS as CONSTRAINT_NAMES
-from ..tuning.loss import DEFAULT_MARGIN_SE, DEFAULT_RATTLE
+from ..tuning.loss import DEFAULT_MARGIN_SE, DEFAULT_RATTLE, HALF_CAR_WEIGHTS
+from ..controllers import HALF_CAR_ONLY
 from ._args import (actuator_from_args, add_actuator_options, add_dt, add_end_stops, add_soil,
-                    end_stops_dict, nonnegative_float, number, positive_float, positive_int,
-                    vehicle_from_args)
+                    add_vehicle, end_stops_dict, flatten_corners, is_half, nonnegative_float,
+                    number, positive_float, positive_int, vehicle_from_args)
 
 DEFAULT_OUT = os.path.join("jaxsus_out", "tune")
 METHOD_WORDS = {"lagrangian": "augmented Lagrangian", "penalty": "fixed penalty"}
@@ -29,9 +29,11 @@ TRAIN_DURATION = HELDOUT_DURATION  # s: peaks trained on shorter roads do not ge
 
 def _summary(metrics: dict, passive: dict) -> dict:
     """Mean and 95 % (Student-t) confidence interval of the mean over roads, absolute and
-    relative."""
+    relative (the half car's per-corner metrics as NAME_front and NAME_rear)."""
     out = {}
-    for k in METRIC_NAMES:
+    peak = float(np.max(metrics["peak_susp_defl"]))
+    metrics, passive = flatten_corners(metrics), flatten_corners(passive)
+    for k in metrics:
         v = np.asarray(metrics[k], np.float64)
         mean, lo, hi = mean_ci(v)
         out[k] = {"mean": mean, "ci95": [lo, hi]}
@@ -40,7 +42,7 @@ def _summary(metrics: dict, passive: dict) -> dict:
             mean, lo, hi = mean_ci(v / p)
             out[k]["relative_to_passive"] = mean
             out[k]["relative_ci95"] = [lo, hi]
-    out["max_peak_susp_defl_m"] = float(np.max(metrics["peak_susp_defl"]))
+    out["max_peak_susp_defl_m"] = peak  # over the roads (and the half car's corners)
     return out
 
 
@@ -53,6 +55,10 @@ def _plot(history, path):
     ax = fig.subplots()
     steps = [h["step"] for h in history]
     ax.plot(steps, [h["loss"] for h in history], label="loss (with penalties)")
+    for k, label in (("rel_rms_acc_cg", "RMS heave acc. at the CoM / passive"),
+                     ("rel_rms_acc_pitch", "RMS pitch acc. / passive")):
+        if k in history[0]:  # the half car's body terms
+            ax.plot(steps, [h[k] for h in history], label=label)
     if "rel_rms_body_acc" in history[0]:  # the relative objective
         ax.plot(steps, [h["rel_rms_body_acc"] for h in history], label="RMS body acc. / passive")
         ax.plot(steps, [h["rel_rms_tire_defl"] for h in history],
@@ -75,6 +81,11 @@ def _start(args, vehicle, design_w):
     from ..controllers.preview import horizon_steps
 
     c = args.controller
+    if c in HALF_CAR_ONLY and not is_half(vehicle):
+        raise js.JaxsusError(f"--controller {c} needs --vehicle half (its rear corner previews "
+                             "the road the front wheel has met)")
+    if is_half(vehicle) and c not in ("vic", "skyhook"):
+        return _start_half(args, vehicle, design_w)
     if c == "vic":
         if args.init in ("lqr", "preview-lqr"):
             raise js.JaxsusError(f"--init {args.init} applies to --controller preview, linear "
@@ -125,10 +136,86 @@ def _start(args, vehicle, design_w):
     return start, design
 
 
+def _start_half(args, hc, design_w):
+    """The half car's start and its analytic law (or None): `--controller linear` the
+    per-corner LQR's gains (no preview); `preview` per corner, the front's from a sensor of
+    --preview-horizon, the rear's over the wheelbase and that horizon; `wheelbase` the same
+    without a sensor (the rear previews the road between the axles only); `coupled` the
+    coupled law (`half_car_preview_lqr`) with the front sensor of --preview-horizon."""
+    import jaxsus as js
+    from ..controllers.preview import horizon_steps
+
+    c = args.controller
+    if c == "mlp":
+        raise js.JaxsusError("--controller mlp does not run on the half car; tune vic, linear, "
+                             "preview, wheelbase, coupled or skyhook with --vehicle half")
+    n_l, dt = hc.delay_steps, args.dt
+    n_f = 0 if c in ("linear", "wheelbase") else horizon_steps(
+        args.preview_horizon, dt, name="--preview-horizon")
+    if c == "coupled":
+        design = js.half_car_preview_lqr(hc, *design_w, front_horizon=n_f * dt).controller()
+        if args.init in (None, "lqr"):  # the coupled LQR without preview, road gains as it
+            lqr = js.half_car_preview_lqr(hc, *design_w, wheelbase=False).controller()
+            Kr = np.zeros((2, n_l + n_f))
+            Kr[:, :lqr.preview_steps] = np.asarray(lqr.K_road)
+            return js.CoupledPreview(K_state=lqr.K_state, K_road=Kr, dt=dt), design
+        if args.init == "preview-lqr":
+            return design, design
+        start = js.CoupledPreview.from_json(args.init)
+        if start.preview_steps != n_l + n_f:
+            raise js.JaxsusError(f"--init {args.init} reads {start.preview_steps} road samples; "
+                                 f"the wheelbase N_L = {n_l} and --preview-horizon "
+                                 f"{args.preview_horizon:g} s need {n_l + n_f}")
+        return start, design
+    n_rear = 0 if c == "linear" else n_l + n_f
+    design = (None if c == "linear" else
+              js.wheelbase_preview(hc, *design_w, horizon=n_rear * dt, front_horizon=n_f * dt))
+    if args.init in (None, "lqr"):  # the per-corner LQR, every preview gain 0
+        start = js.Preview(K=js.LQR.design(hc, *design_w).K, K_preview=np.zeros((n_rear, 2)),
+                           dt=dt)
+    elif args.init == "preview-lqr":
+        if design is None:
+            raise js.JaxsusError("--init preview-lqr applies to --controller preview, "
+                                 "wheelbase or coupled; linear starts from lqr")
+        start = design
+    else:
+        start = js.Preview.from_json(args.init)
+        if start.preview_steps != n_rear or np.ndim(start.K_preview) != 2:
+            raise js.JaxsusError(f"--init {args.init} must be a per-corner law (K 4 x 2, "
+                                 f"K_preview {n_rear} x 2) for --controller {c}, got "
+                                 f"{np.shape(start.K_preview)} preview gains")
+    return start, design
+
+
+def _half_space(args, model):
+    """The half car's tuning space: `default_space` (the VIC's corners or --shared-gains),
+    a per-corner preview law's with each corner's window (the front's sensor, the rear's
+    wheelbase plus sensor)."""
+    from ..controllers.preview import horizon_steps
+    from ..tuning import PreviewSpace, default_space
+
+    c = args.controller
+    if c in ("linear", "preview", "wheelbase"):
+        n_l = model.vehicle.delay_steps
+        n_f = 0 if c in ("linear", "wheelbase") else horizon_steps(args.preview_horizon, args.dt)
+        steps = (0, 0) if c == "linear" else (n_f, n_l + n_f)
+        return PreviewSpace.for_preview(model.controller, corner_steps=steps)
+    return default_space(model, fixed_impedance=args.fixed_impedance, shared=args.shared_gains)
+
+
 def _describe_space(args, start, space) -> str:
     c = args.controller
     if c == "vic":
+        if getattr(space, "corners", 1) == 2:
+            return ", ".join(space.keys) + " per corner (front, rear)"
         return ", ".join(space.keys)
+    if c == "coupled":
+        return (f"the coupled law's 2 x 8 state gains and 2 x {start.preview_steps} road "
+                "gains")
+    if isinstance(getattr(space, "corner_steps", None), tuple):
+        f, r = space.corner_steps
+        return (f"K per corner (4 x 2) and {f} front, {r} rear preview samples"
+                + (f" ({r - f} of the rear's over the wheelbase)" if r else ""))
     if c == "skyhook":
         return f"c_sky in [{space.lo[0]:g}, {space.hi[0]:g}] N s/m"
     ahead = (f" and {start.preview_steps} preview samples over {start.horizon_s:g} s"
@@ -142,11 +229,14 @@ def _describe_space(args, start, space) -> str:
 
 
 def _constraint_values(summary: dict) -> dict:
-    """What `Objective.constraint_report` reads, from one controller's held-out summary."""
+    """What `Objective.constraint_report` reads, from one controller's held-out summary (the
+    half car's: the worse corner's)."""
+    def keys(k):
+        return [x for x in (k, f"{k}_front", f"{k}_rear") if x in summary]
     return {"max_peak_susp_defl_m": summary["max_peak_susp_defl_m"],
-            "rel_rms_tire_defl": summary["rms_tire_defl"].get("relative_to_passive",
-                                                              float("nan")),
-            "mean_abs_power_w": summary["mean_abs_power"]["mean"]}
+            "rel_rms_tire_defl": max(summary[k].get("relative_to_passive", float("nan"))
+                                     for k in keys("rms_tire_defl")),
+            "mean_abs_power_w": max(summary[k]["mean"] for k in keys("mean_abs_power"))}
 
 
 def run(args) -> int:
@@ -156,10 +246,29 @@ def run(args) -> int:
     from ..tuning import (LQObjective, Objective, cma_es, default_space,
                           heldout_roads, random_search, tune)
 
-    if len(args.weights) not in (4, 5):
+    half = args.vehicle != "quarter"
+    if half and len(args.speeds) != 1:
+        raise js.JaxsusError(f"--vehicle half tunes at one speed (its wheelbase delay N_L = "
+                             f"round(L / (v dt)) depends on it): give one --speeds value, got "
+                             f"{len(args.speeds)}")
+    if not half:
+        for flag, v in (("--body-weights", args.body_weights),
+                        ("--shared-gains", args.shared_gains or None)):
+            if v is not None:
+                raise js.JaxsusError(f"{flag} applies to --vehicle half only")
+    if half and args.shared_gains and args.controller != "vic":
+        raise js.JaxsusError("--shared-gains applies to --controller vic only (the VIC's one "
+                             "gain set for both corners)")
+    weights = args.weights
+    if weights is None:  # the half car's default: its body comfort terms only
+        weights = [0.0, 0.0, 0.0, 0.0] if half else [1.0, 0.0, 0.0, 0.0]
+    if len(weights) not in (4, 5):
         raise js.JaxsusError(f"--weights takes 4 or 5 numbers (ACC DEFL TIRE POWER [WK]), got "
-                             f"{len(args.weights)}")
-    w_acc, w_defl, w_tire, w_power, w_wk = (list(args.weights) + [0.0])[:5]
+                             f"{len(weights)}")
+    w_acc, w_defl, w_tire, w_power, w_wk = (list(weights) + [0.0])[:5]
+    w_cg, w_pitch = ((args.body_weights or [HALF_CAR_WEIGHTS["w_cg"],
+                                            HALF_CAR_WEIGHTS["w_pitch"]]) if half
+                     else (0.0, 0.0))
     if args.objective == "lq":
         if args.lq_weights is None:
             raise js.JaxsusError("--objective lq needs --lq-weights Q1 Q2 Q3 (s^4/m^2, 1/m^2, "
@@ -168,8 +277,10 @@ def run(args) -> int:
     else:
         objective = Objective(w_acc=w_acc, w_defl=w_defl, w_tire=w_tire, w_power=w_power,
                               w_wk=w_wk, rattle=args.rattle, power_budget=args.power_budget,
-                              constraints=args.constraints, margin_se=args.constraint_margin)
+                              constraints=args.constraints, margin_se=args.constraint_margin,
+                              w_cg=w_cg, w_pitch=w_pitch)
     roads = tuple(js.iso_road(c, v) for c in args.classes for v in args.speeds)
+    args.speed = args.speeds[0]  # the half car's (its wheelbase delay)
     vehicle = vehicle_from_args(args)
     terrain = js.Rigid() if args.terrain == "rigid" else js.load_soil(args.soil)
     design_w = tuple(args.lq_weights) if args.lq_weights else PAPER_WEIGHTS
@@ -178,7 +289,8 @@ def run(args) -> int:
     vic, design = _start(args, vehicle, design_w)
     model = js.Model(vehicle=vehicle, terrain=terrain, controller=vic, dt=args.dt,
                      actuator=actuator_from_args(args))
-    space = default_space(model, fixed_impedance=args.fixed_impedance)
+    space = (_half_space(args, model) if half else
+             default_space(model, fixed_impedance=args.fixed_impedance))
     space_keys = _describe_space(args, vic, space)
     n_steps = js.n_steps_for(args.duration, args.dt)
     ck = os.path.join(args.out, "checkpoint.npz")
@@ -200,7 +312,10 @@ def run(args) -> int:
                   time_budget=args.time_budget)
     unit = {"gradient": "steps", "cma-es": "generations", "random": "rounds"}[args.method]
     what = {"vic": "VIC", "preview": "preview law", "linear": "linear state feedback",
-            "skyhook": "skyhook", "mlp": "MLP policy"}[args.controller]
+            "skyhook": "skyhook", "mlp": "MLP policy", "wheelbase": "wheelbase preview law",
+            "coupled": "coupled half-car law"}[args.controller]
+    if half:
+        what = f"half car ({vehicle.describe()}), {what}"
     print(f"jaxsus tune ({args.method}): {what} ("
           f"{'fixed impedance: ' if args.fixed_impedance else ''}{space_keys}), "
           f"{args.objective} objective, on {args.terrain} ground"
@@ -245,6 +360,13 @@ def run(args) -> int:
         controllers = {"passive": make_controller("passive"),
                        "lqr_paper": make_controller("lqr", vehicle),
                        "skyhook_start": vic, "skyhook_tuned": res.vic}
+    elif half:
+        controllers = {"passive": make_controller("passive"),
+                       "lqr": make_controller("lqr", vehicle, lqr_weights=design_w)}
+        if design is not None:
+            controllers[f"{'coupled' if c == 'coupled' else c}_lq"] = design
+        prefix = "preview" if c == "linear" else c
+        controllers.update({f"{prefix}_start": vic, f"{prefix}_tuned": res.vic})
     else:
         controllers = {"passive": make_controller("passive"),
                        "lqr": make_controller("lqr", vehicle, lqr_weights=design_w)}
@@ -271,7 +393,10 @@ def run(args) -> int:
                            "method": args.method, "steps": args.steps, "lr": args.lr,
                            "popsize": args.popsize, "seed": args.seed,
                            "train_road_seconds": res.history[-1]["road_s"],
-                           "weights": args.weights, "rattle_m": args.rattle,
+                           "weights": weights, "rattle_m": args.rattle,
+                           "vehicle": vehicle.describe() if half else "quarter",
+                           "body_weights": [w_cg, w_pitch] if half else None,
+                           "shared_gains": bool(args.shared_gains),
                            "power_budget_w": args.power_budget,
                            "fixed_impedance": args.fixed_impedance,
                            "actuator": model.actuator.to_dict(),
@@ -280,7 +405,8 @@ def run(args) -> int:
                            "heldout_duration_s": args.heldout_duration,
                            "train_wall_s": train_s}, "scenarios": []}
     for i, road in enumerate(roads):
-        held = heldout_roads(args.seed, road, args.n_heldout, n_held, args.dt, scenario=i)
+        held = heldout_roads(args.seed, road, args.n_heldout, n_held + vehicle.delay_steps,
+                             args.dt, scenario=i)  # n_held periods (the half car's front ahead)
         ms = {name: js.simulate(eqx.tree_at(lambda m: m.controller, model, c),
                                 held).metrics.as_dict() for name, c in controllers.items()}
         summaries = {name: _summary(m, ms["passive"]) for name, m in ms.items()}
@@ -302,9 +428,12 @@ def run(args) -> int:
     for sc in report["scenarios"]:
         print(f"\nheld-out: {args.n_heldout} roads x {args.heldout_duration:g} s, ISO "
               f"{sc['road_class']} at {sc['speed_m_s']:g} m/s (mean [95 % CI of the mean])")
-        print(f"{'controller':<13}{'RMS acc/passive':>24}{'RMS tire/passive':>24}"
-              f"{'RMS defl/passive':>24}{'power W':>18}{'max peak mm':>13}")
-        for name, s in sc["controllers"].items():
+        if half:
+            _print_half(sc)
+        else:
+            print(f"{'controller':<13}{'RMS acc/passive':>24}{'RMS tire/passive':>24}"
+                  f"{'RMS defl/passive':>24}{'power W':>18}{'max peak mm':>13}")
+        for name, s in ({} if half else sc["controllers"]).items():
             def cell(k, s=s):
                 if "relative_to_passive" not in s[k]:
                     return f"{'-':>24}"
@@ -329,11 +458,35 @@ def run(args) -> int:
                      else f"VIOLATED (by {-100 * v['margin']:.1f} % of the bound)"))
     use = {"vic": "--vic-params FILE", "preview": "--preview-params FILE",
            "linear": "--controller preview --preview-params FILE", "mlp": "--mlp-params FILE",
+           "wheelbase": "--controller wheelbase --preview-params FILE",
+           "coupled": "--controller coupled --preview-params FILE",
            "skyhook": f"--skyhook-c {float(getattr(res.vic, 'c_sky', 0.0)):.6g}"}[c]
+    if half:
+        use = f"--vehicle {args.vehicle} --speed {args.speed:g} {use}"
     print(f"\ntrained in {train_s:.1f} s ({res.history[-1]['road_s']:,.0f} training "
           f"road-seconds simulated, {len(res.history)} {unit}); wrote {args.out}/{tuned_name} "
           f"(use it with {use}), history.csv, loss.png, heldout.json")
     return 0
+
+
+def _print_half(sc) -> None:
+    """The half car's held-out table: heave and pitch at the centre of mass, each corner's
+    tire deflection, power and peak deflection."""
+    def cell(s, k):
+        if k not in s or "relative_to_passive" not in s[k]:
+            return f"{'-':>22}"
+        lo, hi = s[k]["relative_ci95"]
+        return f"{100 * s[k]['relative_to_passive']:>8.1f} % [{100 * lo:.1f}, {100 * hi:.1f}]"
+
+    print(f"{'controller':<17}{'heave acc/passive':>22}{'pitch acc/passive':>22}"
+          f"{'tire F/passive':>22}{'tire R/passive':>22}{'power F+R W':>13}{'peak F/R mm':>14}")
+    for name, s in sc["controllers"].items():
+        p = s["mean_abs_power_front"]["mean"] + s["mean_abs_power_rear"]["mean"]
+        print(f"{name:<17}{cell(s, 'rms_acc_cg')}{cell(s, 'rms_acc_pitch')}"
+              f"{cell(s, 'rms_tire_defl_front')}{cell(s, 'rms_tire_defl_rear')}{p:>13.1f}"
+              f"{1e3 * s['peak_susp_defl_front']['mean']:>7.1f}/"
+              f"{1e3 * s['peak_susp_defl_rear']['mean']:.1f}"
+              + (f"   LQ cost {s['lq_cost']:.4f}" if "lq_cost" in s else ""))
 
 
 def register(sub) -> None:
@@ -370,11 +523,22 @@ def register(sub) -> None:
                    help=f"rattle space, m: the largest training peak within it (default "
                         f"{DEFAULT_RATTLE:g})")
     t.add_argument("--weights", type=nonnegative_float("--weights"), nargs="+",
-                   default=[1.0, 0.0, 0.0, 0.0],
+                   default=None,
                    metavar="W", help="loss weights ACC DEFL TIRE POWER [WK]: relative RMS "
                    "body acceleration, suspension and tire deflection, power / 100 W, and "
                    "optionally the relative ISO 2631 Wk-weighted RMS acceleration (default "
-                   "comfort only: 1 0 0 0)")
+                   "comfort only: 1 0 0 0; the half car: 0 0 0 0, averaged over its corners, "
+                   "with --body-weights)")
+    add_vehicle(t, speed=False)
+    t.add_argument("--body-weights", type=nonnegative_float("--body-weights"), nargs=2,
+                   metavar=("CG", "PITCH"), default=None,
+                   help="the half car's loss weights on its relative RMS heave acceleration "
+                        "at the centre of mass (rms_acc_cg) and relative RMS pitch "
+                        "acceleration (rms_acc_pitch) (default {:g} {:g}; docs/tuning.md)"
+                        .format(HALF_CAR_WEIGHTS["w_cg"], HALF_CAR_WEIGHTS["w_pitch"]))
+    t.add_argument("--shared-gains", action="store_true",
+                   help="the half car's VIC: one gain set for both corners (default: each "
+                        "corner its own)")
     t.add_argument("--power-budget", type=positive_float("--power-budget"), default=None,
                    help="mean |power| budget, W (default none)")
     t.add_argument("--fixed-impedance", action="store_true",
@@ -385,13 +549,17 @@ def register(sub) -> None:
                    help="the VIC's position reference: absolute (the paper's x_e = z_s - "
                         "z_s0) or tracked (z_ref a low pass of the wheel, its corner f_ref "
                         "tuned too); default the --init file's, else absolute")
-    t.add_argument("--controller", choices=["vic", "preview", "linear", "skyhook", "mlp"],
+    t.add_argument("--controller", choices=["vic", "preview", "linear", "skyhook", "mlp",
+                                            "wheelbase", "coupled"],
                    default="vic",
                    help="what to tune: the VIC (default), the linear preview law (its 4 "
                         "state gains and one gain per road sample ahead), linear state "
                         "feedback (the 4 gains u = -K x, started from the LQR; written as a "
                         "preview parameter file with no preview gains), skyhook (c_sky) or "
-                        "an MLP policy (every weight; see --mlp-*)")
+                        "an MLP policy (every weight; see --mlp-*); with --vehicle half "
+                        "each law per corner (not mlp), and the half car's own: wheelbase (the "
+                        "rear corner previews the road between the axles, no sensor) and "
+                        "coupled (the coupled half-car law, 2 x 8 state and 2 x n road gains)")
     t.add_argument("--preview-horizon", type=nonnegative_float("--preview-horizon"),
                    default=0.2, metavar="SECONDS",
                    help="preview horizon of --controller preview and mlp, s (a whole number "

@@ -36,8 +36,9 @@ def make_controller(name: str, vehicle=None, *, vic: VIC | None = None,
     and that sensor's 0.2 s: `wheelbase_preview`). The half car's own: "wheelbase" the
     per-corner LQ laws, the rear's previewing the road between the axles (no sensor);
     "coupled" the coupled half-car LQ law with that wheelbase preview
-    (`half_car_preview_lqr`); "mlp" the given `mlp` policy (required: a tuned one, e.g.
-    `MLP.from_json`)."""
+    (`half_car_preview_lqr`); for either a given `preview` law (a `Preview`, or a
+    `CoupledPreview` for "coupled") replaces the design; "mlp" the given `mlp` policy
+    (required: a tuned one, e.g. `MLP.from_json`)."""
     if name not in CONTROLLERS:
         raise JaxsusError(f"controller must be one of {list(CONTROLLERS)}, got {name!r}")
     half = vehicle is not None and vehicle.n_corners > 1
@@ -45,8 +46,12 @@ def make_controller(name: str, vehicle=None, *, vic: VIC | None = None,
         raise JaxsusError(f"controller {name!r} needs the half car (--vehicle half): its rear "
                           "corner previews the road the front wheel has met")
     if name == "wheelbase":
+        if isinstance(preview, Preview):  # a tuned per-corner law
+            return preview
         return wheelbase_preview(vehicle, *lqr_weights)
     if name == "coupled":
+        if isinstance(preview, CoupledPreview):  # a tuned coupled law
+            return preview
         return half_car_preview_lqr(vehicle, *lqr_weights).controller()
     if name == "preview" and half and preview is None:
         return wheelbase_preview(vehicle, *lqr_weights,

@@ -175,6 +175,29 @@ class CoupledPreview(AbstractMemorylessController):
         return {"K_state": np.asarray(self.K_state).tolist(),
                 "K_road": np.asarray(self.K_road).tolist(), "dt": self.dt}
 
+    @classmethod
+    def from_dict(cls, d: dict, *, source: str = "coupled law parameters") -> "CoupledPreview":
+        """The law of a JSON object with keys K_state (2 x 8), K_road (2 x n) and dt (s), as
+        `to_dict` (and `CoupledPreviewDesign.to_dict`) write it."""
+        if not isinstance(d, dict) or not {"K_state", "K_road", "dt"} <= set(d):
+            raise JaxsusError(f"{source}: expected a JSON object with keys K_state, K_road, dt")
+        try:
+            Ks = np.asarray(d["K_state"], dtype=float)
+            Kr = np.asarray(d["K_road"], dtype=float)
+            dt = float(d["dt"])
+        except (TypeError, ValueError):
+            raise JaxsusError(f"{source}: K_state, K_road and dt must be numbers") from None
+        if not (math.isfinite(dt) and dt > 0):
+            raise JaxsusError(f"{source}: dt must be > 0 s, got {d['dt']}")
+        return cls(K_state=Ks, K_road=Kr, dt=dt)
+
+    @classmethod
+    def from_json(cls, path: str) -> "CoupledPreview":
+        """`from_dict` of the JSON file `path`."""
+        from .._validate import read_json
+
+        return cls.from_dict(read_json(path, "coupled law parameter file"), source=path)
+
 
 class CoupledPreviewDesign(eqx.Module):
     """The coupled half-car LQ law of `half_car_preview_lqr` (SI units).

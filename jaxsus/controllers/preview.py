@@ -148,10 +148,14 @@ class Preview(AbstractController):
             dt = float(d["dt"])
         except (TypeError, ValueError):
             raise JaxsusError(f"{source}: K, K_preview and dt must be numbers") from None
-        if K.shape != (4,):
-            raise JaxsusError(f"{source}: K must hold 4 numbers, got shape {K.shape}")
-        if Kp.ndim != 1:
-            raise JaxsusError(f"{source}: K_preview must be a list of numbers")
+        if K.shape not in ((4,), (4, 2)):
+            raise JaxsusError(f"{source}: K must hold 4 numbers (or 4 rows [front, rear], the "
+                              f"half car's), got shape {K.shape}")
+        if Kp.ndim != 1 and not (Kp.ndim == 2 and Kp.shape[1] == 2) and Kp.size:
+            raise JaxsusError(f"{source}: K_preview must be a list of numbers (or of [front, "
+                              "rear] pairs, the half car's)")
+        if K.ndim == 2 and Kp.ndim == 1 and Kp.size == 0:
+            Kp = np.zeros((0, 2))
         if not (math.isfinite(dt) and dt > 0):
             raise JaxsusError(f"{source}: dt must be > 0 s, got {d['dt']}")
         if d.get("horizon_s") is not None:

@@ -178,9 +178,10 @@ class VIC(AbstractController):
                 raise JaxsusError(f"{source}: {key} must be a number"
                                   + (" pair [lo, hi]" if key.endswith("_range") else "")) from None
             want = (2,) if key.endswith("_range") else ()
-            if arr.shape != want:
+            # the half car's per-corner VIC: one number per corner [front, rear]
+            if arr.shape != want and (want or arr.shape != (2,)):
                 raise JaxsusError(f"{source}: {key} must be "
-                                  + ("[lo, hi]" if want else "a single number")
+                                  + ("[lo, hi]" if want else "a number or [front, rear]")
                                   + f" ({VIC_UNITS[key]}), got {val!r}")
             kwargs[VIC_KEYS[key]] = arr
         return cls(**kwargs)

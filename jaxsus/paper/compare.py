@@ -24,7 +24,9 @@ from ..vehicles import Vehicle
 from .._road import DEFAULT_ROAD_CLASS, DEFAULT_SPEED, generate_roads, iso_road, n_steps_for
 from .._simulate import simulate
 from .._soil import DEFAULT_SOIL, Rigid, get_soil
+from .._validate import JaxsusError
 from ..controllers import LQR, VIC, Passive
+from ..vehicles.half_car import CORNERS
 from .numbers import PAPER_MEAN_POWER_W, PAPER_PEAK_SUSP_DEFL_BOUND_M, PAPER_RELATIVE_TO_PASSIVE
 
 CONTROLLER_ORDER = ("passive", "lqr", "vic")
@@ -43,23 +45,37 @@ def run_compare(*, n_roads: int = DEFAULT_N_ROADS, duration: float = DEFAULT_DUR
     """Run the comparison. Returns a dict of per-road metrics, trajectories of road 0, and t.
 
     `actuator` (default the ideal `Actuator()`) is the same for every controller.
+    `vehicle` may be a `HalfCar` (at `speed`): its roads hold N_L more samples, the LQR is
+    each corner's, the VIC per corner, and its per-corner metrics are NAME_front and
+    NAME_rear in `metrics`.
 
     Keys: `metrics[terrain][controller]` -> dict of arrays `(n_roads,)`;
     `traj[terrain][controller]` -> `Observation` of road 0 (numpy arrays `(n_steps,)`);
     `t` (s); `config`. Memory: one road's time history per model, whatever `n_roads`.
     """
     vehicle = Vehicle() if vehicle is None else vehicle
+    half = vehicle.n_corners > 1
+    if half and vehicle.speed != float(speed):
+        raise JaxsusError(f"the half car runs at {vehicle.speed:g} m/s (its wheelbase delay); "
+                          f"the comparison's roads are at {float(speed):g} m/s: build "
+                          f"HalfCar(speed={float(speed):g})")
     soil = get_soil(DEFAULT_SOIL) if soil is None else soil
     vic = VIC() if vic is None else vic
     actuator = Actuator() if actuator is None else actuator
     n_steps = n_steps_for(duration, dt)
-    roads = generate_roads(seed, iso_road(road_class, speed), n_roads, n_steps, dt)
+    # the half car's front wheel runs N_L samples ahead: n_steps periods need N_L more
+    roads = generate_roads(seed, iso_road(road_class, speed), n_roads,
+                           n_steps + vehicle.delay_steps, dt)
     controllers = {"passive": Passive(), "lqr": LQR.design(vehicle), "vic": vic}
     out = {"metrics": {}, "traj": {}, "config": dict(
         n_roads=n_roads, duration_s=duration, dt_s=dt, seed=seed, road_class=road_class,
         speed_m_s=speed, soil=soil.name, lqr_K=np.asarray(controllers["lqr"].K).tolist(),
-        k_t=float(vehicle.tire.k_t), W_s=float(vehicle.static_load),
+        k_t=np.asarray(vehicle.tire.k_t, np.float64).tolist(),
+        W_s=np.asarray(vehicle.static_load, np.float64).tolist(),
         actuator=actuator.to_dict())}
+    if half:
+        out["config"]["vehicle"] = vehicle.describe()
+    raw = {}
     jobs = [(t, c) for t in ("rigid", "soft") for c in CONTROLLER_ORDER]
     for i, (terr, name) in enumerate(jobs, 1):
         if progress:
@@ -75,13 +91,39 @@ def run_compare(*, n_roads: int = DEFAULT_N_ROADS, duration: float = DEFAULT_DUR
             res = simulate(model, roads, range_warning=False)
             traj = jax.tree.map(np.asarray, simulate(model, roads[0], trajectory=True,
                                                      range_warning=False).trajectory)
-        out["metrics"].setdefault(terr, {})[name] = res.metrics.as_dict()
+        raw[terr, name] = res.metrics.as_dict()
+        # the half car's per-corner metrics as NAME_front, NAME_rear
+        out["metrics"].setdefault(terr, {})[name] = _flat(raw[terr, name])
         out["traj"].setdefault(terr, {})[name] = traj
         out["t"] = np.asarray(res.t)
     # the model's range: one warning for all six runs together
-    warn_if_out_of_range({k: np.concatenate([out["metrics"][t][c][k] for t, c in jobs])
+    warn_if_out_of_range({k: np.concatenate([raw[t, c][k] for t, c in jobs])
                           for k in RANGE_METRICS}, vehicle, what="road run")
     return out
+
+
+def _flat(metrics: dict) -> dict:
+    """Per-road metrics with the half car's corner axis as NAME_front and NAME_rear."""
+    out = {}
+    for k, v in metrics.items():
+        v = np.asarray(v)
+        if v.ndim == 2:
+            out.update({f"{k}_{c}": v[:, i] for i, c in enumerate(CORNERS)})
+        else:
+            out[k] = v
+    return out
+
+
+def is_half(result: dict) -> bool:
+    """Whether `result` (of `run_compare`) is the half car's."""
+    return "vehicle" in result["config"]
+
+
+def _wk_keys(result: dict) -> tuple[str, ...]:
+    """The Wk-weighted channels: the quarter car's body, or each half-car corner's."""
+    if is_half(result):
+        return tuple(f"wk_rms_body_acc_{c}" for c in CORNERS)
+    return ("wk_rms_body_acc",)
 
 
 def _range_shown(by_controller: dict) -> tuple[str, ...]:
@@ -108,17 +150,70 @@ def comfort_summary(result: dict) -> list[tuple[str, str, dict]]:
     for terr in ("rigid", "soft"):
         by_c = result["metrics"][terr]
         for c in CONTROLLER_ORDER:
-            wk = np.asarray(by_c[c]["wk_rms_body_acc"])
-            rel = np.mean(wk / np.asarray(by_c["passive"]["wk_rms_body_acc"]))
-            rows.append((terr, c, {"wk_rms_body_acc": float(np.mean(wk)),
-                                   "vdv_body_acc": float(np.mean(by_c[c]["vdv_body_acc"])),
-                                   "relative_to_passive": float(rel),
-                                   "comfort_band": comfort_band(np.mean(wk))}))
+            for key in _wk_keys(result):  # the half car: a row per corner (terrain, "vic front")
+                suffix = key.removeprefix("wk_rms_body_acc")
+                wk = np.asarray(by_c[c][key])
+                rel = np.mean(wk / np.asarray(by_c["passive"][key]))
+                rows.append((terr, c + suffix.replace("_", " "), {
+                    "wk_rms_body_acc": float(np.mean(wk)),
+                    "vdv_body_acc": float(np.mean(by_c[c]["vdv_body_acc" + suffix])),
+                    "relative_to_passive": float(rel),
+                    "comfort_band": comfort_band(np.mean(wk))}))
     return rows
+
+
+def _half_table(result: dict) -> str:
+    """The half car's tables: every metric (per corner: NAME_front, NAME_rear) as mean +- sd
+    over roads per terrain, then the soft-ground ratios to passive of its body's heave and
+    pitch and each corner's deflections, and the corners' ISO 2631-1 Wk comfort."""
+    from .._metrics import ALL_METRIC_UNITS
+
+    n = result["config"]["n_roads"]
+    lines = [result["config"]["vehicle"],
+             Actuator(**result["config"].get("actuator", {})).describe()]
+    for terr in ("rigid", "soft"):
+        m = result["metrics"][terr]
+        names = list(m["passive"])
+        w = max(len(k) for k in names) + 1
+        lines.append(f"\n{terr.upper()} ground: mean over {n} roads (+- standard deviation)")
+        lines.append(f"{'metric':<{w}}{'unit':<9}" + "".join(f"{c:>22}" for c in CONTROLLER_ORDER))
+        for k in names:
+            base = k.removesuffix("_front").removesuffix("_rear")
+            if base in RANGE_METRICS and not any(np.any(np.asarray(m[c][k]) != 0)
+                                                 for c in CONTROLLER_ORDER):
+                continue  # 0 everywhere: inside the model's range
+            row = f"{k:<{w}}{ALL_METRIC_UNITS[base]:<9}"
+            for c in CONTROLLER_ORDER:
+                row += f"{np.mean(m[c][k]):>13.4g} +-{np.std(m[c][k]):<7.2g}"
+            lines.append(row)
+    lines.append("\nratios to passive on the same roads (mean of per-road ratios)")
+    keys = ("rms_acc_cg", "rms_acc_pitch", "rms_susp_defl_front", "rms_susp_defl_rear",
+            "rms_tire_defl_front", "rms_tire_defl_rear")
+    lines.append(f"{'terrain':<8}{'metric':<22}" + "".join(f"{c:>10}" for c in ("lqr", "vic")))
+    for terr in ("rigid", "soft"):
+        m = result["metrics"][terr]
+        for k in keys:
+            lines.append(f"{terr:<8}{k:<22}" + "".join(
+                f"{100 * np.mean(m[c][k] / m['passive'][k]):>9.1f}%" for c in ("lqr", "vic")))
+    lines.append(f"\nRIDE COMFORT per ISO 2631-1: each corner's vertical body acceleration "
+                 f"weighted by Wk, mean over {n} roads (rms_acc_pitch is unweighted: "
+                 "docs/comfort.md)")
+    lines.append(f"{'terrain':<8}{'controller':<14}{'Wk RMS':>10}{'VDV':>13}{'vs passive':>12}"
+                 "  comfort band")
+    for terr, c, cs in comfort_summary(result):
+        rel = "" if c.startswith("passive") else f"{100 * cs['relative_to_passive']:.1f}%"
+        lines.append(f"{terr:<8}{c:<14}{cs['wk_rms_body_acc']:>10.3f}"
+                     f"{cs['vdv_body_acc']:>13.3f}{rel:>12}  {cs['comfort_band']}")
+    lines.append("The LQR is each corner's quarter-car design; the VIC runs per corner with "
+                 "its corner's sprung mass (docs/model.md, the half car). The paper's numbers "
+                 "are the quarter car's: not shown here.")
+    return "\n".join(lines)
 
 
 def compare_table(result: dict) -> str:
     """Plain-text tables: absolute metrics (mean +- sd over roads) and ratios to passive."""
+    if is_half(result):
+        return _half_table(result)
     n = result["config"]["n_roads"]
     lines = [Actuator(**result["config"].get("actuator", {})).describe()]
     w = max(16, max(len(k) for k in METRIC_NAMES) + 1)  # the metric name column
@@ -189,8 +284,10 @@ def compare_json(result: dict) -> dict:
             c: {k: float(np.mean(d[k] / by_c["passive"][k])) for k in d
                 if np.all(by_c["passive"][k] > 0)}
             for c, d in by_c.items() if c != "passive"}
-        out["peak_susp_defl"][terr] = {c: peak_summary(d["peak_susp_defl"])
-                                       for c, d in by_c.items()}
+        out["peak_susp_defl"][terr] = {
+            c: ({k.removeprefix("peak_susp_defl_"): peak_summary(d[k]) for k in d
+                 if k.startswith("peak_susp_defl_")} if is_half(result)
+                else peak_summary(d["peak_susp_defl"])) for c, d in by_c.items()}
     out["comfort"] = {"note": "ISO 2631-1 (docs/model.md section 9): means over roads of the "
                       "Wk-weighted RMS (m/s^2) and VDV (m/s^1.75); comfort_band is the "
                       "standard's reaction to the mean Wk RMS (indicative for a quarter car)",

@@ -11,7 +11,10 @@ Lagrangian). Both are thin layers over
     objective(simulate(model_with(space.to_vic(u, vic)), roads).metrics, passive_metrics)
 
 and `jax.grad` of it is the tuning gradient (`tune`: Adam, fresh roads per step,
-held-out roads from a separate key, checkpoints). `random_search` and `cma_es`
+held-out roads from a separate key, checkpoints). The half car (`HalfCar`) tunes the
+same way: per-corner VIC, preview and skyhook laws, the coupled law (`CoupledSpace`),
+with `half_car_objective` (heave and pitch, per-corner constraints) as its default
+loss. `random_search` and `cma_es`
 minimise the same loss without gradients, in the same budget unit (controller
 road-seconds simulated for training).
 """
@@ -22,20 +25,24 @@ from .loss import (
     DEFAULT_MARGIN_SE as DEFAULT_MARGIN_SE,
     DEFAULT_PENALTY as DEFAULT_PENALTY,
     DEFAULT_RATTLE as DEFAULT_RATTLE,
+    HALF_CAR_WEIGHTS as HALF_CAR_WEIGHTS,
     POWER_REF_W as POWER_REF_W,
     LQObjective as LQObjective,
     Objective as Objective,
+    half_car_objective as half_car_objective,
 )
 from .optimise import (
     HeldOut as HeldOut,
     TuneResult as TuneResult,
     batched_terms as batched_terms,
+    default_objective as default_objective,
     heldout_roads as heldout_roads,
     train_roads as train_roads,
     tune as tune,
 )
 from .space import (
     BASE_KEYS as BASE_KEYS,
+    CoupledSpace as CoupledSpace,
     GAIN_BOUNDS as GAIN_BOUNDS,
     GAIN_KEYS as GAIN_KEYS,
     MLPSpace as MLPSpace,

@@ -37,7 +37,7 @@ from .._progress import Progress
 from .._validate import JaxsusError
 from .loss import CONSTRAINTS, Objective
 from .optimise import (HeldOut, TuneResult, _check_counts, _scenarios, batched_terms,
-                       check_time_budget, finish, train_roads)
+                       check_time_budget, default_objective, finish, train_roads)
 from .space import SkyhookSpace, VICSpace, default_space
 
 RANDOM_TAG = 2  # numpy stream of random search's candidates (training roads use fold_in tags)
@@ -46,10 +46,10 @@ CMA_DIAGONAL_ABOVE = 500  # parameters: beyond this CMA-ES adapts a diagonal cov
 
 
 def _setup(model, road, space, objective):
-    scenarios = _scenarios(road)
+    scenarios = _scenarios(road, model)
     if space is None:
         space = default_space(model)
-    return scenarios, space, Objective() if objective is None else objective
+    return scenarios, space, default_objective(model) if objective is None else objective
 
 
 def _rank_key(objective, terms):
@@ -64,8 +64,10 @@ def _rank_key(objective, terms):
     return np.where(np.isfinite(loss), key, np.inf)
 
 
-def _roads(seed, k, scenarios, n_roads, n_steps, dt):
-    return tuple(train_roads(seed, k, r, n_roads, n_steps, dt, i) for i, r in enumerate(scenarios))
+def _roads(seed, k, scenarios, n_roads, n_steps, dt, delay=0):
+    # the half car's front wheel runs `delay` samples ahead: n_steps periods need as many more
+    return tuple(train_roads(seed, k, r, n_roads, n_steps + delay, dt, i)
+                 for i, r in enumerate(scenarios))
 
 
 class _Log:
@@ -121,7 +123,7 @@ def random_search(model: Model, road, *, space: VICSpace | None = None,
                   batch=(batch, 1), heldout_every=(heldout_every, 0))
     dt = float(model.dt)
     f = batched_terms(space, objective, model)
-    roads = _roads(seed, 0, scenarios, n_roads, n_steps, dt)
+    roads = _roads(seed, 0, scenarios, n_roads, n_steps, dt, model.vehicle.delay_steps)
     per_eval = len(scenarios) * n_roads * n_steps * dt
     held = (HeldOut(model, scenarios, space, objective, seed, *heldout)
             if heldout is not None else None)
@@ -208,7 +210,7 @@ def cma_es(model: Model, road, *, space: VICSpace | None = None,
         for g in range(generations):
             U = np.asarray(es.ask())
             terms = f(jnp.asarray(U), _roads(seed, 0 if fixed_roads else g, scenarios, n_roads,
-                                             n_steps, dt), lam)
+                                             n_steps, dt, model.vehicle.delay_steps), lam)
             loss = np.asarray(terms["loss"])
             es.tell(list(U), list(np.where(np.isfinite(loss), loss, NAN_LOSS)))
             mean_terms = {k: float(np.mean(v)) for k, v in terms.items()}

@@ -17,6 +17,15 @@ is scaled by `POWER_REF_W`). The constraints, each as a relative value g <= 0:
   so the margin shrinks as the batch grows): g = J_tire + z SE(J_tire) - 1;
 - optional power budget: P <= `power_budget` W, with the same margin.
 
+On the half car (metrics with a trailing corner axis, front and rear) every constraint
+holds per corner: the rattle peak is the largest over roads and both corners, and the
+road-holding and power constraints are each corner's (its mean over the roads plus its
+margin), g the worse corner's (one multiplier per constraint, on the corner that binds).
+The J_x terms average over the roads and both corners, and two more weights read the
+body's own comfort metrics: `w_cg` the relative RMS heave acceleration at the centre of
+mass (`rms_acc_cg`), `w_pitch` the relative RMS pitch acceleration (`rms_acc_pitch`);
+`half_car_objective` gives the half car's defaults (docs/tuning.md).
+
 They enter by an augmented Lagrangian (Powell-Hestenes-Rockafellar form for
 inequalities) with multipliers lambda >= 0 and penalty mu:
 
@@ -48,14 +57,27 @@ DEFAULT_DUAL_STEP = 20.0  # lambda per unit of g and step: a tenth of the classi
 # because each step measures g on fresh (noisy) roads
 CONSTRAINTS = ("rattle", "road_holding", "power")  # the multipliers' order
 CONSTRAINT_METHODS = ("lagrangian", "penalty")
+CORNER_NAMES = ("front", "rear")  # the half car's corners, in its metrics' order
+# The half car's default loss weights (docs/tuning.md): the body's heave at the centre of
+# mass and its pitch, each relative to passive, equally; the corners' constraints.
+HALF_CAR_WEIGHTS = {"w_acc": 0.0, "w_cg": 1.0, "w_pitch": 1.0}
+
+
+def half_car_objective(**kwargs) -> "Objective":
+    """The half car's default `Objective`: `HALF_CAR_WEIGHTS` (w_cg = w_pitch = 1, w_acc = 0:
+    the relative RMS heave acceleration at the centre of mass plus the relative RMS pitch
+    acceleration), the constraints per corner; `kwargs` override any field."""
+    return Objective(**{**HALF_CAR_WEIGHTS, **kwargs})
 
 
 class Objective(eqx.Module):
     """Weights and constraints of the tuning loss (static configuration, SI units).
 
-    **Fields:** `w_acc`, `w_defl`, `w_tire`, `w_power`, `w_wk` (>= 0, not all 0; default
-    comfort only: 1, 0, 0, 0, 0; `w_wk` weighs the relative Wk-weighted RMS body acceleration
-    of ISO 2631-1); `rattle` m (> 0, default 0.075); `road_holding` (keep J_tire <= 1,
+    **Fields:** `w_acc`, `w_defl`, `w_tire`, `w_power`, `w_wk`, `w_cg`, `w_pitch` (>= 0, not
+    all 0; default comfort only: 1, 0, 0, 0, 0, 0, 0; `w_wk` weighs the relative Wk-weighted
+    RMS body acceleration of ISO 2631-1; `w_cg` and `w_pitch`, the half car's only, its
+    relative RMS heave acceleration at the centre of mass and RMS pitch acceleration);
+    `rattle` m (> 0, default 0.075); `road_holding` (keep J_tire <= 1,
     default True); `power_budget` W (> 0) or None; `penalty` mu (> 0); `constraints`
     "lagrangian" (multipliers updated by the tuner, default) or "penalty" (the fixed
     quadratic penalty); `margin_se` z (>= 0, default 2): the mean constraints are held
@@ -74,10 +96,15 @@ class Objective(eqx.Module):
     constraints: str = eqx.field(static=True, default="lagrangian")
     margin_se: float = eqx.field(static=True, default=DEFAULT_MARGIN_SE)
     dual_step: float = eqx.field(static=True, default=DEFAULT_DUAL_STEP)
+    # the half car's body comfort (relative RMS heave at the CoM and pitch acceleration)
+    w_cg: float = eqx.field(static=True, default=0.0)
+    w_pitch: float = eqx.field(static=True, default=0.0)
 
     def __check_init__(self):
-        ws = (self.w_acc, self.w_defl, self.w_tire, self.w_power, self.w_wk)
-        for name, w in zip(("w_acc", "w_defl", "w_tire", "w_power", "w_wk"), ws):
+        ws = (self.w_acc, self.w_defl, self.w_tire, self.w_power, self.w_wk, self.w_cg,
+              self.w_pitch)
+        for name, w in zip(("w_acc", "w_defl", "w_tire", "w_power", "w_wk", "w_cg",
+                            "w_pitch"), ws):
             if not (math.isfinite(w) and w >= 0):
                 raise JaxsusError(f"tuning weight {name} must be a finite number >= 0, got {w}")
         if not any(w > 0 for w in ws):
@@ -103,10 +130,12 @@ class Objective(eqx.Module):
         `metrics=`. The Wk-weighted one only when `w_wk` > 0: its filter is the costly part
         of a run (leaving it out makes tuning 1.2-1.4 x faster on CPU)."""
         wk = ("wk_rms_body_acc",) if self.w_wk else ()
+        body = tuple(k for k, w in (("rms_acc_cg", self.w_cg), ("rms_acc_pitch", self.w_pitch))
+                     if w)  # the half car's
         rel = ("rms_body_acc", "rms_susp_defl", "rms_tire_defl")
         # the range fractions are reported (history), never optimised: no gradient flows
         return (rel + ("peak_susp_defl", "mean_abs_power", "liftoff_fraction",
-                       "end_stop_fraction") + wk, rel + wk)
+                       "end_stop_fraction") + wk + body, rel + wk + body)
 
     def terms(self, metrics: Metrics, passive: Metrics, multipliers=None) -> dict:
         """Every term of the loss (dimensionless) and the quantities behind the constraints,
@@ -134,11 +163,29 @@ class Objective(eqx.Module):
         peak = jnp.max(metrics.peak_susp_defl)
         z = self.margin_se
         tire_ratio = metrics.rms_tire_defl / passive.rms_tire_defl
-        g = {"rattle": peak / self.rattle - 1.0,
-             "road_holding": J["tire"] + (z * se(tire_ratio) if z else 0.0) - 1.0,
-             "power": ((power + (z * se(metrics.mean_abs_power) if z else 0.0))
-                       / self.power_budget - 1.0) if self.power_budget is not None
-             else 0.0 * power}
+        corners = jnp.ndim(tire_ratio) == 2  # the half car: (roads, corners)
+        per_corner = {}
+        if corners:  # each corner's constraint; g the worse corner's
+            def worst(x):  # per corner: mean over the roads plus z standard errors
+                return jnp.max(jnp.stack([jnp.mean(x[:, c]) + (z * se(x[:, c]) if z else 0.0)
+                                          for c in range(x.shape[1])]))
+            g_tire = worst(tire_ratio) - 1.0
+            g_power = (worst(metrics.mean_abs_power) / self.power_budget - 1.0
+                       if self.power_budget is not None else 0.0 * power)
+            for c, name in enumerate(CORNER_NAMES):
+                per_corner[f"rel_rms_tire_defl_{name}"] = jnp.mean(tire_ratio[:, c])
+                per_corner[f"max_peak_susp_defl_m_{name}"] = jnp.max(
+                    metrics.peak_susp_defl[:, c])
+                per_corner[f"mean_abs_power_w_{name}"] = jnp.mean(metrics.mean_abs_power[:, c])
+            per_corner["worst_rel_rms_tire_defl"] = jnp.max(jnp.mean(tire_ratio, axis=0))
+            per_corner["worst_mean_abs_power_w"] = jnp.max(
+                jnp.mean(metrics.mean_abs_power, axis=0))
+        else:
+            g_tire = J["tire"] + (z * se(tire_ratio) if z else 0.0) - 1.0
+            g_power = ((power + (z * se(metrics.mean_abs_power) if z else 0.0))
+                       / self.power_budget - 1.0) if self.power_budget is not None \
+                else 0.0 * power
+        g = {"rattle": peak / self.rattle - 1.0, "road_holding": g_tire, "power": g_power}
         active = dict(zip(CONSTRAINTS, self.active()))
         lam = (jnp.zeros(len(CONSTRAINTS), power.dtype) if multipliers is None
                else jnp.asarray(multipliers, power.dtype))
@@ -156,11 +203,22 @@ class Objective(eqx.Module):
             if not has_wk:
                 raise JaxsusError("w_wk > 0 needs wk_rms_body_acc in both runs' metrics")
             objective = objective + self.w_wk * J["wk"]
+        for k, w in (("rms_acc_cg", self.w_cg), ("rms_acc_pitch", self.w_pitch)):
+            if w:  # static, as w_wk
+                if getattr(metrics, k) is None or getattr(passive, k) is None:
+                    raise JaxsusError(f"w_{k.removeprefix('rms_acc_')} > 0 needs {k} in both "
+                                      "runs' metrics (a half car's run)")
+                J[k] = rel(k)
+                objective = objective + w * J[k]
         out = {"loss": objective + pen_rattle + pen_tire + pen_power, "objective": objective,
                "rel_rms_body_acc": J["acc"], "rel_rms_susp_defl": J["defl"],
                "rel_rms_tire_defl": J["tire"]}
         if has_wk:
             out["rel_wk_rms_body_acc"] = J["wk"]
+        for k in ("rms_acc_cg", "rms_acc_pitch"):
+            if k in J:
+                out[f"rel_{k}"] = J[k]
+        out.update(per_corner)
         # the model's range (docs/model.md section 14), where the run computed it: a rattle
         # constraint judged on a run whose wheel keeps leaving the ground is not physics
         for k in ("liftoff_fraction", "end_stop_fraction"):
@@ -199,13 +257,18 @@ class Objective(eqx.Module):
     def constraint_report(self, values: dict) -> dict:
         """Each imposed constraint's value against its bound (no margin: the constraint as
         stated), from `values` with keys `max_peak_susp_defl_m` (m), `rel_rms_tire_defl`
-        (mean ratio to passive) and `mean_abs_power_w` (W), e.g. the held-out terms.
+        (mean ratio to passive) and `mean_abs_power_w` (W), e.g. the held-out terms (for
+        the half car `worst_rel_rms_tire_defl` and `worst_mean_abs_power_w`, the worse
+        corner's, take their place where present).
         Returns {name: {"value", "bound", "unit", "holds", "margin"}}, margin the
         fraction of the bound to spare (negative: violated by that much)."""
+        # the half car's: the worse corner's (`worst_*`, where `terms` gave them)
         rows = {"rattle": (values["max_peak_susp_defl_m"], self.rattle, "m"),
-                "road_holding": (values["rel_rms_tire_defl"], 1.0, "RMS tire deflection / "
-                                 "passive"),
-                "power": (values["mean_abs_power_w"], self.power_budget, "W")}
+                "road_holding": (values.get("worst_rel_rms_tire_defl",
+                                            values["rel_rms_tire_defl"]), 1.0,
+                                 "RMS tire deflection / passive"),
+                "power": (values.get("worst_mean_abs_power_w", values["mean_abs_power_w"]),
+                          self.power_budget, "W")}
         return {c: {"value": float(rows[c][0]), "bound": float(rows[c][1]), "unit": rows[c][2],
                     "holds": bool(float(rows[c][0]) <= float(rows[c][1])),
                     "margin": float(1.0 - float(rows[c][0]) / float(rows[c][1]))}

@@ -32,7 +32,7 @@ from .._simulate import simulate
 from .._validate import JaxsusError
 from ..controllers import VIC, Passive, Preview
 from ..controllers._base import AbstractController
-from .loss import CONSTRAINTS, Objective
+from .loss import CONSTRAINTS, Objective, half_car_objective
 from .space import VICSpace, default_space
 
 TRAIN_TAG, HELDOUT_TAG = 0, 1  # fold_in tags: training and held-out keys never meet
@@ -243,7 +243,8 @@ class HeldOut:
     def __init__(self, model: Model, scenarios, space: VICSpace, objective: Objective,
                  seed: int, n_roads: int, n_steps: int):
         dt = float(model.dt)
-        self.roads = tuple(heldout_roads(seed, r, n_roads, n_steps, dt, i)
+        n_samples = n_steps + model.vehicle.delay_steps  # n_steps periods (the half car too)
+        self.roads = tuple(heldout_roads(seed, r, n_roads, n_samples, dt, i)
                            for i, r in enumerate(scenarios))
         self.road_seconds = len(scenarios) * n_roads * n_steps * dt
         self._f = batched_terms(space, objective, model)
@@ -253,11 +254,26 @@ class HeldOut:
         return {k: float(v[0]) for k, v in terms.items()}
 
 
-def _scenarios(road) -> tuple[Road, ...]:
+def _scenarios(road, model=None) -> tuple[Road, ...]:
     scenarios = tuple(road) if isinstance(road, (tuple, list)) else (road,)
     if not scenarios or not all(isinstance(r, Road) for r in scenarios):
         raise JaxsusError("road must be a Road or a non-empty tuple of Roads")
+    veh = None if model is None else model.vehicle
+    if veh is not None and veh.n_corners > 1:
+        bad = sorted({float(r.speed) for r in scenarios if float(r.speed) != veh.speed})
+        if bad:  # the profile is sampled at dx = v dt and the wheelbase delay is L / (v dt)
+            raise JaxsusError(f"the half car runs at {veh.speed:g} m/s (its wheelbase delay "
+                              f"N_L = {veh.delay_steps} samples); every road must be at that "
+                              f"speed, got {', '.join(f'{v:g}' for v in bad)} m/s (tune one "
+                              "HalfCar(speed=...) per speed)")
     return scenarios
+
+
+def default_objective(model: Model) -> Objective:
+    """The default loss for `model`: comfort only, `Objective()` (relative RMS body
+    acceleration) for the quarter car; `half_car_objective()` (relative heave at the
+    centre of mass plus relative pitch, per-corner constraints) for the half car."""
+    return half_car_objective() if model.vehicle.n_corners > 1 else Objective()
 
 
 def _check_counts(**counts) -> None:
@@ -312,6 +328,14 @@ def tune(model: Model, road: Road | tuple[Road, ...], *, space: VICSpace | None 
     `road` may be a tuple of `Road`s (several classes or speeds): one gain set is trained
     on all of them, the loss averaged over the scenarios.
 
+    `model.vehicle` may be a `HalfCar`: the controller is then a VIC (each corner its own
+    gains, or with `default_space(model, shared=True)` one set for both), a per-corner
+    `Preview` law (`wheelbase_preview`; no preview: the per-corner linear feedback), a
+    `CoupledPreview` or a `Skyhook`; every road must be at the car's own speed, each
+    training road holds `n_steps` + N_L samples (so `n_steps` periods are simulated), and
+    the default objective is `half_car_objective()` (heave and pitch, constraints per
+    corner).
+
     **Arguments:** `space` (default `VICSpace.for_vic`), `objective` (default comfort only,
     rattle 0.075 m, road holding); `n_roads` x `n_steps` training roads per step at
     `model.dt`; `steps` updates; `lr` the peak learning rate (Adam with global-norm
@@ -335,7 +359,7 @@ def tune(model: Model, road: Road | tuple[Road, ...], *, space: VICSpace | None 
     **Returns:** `TuneResult` (the tuned controller, its vector `u`, the per-step history,
     the multipliers; with `heldout`, the final held-out terms and constraint report).
     """
-    scenarios = _scenarios(road)
+    scenarios = _scenarios(road, model)
     if space is None:
         space = default_space(model)
     _check_counts(n_roads=(n_roads, 1), n_steps=(n_steps, 2), steps=(steps, 1),
@@ -343,7 +367,7 @@ def tune(model: Model, road: Road | tuple[Road, ...], *, space: VICSpace | None 
     if not (np.isfinite(lr) and lr > 0):
         raise JaxsusError(f"lr must be > 0, got {lr}")
     check_time_budget(time_budget)
-    objective = Objective() if objective is None else objective
+    objective = default_objective(model) if objective is None else objective
     schedule = optax.cosine_decay_schedule(lr, steps, alpha=0.1)  # the history's lr column
     lr_steps = (jnp.asarray(float(lr)), jnp.asarray(float(steps)))  # arrays: no recompile
     u = jnp.asarray(space.from_controller(model.controller))
@@ -368,13 +392,14 @@ def tune(model: Model, road: Road | tuple[Road, ...], *, space: VICSpace | None 
     held = (HeldOut(model, scenarios, space, objective, seed, *heldout)
             if heldout is not None else None)
     per_step = len(scenarios) * n_roads * n_steps * dt  # controller road-seconds
+    n_samples = n_steps + model.vehicle.delay_steps  # the half car's front runs N_L ahead
     bar = Progress(steps, "tune", "steps", enabled=progress, start=start, every_s=5.0)
     t0, held_s = time.perf_counter(), 0.0
     last = steps if stop_after is None else min(steps, start + int(stop_after))
     try:
         for k in range(start, last):
-            roads = tuple(train_roads(seed, 0 if fixed_roads else k, r, n_roads, n_steps, dt, i)
-                          for i, r in enumerate(scenarios))
+            roads = tuple(train_roads(seed, 0 if fixed_roads else k, r, n_roads, n_samples, dt,
+                                      i) for i, r in enumerate(scenarios))
             lam_used = np.asarray(lam)
             u, opt_state, lam, terms = _update(u, opt_state, lam, roads, *lr_steps, model, space,
                                                objective)

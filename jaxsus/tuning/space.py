@@ -43,20 +43,41 @@ class VICSpace(eqx.Module):
 
     **Fields:**
     - `keys`: tuned keys (JSON names, e.g. "M_base", "lambda").
-    - `lo`, `hi`: their bounds, SI, tuples of floats.
+    - `lo`, `hi`: their bounds, SI, tuples of floats (one per key; with `corners` = 2, one
+      per key and corner, key-major: key 0 front, key 0 rear, key 1 front, ...).
+    - `corners`: 1 (default: every field one number, the quarter car's, or shared by the
+      half car's corners) or 2 (the half car, each corner its own gains: every tuned
+      field an array (front, rear)).
     """
 
     keys: tuple[str, ...] = eqx.field(static=True)
     lo: tuple[float, ...] = eqx.field(static=True)
     hi: tuple[float, ...] = eqx.field(static=True)
+    corners: int = eqx.field(static=True, default=1)
+
+    def __check_init__(self):
+        if self.corners not in (1, 2):
+            raise JaxsusError(f"VICSpace.corners must be 1 or 2, got {self.corners!r}")
+        if not len(self.lo) == len(self.hi) == len(self.keys) * self.corners:
+            raise JaxsusError(f"VICSpace: lo and hi need {len(self.keys) * self.corners} "
+                              f"bounds ({len(self.keys)} keys x {self.corners} corner(s)), got "
+                              f"{len(self.lo)} and {len(self.hi)}")
 
     @classmethod
-    def for_vic(cls, vic: VIC, m_s: float, *, fixed_impedance: bool = False,
-                refs: bool = False) -> "VICSpace":
-        """The default space around `vic` for body mass `m_s` (kg): bases in the VIC's
-        ranges, gains in [0, GAIN_BOUNDS]; `fixed_impedance` tunes the bases only (the
-        gains are then set to 0 by `to_vic`); `refs` adds delta_ref and a_ref."""
-        M_lo, M_hi = (float(m_s), DEFAULT_M_MAX) if vic.M_range is None else (
+    def for_vic(cls, vic: VIC, m_s, *, fixed_impedance: bool = False,
+                refs: bool = False, corners: int = 1) -> "VICSpace":
+        """The default space around `vic` for body mass `m_s` (kg; the half car's: one per
+        corner): bases in the VIC's ranges, gains in [0, GAIN_BOUNDS]; `fixed_impedance`
+        tunes the bases only (the gains are then set to 0 by `to_vic`); `refs` adds
+        delta_ref and a_ref. `corners` 2: each of the half car's corners its own values
+        (M_base from that corner's m_s); 1 with several m_s: shared values, M_base from
+        the largest m_s (within every corner's range)."""
+        m_s = np.atleast_1d(np.asarray(m_s, np.float64))
+        if corners not in (1, 2) or (corners == 2 and m_s.size not in (1, 2)):
+            raise JaxsusError(f"corners must be 1 or 2 (one m_s or one per corner), got "
+                              f"{corners!r} with {m_s.size} m_s")
+        m_c = np.broadcast_to(m_s, (corners,)) if corners == 2 else np.array([m_s.max()])
+        M_lo, M_hi = (float(m_c.max()), DEFAULT_M_MAX) if vic.M_range is None else (
             float(vic.M_range[0]), float(vic.M_range[1]))
         bounds = {"M_base": (M_lo, M_hi),
                   "C_base": tuple(float(x) for x in np.asarray(vic.C_range)),
@@ -71,8 +92,13 @@ class VICSpace(eqx.Module):
             if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
                 raise JaxsusError(f"tuning bounds of {k} must be finite with lo < hi, got "
                                   f"[{lo:g}, {hi:g}] (set the VIC's range to a non-empty interval)")
-        return cls(keys=tuple(bounds), lo=tuple(b[0] for b in bounds.values()),
-                   hi=tuple(b[1] for b in bounds.values()))
+        lo = [b[0] for b in bounds.values()]
+        hi = [b[1] for b in bounds.values()]
+        if corners == 2:  # key-major: (key, corner)
+            lo = [float(m) if (k == "M_base" and vic.M_range is None) else v
+                  for k, v in zip(bounds, lo) for m in m_c]
+            hi = [v for v in hi for _ in range(2)]
+        return cls(keys=tuple(bounds), lo=tuple(lo), hi=tuple(hi), corners=corners)
 
     @property
     def fixed_impedance(self) -> bool:
@@ -80,18 +106,24 @@ class VICSpace(eqx.Module):
 
     @property
     def size(self) -> int:
-        return len(self.keys)
+        return len(self.keys) * self.corners
 
     def values(self, u) -> jax.Array:
-        """Field values (SI) for unconstrained `u` (shape `(size,)`): strictly inside the box."""
+        """Field values (SI) for unconstrained `u` (shape `(size,)`): strictly inside the box
+        (with 2 corners key-major: key 0 front, key 0 rear, ...)."""
         return _box_values(self.lo, self.hi, u)
 
     def to_vic(self, u, template: VIC) -> VIC:
         """`template` with the tuned fields set from `u` (and, for a fixed impedance, every
-        adaptation gain 0). Differentiable in `u`."""
+        adaptation gain 0; with 2 corners each tuned field an array (front, rear)).
+        Differentiable in `u`."""
         x = self.values(u)
         names = [_field(k) for k in self.keys]
-        vals = [x[i] for i in range(self.size)]
+        if self.corners == 1:
+            vals = [x[i] for i in range(self.size)]
+        else:
+            xs = x.reshape(len(self.keys), self.corners)
+            vals = [xs[i] for i in range(len(self.keys))]
         if self.fixed_impedance:
             names += [_field(k) for k in GAIN_KEYS]
             vals += [jnp.zeros((), x.dtype)] * len(GAIN_KEYS)
@@ -108,7 +140,17 @@ class VICSpace(eqx.Module):
     def from_vic(self, vic: VIC) -> np.ndarray:
         """The `u` whose `to_vic` reproduces `vic`'s tuned fields (values on or past a bound
         are moved just inside it)."""
-        return self.from_values([float(getattr(vic, _field(k))) for k in self.keys])
+        if self.corners == 1:
+            vals = []
+            for k in self.keys:
+                v = np.ravel(np.asarray(getattr(vic, _field(k)), np.float64))
+                if np.any(v != v[0]):
+                    raise JaxsusError(f"the VIC's {k} differs between corners; tune it with "
+                                      "one value per corner (VICSpace corners=2)")
+                vals.append(float(v[0]))
+            return self.from_values(vals)
+        return self.from_values(np.concatenate([np.broadcast_to(np.asarray(
+            getattr(vic, _field(k)), np.float64), (self.corners,)) for k in self.keys]))
 
     def from_values(self, x) -> np.ndarray:
         """The `u` whose `values` are `x` (SI, shape `(size,)`; values on or past a bound are
@@ -138,46 +180,131 @@ class PreviewSpace(eqx.Module):
     K = `scale_K` * u[:4] and K_j = `scale_preview` * u[4:] (SI): the scales make one
     unit of u a comparable change in every gain, so one learning rate serves them all
     (default: the start's own state gains, and 1000 N/m per preview sample).
+
+    On the half car (`corner_steps` set: the preview gains each corner may use, front and
+    rear) the law's K is (4, 2) and K_preview (n, 2): u holds the 8 state gains (K's
+    entries row-major, scaled by `scale_K`, 8 numbers) and then each corner's first
+    `corner_steps[c]` preview gains (front, then rear); the window's other entries stay 0
+    (a front corner without a sensor previews nothing; the rear's window is the road
+    between the axles and the front's sensor range).
     """
 
     n: int = eqx.field(static=True)
     scale_K: tuple[float, ...] = eqx.field(static=True)
     scale_preview: float = eqx.field(static=True, default=1000.0)
+    corner_steps: tuple[int, ...] | None = eqx.field(static=True, default=None)
 
     @classmethod
-    def for_preview(cls, ctrl: Preview, scale_K=None, scale_preview: float = 1000.0
-                    ) -> "PreviewSpace":
+    def for_preview(cls, ctrl: Preview, scale_K=None, scale_preview: float = 1000.0,
+                    corner_steps=None) -> "PreviewSpace":
         """The space of `ctrl`'s gains; `scale_K` default: |K| of `ctrl` itself (N/m, N s/m,
         N/m, N s/m; where an entry is 0, that of the paper-weight LQR), so the start is
-        u = +-1 there and a learning rate is a relative change of each gain."""
-        if scale_K is None:
-            from ..controllers import LQR
+        u = +-1 there and a learning rate is a relative change of each gain. A per-corner
+        law (the half car's: K (4, 2), K_preview (n, 2)) tunes each corner's first
+        `corner_steps` (front, rear) preview gains (default: each column up to its last
+        non-zero gain)."""
+        from ..controllers import LQR
 
-            own = np.abs(np.asarray(ctrl.K, np.float64))
-            scale_K = np.where(own > 0, own, np.abs(np.asarray(LQR.design().K, np.float64)))
-        scale_K = tuple(float(x) for x in np.asarray(scale_K, np.float64))
-        if len(scale_K) != 4 or not all(math.isfinite(x) and x > 0 for x in scale_K):
-            raise JaxsusError(f"scale_K must be 4 numbers > 0, got {scale_K}")
+        K = np.asarray(ctrl.K, np.float64)
+        Kp = np.asarray(ctrl.K_preview, np.float64)
+        half = K.ndim == 2 or Kp.ndim == 2
+        if half:
+            if K.ndim == 1:
+                K = np.stack([K, K], axis=-1)
+            if corner_steps is None:
+                cols = Kp if Kp.ndim == 2 else np.stack([Kp, Kp], axis=-1)
+                corner_steps = tuple(int(np.flatnonzero(cols[:, c]).max() + 1)
+                                     if np.any(cols[:, c]) else 0 for c in range(2))
+            corner_steps = tuple(int(x) for x in corner_steps)
+            n = int(Kp.shape[0])
+            if len(corner_steps) != 2 or not all(0 <= x <= n for x in corner_steps):
+                raise JaxsusError(f"corner_steps must be two counts in [0, {n}] (front, rear), "
+                                  f"got {corner_steps}")
+        if scale_K is None:
+            lqr = np.abs(np.asarray(LQR.design().K, np.float64))
+            own = np.abs(K)
+            scale_K = np.where(own > 0, own, lqr[:, None] if half else lqr)
+        scale_K = tuple(float(x) for x in np.ravel(np.asarray(scale_K, np.float64)))
+        want = 8 if half else 4
+        if len(scale_K) != want or not all(math.isfinite(x) and x > 0 for x in scale_K):
+            raise JaxsusError(f"scale_K must be {want} numbers > 0, got {scale_K}")
         if not (math.isfinite(scale_preview) and scale_preview > 0):
             raise JaxsusError(f"scale_preview must be > 0 N/m, got {scale_preview}")
-        return cls(n=ctrl.preview_steps, scale_K=scale_K, scale_preview=float(scale_preview))
+        return cls(n=ctrl.preview_steps, scale_K=scale_K, scale_preview=float(scale_preview),
+                   corner_steps=corner_steps if half else None)
 
     @property
     def size(self) -> int:
-        return 4 + self.n
+        if self.corner_steps is None:
+            return 4 + self.n
+        return 8 + sum(self.corner_steps)
 
     def to_controller(self, u, template: Preview) -> Preview:
         u = jnp.asarray(u)
-        K = jnp.asarray(self.scale_K, u.dtype) * u[:4]
+        if self.corner_steps is None:
+            K = jnp.asarray(self.scale_K, u.dtype) * u[:4]
+            return eqx.tree_at(lambda c: (c.K, c.K_preview), template,
+                               (K, self.scale_preview * u[4:]))
+        K = (jnp.asarray(self.scale_K, u.dtype) * u[:8]).reshape(4, 2)
+        cols, at = [], 8
+        for m in self.corner_steps:
+            cols.append(jnp.concatenate([u[at:at + m], jnp.zeros(self.n - m, u.dtype)]))
+            at += m
         return eqx.tree_at(lambda c: (c.K, c.K_preview), template,
-                           (K, self.scale_preview * u[4:]))
+                           (K, self.scale_preview * jnp.stack(cols, axis=-1)))
 
     def from_controller(self, ctrl: Preview) -> np.ndarray:
         if ctrl.preview_steps != self.n:
             raise JaxsusError(f"the Preview law has {ctrl.preview_steps} preview gains, the "
                               f"space {self.n}")
-        return np.concatenate([np.asarray(ctrl.K, np.float64) / np.asarray(self.scale_K),
-                               np.asarray(ctrl.K_preview, np.float64) / self.scale_preview])
+        K = np.asarray(ctrl.K, np.float64)
+        Kp = np.asarray(ctrl.K_preview, np.float64)
+        if self.corner_steps is None:
+            return np.concatenate([K / np.asarray(self.scale_K), Kp / self.scale_preview])
+        K = np.broadcast_to(K[:, None] if K.ndim == 1 else K, (4, 2))
+        Kp = np.broadcast_to(Kp[:, None] if Kp.ndim == 1 else Kp, (self.n, 2))
+        return np.concatenate([K.ravel() / np.asarray(self.scale_K)]
+                              + [Kp[:m, c] / self.scale_preview
+                                 for c, m in enumerate(self.corner_steps)])
+
+
+class CoupledSpace(eqx.Module):
+    """The search space of the half car's coupled law (`CoupledPreview`): all 2 x 8 state
+    gains and 2 x n road gains, unbounded, scaled: K_state = `scale_state` * u[:16] (row-
+    major, default |K_state| of the start, 1 where it is 0) and K_road = `scale_road` *
+    u[16:] (default 1000 N/m), so one learning rate serves them all."""
+
+    n: int = eqx.field(static=True)
+    scale_state: tuple[float, ...] = eqx.field(static=True)
+    scale_road: float = eqx.field(static=True, default=1000.0)
+
+    @classmethod
+    def for_coupled(cls, ctrl, scale_road: float = 1000.0) -> "CoupledSpace":
+        """The space of `ctrl`'s gains (a `CoupledPreview`)."""
+        if not (math.isfinite(scale_road) and scale_road > 0):
+            raise JaxsusError(f"scale_road must be > 0 N/m, got {scale_road}")
+        own = np.abs(np.asarray(ctrl.K_state, np.float64)).ravel()
+        return cls(n=ctrl.preview_steps, scale_state=tuple(float(x) for x in
+                                                            np.where(own > 0, own, 1.0)),
+                   scale_road=float(scale_road))
+
+    @property
+    def size(self) -> int:
+        return 16 + 2 * self.n
+
+    def to_controller(self, u, template):
+        u = jnp.asarray(u)
+        Ks = (jnp.asarray(self.scale_state, u.dtype) * u[:16]).reshape(2, 8)
+        return eqx.tree_at(lambda c: (c.K_state, c.K_road), template,
+                           (Ks, self.scale_road * u[16:].reshape(2, self.n)))
+
+    def from_controller(self, ctrl) -> np.ndarray:
+        if ctrl.preview_steps != self.n:
+            raise JaxsusError(f"the coupled law reads {ctrl.preview_steps} road samples, the "
+                              f"space {self.n}")
+        return np.concatenate([np.asarray(ctrl.K_state, np.float64).ravel()
+                               / np.asarray(self.scale_state),
+                               np.asarray(ctrl.K_road, np.float64).ravel() / self.scale_road])
 
 
 SKYHOOK_BOUNDS = (0.0, 20000.0)  # N s/m: c_sky, up to about 2.4 x critical for the body mode
@@ -258,17 +385,29 @@ def _ravel(ctrl):
     return jax.flatten_util.ravel_pytree(eqx.filter(ctrl, eqx.is_inexact_array))
 
 
-def default_space(model, *, fixed_impedance: bool = False):
+def default_space(model, *, fixed_impedance: bool = False, shared: bool = False):
     """The tuning space of `model.controller`: `VICSpace.for_vic` (bases and gains, or the
     bases only with `fixed_impedance`), `PreviewSpace.for_preview`, `SkyhookSpace()` or
-    `MLPSpace.for_mlp`; `JaxsusError` for a controller with nothing to tune."""
-    from ..controllers import MLP, Skyhook
+    `MLPSpace.for_mlp`; on the half car also `CoupledSpace.for_coupled`, and the VIC's
+    fields one per corner (`shared`: one set for both corners). `JaxsusError` for a
+    controller with nothing to tune (or, on the half car, one of no per-corner form)."""
+    from ..controllers import MLP, CoupledPreview, Skyhook
 
     c = model.controller
+    half = model.vehicle.n_corners > 1
+    if half and not isinstance(c, (VIC, Preview, CoupledPreview, Skyhook)):
+        raise JaxsusError("tuning on the half car needs a VIC, a Preview law (per corner), a "
+                          f"CoupledPreview or a Skyhook, got {type(c).__name__}")
+    if shared and not (half and isinstance(c, VIC)):
+        raise JaxsusError("shared gains apply to the half car's VIC only")
     if isinstance(c, VIC):
-        return VICSpace.for_vic(c, float(model.vehicle.m_s), fixed_impedance=fixed_impedance)
+        m_s = np.asarray(model.vehicle.m_s, np.float64)
+        return VICSpace.for_vic(c, m_s, fixed_impedance=fixed_impedance,
+                                corners=1 if (shared or not half) else 2)
     if isinstance(c, Preview):
         return PreviewSpace.for_preview(c)
+    if isinstance(c, CoupledPreview):
+        return CoupledSpace.for_coupled(c)
     if isinstance(c, Skyhook):
         return SkyhookSpace()
     if isinstance(c, MLP):
