@@ -133,10 +133,10 @@ def check_param(model: Model, param: str, *, fixed: bool = False) -> None:
     valid = sweep_params_for(model.vehicle)
     if param not in valid:
         what = "the half car" if model.vehicle.n_corners > 1 else "the quarter car"
-        known = "unknown sweep parameter" if param not in SWEEP_PARAMS else (
-            f"sweep parameter {param!r} does not apply to {what};")
-        raise JaxsusError(f"{known}{'' if param in SWEEP_PARAMS else f' {param!r};'} valid "
-                          f"for {what}: {', '.join(valid)}")
+        if param not in SWEEP_PARAMS:
+            raise JaxsusError(f"unknown sweep parameter {param!r}; valid: {', '.join(valid)}")
+        raise JaxsusError(f"sweep parameter {param!r} does not apply to {what}; valid for "
+                          f"{what}: {', '.join(valid)}")
     if param in VIC_PARAMS and not isinstance(model.controller, VIC):
         raise JaxsusError(f"parameter {param} belongs to the VIC; the controller is "
                           f"{type(model.controller).__name__} (use --controller vic)")
