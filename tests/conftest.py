@@ -21,15 +21,6 @@ if _CACHE not in ("", "0"):
     jax.config.update("jax_compilation_cache_dir", _CACHE)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
-    # A size limit turns on JAX's file lock around every cache read and write: without it
-    # an entry is written in place, and the other xdist worker can read it half written
-    # (one worker aborted inside XLA that way, reading a program the other was storing).
-    try:
-        import filelock  # noqa: F401  (a test dependency; JAX needs it for the lock)
-    except ImportError:
-        pass
-    else:
-        jax.config.update("jax_compilation_cache_max_size", 8 * 2**30)
 # The suite's programs are small and compiled once or twice each: a cold run spends most of
 # its time in XLA's compiler, not in the programs. Its LLVM backend optimises less here
 # (in one comparison on a loaded machine, about 20 % less CPU time for the whole suite; no
@@ -86,7 +77,8 @@ def _map_count() -> int:
 def _drop_compiled_programs_near_the_map_limit(request):
     """After each test: `jax.clear_caches()` if the process holds over MAX_MAPS memory
     mappings (later tests then recompile, or load from the persistent cache). Checked per
-    test, not per module: one module of the suite adds about 7 000 mappings."""
+    test, not per module: a worker aborted inside XLA after modules of thousands of
+    mappings each (a compiled simulation holds about 40)."""
     yield
     n = _map_count()
     log = os.environ.get("JAXSUS_TEST_MAPS_LOG")  # diagnostics: the map count per test
