@@ -106,3 +106,27 @@ def test_preview_vs_analytic_quick_stem(out):
     assert r["start_heldout"] > r["analytic_heldout"] > 0
     md = open(os.path.join(out, "pva_rh_quick.md")).read()
     assert "--stem pva_rh" in md
+
+
+def test_tune_defaults_quick(out):
+    """The default-run table: one row per run, its numbers those of the run's own
+    heldout.json, and the tuned preview law it reports is the file the run wrote, scored
+    again here with `simulate` on the same held-out roads."""
+    import jaxsus as js
+    from jaxsus.tuning import heldout_roads
+
+    _run("tune_defaults.py", "--quick", "--out", out)
+    with open(os.path.join(out, "tune_defaults_quick.json")) as fh:
+        rows = json.load(fh)
+    assert list(rows)[:3] == ["preview", "preview_actuator", "vic"] and len(rows) == 10
+    assert rows["preview"]["target"] == 0.30 and rows["preview_actuator"]["target"] == 0.45
+    folder = os.path.join(out, "tune_defaults_quick", "preview")
+    law = js.Preview.from_json(os.path.join(folder, "preview_tuned.json"))
+    soil = js.get_soil("sandy_loam_15")
+    roads = heldout_roads(0, js.iso_road("C", 20.0), 2, 200, 1e-3)
+    m = js.simulate(js.Model(terrain=soil, controller=law), roads).metrics
+    p = js.simulate(js.Model(terrain=soil), roads).metrics
+    rel = float(np.mean(np.asarray(m.rms_body_acc) / np.asarray(p.rms_body_acc)))
+    assert rows["preview"]["rms_body_acc_rel"] == pytest.approx(rel, rel=1e-9)
+    md = open(os.path.join(out, "tune_defaults_quick.md")).read()
+    assert md.count("| `jaxsus tune") == 4 and md.count(" s | ") >= 6

@@ -24,7 +24,13 @@ def _free_port() -> int:
 
 def test_two_process_mesh_equals_one_process(tmp_path):
     port = _free_port()
+    # One device per process (no host device count), the suite's other XLA flags kept (its
+    # faster compilation, tests/conftest.py)
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    flags = [f for f in os.environ.get("XLA_FLAGS", "").split()
+             if "xla_force_host_platform_device_count" not in f]
+    if flags:
+        env["XLA_FLAGS"] = " ".join(flags)
     outs = [tmp_path / f"p{i}.json" for i in range(2)]
     procs = [subprocess.Popen([sys.executable, str(WORKER), str(i), "2", str(port), str(o)],
                               env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,

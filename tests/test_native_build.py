@@ -182,14 +182,20 @@ def built():
     return native.build()
 
 
+@pytest.fixture(scope="module")
+def pure_run():
+    """The simulation with pure JAX (JAXSUS_NATIVE=0) in its own process, once."""
+    return json.loads(_run(_SIM, JAXSUS_NATIVE="0"))
+
+
 @pytest.mark.parametrize("mode", ["1", "baseline"])
-def test_kernel_and_pure_jax_runs_agree(built, mode):
+def test_kernel_and_pure_jax_runs_agree(built, pure_run, mode):
     """The same simulation with the kernel (the best variant, and the portable baseline)
     and with pure JAX (JAXSUS_NATIVE=0), each in its own process."""
     if not os.path.exists(built.get("baseline", "")):
         pytest.skip(f"the baseline variant did not build: {built}")
     kern = json.loads(_run(_SIM, JAXSUS_NATIVE=mode))
-    pure = json.loads(_run(_SIM, JAXSUS_NATIVE="0"))
+    pure = pure_run
     assert kern["status"]["available"], kern["status"]
     assert mode == "1" or kern["status"]["variant"] == mode
     assert not pure["status"]["available"] and "JAXSUS_NATIVE=0" in pure["status"]["reason"]

@@ -18,8 +18,9 @@ physics lives here. The stages:
 
 `jaxsus/data/vic_tuned.json` is the output of `jaxsus tune` with its defaults (gradient
 method, seed 0, ISO C at 20 m/s on soft sandy_loam_15, 64 fresh roads x 10 s per
-step, 100 steps), copied from `experiments/out/vic_tuned.json`; it was tuned on
-its own training keys, none of which the roads here use.
+step, 100 steps, constraints by augmented Lagrangian), copied from
+`experiments/out/tune_defaults/vic/vic_tuned.json` (`experiments/tune_defaults.py`); it
+was tuned on its own training keys, none of which the roads here use.
 """
 
 from __future__ import annotations
@@ -45,8 +46,9 @@ PLATE_DATA = data_path(PLATE_TEST_EXAMPLE)
 TUNED_VIC_FILE = data_path(TUNED_VIC)
 TUNED_VIC_PROVENANCE = (
     "`jaxsus tune` with its defaults: gradient method, seed 0, ISO C at 20 m/s on soft "
-    "sandy_loam_15, 64 fresh training roads x 10 s per step, 100 steps (copied from "
-    "experiments/out/vic_tuned.json)")
+    "sandy_loam_15, 64 fresh training roads x 10 s per step, 100 steps, constraints by "
+    "augmented Lagrangian (copied from experiments/out/tune_defaults/vic/vic_tuned.json, "
+    "experiments/tune_defaults.py)")
 ROAD_CLASS, SPEED = "C", 20.0  # the paper's scenario (docs/model.md section 7)
 ISO_LINES = "ABCD"  # the class lines drawn on Fig 3
 SWEEP_RANGES = {  # inside the VIC's admissible ranges (docs/model.md section 4): no clip ties
