@@ -45,7 +45,7 @@ from ._metrics import RANGE_METRICS, metric_names_for, metric_shape
 from ._range import warn_if_out_of_range
 from ._model import DEFAULT_DT, TERRAINS, Model
 from .vehicles import Vehicle
-from .vehicles.half_car import CORNERS
+from .vehicles.half_car import flatten_corners
 from ._progress import Progress
 from ._road import (
     DEFAULT_F_MIN,
@@ -160,19 +160,6 @@ def _unique(name, values) -> list:
     if len(set(vals)) != len(vals):
         raise JaxsusError(f"{name}: duplicate values in {vals}")
     return vals
-
-
-def _flat(metrics: dict) -> dict:
-    """Per-road metrics with the half car's corner axis as NAME_front, NAME_rear."""
-    out = {}
-    for k, v in metrics.items():
-        v = np.asarray(v)
-        if v.ndim == 2:
-            for c, name in enumerate(CORNERS):
-                out[f"{k}_{name}"] = v[:, c]
-        else:
-            out[k] = v
-    return out
 
 
 def _finite_roads(metrics: dict) -> np.ndarray:
@@ -338,7 +325,7 @@ def montecarlo(classes: Sequence[str], speeds: Sequence[float], terrains: Sequen
             for terr in terrains:
                 ref = per_road[c, v, terr, REFERENCE]
                 ref_ok = _finite_roads(ref)
-                ref_flat = _flat(ref)
+                ref_flat = flatten_corners(ref)
                 for ctrl in controllers:
                     m = per_road[c, v, terr, ctrl]
                     fin = _finite_roads(m)
@@ -347,7 +334,7 @@ def montecarlo(classes: Sequence[str], speeds: Sequence[float], terrains: Sequen
                     row = {"class": c, "speed": v, "terrain": terr, "controller": ctrl,
                            "n_roads": int(ok.sum()), "mean": {}, "ci95": {},
                            "relative_to_passive": {}}
-                    for k, x in _flat(m).items():  # the half car's corners: NAME_front ...
+                    for k, x in flatten_corners(m).items():  # the corners: NAME_front ...
                         row["mean"][k], row["ci95"][k], row["relative_to_passive"][k] = (
                             _row_stats(x, ref_flat[k], ok))
                     rows.append(row)

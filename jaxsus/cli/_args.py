@@ -13,6 +13,7 @@ from .._soil import DEFAULT_SOIL
 from .._validate import JaxsusError
 from ..contacts import CONTACT_MODES
 from ..controllers import CONTROLLERS, DEFAULT_C_SKY, PAPER_WEIGHTS, make_controller
+from ..vehicles.half_car import flatten_corners  # noqa: F401  (the commands import it from here)
 
 EXIT_USAGE = 2
 
@@ -177,20 +178,6 @@ def is_half(vehicle) -> bool:
     return vehicle.n_corners > 1
 
 
-def flatten_corners(metrics: dict) -> dict:
-    """Per-road metrics with a trailing corner axis (the half car's) as two entries each,
-    `NAME_front` and `NAME_rear`; the others as they are."""
-    from ..vehicles.half_car import CORNERS
-
-    out = {}
-    for k, v in metrics.items():
-        v = np.asarray(v)
-        if v.ndim == 2:
-            for i, c in enumerate(CORNERS):
-                out[f"{k}_{c}"] = v[:, i]
-        else:
-            out[k] = v
-    return out
 
 
 def metric_unit(name: str) -> str:

@@ -26,7 +26,7 @@ from .._simulate import simulate
 from .._soil import DEFAULT_SOIL, Rigid, get_soil
 from .._validate import JaxsusError
 from ..controllers import LQR, VIC, Passive
-from ..vehicles.half_car import CORNERS
+from ..vehicles.half_car import CORNERS, flatten_corners
 from .numbers import PAPER_MEAN_POWER_W, PAPER_PEAK_SUSP_DEFL_BOUND_M, PAPER_RELATIVE_TO_PASSIVE
 
 CONTROLLER_ORDER = ("passive", "lqr", "vic")
@@ -93,24 +93,12 @@ def run_compare(*, n_roads: int = DEFAULT_N_ROADS, duration: float = DEFAULT_DUR
                                                      range_warning=False).trajectory)
         raw[terr, name] = res.metrics.as_dict()
         # the half car's per-corner metrics as NAME_front, NAME_rear
-        out["metrics"].setdefault(terr, {})[name] = _flat(raw[terr, name])
+        out["metrics"].setdefault(terr, {})[name] = flatten_corners(raw[terr, name])
         out["traj"].setdefault(terr, {})[name] = traj
         out["t"] = np.asarray(res.t)
     # the model's range: one warning for all six runs together
     warn_if_out_of_range({k: np.concatenate([raw[t, c][k] for t, c in jobs])
                           for k in RANGE_METRICS}, vehicle, what="road run")
-    return out
-
-
-def _flat(metrics: dict) -> dict:
-    """Per-road metrics with the half car's corner axis as NAME_front and NAME_rear."""
-    out = {}
-    for k, v in metrics.items():
-        v = np.asarray(v)
-        if v.ndim == 2:
-            out.update({f"{k}_{c}": v[:, i] for i, c in enumerate(CORNERS)})
-        else:
-            out[k] = v
     return out
 
 

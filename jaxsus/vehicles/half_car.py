@@ -34,6 +34,19 @@ DEFAULT_PITCH_INERTIA = 1190.0  # kg m^2: I_y = M k_y^2, k_y = 1.19 m
 DEFAULT_HALF_CAR_SPEED = 20.0  # m/s
 MIN_DELAY_STEPS = 3  # N_L below this is refused: the wheelbase must span a few samples
 CORNERS = ("front", "rear")
+
+
+def flatten_corners(metrics: dict) -> dict:
+    """Per-road metrics with a trailing corner axis (the half car's) as two entries each,
+    `NAME_front` and `NAME_rear`; the others as they are (numpy arrays)."""
+    out = {}
+    for k, v in metrics.items():
+        v = np.asarray(v)
+        if v.ndim == 2:
+            out.update({f"{k}_{c}": v[:, i] for i, c in enumerate(CORNERS)})
+        else:
+            out[k] = v
+    return out
 # The parameter file's keys and their units; those one may give per corner.
 HALF_CAR_KEYS = {"M": "kg", "I_y": "kg m^2", "l_f": "m", "l_r": "m", "m_u": "kg", "k_s": "N/m",
                  "c_s": "N s/m", "k_t": "N/m", "b": "m", "D": "m"}
