@@ -30,6 +30,8 @@ from .contacts import (
     AbstractContact as AbstractContact,
     ExactContact as ExactContact,
     RigidContact as RigidContact,
+    RutContact as RutContact,
+    SoilSignals as SoilSignals,
     UnitDelayContact as UnitDelayContact,
     contact as contact,
     rigid_contact as rigid_contact,
@@ -41,6 +43,8 @@ from .contacts import (
 from . import rut_soil as rut_soil  # soil with memory: the column law, window, contact solve
 from .rut_soil import (
     RutSoil as RutSoil,
+    RutTerrain as RutTerrain,
+    default_substeps as default_substeps,
     column_calibration as column_calibration,
     column_modulus as column_modulus,
 )
@@ -103,7 +107,8 @@ from .controllers import (
 from ._riccati import RiccatiError as RiccatiError, solve_care as solve_care
 from ._metrics import (CORE_METRICS as CORE_METRICS, METRIC_NAMES as METRIC_NAMES,
                        METRIC_UNITS as METRIC_UNITS, HALF_CAR_METRICS as HALF_CAR_METRICS,
-                       HALF_CAR_UNITS as HALF_CAR_UNITS,
+                       HALF_CAR_UNITS as HALF_CAR_UNITS, RUT_METRICS as RUT_METRICS,
+                       RUT_UNITS as RUT_UNITS,
                        metric_names_for as metric_names_for)
 from ._metrics import Metrics as Metrics
 from ._comfort import (

@@ -62,7 +62,7 @@ def simulate_batches(model: Model, roads, *, metrics=None, batch_size: int = DEF
     n_roads, n_steps = roads.shape
     bs = min(bs, n_roads)
 
-    names = check_metric_names(metrics, metric_names_for(model.vehicle))
+    names = check_metric_names(metrics, metric_names_for(model.vehicle, model.terrain))
     # the selection is part of the run: a checkpoint of another selection is another run's
     fp = fingerprint(model, roads, names) if checkpoint else ""
     shapes = {k: metric_shape(k, model.vehicle) for k in names}

@@ -39,8 +39,16 @@ METRIC_UNITS = {"rms_body_acc": "m/s^2", "rms_susp_defl": "m", "peak_susp_defl":
 HALF_CAR_METRICS = ("rms_acc_cg", "rms_acc_pitch", "mean_sink", "rms_dyn_sink", "damper_power")
 HALF_CAR_UNITS = {"rms_acc_cg": "m/s^2", "rms_acc_pitch": "rad/s^2", "mean_sink": "m",
                   "rms_dyn_sink": "m", "damper_power": "W"}
-ALL_METRIC_NAMES = METRIC_NAMES + HALF_CAR_METRICS
-ALL_METRIC_UNITS = {**METRIC_UNITS, **HALF_CAR_UNITS}
+# Per wheel, on any vehicle that sinks (the half car's own, and the quarter car's on rut soil).
+WHEEL_METRICS = ("mean_sink", "rms_dyn_sink", "damper_power")
+# The rut soil's (docs/rut-soil.md, "Metrics"): per wheel, from the cells it released and
+# the work of its sub-steps.
+RUT_METRICS = ("rut_depth", "compaction_resistance", "compaction_power",
+               "vertical_hysteresis_power")
+RUT_UNITS = {"rut_depth": "m", "compaction_resistance": "N", "compaction_power": "W",
+             "vertical_hysteresis_power": "W"}
+ALL_METRIC_NAMES = METRIC_NAMES + HALF_CAR_METRICS + RUT_METRICS
+ALL_METRIC_UNITS = {**METRIC_UNITS, **HALF_CAR_UNITS, **RUT_UNITS}
 # Per corner (a trailing corner axis on the half car): all but the body's heave and pitch.
 BODY_METRICS = ("rms_acc_cg", "rms_acc_pitch")
 # The model's range (docs/model.md section 14): where these are non-zero the model's
@@ -51,10 +59,26 @@ RANGE_METRICS = ("liftoff_fraction", "end_stop_fraction", "peak_end_stop_force")
 CORE_METRICS = METRIC_NAMES[:6]
 
 
-def metric_names_for(vehicle) -> tuple[str, ...]:
+def metric_names_for(vehicle, terrain=None) -> tuple[str, ...]:
     """Every metric a vehicle's run gives: `METRIC_NAMES`, and for a vehicle of several
-    corners (the half car) also `HALF_CAR_METRICS`."""
-    return METRIC_NAMES if vehicle.n_corners == 1 else ALL_METRIC_NAMES
+    corners (the half car) also `HALF_CAR_METRICS`; on a rut soil (`terrain` a
+    `RutTerrain`) also the wheel's sinkage and damper power (`WHEEL_METRICS`) and
+    `RUT_METRICS`."""
+    return metric_names(vehicle.n_corners, _is_rut(terrain))
+
+
+def metric_names(n_corners: int = 1, rut: bool = False) -> tuple[str, ...]:
+    """`metric_names_for` of a vehicle of `n_corners` corners, on rut soil or not."""
+    names = METRIC_NAMES if n_corners == 1 else METRIC_NAMES + HALF_CAR_METRICS
+    if rut:
+        names = names + (WHEEL_METRICS if n_corners == 1 else ()) + RUT_METRICS
+    return names
+
+
+def _is_rut(terrain) -> bool:
+    from .rut_soil import RutTerrain
+
+    return isinstance(terrain, RutTerrain)
 
 
 def metric_shape(name: str, vehicle) -> tuple[int, ...]:
@@ -107,6 +131,11 @@ class Metrics(eqx.Module):
     mean_sink: Float[Array, "..."] | None = None  # mean sinkage z_0 per wheel, m
     rms_dyn_sink: Float[Array, "..."] | None = None  # RMS of z_0 - z_static per wheel, m
     damper_power: Float[Array, "..."] | None = None  # mean c_s (v_s - v_u)^2 per corner, W
+    # the rut soil's (`RUT_METRICS`); None on the other terrains
+    rut_depth: Float[Array, "..."] | None = None  # mean rebound depth of released cells, m
+    compaction_resistance: Float[Array, "..."] | None = None  # dissipated energy / track, N
+    compaction_power: Float[Array, "..."] | None = None  # speed x compaction_resistance, W
+    vertical_hysteresis_power: Float[Array, "..."] | None = None  # (W - W_s) dz / T, W
 
     @classmethod
     def from_values(cls, values: dict) -> "Metrics":

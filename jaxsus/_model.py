@@ -17,9 +17,11 @@ from ._comfort import warn_if_dt_too_coarse
 from .vehicles import AbstractVehicle, Vehicle
 from ._soil import AbstractTerrain, Rigid
 from ._validate import JaxsusError, check_positive, is_concrete, warn
-from .contacts import CONTACT_MODES, CONTACTS, AbstractContact, RigidContact, static_sinkage
+from .contacts import (CONTACT_MODES, CONTACTS, AbstractContact, RigidContact, RutContact,
+                       static_sinkage)
 from .contacts._base import concrete_floats
 from .controllers import MLP, AbstractController, CoupledPreview, Passive, Preview
+from .rut_soil import RutTerrain
 
 DEFAULT_DT = 1e-3  # s: the ECU rate
 TERRAINS = ("rigid", "soft")  # `Rigid()` or a `Soil`
@@ -47,7 +49,8 @@ class Model(eqx.Module):
 
     **Fields:**
     - `vehicle`: `Vehicle` (the quarter car) or `HalfCar`.
-    - `terrain`: `Rigid()` or a `Soil`.
+    - `terrain`: `Rigid()`, a `Soil` or a `RutTerrain` (the soil with memory,
+      docs/rut-soil.md: the step then runs its `n_sub` sub-steps per period).
     - `controller`: `Passive()`, `LQR`, `VIC`, `Skyhook` or any `AbstractController`.
     - `dt`: control period, s (> 0). Default 1e-3 s (the ECU rate). A dt >= 5 ms warns:
       the ISO 2631-1 comfort metrics' 100 Hz band limit is then past Nyquist.
@@ -75,7 +78,7 @@ class Model(eqx.Module):
         if not isinstance(self.substeps, int) or self.substeps < 1:
             raise JaxsusError(f"substeps must be an integer >= 1, got {self.substeps!r}")
         if not isinstance(self.terrain, AbstractTerrain):
-            raise JaxsusError("terrain must be Rigid() or a Soil, got "
+            raise JaxsusError("terrain must be Rigid(), a Soil or a RutTerrain, got "
                               f"{type(self.terrain).__name__}")
         if not isinstance(self.controller, AbstractController):
             raise JaxsusError("controller must be an AbstractController (Passive, LQR, VIC, "
@@ -86,14 +89,19 @@ class Model(eqx.Module):
                               f"{type(self.actuator).__name__}")
         _check_preview_dt(self.controller, self.dt)
         _check_vehicle_dt(self.vehicle, self.controller, self.dt)
+        _check_rut_terrain(self)
         self.contact_strategy.check(self.vehicle, self.terrain)
         _warn_if_step_too_large(self.vehicle, self.dt, self.substeps)
         warn_if_dt_too_coarse(self.dt)  # the comfort metrics' Wk band limit (section 9)
-        _warn_if_sinkage_too_deep(self.vehicle, self.terrain)
+        _warn_if_sinkage_too_deep(self.vehicle, self.terrain.rut.soil
+                                  if isinstance(self.terrain, RutTerrain) else self.terrain)
 
     @property
     def contact_strategy(self) -> AbstractContact:
-        """The contact the step uses: `RigidContact()` on rigid ground, else `contact`."""
+        """The contact the step uses: `RigidContact()` on rigid ground, `RutContact()` on a
+        `RutTerrain`, else `contact`."""
+        if isinstance(self.terrain, RutTerrain):
+            return RutContact()
         return RigidContact() if isinstance(self.terrain, Rigid) else self.contact
 
 
@@ -104,6 +112,25 @@ def _check_preview_dt(controller, dt) -> None:
         raise JaxsusError(f"the {type(controller).__name__} controller was made for dt = "
                           f"{controller.dt:g} s but the model's dt is {float(dt):g} s (its "
                           "gains are per road sample)")
+
+
+def _check_rut_terrain(model) -> None:
+    """The rut terrain's cells are v dt / n_sub long: its dt must be the model's; it brings
+    its own sub-steps and its own contact."""
+    terrain = model.terrain
+    if not isinstance(terrain, RutTerrain):
+        return
+    dt = model.dt
+    if is_concrete(dt) and abs(terrain.dt - float(dt)) > 1e-12 * float(dt):
+        raise JaxsusError(f"the rut terrain's cells were made for dt = {terrain.dt:g} s but "
+                          f"the model's dt is {float(dt):g} s: RutTerrain(dt=...) must equal "
+                          "Model(dt=...)")
+    if model.substeps != 1:
+        raise JaxsusError("substeps must be 1 on a RutTerrain: it sub-steps each period "
+                          "itself (RutTerrain(n_sub=...))")
+    if model.contact.name != "exact":
+        raise JaxsusError(f"contact={model.contact.name!r} is not available on a RutTerrain "
+                          "(its contact is the rut soil's own exact solve)")
 
 
 def _check_vehicle_dt(vehicle, controller, dt) -> None:

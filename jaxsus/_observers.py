@@ -198,6 +198,68 @@ class HalfCarMoments(AbstractObserver):
                 for k, v in carry.items()}
 
 
+class RutMoments(AbstractObserver):
+    """The rut soil's running sums (SI units, docs/rut-soil.md "Metrics"): per wheel the
+    sinkage at period starts and its deviation from the static (steady) sinkage, the
+    damper's power c_s (v_s - v_u)^2 (these three on the quarter car; the half car's come
+    from `HalfCarMoments`), and from each period's `Observation.soil` (`SoilSignals`) the
+    released cells' rebound depths, the plastic work, the track length and the vertical
+    work of the sub-steps."""
+
+    provides: ClassVar[tuple[str, ...]] = ("mean_sink", "rms_dyn_sink", "damper_power",
+                                           "rut_depth", "compaction_resistance",
+                                           "compaction_power", "vertical_hysteresis_power")
+    names: tuple[str, ...] = eqx.field(static=True)
+    c_s: jnp.ndarray  # N s/m
+    z_static: jnp.ndarray  # static sinkage, m
+    speed: float = eqx.field(static=True)  # m/s (compaction power)
+    shape: tuple[int, ...] = eqx.field(static=True, default=())
+
+    def _sums(self):  # the running sums the metrics asked for need
+        need = set()
+        for k in self.names:
+            need |= {"mean_sink": {"sink"}, "rms_dyn_sink": {"dyn"}, "damper_power": {"damper"},
+                     "rut_depth": {"rebound", "released"},
+                     "compaction_resistance": {"energy", "track"},
+                     "compaction_power": {"energy", "track"},
+                     "vertical_hysteresis_power": {"vertical_work"}}[k]
+        return tuple(sorted(need))
+
+    def init(self, dtype):
+        return {k: jnp.zeros(self.shape, dtype) for k in self._sums()}
+
+    def update(self, carry, obs, weight):
+        soil = obs.soil
+        terms = {
+            "sink": lambda: obs.sinkage,
+            "dyn": lambda: (obs.sinkage - self.z_static)**2,
+            "damper": lambda: self.c_s * (obs.v_s - obs.v_u)**2,
+            "rebound": lambda: soil.rebound, "released": lambda: soil.released,
+            "energy": lambda: soil.energy, "track": lambda: soil.track,
+            "vertical_work": lambda: soil.vertical_work,
+        }
+        return {k: carry[k] + weight * terms[k]() for k in carry}, None
+
+    def finalise(self, carry, n_periods, dt):
+        out = {}
+        for k in self.names:
+            if k == "mean_sink":
+                out[k] = carry["sink"] / n_periods
+            elif k == "rms_dyn_sink":
+                out[k] = rms(carry["dyn"], n_periods)
+            elif k == "damper_power":
+                out[k] = carry["damper"] / n_periods
+            elif k == "rut_depth":
+                out[k] = carry["rebound"] / carry["released"]
+            elif k == "compaction_resistance":
+                out[k] = carry["energy"] / carry["track"]
+            elif k == "compaction_power":
+                out[k] = self.speed * carry["energy"] / carry["track"]
+            else:  # vertical_hysteresis_power
+                out[k] = carry["vertical_work"] / (n_periods * dt)
+        return out
+
+
 def observers_for(names, model, dtype) -> tuple[AbstractObserver, ...]:
     """The observers that compute the metrics `names` (a tuple of `METRIC_NAMES`, and for
     the half car `HALF_CAR_METRICS`) for `model`, in a fixed order (so one selection is one
@@ -215,11 +277,16 @@ def observers_for(names, model, dtype) -> tuple[AbstractObserver, ...]:
         out.append(PeakEndStop(shape=shape))
     if any(k in names for k in Comfort.provides):
         out.append(Comfort(coef=_coefficients(model.dt, dtype), shape=shape))
-    half = tuple(k for k in HalfCarMoments.provides if k in names)
+    half = tuple(k for k in HalfCarMoments.provides if k in names) if veh.n_corners > 1 else ()
     if half:
         z_static = model.contact_strategy.static_sinkage(veh, model.terrain)
         out.append(HalfCarMoments(names=half, l_f=veh.l_f_eff, l_r=veh.l_r_eff,
                                   c_s=veh.c_s * jnp.ones(shape), z_static=z_static))
+    rut = tuple(k for k in RutMoments.provides if k in names and k not in half)
+    if rut:
+        z_static = model.contact_strategy.static_sinkage(veh, model.terrain)
+        out.append(RutMoments(names=rut, c_s=veh.c_s * jnp.ones(shape), z_static=z_static,
+                              speed=model.terrain.speed, shape=shape))
     return tuple(out)
 
 

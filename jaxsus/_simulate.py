@@ -341,7 +341,7 @@ def simulate(model: Model, roads, *, metrics=None, trajectory: bool = False,
                           f"front wheel starts on sample N_L), got {roads.shape[-1]}")
     if remat_segment is not None and int(remat_segment) < 1:
         raise JaxsusError(f"remat_segment must be >= 1 or None, got {remat_segment}")
-    available = metric_names_for(model.vehicle)
+    available = metric_names_for(model.vehicle, model.terrain)
     names = check_metric_names(metrics, available)
     names = None if len(names) == len(available) else names  # all: nothing to drop
     seg = None if remat_segment is None else int(remat_segment)

@@ -22,6 +22,7 @@ from jaxtyping import Array, Float
 from ._metrics import metric_names_for
 from ._model import Model
 from ._observers import observers_for
+from .contacts import AbstractSubsteppedContact
 from .controllers import Deviation
 
 
@@ -63,6 +64,9 @@ class Observation(NamedTuple):
     # a_s weighted by ISO 2631-1 Wk (filter started at rest at k = 0), m/s^2; None when
     # the run computes no comfort metric (the filter does not run)
     a_w: Array | None
+    # a sub-stepped contact's signals of the period (the rut soil's `SoilSignals`: the
+    # period's dissipation and released cells); None for the other contacts
+    soil: Any = None
 
     @property
     def susp_defl(self):
@@ -75,9 +79,10 @@ class Observation(NamedTuple):
 
 def default_observers(model: Model, dtype, names=None):
     """The metric observers for `names` (default: every metric of the vehicle,
-    `metric_names_for(model.vehicle)`)."""
-    return observers_for(metric_names_for(model.vehicle) if names is None else names, model,
-                         dtype)
+    `metric_names_for(model.vehicle, model.terrain)`)."""
+    if names is None:
+        names = metric_names_for(model.vehicle, model.terrain)
+    return observers_for(names, model, dtype)
 
 
 def per_corner(vehicle, carry):
@@ -140,6 +145,45 @@ def _rk4(model: Model, y, force_at, z_r, stage, W_start):
     return jax.lax.fori_loop(0, model.substeps, rk4, y)  # a loop, not an unrolled graph
 
 
+def _rk4_substepped(model: Model, y, force_at, z_r, stage, W_start):
+    """Advance y over one period in the sub-stepped contact's `substeps` RK4 sub-steps,
+    z_r held; the contact's stage carried through them (`AbstractSubsteppedContact`): W
+    from the contact at every stage, the contact told each sub-step's end state.
+
+    Returns `(y, stage)` at the period's end."""
+    veh, terrain, contact = model.vehicle, model.terrain, model.contact_strategy
+    n = contact.substeps(terrain)
+    h = model.dt / n
+
+    def f(y, t, stage, W=None):
+        if W is None:
+            W = contact.stage(veh, terrain, veh.tire_compression(y, z_r), stage)
+        return veh.vector_field(y, force_at(t), W)
+
+    def ahead(y, a, k):
+        return tuple(yi + a * ki for yi, ki in zip(y, k, strict=True))
+
+    def sub(i, y, stage, W0):
+        t0 = h * i
+        k1 = f(y, t0, stage, W0)
+        k2 = f(ahead(y, 0.5 * h, k1), t0 + 0.5 * h, stage)
+        k3 = f(ahead(y, 0.5 * h, k2), t0 + 0.5 * h, stage)
+        k4 = f(ahead(y, h, k3), t0 + h, stage)
+        y = tuple(yi + (h / 6.0) * (a + 2.0 * b + 2.0 * c + d)
+                  for yi, a, b, c, d in zip(y, k1, k2, k3, k4, strict=True))
+        return y, contact.substep_end(veh, terrain, veh.tire_compression(y, z_r), stage)
+
+    # The first sub-step starts at the period start: its first stage reuses `start`'s W.
+    y, stage = sub(0, y, stage, W_start)
+    if n > 1:
+        def body(i, c):
+            y, stage = c
+            W0, stage = contact.substep_start(veh, terrain, veh.tire_compression(y, z_r), stage)
+            return sub(i, y, stage, W0)
+        y, stage = jax.lax.fori_loop(1, n, body, (y, stage))
+    return y, stage
+
+
 def step(model: Model, state: State, z_r, weight=1.0, observers=None, ahead=None
          ) -> tuple[State, Observation]:
     """Advance one control period with the road sample `z_r` (m) held over it.
@@ -175,20 +219,30 @@ def step(model: Model, state: State, z_r, weight=1.0, observers=None, ahead=None
         return act.force_at(state.actuator, u_s, t)
 
     F = force_at(0.0)  # applied at the period start
-    W, z0, stage, carry = model.contact_strategy.start(
+    contact = model.contact_strategy
+    W, z0, stage, carry = contact.start(
         veh, model.terrain, veh.tire_compression(y, z_r), state.contact)
     a_s = veh.body_acceleration(veh.vector_field(y, F, W))
     zs_abs, vs_abs, zu_abs, vu_abs = veh.corner_signals(y)
     obs = Observation(z_s=zs_abs, v_s=vs_abs, z_u=zu_abs, v_u=vu_abs, z_r=z_r, sinkage=z0, W=W, F=F,
                       a_s=a_s, u=u, saturated=saturated, end_stop_force=veh.end_stop_force(y),
                       a_w=None)
+    # A contact with state inside the period (the rut soil): sub-stepped, its signals of
+    # the period shown to the observers. A Python-level branch: the other contacts'
+    # program is unchanged.
+    substepped = isinstance(contact, AbstractSubsteppedContact)
+    if substepped:
+        y_next, stage = _rk4_substepped(model, y, force_at, z_r, stage, W)
+        carry, signals = contact.finish(veh, model.terrain, stage)
+        obs = obs._replace(soil=signals)
     carries = []
     for ob, c in zip(observers, state.observers, strict=True):
         c, a_w = ob.update(c, obs, weight)
         carries.append(c)
         if a_w is not None:
             obs = obs._replace(a_w=a_w)
-    y_next = _rk4(model, y, force_at, z_r, stage, W)
+    if not substepped:
+        y_next = _rk4(model, y, force_at, z_r, stage, W)
     new = State(y=y_next, rest=state.rest, z_r0=state.z_r0, actuator=force_at(model.dt),
                 memory=model.controller.update_memory(state.memory, a_s, dev, model.dt),
                 contact=carry,

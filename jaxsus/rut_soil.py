@@ -26,6 +26,7 @@ has `RutSoil.n_cells` cells, a static number), so it can run inside a jitted
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from functools import partial
 
@@ -37,7 +38,7 @@ from jax.scipy.special import gammaln
 from jaxtyping import Array, Float
 
 from ._params import Tire
-from ._soil import Soil, get_soil, sinkage, wheel_coefficient
+from ._soil import AbstractTerrain, Soil, get_soil, sinkage, wheel_coefficient
 from ._validate import JaxsusError, check_nonnegative, check_positive
 
 DEFAULT_UNLOADING_STIFFNESS = 4e8  # k_0, Pa/m
@@ -214,7 +215,18 @@ class RutSoil(eqx.Module):
         zeta <- max(zeta, d_m)."""
         return jnp.maximum(zeta, self.penetration(z, tire.diameter))
 
-    def window_force(self, z, zeta, tire: Tire) -> tuple[Array, Array]:
+    def window_constants(self, zeta, width) -> tuple[Array, Array, Array]:
+        """`(p_max, k_u, offset)` of every window cell (Pa, Pa/m, Pa) from its past maximum
+        `zeta` (m): what `window_force` needs of the columns, held constant while the window
+        does not change (a simulator's sub-step). `offset = p_max - k_u zeta`, so the
+        unloading line is `offset + k_u d`."""
+        zeta = jnp.asarray(zeta)
+        k_w = self.column_modulus(width)
+        p_max = k_w * _pow(zeta, self.soil.n)
+        k_u, _ = self._k_u(zeta, k_w)
+        return p_max, k_u, p_max - k_u * zeta
+
+    def window_force(self, z, zeta, tire: Tire, constants=None) -> tuple[Array, Array]:
         """`(W_soil, dW_soil/dz)`: the vertical soil force on a rigid wheel at sinkage `z`
         (m) over a window of past maxima `zeta` (`n_cells`, m), N, and its analytic slope,
         N/m (docs/rut-soil.md):
@@ -227,6 +239,9 @@ class RutSoil(eqx.Module):
         - every rear cell: the analytic integral of its unloading line over the cell
           (from the line through its centre where it is loaded past its maximum), at most
           the cell length times the virgin pressure at its centre.
+
+        `constants`: `window_constants(zeta, tire.width)` when already at hand (the same
+        values; default: computed here).
         """
         z = jnp.asarray(z)
         zeta = jnp.asarray(zeta)
@@ -234,9 +249,10 @@ class RutSoil(eqx.Module):
         k_w = self.column_modulus(b)
         x = jnp.asarray(self.offsets(), dtype=jnp.result_type(z, zeta))
         d = z - x * x / D
-        p_max = k_w * _pow(zeta, n)
-        k_u, _ = self._k_u(zeta, k_w)
-        offset = p_max - k_u * zeta  # the line is offset + k_u d (section on float32)
+        if constants is None:
+            constants = self.window_constants(zeta, b)
+        # the line is offset + k_u d (the form that keeps its small value in float32)
+        _, k_u, offset = constants
         virgin = k_w * _pow(d, n)
         dvirgin = n * k_w * _pow(d, n - 1.0)
         is_rear = np.arange(self.n_cells) < self.n_rear  # static masks
@@ -290,22 +306,31 @@ class RutSoil(eqx.Module):
 
     # -- the contact solves ---------------------------------------------------------------
     def contact(self, q, zeta, tire: Tire, z_guess=None, *,
-                iterations: int = NEWTON_ITERATIONS) -> tuple[Array, Array]:
+                iterations: int = NEWTON_ITERATIONS, constants=None,
+                rtol: float | None = None) -> tuple[Array, Array]:
         """`(W, z)`: tire force (N) and sinkage (m) with the tire in series, at tire
         compression `q` against the undisturbed surface (m) over the window `zeta`.
 
         z solves k_t (q - z) = W_soil(z; zeta) on [0, q] (a safeguarded Newton iteration,
         `iterations` steps from `z_guess`, default q; the answer does not depend on the
         guess); W = k_t (q - z). q <= 0 is lift-off: W = 0, z = 0. Gradients by implicit
-        differentiation (in q, the tire, the soil and the window)."""
+        differentiation (in q, the tire, the soil and the window). `constants`: the
+        window's `window_constants`, when at hand. `rtol`: stop early once a step is below
+        `rtol` times the sinkage (at most `iterations` steps, a `lax.while_loop`); None
+        (default): always `iterations` steps."""
         q = jnp.asarray(q)
         pos = q > 0
         q_safe = jnp.where(pos, q, 1.0)
         zero = jnp.zeros_like(q_safe)
         guess = q_safe if z_guess is None else jax.lax.stop_gradient(jnp.asarray(z_guess))
         guess = jnp.clip(guess, 0.0, q_safe)
-        z = _root(_tire_residual, (q_safe, self, jnp.asarray(zeta), tire), zero,
-                  jax.lax.stop_gradient(q_safe), guess, iterations)
+        zeta = jnp.asarray(zeta)
+        if constants is None:
+            z = _root(_tire_residual, (q_safe, self, zeta, tire), zero,
+                      jax.lax.stop_gradient(q_safe), guess, iterations, rtol)
+        else:
+            z = _root(_tire_residual_held, (q_safe, self, zeta, tire, tuple(constants)), zero,
+                      jax.lax.stop_gradient(q_safe), guess, iterations, rtol)
         W = tire.k_t * (q_safe - z)
         return jnp.where(pos, W, 0.0), jnp.where(pos, z, 0.0)
 
@@ -328,7 +353,7 @@ class RutSoil(eqx.Module):
         lo = jnp.maximum(jnp.max(jnp.where(above, 0.0, cand)), 0.0)
         guess = 0.5 * (lo + hi) if z_guess is None else sg(jnp.asarray(z_guess))
         guess = jnp.clip(guess, lo, hi)
-        z = _root(_load_residual, (W, self, zeta, tire), lo, hi, guess, iterations)
+        z = _root(_load_residual, (W, self, zeta, tire), lo, hi, guess, iterations, None)
         return jnp.where(pos, z, 0.0)
 
 
@@ -338,20 +363,27 @@ def _tire_residual(z, theta):
     return tire.k_t * (q - z) - W, -tire.k_t - dW
 
 
+def _tire_residual_held(z, theta):
+    q, rut, zeta, tire, constants = theta
+    W, dW = rut.window_force(z, zeta, tire, constants)
+    return tire.k_t * (q - z) - W, -tire.k_t - dW
+
+
 def _load_residual(z, theta):
     load, rut, zeta, tire = theta
     W, dW = rut.window_force(z, zeta, tire)
     return load - W, -dW
 
 
-def _rtsafe(residual, theta, lo, hi, guess, iterations):
+def _rtsafe(residual, theta, lo, hi, guess, iterations, rtol=None):
     """Root of a decreasing `residual(z, theta) -> (f, df/dz)` with f(lo) >= 0 >= f(hi), for
     a fixed number of iterations: Newton's step where it stays in the bracket and at least
     halves the step before last (Numerical Recipes' rtsafe), else the Illinois regula falsi
     point of the bracket (not bisection: W_soil's slope jumps by an order of magnitude where
     a column reaches its past maximum, and a bracket straddling such a kink keeps failing
     Newton's test; regula falsi with the Illinois halving leaves the kink behind in a few
-    steps and converges superlinearly on the smooth piece)."""
+    steps and converges superlinearly on the smooth piece). `rtol` not None: stop once a
+    step is below rtol |z| (a `lax.while_loop` of at most `iterations` steps)."""
     f_lo, f_hi = residual(lo, theta)[0], residual(hi, theta)[0]
     eps = jnp.finfo(jnp.result_type(guess)).eps
 
@@ -379,21 +411,93 @@ def _rtsafe(residual, theta, lo, hi, guess, iterations):
 
     width = hi - lo
     start = (guess, lo, hi, f_lo, f_hi, jnp.zeros((), jnp.int32), width, width)
-    return jax.lax.fori_loop(0, iterations, body, start)[0]
+    if rtol is None:
+        return jax.lax.fori_loop(0, iterations, body, start)[0]
+
+    def more(c):
+        it, c = c
+        return (it < iterations) & ~(jnp.abs(c[7]) <= rtol * jnp.abs(c[0]))
+    return jax.lax.while_loop(more, lambda c: (c[0] + 1, body(c[0], c[1])), (0, start))[1][0]
 
 
-@partial(jax.custom_jvp, nondiff_argnums=(0, 5))
-def _root(residual, theta, lo, hi, guess, iterations):
-    return _rtsafe(residual, theta, lo, hi, guess, iterations)
+@partial(jax.custom_jvp, nondiff_argnums=(0, 5, 6))
+def _root(residual, theta, lo, hi, guess, iterations, rtol):
+    return _rtsafe(residual, theta, lo, hi, guess, iterations, rtol)
 
 
 @_root.defjvp
-def _root_jvp(residual, iterations, primals, tangents):
+def _root_jvp(residual, iterations, rtol, primals, tangents):
     # Implicit function theorem: f(z(theta), theta) = 0 gives dz = -(df/dtheta . dtheta) / f'.
     # The bracket and the guess change the iteration, not the root: their tangents drop.
     theta, lo, hi, guess = primals
-    z = _root(residual, theta, lo, hi, guess, iterations)
+    z = _root(residual, theta, lo, hi, guess, iterations, rtol)
     slope = residual(z, theta)[1]
     _, df = jax.jvp(lambda th: residual(z, th)[0], (theta,), (tangents[0],))
     ok = slope != 0
     return z, jnp.where(ok, -df / jnp.where(ok, slope, 1.0), 0.0)
+
+
+DEFAULT_RUT_SPEED = 20.0  # m/s (the road generator's default speed)
+
+
+def default_substeps(speed: float, dt: float, cell_size: float = DEFAULT_CELL_SIZE) -> int:
+    """n_sub = ceil(v dt / cell_size): sub-steps per control period so that the ground cells,
+    v dt / n_sub long, are at most `cell_size` (m; v in m/s, dt in s). 4 at 20 m/s and 1 ms."""
+    return max(1, math.ceil(round(speed * dt / cell_size, 9)))
+
+
+class RutTerrain(AbstractTerrain):
+    """The rut soil as the terrain of a simulation: `Model(terrain=RutTerrain(...))`.
+
+    The ground along the wheel track is cut into cells of length dx_s = v dt / n_sub: the
+    wheel crosses one cell per sub-step, n_sub sub-steps per control period (the road
+    elevation stays one sample per period). docs/rut-soil.md, "Time stepping".
+
+    **Arguments:**
+    - `rut`: a `RutSoil` (soil, k_0, A_u, window lengths); its `cell_size` is the largest
+      cell wanted (default `RutSoil()`: 5 mm). The terrain keeps a copy whose `cell_size`
+      is dx_s.
+    - `speed`: forward speed v, m/s (> 0). Default 20 m/s.
+    - `dt`: the control period, s (> 0): the model's dt must equal it. Default 1 ms.
+    - `n_sub`: sub-steps per period (an integer >= 1), or None (default):
+      ceil(v dt / rut.cell_size) (`default_substeps`), so dx_s <= rut.cell_size.
+
+    `speed`, `dt` and `n_sub` are static (they fix the window's shape and the sub-step
+    count). The ground ahead of the wheel is virgin (zeta = 0).
+    """
+
+    rut: RutSoil
+    speed: float = eqx.field(static=True)
+    dt: float = eqx.field(static=True)
+    n_sub: int = eqx.field(static=True)
+
+    def __init__(self, rut: RutSoil | None = None, *, speed=DEFAULT_RUT_SPEED, dt=1e-3,
+                 n_sub=None):
+        rut = RutSoil() if rut is None else rut
+        if not isinstance(rut, RutSoil):
+            raise JaxsusError(f"rut_terrain.rut must be a RutSoil, got {type(rut).__name__}")
+        try:
+            speed, dt = float(speed), float(dt)
+        except (TypeError, ValueError):
+            raise JaxsusError("rut_terrain.speed and dt must be numbers (m/s, s), got "
+                              f"{speed!r}, {dt!r}") from None
+        for name, v, unit in (("speed", speed, "m/s"), ("dt", dt, "s")):
+            if not (math.isfinite(v) and v > 0):
+                raise JaxsusError(f"rut_terrain.{name} must be in (0, inf) {unit}, got {v:g}")
+        if n_sub is None:
+            n_sub = default_substeps(speed, dt, rut.cell_size)
+        if isinstance(n_sub, bool) or not isinstance(n_sub, (int, np.integer)) or n_sub < 1:
+            raise JaxsusError(f"rut_terrain.n_sub must be an integer >= 1, got {n_sub!r}")
+        self.n_sub = int(n_sub)
+        self.speed, self.dt = speed, dt
+        self.rut = dataclasses.replace(rut, cell_size=speed * dt / self.n_sub)
+
+    @property
+    def name(self) -> str:
+        """The Bekker soil's name (what the command line prints)."""
+        return self.rut.soil.name
+
+    @property
+    def cell_size(self) -> float:
+        """dx_s = v dt / n_sub, m: the ground cell, crossed in one sub-step."""
+        return self.rut.cell_size

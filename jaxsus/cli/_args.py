@@ -88,17 +88,64 @@ def actuator_from_args(args):
                        power_limit=getattr(args, "power_limit", None))
 
 
-def add_model_options(p, *, controller_default: str = "passive") -> None:
+def add_model_options(p, *, controller_default: str = "passive", rut: bool = False) -> None:
     """--controller --terrain --dt --soil --vic-params --lqr-weights --skyhook-c --contact
-    --substeps and the actuator options: everything `model_from_args` needs."""
+    --substeps and the actuator options: everything `model_from_args` needs. `rut`: also
+    `--terrain rut` and its options (`add_rut_options`)."""
     p.add_argument("--controller", default=controller_default, choices=list(CONTROLLERS))
-    p.add_argument("--terrain", default="soft", choices=list(TERRAINS))
+    terrains = list(TERRAINS) + (["rut"] if rut else [])
+    p.add_argument("--terrain", default="soft", choices=terrains,
+                   help="rigid, soft (the memoryless soil, default)"
+                        + (" or rut (the soil with memory, docs/rut-soil.md)" if rut else ""))
     add_dt(p)
     add_soil(p)
+    if rut:
+        add_rut_options(p)
     add_controller_options(p)
     p.add_argument("--mlp-params", metavar="FILE",
                    help="MLP policy JSON of --controller mlp (written by `jaxsus tune "
                         "--controller mlp`: its structure, input scales and weights)")
+
+
+RUT_FLAGS = ("unloading_stiffness", "unloading_slope", "cell_size", "n_sub")
+
+
+def add_rut_options(p) -> None:
+    """--unloading-stiffness --unloading-slope --cell-size --n-sub: the rut soil of
+    `--terrain rut` (with --soil and --speed); what `rut_terrain_from_args` reads."""
+    from ..rut_soil import (DEFAULT_CELL_SIZE, DEFAULT_UNLOADING_SLOPE,
+                            DEFAULT_UNLOADING_STIFFNESS)
+
+    g = p.add_argument_group("rut soil (--terrain rut; docs/rut-soil.md)")
+    g.add_argument("--unloading-stiffness", type=positive_float("--unloading-stiffness"),
+                   metavar="K0", help=f"k_0, Pa/m (default {DEFAULT_UNLOADING_STIFFNESS:g})")
+    g.add_argument("--unloading-slope", type=nonnegative_float("--unloading-slope"),
+                   metavar="A_U", help="A_u, Pa/m^2: k_u = k_0 + A_u zeta_max (default "
+                   f"{DEFAULT_UNLOADING_SLOPE:g})")
+    g.add_argument("--cell-size", type=positive_float("--cell-size"), metavar="M",
+                   help="largest ground cell, m: n_sub = ceil(speed dt / M) sub-steps per "
+                        f"period, cells speed dt / n_sub long (default {DEFAULT_CELL_SIZE:g})")
+    g.add_argument("--n-sub", type=positive_int("--n-sub"), metavar="N",
+                   help="sub-steps per period (default from --cell-size)")
+
+
+def rut_terrain_from_args(args):
+    """The `RutTerrain` of `--terrain rut` and its options (library defaults where absent)."""
+    import jaxsus as js
+    from .._road import DEFAULT_SPEED
+    from ..rut_soil import (DEFAULT_CELL_SIZE, DEFAULT_UNLOADING_SLOPE,
+                            DEFAULT_UNLOADING_STIFFNESS)
+
+    def get(name, default):
+        v = getattr(args, name, None)
+        return default if v is None else v
+
+    rut = js.RutSoil(soil=js.load_soil(args.soil),
+                     k_0=get("unloading_stiffness", DEFAULT_UNLOADING_STIFFNESS),
+                     A_u=get("unloading_slope", DEFAULT_UNLOADING_SLOPE),
+                     cell_size=get("cell_size", DEFAULT_CELL_SIZE))
+    return js.RutTerrain(rut, speed=get("speed", DEFAULT_SPEED), dt=args.dt,
+                         n_sub=getattr(args, "n_sub", None))
 
 
 def add_controller_options(p) -> None:
@@ -148,8 +195,9 @@ def add_vehicle(p, *, speed: bool = True) -> None:
                         "m_u, k_s, c_s, k_t, b, D; SI; missing keys keep the defaults)")
     if speed:
         p.add_argument("--speed", type=positive_float("--speed"), default=DEFAULT_SPEED,
-                       help="forward speed, m/s, for the half car: the rear wheel meets the "
-                            "front's road N_L = round(L / (speed dt)) periods later; a road "
+                       help="forward speed, m/s, for the half car (the rear wheel meets the "
+                            "front's road N_L = round(L / (speed dt)) periods later) and the "
+                            "rut soil (cells speed dt / n_sub long); a road "
                             f"file is sampled at dx = speed dt (default {DEFAULT_SPEED:g})")
 
 
@@ -230,8 +278,14 @@ def model_from_args(args):
         raise JaxsusError("--preview-params only applies to --controller preview")
     if getattr(args, "mlp_params", None) and args.controller != "mlp":
         raise JaxsusError("--mlp-params only applies to --controller mlp")
+    given = [f for f in RUT_FLAGS if getattr(args, f, None) is not None]
+    if given and args.terrain != "rut":
+        raise JaxsusError(f"--{given[0].replace('_', '-')} only applies to --terrain rut")
     vehicle = vehicle_from_args(args)
-    terrain = js.Rigid() if args.terrain == "rigid" else js.load_soil(args.soil)
+    if args.terrain == "rut":
+        terrain = rut_terrain_from_args(args)
+    else:
+        terrain = js.Rigid() if args.terrain == "rigid" else js.load_soil(args.soil)
     controller = make_controller(
         args.controller, vehicle, lqr_weights=args.lqr_weights, skyhook_c=args.skyhook_c,
         vic=js.VIC.from_json(args.vic_params) if args.vic_params else None,

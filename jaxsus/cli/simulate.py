@@ -11,7 +11,8 @@ import numpy as np
 
 from .._batches import DEFAULT_BATCH_SIZE
 from .._io import check_suffix, check_writable_dir, ensure_parent
-from .._metrics import ALL_METRIC_NAMES, CORE_METRICS, METRIC_NAMES, check_metric_names
+from .._metrics import (ALL_METRIC_NAMES, CORE_METRICS, METRIC_NAMES, check_metric_names,
+                        metric_names)
 from .._validate import JaxsusError
 from ._args import (add_model_options, add_vehicle, describe_devices, describe_end_stops,
                     end_stops_dict, flatten_corners, metric_unit, model_from_args, positive_int)
@@ -73,7 +74,7 @@ def run(args) -> int:
         check_writable_dir(os.path.dirname(os.path.abspath(args.out)))
     half = args.vehicle != "quarter"
     # before loading anything: a typo fails at once
-    names = parse_metrics(args.metrics, ALL_METRIC_NAMES if half else METRIC_NAMES)
+    names = parse_metrics(args.metrics, metric_names(2 if half else 1, args.terrain == "rut"))
     roads = js.load_roads(args.road)
     model = model_from_args(args)
     n_roads, n_samples = roads.shape
@@ -106,7 +107,11 @@ def run(args) -> int:
                           "end_stops": end_stops_dict(model.vehicle), **extra}))
         return 0
     names, metrics = list(flat), flat
-    soil = f" ({model.terrain.name})" if args.terrain == "soft" else ""
+    soil = f" ({model.terrain.name})" if args.terrain != "rigid" else ""
+    if args.terrain == "rut":
+        t = model.terrain
+        soil = (f" ({t.name}, k_0 {float(t.rut.k_0):g} Pa/m, A_u {float(t.rut.A_u):g} Pa/m^2, "
+                f"{t.speed:g} m/s, {t.n_sub} sub-steps, cells {1e3 * t.cell_size:g} mm)")
     print(f"{args.controller} on {args.terrain} ground{soil}: {n_roads} road(s) x {n_steps} "
           f"periods of {args.dt:g} s ({n_steps * args.dt:g} s), {elapsed:.2f} s wall on "
           f"{describe_devices()}")
@@ -131,7 +136,7 @@ def register(sub) -> None:
                    "(n_steps,), elevation in m, one sample per period (the half car: the "
                    "ground profile at dx = speed dt, the rear wheel on sample k and the front "
                    "on k + N_L; a row of n samples runs n - N_L periods)")
-    add_model_options(s)
+    add_model_options(s, rut=True)
     add_vehicle(s)
     s.add_argument("--metrics", default="all", help="which metrics: all (default), core (the "
                    "six of docs/model.md section 6, without the actuator and ISO 2631 ones: "

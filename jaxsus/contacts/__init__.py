@@ -1,13 +1,15 @@
 """Tire-soil contact strategies: one file each over a common base (`_base.py`).
 
 `ExactContact` (default) solves the algebraic loop exactly, `UnitDelayContact`
-is the paper's ECU shortcut, `RigidContact` is used on `Rigid()` ground.
+is the paper's ECU shortcut, `RigidContact` is used on `Rigid()` ground, `RutContact`
+on a `RutTerrain` (the soil with memory, sub-stepped).
 """
 
 from .._soil import Rigid
 from ._base import (
     AbstractContact as AbstractContact,
     AbstractSoilContact as AbstractSoilContact,
+    AbstractSubsteppedContact as AbstractSubsteppedContact,
     static_sinkage as static_sinkage,
     static_soil_stiffness as static_soil_stiffness,
 )
@@ -17,6 +19,7 @@ from .exact import (
     soft_contact as soft_contact,
 )
 from .rigid import RigidContact as RigidContact, rigid_contact as rigid_contact
+from .rut import RutContact as RutContact, SoilSignals as SoilSignals
 from .unit_delay import (
     UnitDelayContact as UnitDelayContact,
     unit_delay_contact as unit_delay_contact,

@@ -57,6 +57,42 @@ class AbstractContact(eqx.Module):
         """Construction-time warnings for this vehicle and terrain."""
 
 
+class AbstractSubsteppedContact(AbstractContact):
+    """Base class of the contacts whose own state changes inside the period (the rut
+    soil's window of ground cells, `RutContact`).
+
+    The step integrates such a period in `substeps(terrain)` RK4 sub-steps (not
+    `Model.substeps`) and shows the contact the state at every sub-step boundary:
+
+    - `start(vehicle, terrain, q, carry)` at the period start, as every contact, gives
+      `(W, z_0, stage, None)`: the first sub-step's first RK4 stage uses this W;
+    - `stage(vehicle, terrain, q, stage)` at the later RK4 stages: W;
+    - `substep_end(vehicle, terrain, q, stage)` at each sub-step's end state: the new
+      `stage` (e.g. the columns' update and the window's advance);
+    - `substep_start(vehicle, terrain, q, stage)` at the start of every sub-step after the
+      first: `(W, stage)`, W for its first RK4 stage;
+    - `finish(vehicle, terrain, stage)` after the last sub-step: `(carry, signals)`, the
+      carry for the next period and the period's signals for the observers
+      (`Observation.soil`).
+    """
+
+    @abc.abstractmethod
+    def substeps(self, terrain: AbstractTerrain) -> int:
+        """RK4 sub-steps per control period (a static int >= 1)."""
+
+    @abc.abstractmethod
+    def substep_start(self, vehicle: Vehicle, terrain: AbstractTerrain, q, stage):
+        """`(W N, stage)` at the start of a sub-step after the first."""
+
+    @abc.abstractmethod
+    def substep_end(self, vehicle: Vehicle, terrain: AbstractTerrain, q, stage):
+        """The stage after a sub-step that ended at tire compression `q` (m)."""
+
+    @abc.abstractmethod
+    def finish(self, vehicle: Vehicle, terrain: AbstractTerrain, stage):
+        """`(next_carry, signals)` after the period's last sub-step."""
+
+
 class AbstractSoilContact(AbstractContact):
     """Base class of the contacts with a sinking wheel (exact, unit delay): they start
     from the memoryless soil's static sinkage f(W_s) (0 on a rigid road)."""
