@@ -145,7 +145,7 @@ def _rk4(model: Model, y, force_at, z_r, stage, W_start):
     return jax.lax.fori_loop(0, model.substeps, rk4, y)  # a loop, not an unrolled graph
 
 
-def _rk4_substepped(model: Model, y, force_at, z_r, stage, W_start):
+def _rk4_substepped(model: Model, y, force_at, z_r, stage):
     """Advance y over one period in the sub-stepped contact's `substeps` RK4 sub-steps,
     z_r held; the contact's stage carried through them (`AbstractSubsteppedContact`): W
     from the contact at every stage, the contact told each sub-step's end state.
@@ -166,22 +166,26 @@ def _rk4_substepped(model: Model, y, force_at, z_r, stage, W_start):
     def sub(i, y, stage, W0):
         t0 = h * i
         k1 = f(y, t0, stage, W0)
-        k2 = f(ahead(y, 0.5 * h, k1), t0 + 0.5 * h, stage)
-        k3 = f(ahead(y, 0.5 * h, k2), t0 + 0.5 * h, stage)
-        k4 = f(ahead(y, h, k3), t0 + h, stage)
-        y = tuple(yi + (h / 6.0) * (a + 2.0 * b + 2.0 * c + d)
-                  for yi, a, b, c, d in zip(y, k1, k2, k3, k4, strict=True))
+        # Stages 2-4 in a loop of one contact solve (a smaller program to compile), summed in
+        # RK4's order: k1 + 2 k2 + 2 k3 + k4.
+        c_stage = jnp.asarray([0.5, 0.5, 1.0], h.dtype)
+        w_stage = jnp.asarray([2.0, 2.0, 1.0], h.dtype)
+
+        def later(j, c):
+            k, acc = c
+            k = f(ahead(y, c_stage[j] * h, k), t0 + c_stage[j] * h, stage)
+            return k, tuple(a + w_stage[j] * ki for a, ki in zip(acc, k, strict=True))
+        _, acc = jax.lax.fori_loop(0, 3, later, (k1, k1))
+        y = tuple(yi + (h / 6.0) * a for yi, a in zip(y, acc, strict=True))
         return y, contact.substep_end(veh, terrain, veh.tire_compression(y, z_r), stage)
 
-    # The first sub-step starts at the period start: its first stage reuses `start`'s W.
-    y, stage = sub(0, y, stage, W_start)
-    if n > 1:
-        def body(i, c):
-            y, stage = c
-            W0, stage = contact.substep_start(veh, terrain, veh.tire_compression(y, z_r), stage)
-            return sub(i, y, stage, W0)
-        y, stage = jax.lax.fori_loop(1, n, body, (y, stage))
-    return y, stage
+    # One loop body for every sub-step (a smaller program to compile): the first sub-step's
+    # start solve repeats `start`'s from its root (one Newton step: settled at once).
+    def body(i, c):
+        y, stage = c
+        W0, stage = contact.substep_start(veh, terrain, veh.tire_compression(y, z_r), stage)
+        return sub(i, y, stage, W0)
+    return jax.lax.fori_loop(0, n, body, (y, stage))
 
 
 def step(model: Model, state: State, z_r, weight=1.0, observers=None, ahead=None
@@ -232,7 +236,7 @@ def step(model: Model, state: State, z_r, weight=1.0, observers=None, ahead=None
     # program is unchanged.
     substepped = isinstance(contact, AbstractSubsteppedContact)
     if substepped:
-        y_next, stage = _rk4_substepped(model, y, force_at, z_r, stage, W)
+        y_next, stage = _rk4_substepped(model, y, force_at, z_r, stage)
         carry, signals = contact.finish(veh, model.terrain, stage)
         obs = obs._replace(soil=signals)
     carries = []

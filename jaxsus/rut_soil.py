@@ -462,17 +462,23 @@ class RutTerrain(AbstractTerrain):
     - `n_sub`: sub-steps per period (an integer >= 1), or None (default):
       ceil(v dt / rut.cell_size) (`default_substeps`), so dx_s <= rut.cell_size.
 
-    `speed`, `dt` and `n_sub` are static (they fix the window's shape and the sub-step
-    count). The ground ahead of the wheel is virgin (zeta = 0).
+    - `memory`: True (default). False switches the memory off: every solve is the
+      memoryless soil's eq. 18 (the exact contact, on `rut.soil`), run through the same
+      sub-steps, window updates and metrics (a check of the time stepping against the
+      memoryless model, and the memoryless reference of the rut metrics).
+
+    `speed`, `dt`, `n_sub` and `memory` are static (they fix the window's shape and the
+    sub-step count). The ground ahead of the wheel is virgin (zeta = 0).
     """
 
     rut: RutSoil
     speed: float = eqx.field(static=True)
     dt: float = eqx.field(static=True)
     n_sub: int = eqx.field(static=True)
+    memory: bool = eqx.field(static=True)
 
     def __init__(self, rut: RutSoil | None = None, *, speed=DEFAULT_RUT_SPEED, dt=1e-3,
-                 n_sub=None):
+                 n_sub=None, memory: bool = True):
         rut = RutSoil() if rut is None else rut
         if not isinstance(rut, RutSoil):
             raise JaxsusError(f"rut_terrain.rut must be a RutSoil, got {type(rut).__name__}")
@@ -489,7 +495,7 @@ class RutTerrain(AbstractTerrain):
         if isinstance(n_sub, bool) or not isinstance(n_sub, (int, np.integer)) or n_sub < 1:
             raise JaxsusError(f"rut_terrain.n_sub must be an integer >= 1, got {n_sub!r}")
         self.n_sub = int(n_sub)
-        self.speed, self.dt = speed, dt
+        self.speed, self.dt, self.memory = speed, dt, bool(memory)
         self.rut = dataclasses.replace(rut, cell_size=speed * dt / self.n_sub)
 
     @property

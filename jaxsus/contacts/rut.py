@@ -13,13 +13,14 @@ n_sub = `RutTerrain.n_sub` sub-steps of dt / n_sub; in each:
 4. the window advances one cell: the rear cell leaves (its rebound depth and plastic work
    b dx e(0, zeta) are summed) and a virgin cell (zeta = 0) enters at the front.
 
-Each sub-step also adds the vertical work (W_avg - W_s) dz of its sinkage change (W_avg
-the mean of the solves at its start and end). The sums go to the observers as the
-period's `SoilSignals`.
+Each sub-step also adds the vertical work (W_avg - W_s) dz from the last sub-step's end
+solve to its own (dz the change of sinkage, W_avg the mean tire force of the two). The
+sums go to the observers as the period's `SoilSignals`.
 """
 
 from __future__ import annotations
 
+from functools import partial
 from typing import ClassVar, NamedTuple
 
 import jax
@@ -31,6 +32,7 @@ from .._soil import sinkage
 from .._validate import JaxsusError, warn
 from ..rut_soil import NEWTON_ITERATIONS, RutTerrain
 from ._base import AbstractSubsteppedContact, concrete_floats
+from .exact import soft_contact
 
 SOLVE_RTOL_EPS = 64.0  # a solve stops once its step is below this many eps times z
 
@@ -40,6 +42,8 @@ class RutCarry(NamedTuple):
 
     zeta: Array  # the window's past maxima, m, rear first (`RutSoil.n_cells`)
     z: Array  # the last sinkage, m (a warm start only)
+    W_end: Array  # tire force at the last sub-step's end solve, N
+    z_end: Array  # sinkage there, m
 
 
 class RutStage(NamedTuple):
@@ -48,8 +52,8 @@ class RutStage(NamedTuple):
     zeta: Array  # the window, m
     constants: tuple  # `RutSoil.window_constants` of zeta, held over the sub-step
     z: Array  # the last solve's sinkage, m (warm start)
-    W_a: Array  # tire force at the sub-step's start, N
-    z_a: Array  # sinkage there, m
+    W_end: Array  # tire force at the last sub-step end solve, N
+    z_end: Array  # sinkage there, m
     signals: "SoilSignals"  # the period's sums so far
 
 
@@ -61,6 +65,30 @@ class SoilSignals(NamedTuple):
     released: Array  # cells released, 1
     track: Array  # track length rolled, m
     vertical_work: Array  # sum over sub-steps of (W_avg - W_s) dz, J
+
+
+def _steady_excess(z, theta):
+    """W_soil(z; steady window of z) - load on virgin ground, N: 0 at the steady sinkage."""
+    from ..multipass import steady_window
+
+    rut, tire, load = theta
+    zeta = steady_window(rut, z, jnp.zeros_like(z), tire.diameter)
+    return rut.window_force(z, zeta, tire)[0] - load
+
+
+@partial(jax.custom_jvp, nondiff_argnums=(0,))
+def _at_root(excess, z, theta):
+    """`z`, a root of `excess(z, theta)` found without derivatives, with the implicit
+    derivative dz = -(d excess/d theta . dtheta) / (d excess/dz)."""
+    return z
+
+
+@_at_root.defjvp
+def _at_root_jvp(excess, primals, tangents):
+    z, theta = primals
+    slope = jax.grad(lambda x: excess(x, jax.lax.stop_gradient(theta)))(z)
+    _, d = jax.jvp(lambda th: excess(z, th), (theta,), (tangents[1],))
+    return z, -d / slope
 
 
 def _rtol(x) -> float:
@@ -75,10 +103,17 @@ class RutContact(AbstractSubsteppedContact):
     # -- the AbstractContact part ---------------------------------------------------------
     def static_sinkage(self, vehicle, terrain: RutTerrain):
         """The steady first-pass sinkage under the static load on virgin flat ground, m:
-        the wheel has been rolling before t = 0 (no entry transient)."""
+        the wheel has been rolling before t = 0 (no entry transient). Memory off: eq. 18's
+        f(W_s)."""
         from ..multipass import steady_sinkage
 
-        return steady_sinkage(terrain.rut, vehicle.tire, vehicle.static_load, 0.0)
+        t = vehicle.tire
+        if not terrain.memory:
+            return sinkage(terrain.rut.soil, vehicle.static_load, t.width, t.diameter)
+        theta = (terrain.rut, t, vehicle.static_load)
+        # the bisection's root, with its implicit derivative in the soil, tire and load
+        return _at_root(_steady_excess, jax.lax.stop_gradient(steady_sinkage(*theta, 0.0)),
+                        theta)
 
     def check(self, vehicle, terrain):
         if not isinstance(terrain, RutTerrain):
@@ -104,9 +139,12 @@ class RutContact(AbstractSubsteppedContact):
 
         zeta = steady_window(terrain.rut, z_static, jnp.zeros_like(z_static),
                              vehicle.tire.diameter)
-        return RutCarry(zeta=zeta, z=jax.lax.stop_gradient(z_static))
+        W_s = jnp.broadcast_to(vehicle.static_load, jnp.shape(z_static)).astype(z_static.dtype)
+        return RutCarry(zeta=zeta, z=jax.lax.stop_gradient(z_static), W_end=W_s, z_end=z_static)
 
     def _solve(self, vehicle, terrain, q, zeta, constants, guess):
+        if not terrain.memory:  # the memoryless soil's eq. 18, exactly
+            return soft_contact(q, vehicle.tire, terrain.rut.soil, guess, solver="jax")
         return terrain.rut.contact(q, zeta, vehicle.tire, guess, iterations=NEWTON_ITERATIONS,
                                    constants=constants, rtol=_rtol(q))
 
@@ -117,8 +155,8 @@ class RutContact(AbstractSubsteppedContact):
         zero = jnp.zeros_like(W)
         signals = SoilSignals(energy=zero, rebound=zero, released=zero, track=zero,
                               vertical_work=zero)
-        stage = RutStage(zeta=carry.zeta, constants=constants, z=z, W_a=W, z_a=z,
-                         signals=signals)
+        stage = RutStage(zeta=carry.zeta, constants=constants, z=z, W_end=carry.W_end,
+                         z_end=carry.z_end, signals=signals)
         return W, z, stage, None
 
     def stage(self, vehicle, terrain, q, stage: RutStage):
@@ -131,12 +169,13 @@ class RutContact(AbstractSubsteppedContact):
     def substep_start(self, vehicle, terrain, q, stage: RutStage):
         constants = terrain.rut.window_constants(stage.zeta, vehicle.tire.width)
         W, z = self._solve(vehicle, terrain, q, stage.zeta, constants, stage.z)
-        return W, stage._replace(constants=constants, z=z, W_a=W, z_a=z)
+        return W, stage._replace(constants=constants, z=z)
 
     def substep_end(self, vehicle, terrain, q, stage: RutStage):
         rut, tire = terrain.rut, vehicle.tire
         W, z = self._solve(vehicle, terrain, q, stage.zeta, stage.constants, stage.z)
-        work = 0.5 * (stage.W_a + W - 2.0 * vehicle.static_load) * (z - stage.z_a)
+        # from the last end solve to this one (the window's advance in between included)
+        work = 0.5 * (stage.W_end + W - 2.0 * vehicle.static_load) * (z - stage.z_end)
         zeta = jnp.where(W > 0, rut.update_window(stage.zeta, z, tire), stage.zeta)
         released = zeta[0]
         ground = jnp.zeros_like(released)  # virgin ground ahead
@@ -148,7 +187,8 @@ class RutContact(AbstractSubsteppedContact):
             released=s.released + 1.0, track=s.track + dx,
             vertical_work=s.vertical_work + work)
         window = jnp.concatenate([zeta[1:], ground[None]])  # advance one cell
-        return stage._replace(zeta=window, z=z, signals=signals)
+        return stage._replace(zeta=window, z=z, W_end=W, z_end=z, signals=signals)
 
     def finish(self, vehicle, terrain, stage: RutStage):
-        return (RutCarry(zeta=stage.zeta, z=jax.lax.stop_gradient(stage.z)), stage.signals)
+        return (RutCarry(zeta=stage.zeta, z=jax.lax.stop_gradient(stage.z), W_end=stage.W_end,
+                         z_end=stage.z_end), stage.signals)
