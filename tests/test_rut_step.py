@@ -143,8 +143,9 @@ def test_memory_off_is_the_memoryless_model(roads, rut_metrics):
                       jaxsus.CORE_METRICS)
     for k in ("rms_body_acc", "rms_susp_defl", "rms_tire_defl"):
         np.testing.assert_allclose(getattr(off, k), getattr(memoryless, k), rtol=1e-12)
-    assert np.all(np.abs(off.vertical_hysteresis_power) < 0.2 * rut_metrics.vertical_hysteresis_power)
-    assert np.all(rut_metrics.vertical_hysteresis_power > 20.0)  # tens of W (class C, 20 m/s)
+    hysteresis = np.asarray(rut_metrics.vertical_hysteresis_power)
+    assert np.all(hysteresis > 20.0)  # tens of W (class C, 20 m/s)
+    assert np.all(np.abs(off.vertical_hysteresis_power) < 0.2 * hysteresis)
     # memory changes the ride: a shallower mean sinkage than eq. 18, a stiffer tire load
     assert np.all(rut_metrics.mean_sink < off.mean_sink)
     assert np.all(rut_metrics.rms_tire_defl > memoryless.rms_tire_defl)
