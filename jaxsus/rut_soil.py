@@ -254,7 +254,9 @@ class RutSoil(eqx.Module):
         # the line is offset + k_u d (the form that keeps its small value in float32)
         _, k_u, offset = constants
         virgin = k_w * _pow(d, n)
-        dvirgin = n * k_w * _pow(d, n - 1.0)
+        # n k_w d^(n-1) = n virgin / d: one power per cell, not two (they are the costly ops)
+        pos = d > 0
+        dvirgin = jnp.where(pos, n * virgin / jnp.where(pos, d, 1.0), 0.0)
         is_rear = np.arange(self.n_cells) < self.n_rear  # static masks
         w = np.where(is_rear, 0.0, 1.0)
         w[self.n_rear] = 0.5
@@ -315,9 +317,11 @@ class RutSoil(eqx.Module):
         `iterations` steps from `z_guess`, default q; the answer does not depend on the
         guess); W = k_t (q - z). q <= 0 is lift-off: W = 0, z = 0. Gradients by implicit
         differentiation (in q, the tire, the soil and the window). `constants`: the
-        window's `window_constants`, when at hand. `rtol`: stop early once a step is below
-        `rtol` times the sinkage (at most `iterations` steps, a `lax.while_loop`); None
-        (default): always `iterations` steps."""
+        window's `window_constants`, when at hand (the iteration then also starts without
+        evaluating the bracket's ends: the simulator's fast path). `rtol`: stop early once a
+        step is below `rtol` times the sinkage, or a Newton step below sqrt(rtol) times it
+        (at most `iterations` steps, a `lax.while_loop`); None (default): always
+        `iterations` steps."""
         q = jnp.asarray(q)
         pos = q > 0
         q_safe = jnp.where(pos, q, 1.0)
@@ -325,12 +329,18 @@ class RutSoil(eqx.Module):
         guess = q_safe if z_guess is None else jax.lax.stop_gradient(jnp.asarray(z_guess))
         guess = jnp.clip(guess, 0.0, q_safe)
         zeta = jnp.asarray(zeta)
+        hi = jax.lax.stop_gradient(q_safe)
         if constants is None:
-            z = _root(_tire_residual, (q_safe, self, zeta, tire), zero,
-                      jax.lax.stop_gradient(q_safe), guess, iterations, rtol)
+            z = _root(_tire_residual, (q_safe, self, zeta, tire), zero, hi, guess, None,
+                      iterations, rtol)
         else:
+            # The end residuals without evaluating the window: h(0) = k_t q exactly (the
+            # soil carries nothing at z = 0, every rebound surface being at or below the
+            # undisturbed one), and h(q) = -W_soil(q) estimated as -k_t q (a soil as stiff
+            # as the tire): they only place the regula falsi points.
+            f_lo = jax.lax.stop_gradient(tire.k_t * q_safe)
             z = _root(_tire_residual_held, (q_safe, self, zeta, tire, tuple(constants)), zero,
-                      jax.lax.stop_gradient(q_safe), guess, iterations, rtol)
+                      hi, guess, (f_lo, -f_lo), iterations, rtol)
         W = tire.k_t * (q_safe - z)
         return jnp.where(pos, W, 0.0), jnp.where(pos, z, 0.0)
 
@@ -353,7 +363,7 @@ class RutSoil(eqx.Module):
         lo = jnp.maximum(jnp.max(jnp.where(above, 0.0, cand)), 0.0)
         guess = 0.5 * (lo + hi) if z_guess is None else sg(jnp.asarray(z_guess))
         guess = jnp.clip(guess, lo, hi)
-        z = _root(_load_residual, (W, self, zeta, tire), lo, hi, guess, iterations, None)
+        z = _root(_load_residual, (W, self, zeta, tire), lo, hi, guess, None, iterations, None)
         return jnp.where(pos, z, 0.0)
 
 
@@ -375,7 +385,7 @@ def _load_residual(z, theta):
     return load - W, -dW
 
 
-def _rtsafe(residual, theta, lo, hi, guess, iterations, rtol=None):
+def _rtsafe(residual, theta, lo, hi, guess, iterations, rtol=None, f_ends=None):
     """Root of a decreasing `residual(z, theta) -> (f, df/dz)` with f(lo) >= 0 >= f(hi), for
     a fixed number of iterations: Newton's step where it stays in the bracket and at least
     halves the step before last (Numerical Recipes' rtsafe), else the Illinois regula falsi
@@ -383,11 +393,17 @@ def _rtsafe(residual, theta, lo, hi, guess, iterations, rtol=None):
     a column reaches its past maximum, and a bracket straddling such a kink keeps failing
     Newton's test; regula falsi with the Illinois halving leaves the kink behind in a few
     steps and converges superlinearly on the smooth piece). `rtol` not None: stop once a
-    step is below rtol |z| (a `lax.while_loop` of at most `iterations` steps)."""
-    f_lo, f_hi = residual(lo, theta)[0], residual(hi, theta)[0]
+    step is below rtol |z|, or a Newton step below sqrt(rtol) |z| (Newton's error is then
+    of order rtol: it converges quadratically), in a `lax.while_loop` of at most
+    `iterations` steps. `f_ends`: the residuals at lo and hi, or estimates of them (they
+    only place the regula falsi points, not the root), instead of two evaluations."""
+    if f_ends is None:
+        f_lo, f_hi = residual(lo, theta)[0], residual(hi, theta)[0]
+    else:
+        f_lo, f_hi = f_ends
     eps = jnp.finfo(jnp.result_type(guess)).eps
 
-    def body(_, c):
+    def step(c):
         z, lo, hi, f_lo, f_hi, last, dx_old, dx = c
         f, s = residual(z, theta)
         up = f > 0  # the root lies above z
@@ -407,30 +423,38 @@ def _rtsafe(residual, theta, lo, hi, guess, iterations, rtol=None):
         falsi = jnp.where(span > 0, lo + (hi - lo) * f_lo / jnp.where(span > 0, span, 1.0),
                           0.5 * (lo + hi))
         z_new = jnp.where(ok, zn, jnp.clip(falsi, lo, hi))
-        return z_new, lo, hi, f_lo, f_hi, last, dx, z_new - z
+        return (z_new, lo, hi, f_lo, f_hi, last, dx, z_new - z), ok
 
     width = hi - lo
     start = (guess, lo, hi, f_lo, f_hi, jnp.zeros((), jnp.int32), width, width)
     if rtol is None:
-        return jax.lax.fori_loop(0, iterations, body, start)[0]
+        return jax.lax.fori_loop(0, iterations, lambda _, c: step(c)[0], start)[0]
+    newton_rtol = math.sqrt(rtol)
 
     def more(c):
-        it, c = c
-        return (it < iterations) & ~(jnp.abs(c[7]) <= rtol * jnp.abs(c[0]))
-    return jax.lax.while_loop(more, lambda c: (c[0] + 1, body(c[0], c[1])), (0, start))[1][0]
+        it, c, newton = c
+        small = jnp.abs(c[7]) <= jnp.where(newton, newton_rtol, rtol) * jnp.abs(c[0])
+        return (it < iterations) & ~small
+
+    def body(c):
+        it, c, _ = c
+        c, ok = step(c)
+        return it + 1, c, ok
+    return jax.lax.while_loop(more, body, (0, start, jnp.zeros(jnp.shape(guess), bool)))[1][0]
 
 
-@partial(jax.custom_jvp, nondiff_argnums=(0, 5, 6))
-def _root(residual, theta, lo, hi, guess, iterations, rtol):
-    return _rtsafe(residual, theta, lo, hi, guess, iterations, rtol)
+@partial(jax.custom_jvp, nondiff_argnums=(0, 6, 7))
+def _root(residual, theta, lo, hi, guess, f_ends, iterations, rtol):
+    return _rtsafe(residual, theta, lo, hi, guess, iterations, rtol, f_ends)
 
 
 @_root.defjvp
 def _root_jvp(residual, iterations, rtol, primals, tangents):
     # Implicit function theorem: f(z(theta), theta) = 0 gives dz = -(df/dtheta . dtheta) / f'.
-    # The bracket and the guess change the iteration, not the root: their tangents drop.
-    theta, lo, hi, guess = primals
-    z = _root(residual, theta, lo, hi, guess, iterations, rtol)
+    # The bracket, the guess and the end residuals change the iteration, not the root: their
+    # tangents drop.
+    theta, lo, hi, guess, f_ends = primals
+    z = _root(residual, theta, lo, hi, guess, f_ends, iterations, rtol)
     slope = residual(z, theta)[1]
     _, df = jax.jvp(lambda th: residual(z, th)[0], (theta,), (tangents[0],))
     ok = slope != 0
