@@ -147,7 +147,6 @@ CASES = [
     ("simulate --road {road} --terrain rut --substeps 2", "substeps must be 1 on a RutTerrain"),
     ("simulate --road {road} --terrain rut --contact unit_delay",
      "'unit_delay' is not available on a RutTerrain"),
-    ("simulate --road {road} --terrain rut --vehicle half", "the rut soil runs on the quarter car"),
     ("simulate --road {road} --terrain mud", "argument --terrain: invalid choice"),
     ("simulate --road {road} --controller mlp", "--controller mlp needs its parameters"),
     ("simulate --road {road} --mlp-params {vicx}", "--mlp-params only applies to --controller"),

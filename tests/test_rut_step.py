@@ -1,12 +1,12 @@
 """The rut soil as the simulator's terrain (docs/rut-soil.md, "Time stepping"): a quarter car
-on `RutTerrain` through `simulate`, against the memoryless model, the closed forms of the
-steady first pass (solved here independently with scipy's brentq), finite differences and
-a halved cell size.
+and a half car on `RutTerrain` through `simulate`, against the memoryless model, the closed
+forms of the steady first pass (solved here independently with scipy's brentq), the steady
+second pass, finite differences and a halved cell size.
 
-Small and fast: every run is 2 roads x 0.3 s, with one metric selection, so the few
-compiled programs (rut soil at 5 mm, memory off, memoryless, the forward-mode derivative,
-rut soil at 2.5 mm) each compile once and serve several tests; the unloading stiffness is
-an array leaf, so changing it compiles nothing.
+Small and fast: every quarter-car run is 2 roads x 0.3 s, with one metric selection, so the
+few compiled programs (rut soil at 5 mm, memory off, memoryless, the forward-mode
+derivative, rut soil at 2.5 mm, the half car) each compile once and serve several tests;
+the unloading stiffness is an array leaf, so changing it compiles nothing.
 """
 
 import math
@@ -36,10 +36,20 @@ def _run(model, roads, metrics=METRICS):
     return jaxsus.simulate(model, roads, metrics=metrics, devices=None).metrics
 
 
+N_L = jaxsus.HalfCar().delay_steps  # the default half car's wheelbase delay, periods
+
+
 @pytest.fixture(scope="module")
-def roads():
-    return np.asarray(jaxsus.generate_roads(7, jaxsus.iso_road("C", 20.0), 2, N_STEPS, 1e-3,
-                                            dtype=np.float64))
+def long_roads():
+    """2 ISO C roads at 20 m/s, long enough for the half car's 0.3 s (one generator
+    program: a road's first samples do not depend on its length)."""
+    return np.asarray(jaxsus.generate_roads(7, jaxsus.iso_road("C", 20.0), 2, N_L + N_STEPS,
+                                            1e-3, dtype=np.float64))
+
+
+@pytest.fixture(scope="module")
+def roads(long_roads):
+    return long_roads[:, :N_STEPS]
 
 
 @pytest.fixture(scope="module")
@@ -101,8 +111,10 @@ def test_the_terrain_sets_the_grid_from_speed_and_dt():
         jaxsus.Model(terrain=jaxsus.RutTerrain(), substeps=2)
     with pytest.raises(jaxsus.JaxsusError, match="not available on a RutTerrain"):
         jaxsus.Model(terrain=jaxsus.RutTerrain(), contact="unit_delay")
-    with pytest.raises(jaxsus.JaxsusError, match="quarter car only"):
-        jaxsus.Model(vehicle=jaxsus.HalfCar(), terrain=jaxsus.RutTerrain())
+    with pytest.raises(jaxsus.JaxsusError, match="must be the rut terrain's"):
+        jaxsus.Model(vehicle=jaxsus.HalfCar(speed=15.0), terrain=jaxsus.RutTerrain())
+    with pytest.raises(jaxsus.JaxsusError, match="rut windows of the two wheels overlap"):
+        jaxsus.Model(vehicle=jaxsus.HalfCar(L=0.35), terrain=jaxsus.RutTerrain())
     m = jaxsus.Model(terrain=jaxsus.RutTerrain())
     assert m.contact_strategy == jaxsus.RutContact()
     assert set(jaxsus.RUT_METRICS) <= set(jaxsus.metric_names_for(m.vehicle, m.terrain))
@@ -177,3 +189,36 @@ def test_halving_the_cell_changes_the_metrics_little(roads, rut_metrics):
     print({k: f"{100 * v:.2f} %" for k, v in change.items()})
     for k, v in change.items():
         assert v < (0.15 if k == "vertical_hysteresis_power" else 0.02), (k, v)
+
+
+HALF_METRICS = METRICS + ("rms_acc_cg", "rms_acc_pitch")
+
+
+def test_the_half_car_rolls_in_its_own_rut(rut_model, long_roads):
+    """The rear wheel meets the front's rut through the cells between the axles. Flat ground:
+    the start is a fixed point, the rear wheel in the steady second pass (the soil bin's);
+    dynamic index 1 on a rough road: the front corner is the quarter car on its road."""
+    plastic = lambda z: _k_w() * z ** (N + 1) / (N + 1) - (_k_w() * z ** N) ** 2 / (  # noqa: E731
+        2 * max(K_0, _k_w() * z ** (N - 1)))
+    car = jaxsus.HalfCar()
+    # dynamic index 1: the corners' body motions decouple
+    car = jaxsus.HalfCar(I_y=float(car.M * car.l_f_eff * car.l_r_eff))
+    model = jaxsus.Model(vehicle=car, terrain=jaxsus.RutTerrain())
+    flat = _run(model, np.zeros((2, N_L + N_STEPS)), HALF_METRICS)
+    z1, z2 = _z1(K_0), float(flat.mean_sink[0, 1])
+    np.testing.assert_allclose(flat.mean_sink, [[z1, z2]] * 2, rtol=1e-9)
+    assert abs(z2 - 35.894e-3) < 1e-6  # the multi-pass table's second pass
+    # the plastic work of the cells the rear takes from z1 to z2, in closed form
+    R_c = [B_W * plastic(z1), B_W * (plastic(z2) - plastic(z1))]  # 576.3 N, 406.3 N
+    np.testing.assert_allclose(flat.compaction_resistance, [R_c] * 2, rtol=1e-9)
+    assert abs(R_c[1] - 406.3) < 0.05
+    for k in ("rms_acc_cg", "rms_acc_pitch", "rms_body_acc", "rms_dyn_sink"):
+        assert np.all(np.asarray(getattr(flat, k)) < 1e-8), k
+    half = _run(model, long_roads, HALF_METRICS)
+    front = _run(rut_model, long_roads[:, N_L:])  # the front wheel's road
+    for k in METRICS:
+        np.testing.assert_allclose(np.asarray(getattr(half, k))[:, 0], getattr(front, k),
+                                   rtol=1e-9, err_msg=k)
+    # the rear wheel, in the compacted rut: deeper, with less compaction work per metre
+    assert np.all(half.mean_sink[:, 1] > half.mean_sink[:, 0] + 5e-3)
+    assert np.all(half.compaction_resistance[:, 1] < 0.8 * half.compaction_resistance[:, 0])

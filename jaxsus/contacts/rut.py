@@ -38,12 +38,16 @@ SOLVE_RTOL_EPS = 64.0  # a solve stops once its step is below this many eps time
 
 
 class RutCarry(NamedTuple):
-    """The rut contact's carry from one period to the next (SI units)."""
+    """The rut contact's carry from one period to the next (SI units). On the half car the
+    per-wheel entries have a leading wheel axis (front, rear)."""
 
     zeta: Array  # the window's past maxima, m, rear first (`RutSoil.n_cells`)
     z: Array  # the last sinkage, m (a warm start only)
     W_end: Array  # tire force at the last sub-step's end solve, N
     z_end: Array  # sinkage there, m
+    met: Array | None = None  # half car: each window cell's past maximum when it entered, m
+    ring: Array | None = None  # half car: the cells between the windows (front's output), m
+    pos: Array | None = None  # half car: the ring's next cell (int32)
 
 
 class RutStage(NamedTuple):
@@ -55,6 +59,9 @@ class RutStage(NamedTuple):
     W_end: Array  # tire force at the last sub-step end solve, N
     z_end: Array  # sinkage there, m
     signals: "SoilSignals"  # the period's sums so far
+    met: Array | None = None  # half car, as `RutCarry`
+    ring: Array | None = None
+    pos: Array | None = None
 
 
 class SoilSignals(NamedTuple):
@@ -68,12 +75,43 @@ class SoilSignals(NamedTuple):
 
 
 def _steady_excess(z, theta):
-    """W_soil(z; steady window of z) - load on virgin ground, N: 0 at the steady sinkage."""
+    """W_soil(z; steady window of z) - load over flat ground of past maximum zeta_met, N: 0
+    at the steady sinkage."""
     from ..multipass import steady_window
 
-    rut, tire, load = theta
-    zeta = steady_window(rut, z, jnp.zeros_like(z), tire.diameter)
+    rut, tire, load, zeta_met = theta
+    zeta = steady_window(rut, z, zeta_met, tire.diameter)
     return rut.window_force(z, zeta, tire)[0] - load
+
+
+def _steady(rut, tire, load, zeta_met):
+    """The steady sinkage (m) by the soil bin's bisection, with its implicit derivative in
+    the soil, tire, load and ground."""
+    from ..multipass import steady_sinkage
+
+    theta = (rut, tire, load, zeta_met)
+    return _at_root(_steady_excess, jax.lax.stop_gradient(steady_sinkage(*theta)), theta)
+
+
+def _tires(vehicle):
+    """The vehicle's tire, its fields one per wheel on the half car (leading wheel axis)."""
+    if vehicle.n_corners == 1:
+        return vehicle.tire
+    n = vehicle.n_corners
+    return jax.tree.map(lambda x: jnp.broadcast_to(jnp.asarray(x), (n,)), vehicle.tire)
+
+
+def _per_wheel(vehicle, fn, *args):
+    """`fn(*args)` for the quarter car's wheel; mapped over the half car's two wheels."""
+    if vehicle.n_corners == 1:
+        return fn(*args)
+    return jax.vmap(fn)(*args)
+
+
+def ring_length(vehicle, terrain) -> int:
+    """The half car's cells between the windows: a cell the front window releases enters
+    the rear window N_L n_sub - n_cells sub-steps later (the wheelbase is N_L n_sub cells)."""
+    return vehicle.delay_steps * terrain.n_sub - terrain.rut.n_cells
 
 
 @partial(jax.custom_jvp, nondiff_argnums=(0,))
@@ -102,29 +140,41 @@ class RutContact(AbstractSubsteppedContact):
 
     # -- the AbstractContact part ---------------------------------------------------------
     def static_sinkage(self, vehicle, terrain: RutTerrain):
-        """The steady first-pass sinkage under the static load on virgin flat ground, m:
-        the wheel has been rolling before t = 0 (no entry transient). Memory off: eq. 18's
-        f(W_s)."""
-        from ..multipass import steady_sinkage
-
+        """The steady sinkage under the static load, m: the wheel has been rolling on flat
+        ground before t = 0 (no entry transient). The quarter car and the half car's front
+        wheel: the steady first pass on virgin ground; the half car's rear wheel: the steady
+        pass over the front's steady rut. Memory off: eq. 18's f(W_s)."""
         t = vehicle.tire
         if not terrain.memory:
             return sinkage(terrain.rut.soil, vehicle.static_load, t.width, t.diameter)
-        theta = (terrain.rut, t, vehicle.static_load)
-        # the bisection's root, with its implicit derivative in the soil, tire and load
-        return _at_root(_steady_excess, jax.lax.stop_gradient(steady_sinkage(*theta, 0.0)),
-                        theta)
+        rut, load = terrain.rut, vehicle.static_load
+        if vehicle.n_corners == 1:
+            return _steady(rut, t, load, jnp.zeros_like(load))
+        tires = _tires(vehicle)
+        pick = lambda i: jax.tree.map(lambda x: x[i], tires)  # noqa: E731
+        z_f = _steady(rut, pick(0), load[0], jnp.zeros_like(load[0]))
+        z_r = _steady(rut, pick(1), load[1], z_f)
+        return jnp.stack([z_f, z_r])
 
     def check(self, vehicle, terrain):
         if not isinstance(terrain, RutTerrain):
             raise JaxsusError(f"RutContact needs a RutTerrain, got {type(terrain).__name__}")
-        if vehicle.n_corners != 1:
-            raise JaxsusError("the rut soil runs on the quarter car only (the half car's "
-                              "between-axle ring buffer is not built yet)")
-        # eq. 18's sinkage bounds the steady one from above (the rear arc carries a share)
+        if vehicle.n_corners not in (1, 2):
+            raise JaxsusError("the rut soil runs on the quarter car and the half car")
+        if vehicle.n_corners == 2:
+            if abs(vehicle.speed - terrain.speed) > 1e-12 * terrain.speed:
+                raise JaxsusError(f"the half car's speed ({vehicle.speed:g} m/s) must be the "
+                                  f"rut terrain's ({terrain.speed:g} m/s)")
+            if ring_length(vehicle, terrain) < 1:
+                raise JaxsusError(
+                    f"the rut windows of the two wheels overlap: the wheelbase spans "
+                    f"{vehicle.delay_steps * terrain.n_sub} cells, each window "
+                    f"{terrain.rut.n_cells}; shorten RutSoil(window_front=..., "
+                    "window_rear=...)")
+        # eq. 18's sinkage bounds the first pass's from above (the rear arc carries a share)
         t = vehicle.tire
-        vals = concrete_floats(sinkage(terrain.rut.soil, vehicle.static_load, t.width,
-                                       t.diameter), t.diameter)
+        vals = concrete_floats(jnp.max(sinkage(terrain.rut.soil, vehicle.static_load, t.width,
+                                               t.diameter)), jnp.min(jnp.asarray(t.diameter)))
         if vals is None:
             return
         z, D = vals
@@ -137,26 +187,47 @@ class RutContact(AbstractSubsteppedContact):
     def init(self, vehicle, terrain, z_static, q_static):
         from ..multipass import steady_window
 
-        zeta = steady_window(terrain.rut, z_static, jnp.zeros_like(z_static),
-                             vehicle.tire.diameter)
+        rut, tires = terrain.rut, _tires(vehicle)
         W_s = jnp.broadcast_to(vehicle.static_load, jnp.shape(z_static)).astype(z_static.dtype)
-        return RutCarry(zeta=zeta, z=jax.lax.stop_gradient(z_static), W_end=W_s, z_end=z_static)
+        z0 = jax.lax.stop_gradient(z_static)
+        if vehicle.n_corners == 1:
+            zeta = steady_window(rut, z_static, jnp.zeros_like(z_static), tires.diameter)
+            return RutCarry(zeta=zeta, z=z0, W_end=W_s, z_end=z_static)
+        # The rear wheel rolls in the front's steady rut: every cell between the windows and
+        # every cell the rear window took in was released by the front at its steady maximum.
+        z_f = z_static[0]
+        met = jnp.stack([jnp.zeros_like(z_f), z_f])
+        zeta = jax.vmap(lambda z, m, D: steady_window(rut, z, m, D))(z_static, met,
+                                                                     tires.diameter)
+        met = jnp.broadcast_to(met[:, None], zeta.shape)
+        ring = jnp.full((ring_length(vehicle, terrain),), z_f)
+        return RutCarry(zeta=zeta, z=z0, W_end=W_s, z_end=z_static, met=met, ring=ring,
+                        pos=jnp.zeros((), jnp.int32))
 
     def _solve(self, vehicle, terrain, q, zeta, constants, guess):
+        tires = _tires(vehicle)
         if not terrain.memory:  # the memoryless soil's eq. 18, exactly
             return soft_contact(q, vehicle.tire, terrain.rut.soil, guess, solver="jax")
-        return terrain.rut.contact(q, zeta, vehicle.tire, guess, iterations=NEWTON_ITERATIONS,
-                                   constants=constants, rtol=_rtol(q))
+        rtol = _rtol(q)
+
+        def one(q, zeta, constants, guess, tire):
+            return terrain.rut.contact(q, zeta, tire, guess, iterations=NEWTON_ITERATIONS,
+                                       constants=constants, rtol=rtol)
+        return _per_wheel(vehicle, one, q, zeta, constants, guess, tires)
+
+    def _constants(self, vehicle, terrain, zeta):
+        return _per_wheel(vehicle, terrain.rut.window_constants, zeta, _tires(vehicle).width)
 
     def start(self, vehicle, terrain, q, carry: RutCarry):
         q = jnp.asarray(q)
-        constants = terrain.rut.window_constants(carry.zeta, vehicle.tire.width)
+        constants = self._constants(vehicle, terrain, carry.zeta)
         W, z = self._solve(vehicle, terrain, q, carry.zeta, constants, carry.z)
         zero = jnp.zeros_like(W)
         signals = SoilSignals(energy=zero, rebound=zero, released=zero, track=zero,
                               vertical_work=zero)
         stage = RutStage(zeta=carry.zeta, constants=constants, z=z, W_end=carry.W_end,
-                         z_end=carry.z_end, signals=signals)
+                         z_end=carry.z_end, signals=signals, met=carry.met, ring=carry.ring,
+                         pos=carry.pos)
         return W, z, stage, None
 
     def stage(self, vehicle, terrain, q, stage: RutStage):
@@ -167,28 +238,45 @@ class RutContact(AbstractSubsteppedContact):
         return terrain.n_sub
 
     def substep_start(self, vehicle, terrain, q, stage: RutStage):
-        constants = terrain.rut.window_constants(stage.zeta, vehicle.tire.width)
+        constants = self._constants(vehicle, terrain, stage.zeta)
         W, z = self._solve(vehicle, terrain, q, stage.zeta, constants, stage.z)
         return W, stage._replace(constants=constants, z=z)
 
     def substep_end(self, vehicle, terrain, q, stage: RutStage):
-        rut, tire = terrain.rut, vehicle.tire
+        rut, tires = terrain.rut, _tires(vehicle)
         W, z = self._solve(vehicle, terrain, q, stage.zeta, stage.constants, stage.z)
         # from the last end solve to this one (the window's advance in between included)
         work = 0.5 * (stage.W_end + W - 2.0 * vehicle.static_load) * (z - stage.z_end)
-        zeta = jnp.where(W > 0, rut.update_window(stage.zeta, z, tire), stage.zeta)
-        released = zeta[0]
-        ground = jnp.zeros_like(released)  # virgin ground ahead
-        b, dx = tire.width, rut.cell_size
+
+        def update(zeta, z, W, tire):  # the columns keep their maxima where the wheel bears
+            return jnp.where(W > 0, rut.update_window(zeta, z, tire), zeta)
+        zeta = _per_wheel(vehicle, update, stage.zeta, z, W, tires)
+        released = zeta[..., 0]
+        if vehicle.n_corners == 1:
+            zeta_in = jnp.zeros_like(released)  # virgin ground ahead, and behind
+            entering = zeta_in
+            met, ring, pos = None, None, None
+        else:
+            # The front takes in virgin ground; the rear the cell the front released
+            # `ring_length` sub-steps ago, and the ring keeps the front's release of now.
+            zeta_in = stage.met[:, 0]
+            out = stage.ring[stage.pos]
+            ring = stage.ring.at[stage.pos].set(released[0])
+            pos = (stage.pos + 1) % ring.shape[0]
+            entering = jnp.stack([jnp.zeros_like(out), out])
+            met = jnp.concatenate([stage.met[:, 1:], entering[:, None]], axis=1)
+        b, dx = tires.width, rut.cell_size
         s = stage.signals
         signals = SoilSignals(
-            energy=s.energy + b * dx * rut.plastic_work(ground, released, b),
+            energy=s.energy + b * dx * rut.plastic_work(zeta_in, released, b),
             rebound=s.rebound + rut.rebound_depth(released, b),
             released=s.released + 1.0, track=s.track + dx,
             vertical_work=s.vertical_work + work)
-        window = jnp.concatenate([zeta[1:], ground[None]])  # advance one cell
-        return stage._replace(zeta=window, z=z, W_end=W, z_end=z, signals=signals)
+        window = jnp.concatenate([zeta[..., 1:], entering[..., None]], axis=-1)  # one cell on
+        return stage._replace(zeta=window, z=z, W_end=W, z_end=z, signals=signals, met=met,
+                              ring=ring, pos=pos)
 
     def finish(self, vehicle, terrain, stage: RutStage):
         return (RutCarry(zeta=stage.zeta, z=jax.lax.stop_gradient(stage.z), W_end=stage.W_end,
-                         z_end=stage.z_end), stage.signals)
+                         z_end=stage.z_end, met=stage.met, ring=stage.ring, pos=stage.pos),
+                stage.signals)
