@@ -492,7 +492,8 @@ class RutTerrain(AbstractTerrain):
       memoryless model, and the memoryless reference of the rut metrics).
 
     `speed`, `dt`, `n_sub` and `memory` are static (they fix the window's shape and the
-    sub-step count). The ground ahead of the wheel is virgin (zeta = 0).
+    sub-step count). The ground ahead of the (front) wheel is virgin (zeta = 0); a half
+    car's rear wheel rolls in the front's rut.
     """
 
     rut: RutSoil

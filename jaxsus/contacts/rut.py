@@ -1,4 +1,4 @@
-"""The rut soil as the simulator's contact: a window of ground cells that remember.
+"""The rut soil as the simulator's contact: windows of ground cells that remember.
 
 `RutContact` is the contact the step uses on a `RutTerrain` (docs/rut-soil.md, "Time
 stepping"). Its carry per road is the window of the cells' past maxima zeta (rear first)
@@ -11,7 +11,10 @@ n_sub = `RutTerrain.n_sub` sub-steps of dt / n_sub; in each:
 3. a solve at the sub-step's end state, then zeta <- max(zeta, d) over the window where
    the wheel carries load (W > 0);
 4. the window advances one cell: the rear cell leaves (its rebound depth and plastic work
-   b dx e(0, zeta) are summed) and a virgin cell (zeta = 0) enters at the front.
+   b dx e(zeta_in, zeta_out) are summed) and a new cell enters at the front: virgin
+   (zeta = 0) under the quarter car and the half car's front wheel; under the half car's
+   rear wheel the cell the front released `ring_length` sub-steps before (a ring of the
+   cells between the two windows, not the whole track).
 
 Each sub-step also adds the vertical work (W_avg - W_s) dz from the last sub-step's end
 solve to its own (dz the change of sinkage, W_avg the mean tire force of the two). The
