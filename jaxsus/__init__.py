@@ -110,7 +110,7 @@ from ._metrics import (CORE_METRICS as CORE_METRICS, METRIC_NAMES as METRIC_NAME
                        HALF_CAR_UNITS as HALF_CAR_UNITS, RUT_METRICS as RUT_METRICS,
                        RUT_UNITS as RUT_UNITS,
                        metric_names_for as metric_names_for)
-from ._metrics import Metrics as Metrics
+from ._metrics import Metrics as Metrics, RutMetrics as RutMetrics
 from ._comfort import (
     COMFORT_BANDS as COMFORT_BANDS,
     ComfortMetrics as ComfortMetrics,

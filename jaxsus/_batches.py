@@ -103,4 +103,4 @@ def simulate_batches(model: Model, roads, *, metrics=None, batch_size: int = DEF
     # the model's range: one warning for the whole run, not one per batch
     ok = np.all([finite(k) for k in names], axis=0)
     warn_if_out_of_range({k: out[k][ok] for k in RANGE_METRICS if k in out}, model.vehicle)
-    return Metrics(**{k: out.get(k) for k in ALL_METRIC_NAMES})
+    return Metrics.from_values({k: out.get(k) for k in ALL_METRIC_NAMES})

@@ -47,7 +47,8 @@ RUT_METRICS = ("rut_depth", "compaction_resistance", "compaction_power",
                "vertical_hysteresis_power")
 RUT_UNITS = {"rut_depth": "m", "compaction_resistance": "N", "compaction_power": "W",
              "vertical_hysteresis_power": "W"}
-ALL_METRIC_NAMES = METRIC_NAMES + HALF_CAR_METRICS + RUT_METRICS
+BASE_METRIC_NAMES = METRIC_NAMES + HALF_CAR_METRICS  # `Metrics`' fields
+ALL_METRIC_NAMES = BASE_METRIC_NAMES + RUT_METRICS  # and `RutMetrics`'
 ALL_METRIC_UNITS = {**METRIC_UNITS, **HALF_CAR_UNITS, **RUT_UNITS}
 # Per corner (a trailing corner axis on the half car): all but the body's heave and pitch.
 BODY_METRICS = ("rms_acc_cg", "rms_acc_pitch")
@@ -131,37 +132,37 @@ class Metrics(eqx.Module):
     mean_sink: Float[Array, "..."] | None = None  # mean sinkage z_0 per wheel, m
     rms_dyn_sink: Float[Array, "..."] | None = None  # RMS of z_0 - z_static per wheel, m
     damper_power: Float[Array, "..."] | None = None  # mean c_s (v_s - v_u)^2 per corner, W
-    # the rut soil's (`RUT_METRICS`); None on the other terrains
-    rut_depth: Float[Array, "..."] | None = None  # mean rebound depth of released cells, m
-    compaction_resistance: Float[Array, "..."] | None = None  # dissipated energy / track, N
-    compaction_power: Float[Array, "..."] | None = None  # speed x compaction_resistance, W
-    vertical_hysteresis_power: Float[Array, "..."] | None = None  # (W - W_s) dz / T, W
 
     @classmethod
     def from_values(cls, values: dict) -> "Metrics":
-        """Metrics from a name -> value mapping; names not in it are None (absent)."""
+        """Metrics from a name -> value mapping; names not in it are None (absent). A
+        `RutMetrics` where a rut soil's metric (`RUT_METRICS`) is among them."""
         bad = [k for k in values if k not in ALL_METRIC_NAMES]
         if bad:
             raise JaxsusError(f"unknown metric name(s) {bad}; expected some of "
                               f"{ALL_METRIC_NAMES}")
-        return cls(*(values.get(k) for k in ALL_METRIC_NAMES))
+        if any(values.get(k) is not None for k in RUT_METRICS):
+            return RutMetrics(*(values.get(k) for k in ALL_METRIC_NAMES))
+        return Metrics(*(values.get(k) for k in BASE_METRIC_NAMES))
 
     @property
     def names(self) -> tuple[str, ...]:
-        """The metrics present (not None), in `METRIC_NAMES` order (then `HALF_CAR_METRICS`)."""
-        return tuple(k for k in ALL_METRIC_NAMES if getattr(self, k) is not None)
+        """The metrics present (not None), in `METRIC_NAMES` order (then `HALF_CAR_METRICS`,
+        then `RUT_METRICS`)."""
+        return tuple(k for k in ALL_METRIC_NAMES if getattr(self, k, None) is not None)
 
     def select(self, names) -> "Metrics":
         """Only the metrics `names` (see `check_metric_names`); the others None."""
         keep = check_metric_names(names, ALL_METRIC_NAMES)
-        return Metrics(*(getattr(self, k) if k in keep else None for k in ALL_METRIC_NAMES))
+        return Metrics.from_values({k: getattr(self, k, None) if k in keep else None
+                                    for k in ALL_METRIC_NAMES})
 
     def _map(self, fn, *others) -> "Metrics":
         """`fn` over every metric present in self and in all of `others`; None elsewhere."""
         def one(k):
-            xs = (getattr(self, k), *(getattr(o, k) for o in others))
+            xs = (getattr(self, k, None), *(getattr(o, k, None) for o in others))
             return None if any(x is None for x in xs) else fn(*xs)
-        return Metrics(*(one(k) for k in ALL_METRIC_NAMES))
+        return Metrics.from_values({k: one(k) for k in ALL_METRIC_NAMES})
 
     def as_dict(self) -> dict[str, np.ndarray]:
         """The metrics present, as numpy arrays."""
@@ -179,3 +180,14 @@ class Metrics(eqx.Module):
     def all_finite(self) -> Array:
         """True when every metric present is finite (for every road)."""
         return jnp.all(jnp.stack([jnp.all(jnp.isfinite(getattr(self, k))) for k in self.names]))
+
+
+class RutMetrics(Metrics):
+    """`Metrics` of a run on rut soil (a `RutTerrain`): also the rut soil's own
+    (`RUT_METRICS`, units `RUT_UNITS`; one value per wheel on the half car), and the
+    wheel's `mean_sink`, `rms_dyn_sink` and `damper_power` on the quarter car too."""
+
+    rut_depth: Float[Array, "..."] | None = None  # mean rebound depth of released cells, m
+    compaction_resistance: Float[Array, "..."] | None = None  # dissipated energy / track, N
+    compaction_power: Float[Array, "..."] | None = None  # speed x compaction_resistance, W
+    vertical_hysteresis_power: Float[Array, "..."] | None = None  # (W - W_s) dz / T, W
