@@ -62,7 +62,7 @@ def simulate_batches(model: Model, roads, *, metrics=None, batch_size: int = DEF
     n_roads, n_steps = roads.shape
     bs = min(bs, n_roads)
 
-    names = check_metric_names(metrics, metric_names_for(model.vehicle))
+    names = check_metric_names(metrics, metric_names_for(model.vehicle, model.terrain))
     # the selection is part of the run: a checkpoint of another selection is another run's
     fp = fingerprint(model, roads, names) if checkpoint else ""
     shapes = {k: metric_shape(k, model.vehicle) for k in names}
@@ -103,4 +103,4 @@ def simulate_batches(model: Model, roads, *, metrics=None, batch_size: int = DEF
     # the model's range: one warning for the whole run, not one per batch
     ok = np.all([finite(k) for k in names], axis=0)
     warn_if_out_of_range({k: out[k][ok] for k in RANGE_METRICS if k in out}, model.vehicle)
-    return Metrics(**{k: out.get(k) for k in ALL_METRIC_NAMES})
+    return Metrics.from_values({k: out.get(k) for k in ALL_METRIC_NAMES})

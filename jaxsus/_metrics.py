@@ -39,8 +39,17 @@ METRIC_UNITS = {"rms_body_acc": "m/s^2", "rms_susp_defl": "m", "peak_susp_defl":
 HALF_CAR_METRICS = ("rms_acc_cg", "rms_acc_pitch", "mean_sink", "rms_dyn_sink", "damper_power")
 HALF_CAR_UNITS = {"rms_acc_cg": "m/s^2", "rms_acc_pitch": "rad/s^2", "mean_sink": "m",
                   "rms_dyn_sink": "m", "damper_power": "W"}
-ALL_METRIC_NAMES = METRIC_NAMES + HALF_CAR_METRICS
-ALL_METRIC_UNITS = {**METRIC_UNITS, **HALF_CAR_UNITS}
+# Per wheel, on any vehicle that sinks (the half car's own, and the quarter car's on rut soil).
+WHEEL_METRICS = ("mean_sink", "rms_dyn_sink", "damper_power")
+# The rut soil's (docs/rut-soil.md, "Metrics"): per wheel, from the cells it released and
+# the work of its sub-steps.
+RUT_METRICS = ("rut_depth", "compaction_resistance", "compaction_power",
+               "vertical_hysteresis_power")
+RUT_UNITS = {"rut_depth": "m", "compaction_resistance": "N", "compaction_power": "W",
+             "vertical_hysteresis_power": "W"}
+BASE_METRIC_NAMES = METRIC_NAMES + HALF_CAR_METRICS  # `Metrics`' fields
+ALL_METRIC_NAMES = BASE_METRIC_NAMES + RUT_METRICS  # and `RutMetrics`'
+ALL_METRIC_UNITS = {**METRIC_UNITS, **HALF_CAR_UNITS, **RUT_UNITS}
 # Per corner (a trailing corner axis on the half car): all but the body's heave and pitch.
 BODY_METRICS = ("rms_acc_cg", "rms_acc_pitch")
 # The model's range (docs/model.md section 14): where these are non-zero the model's
@@ -51,10 +60,26 @@ RANGE_METRICS = ("liftoff_fraction", "end_stop_fraction", "peak_end_stop_force")
 CORE_METRICS = METRIC_NAMES[:6]
 
 
-def metric_names_for(vehicle) -> tuple[str, ...]:
+def metric_names_for(vehicle, terrain=None) -> tuple[str, ...]:
     """Every metric a vehicle's run gives: `METRIC_NAMES`, and for a vehicle of several
-    corners (the half car) also `HALF_CAR_METRICS`."""
-    return METRIC_NAMES if vehicle.n_corners == 1 else ALL_METRIC_NAMES
+    corners (the half car) also `HALF_CAR_METRICS`; on a rut soil (`terrain` a
+    `RutTerrain`) also the wheel's sinkage and damper power (`WHEEL_METRICS`) and
+    `RUT_METRICS`."""
+    return metric_names(vehicle.n_corners, _is_rut(terrain))
+
+
+def metric_names(n_corners: int = 1, rut: bool = False) -> tuple[str, ...]:
+    """`metric_names_for` of a vehicle of `n_corners` corners, on rut soil or not."""
+    names = METRIC_NAMES if n_corners == 1 else METRIC_NAMES + HALF_CAR_METRICS
+    if rut:
+        names = names + (WHEEL_METRICS if n_corners == 1 else ()) + RUT_METRICS
+    return names
+
+
+def _is_rut(terrain) -> bool:
+    from .rut_soil import RutTerrain
+
+    return isinstance(terrain, RutTerrain)
 
 
 def metric_shape(name: str, vehicle) -> tuple[int, ...]:
@@ -110,29 +135,34 @@ class Metrics(eqx.Module):
 
     @classmethod
     def from_values(cls, values: dict) -> "Metrics":
-        """Metrics from a name -> value mapping; names not in it are None (absent)."""
+        """Metrics from a name -> value mapping; names not in it are None (absent). A
+        `RutMetrics` where a rut soil's metric (`RUT_METRICS`) is among them."""
         bad = [k for k in values if k not in ALL_METRIC_NAMES]
         if bad:
             raise JaxsusError(f"unknown metric name(s) {bad}; expected some of "
                               f"{ALL_METRIC_NAMES}")
-        return cls(*(values.get(k) for k in ALL_METRIC_NAMES))
+        if any(values.get(k) is not None for k in RUT_METRICS):
+            return RutMetrics(*(values.get(k) for k in ALL_METRIC_NAMES))
+        return Metrics(*(values.get(k) for k in BASE_METRIC_NAMES))
 
     @property
     def names(self) -> tuple[str, ...]:
-        """The metrics present (not None), in `METRIC_NAMES` order (then `HALF_CAR_METRICS`)."""
-        return tuple(k for k in ALL_METRIC_NAMES if getattr(self, k) is not None)
+        """The metrics present (not None), in `METRIC_NAMES` order (then `HALF_CAR_METRICS`,
+        then `RUT_METRICS`)."""
+        return tuple(k for k in ALL_METRIC_NAMES if getattr(self, k, None) is not None)
 
     def select(self, names) -> "Metrics":
         """Only the metrics `names` (see `check_metric_names`); the others None."""
         keep = check_metric_names(names, ALL_METRIC_NAMES)
-        return Metrics(*(getattr(self, k) if k in keep else None for k in ALL_METRIC_NAMES))
+        return Metrics.from_values({k: getattr(self, k, None) if k in keep else None
+                                    for k in ALL_METRIC_NAMES})
 
     def _map(self, fn, *others) -> "Metrics":
         """`fn` over every metric present in self and in all of `others`; None elsewhere."""
         def one(k):
-            xs = (getattr(self, k), *(getattr(o, k) for o in others))
+            xs = (getattr(self, k, None), *(getattr(o, k, None) for o in others))
             return None if any(x is None for x in xs) else fn(*xs)
-        return Metrics(*(one(k) for k in ALL_METRIC_NAMES))
+        return Metrics.from_values({k: one(k) for k in ALL_METRIC_NAMES})
 
     def as_dict(self) -> dict[str, np.ndarray]:
         """The metrics present, as numpy arrays."""
@@ -150,3 +180,14 @@ class Metrics(eqx.Module):
     def all_finite(self) -> Array:
         """True when every metric present is finite (for every road)."""
         return jnp.all(jnp.stack([jnp.all(jnp.isfinite(getattr(self, k))) for k in self.names]))
+
+
+class RutMetrics(Metrics):
+    """`Metrics` of a run on rut soil (a `RutTerrain`): also the rut soil's own
+    (`RUT_METRICS`, units `RUT_UNITS`; one value per wheel on the half car), and the
+    wheel's `mean_sink`, `rms_dyn_sink` and `damper_power` on the quarter car too."""
+
+    rut_depth: Float[Array, "..."] | None = None  # mean rebound depth of released cells, m
+    compaction_resistance: Float[Array, "..."] | None = None  # dissipated energy / track, N
+    compaction_power: Float[Array, "..."] | None = None  # speed x compaction_resistance, W
+    vertical_hysteresis_power: Float[Array, "..."] | None = None  # (W - W_s) dz / T, W
