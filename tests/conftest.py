@@ -62,7 +62,7 @@ def iso_c_roads():
 # many executables (each holds memory mappings) that it neared the kernel's vm.max_map_count
 # (65530 by default). Compiled programs are dropped only when the process's map count
 # nears that limit, not after every module (which made every module compile again).
-MAX_MAPS = 50_000
+MAX_MAPS = int(os.environ.get("JAXSUS_TEST_MAX_MAPS", 50_000))  # diagnostics may lower it
 
 
 def _map_count() -> int:
@@ -87,6 +87,9 @@ def _drop_compiled_programs_near_the_map_limit(request):
             fh.write(f"{os.getpid()} {request.node.nodeid} {n}\n")
     if n > MAX_MAPS:
         jax.clear_caches()
+        if log:
+            with open(log, "a") as fh:
+                fh.write(f"{os.getpid()} cleared {_map_count()}\n")
 
 
 # Diagnostics: JAXSUS_TEST_COMPILE_LOG=FILE appends, per test phase, the time XLA spent
