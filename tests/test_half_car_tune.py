@@ -16,6 +16,7 @@ import pytest
 
 import jaxsus
 from cli_check import assert_usage_error
+from png_check import assert_drawn_png
 from jaxsus import HalfCar, Model
 from jaxsus.tuning import (CoupledSpace, PreviewSpace, VICSpace, default_space,
                            half_car_objective, train_roads, tune)
@@ -195,6 +196,12 @@ def test_compare_half_car_equals_simulate(tmp_path, capsys):
     assert got["rms_susp_defl_front"] == pytest.approx(
         np.asarray(m.rms_susp_defl)[:, 0].tolist(), rel=1e-12)
     assert set(obj["peak_susp_defl"]["soft"]["vic"]) == {"front", "rear"}
+    # the figure: heave, pitch and both corners per terrain, the three laws' colours
+    from jaxsus._plots import CONTROLLER_COLORS
+
+    assert_drawn_png(tmp_path / "compare.png", figsize=(12, 14), dpi=110,
+                     colours=[CONTROLLER_COLORS[c] for c in ("passive", "lqr", "vic")])
+    assert obj["config"]["arms_m"] == pytest.approx([HC.wheelbase_eff / 2] * 2, rel=1e-12)
 
 
 # --- bad input ----------------------------------------------------------------------------

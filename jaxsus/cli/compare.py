@@ -39,9 +39,7 @@ def run(args) -> int:
     with open(jpath, "w") as fh:
         json.dump(compare_json(res), fh, indent=1)
     print(f"\nwrote {jpath}")
-    if args.vehicle != "quarter":
-        print("no figure for the half car (compare.png plots the quarter car's signals)")
-    elif not args.no_plot:
+    if not args.no_plot:
         print(f"wrote {plot_compare(res, os.path.join(args.out_dir, 'compare.png'))}")
     print(f"done in {time.perf_counter() - t0:.1f} s")
     return 0

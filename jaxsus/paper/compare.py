@@ -75,6 +75,8 @@ def run_compare(*, n_roads: int = DEFAULT_N_ROADS, duration: float = DEFAULT_DUR
         actuator=actuator.to_dict())}
     if half:
         out["config"]["vehicle"] = vehicle.describe()
+        # the dynamics' arms l_f L_eff / L, l_r L_eff / L (m): heave and pitch from the corners
+        out["config"]["arms_m"] = [float(vehicle.l_f_eff), float(vehicle.l_r_eff)]
     raw = {}
     jobs = [(t, c) for t in ("rigid", "soft") for c in CONTROLLER_ORDER]
     for i, (terr, name) in enumerate(jobs, 1):

@@ -17,8 +17,15 @@ from .numbers import PAPER_RELATIVE_TO_PASSIVE
 COLORS, LABELS = CONTROLLER_COLORS, CONTROLLER_LABELS  # the library's, for every figure
 
 
+HALF_FIGSIZE = (12, 14)  # in: the half car's compare figure (5 rows x 2 terrains)
+FIG_DPI = 110
+
+
 def plot_compare(result: dict, path: str, window_s: float = 5.0) -> str:
-    """Time histories of road 0 (paper Figs 11-15 style) and relative RMS bars."""
+    """Time histories of road 0 (paper Figs 11-15 style) and relative RMS bars; for the
+    half car (`plot_compare_half`) its heave, pitch and corners on both terrains."""
+    if "vehicle" in result["config"]:
+        return plot_compare_half(result, path, window_s)
     t = result["t"]
     sel = t <= window_s
     soft, rigid = result["traj"]["soft"], result["traj"]["rigid"]
@@ -71,5 +78,67 @@ def plot_compare(result: dict, path: str, window_s: float = 5.0) -> str:
     cfg = result["config"]
     fig.suptitle(f"jaxsus compare: ISO {cfg['road_class']}, {cfg['speed_m_s']:g} m/s, "
                  f"soil {cfg['soil']}, road 0 of {cfg['n_roads']} (first {window_s:g} s)")
-    fig.savefig(ensure_parent(path), dpi=110)
+    fig.savefig(ensure_parent(path), dpi=FIG_DPI)
+    return path
+
+
+HALF_BARS = (("rms_acc_cg", "heave\nacc. CoM"), ("rms_acc_pitch", "pitch\nacc."),
+             ("rms_susp_defl_front", "susp. defl.\nfront"),
+             ("rms_susp_defl_rear", "susp. defl.\nrear"),
+             ("rms_tire_defl_front", "tire defl.\nfront"),
+             ("rms_tire_defl_rear", "tire defl.\nrear"))
+
+
+def plot_compare_half(result: dict, path: str, window_s: float = 5.0) -> str:
+    """The half car's comparison figure: per terrain (columns rigid, soft), road 0's heave
+    acceleration at the centre of mass a_cg = (l_r a_s,f + l_f a_s,r) / L (m/s^2), pitch
+    acceleration (a_s,f - a_s,r) / L (rad/s^2) and the front and rear suspension
+    deflections (mm) of passive, LQR and VIC over the first `window_s` s, then the mean
+    per-road RMS ratios to passive (heave, pitch, each corner's deflections)."""
+    t = result["t"]
+    sel = t <= window_s
+    cfg = result["config"]
+    l_f, l_r = cfg["arms_m"]  # the dynamics' (L_eff-scaled) arms, m
+    L = l_f + l_r
+    ctrls = ("passive", "lqr", "vic")
+    rows = (
+        ("heave acceleration at the CoM", "a_cg [m/s$^2$]", 1.0,
+         lambda o: (l_r * o.a_s[:, 0] + l_f * o.a_s[:, 1]) / L),
+        ("pitch acceleration", "alpha [rad/s$^2$]", 1.0,
+         lambda o: (o.a_s[:, 0] - o.a_s[:, 1]) / L),
+        ("front suspension deflection", "z_s,f - z_u,f [mm]", 1e3,
+         lambda o: o.z_s[:, 0] - o.z_u[:, 0]),
+        ("rear suspension deflection", "z_s,r - z_u,r [mm]", 1e3,
+         lambda o: o.z_s[:, 1] - o.z_u[:, 1]),
+    )
+    fig = Figure(figsize=HALF_FIGSIZE, layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(len(rows) + 1, 2)
+    for j, terr in enumerate(("rigid", "soft")):
+        traj = result["traj"][terr]
+        name = "Rigid road" if terr == "rigid" else "Soft soil"
+        for i, (title, ylabel, scale, sig) in enumerate(rows):
+            ax = axes[i, j]
+            for c in ctrls:
+                ax.plot(t[sel], scale * np.asarray(sig(traj[c]))[sel], color=COLORS[c],
+                        lw=0.8, label=LABELS[c])
+            ax.set(title=f"{name}: {title}", xlabel="time t [s]", ylabel=ylabel)
+            ax.legend(loc="upper right", fontsize=8)
+        ax = axes[len(rows), j]
+        m = result["metrics"][terr]
+        x = np.arange(len(HALF_BARS))
+        w = 0.35
+        for k, c in enumerate(("lqr", "vic")):
+            rel = [100 * np.mean(np.asarray(m[c][key]) / np.asarray(m["passive"][key]))
+                   for key, _ in HALF_BARS]
+            ax.bar(x + (k - 0.5) * w, rel, w, color=COLORS[c], label=LABELS[c])
+        ax.axhline(100, color="k", lw=0.8)
+        ax.set_xticks(x, [label for _, label in HALF_BARS], fontsize=8)
+        ax.set(title=f"{name}: RMS relative to passive (mean of road ratios)",
+               ylabel="% of passive")
+        ax.legend(fontsize=8)
+    fig.suptitle(f"jaxsus compare --vehicle half: ISO {cfg['road_class']}, "
+                 f"{cfg['speed_m_s']:g} m/s, soil {cfg['soil']}, road 0 of {cfg['n_roads']} "
+                 f"(first {window_s:g} s)\n{cfg['vehicle']}")
+    fig.savefig(ensure_parent(path), dpi=FIG_DPI)
     return path
