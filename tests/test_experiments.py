@@ -130,3 +130,46 @@ def test_tune_defaults_quick(out):
     assert rows["preview"]["rms_body_acc_rel"] == pytest.approx(rel, rel=1e-9)
     md = open(os.path.join(out, "tune_defaults_quick.md")).read()
     assert md.count("| `jaxsus tune") == 4 and md.count(" s | ") >= 6
+
+
+def test_half_car_wheelbase_quick(out):
+    """Experiment 2 at tiny sizes: every law on both grounds; the tuned law's held-out
+    numbers are those `jaxsus tune` reported for it on the same roads (its own scoring);
+    the no-preview LQR's, a fresh design at the chosen weights simulated here; the chosen
+    weights are the grid's best that keep both constraints."""
+    import jaxsus as js
+    from jaxsus.tuning import heldout_roads
+
+    _run("half_car_wheelbase.py", "--quick", "--out", out)
+    with open(os.path.join(out, "half_car_wheelbase_quick.json")) as fh:
+        res = json.load(fh)
+    assert set(res["terrains"]) == {"rigid", "soft"}
+    for terr, r in res["terrains"].items():
+        laws = r["laws"]
+        tuned = [k for k in laws if k.startswith("tuned")]
+        assert len(tuned) == 1 and "coupled LQR, no preview" in laws
+        with open(os.path.join(out, "half_car_wheelbase_quick", terr, "heldout.json")) as fh:
+            rep = json.load(fh)["scenarios"][0]["controllers"]["coupled_tuned"]
+        assert laws[tuned[0]]["rms_acc_cg"] == pytest.approx(rep["rms_acc_cg"]["mean"],
+                                                             rel=1e-12)
+        assert laws[tuned[0]]["rel_rms_tire_defl_rear"] == pytest.approx(
+            rep["rms_tire_defl_rear"]["relative_to_passive"], rel=1e-12)
+        fam = [g for g in r["grid"] if not g["wheelbase"]]
+        ok = [g for g in fam if g["holds"]] or fam
+        assert r["best_q"]["no_preview"] == min(ok, key=lambda g: g["objective"])["q"]
+        for g in r["grid"]:  # holding: within both bounds (road holding with a margin)
+            if g["holds"]:
+                assert max(g["peak_susp_defl_front_m"], g["peak_susp_defl_rear_m"]) <= 0.075
+                assert max(g["rel_rms_tire_defl_front"], g["rel_rms_tire_defl_rear"]) <= 1.0
+    hc = js.HalfCar()
+    q = res["terrains"]["rigid"]["best_q"]["no_preview"]
+    law = js.half_car_preview_lqr(hc, *q, wheelbase=False).controller()
+    held = heldout_roads(0, js.iso_road("C", 20.0), 2, 500 + hc.delay_steps, 1e-3)
+    m = js.simulate(js.Model(vehicle=hc, terrain=js.Rigid(), controller=law), held).metrics
+    base = res["terrains"]["rigid"]["laws"]["coupled LQR, no preview"]
+    assert base["rms_acc_pitch"] == pytest.approx(float(np.mean(m.rms_acc_pitch)), rel=1e-12)
+    assert base["rms_body_acc_rear"] == pytest.approx(
+        float(np.mean(np.asarray(m.rms_body_acc)[:, 1])), rel=1e-12)
+    md = open(os.path.join(out, "half_car_wheelbase_quick.md")).read()
+    for terr, r in res["terrains"].items():
+        assert md.count(f"| {terr} |") == len(r["laws"])
