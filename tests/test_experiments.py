@@ -132,6 +132,34 @@ def test_tune_defaults_quick(out):
     assert md.count("| `jaxsus tune") == 4 and md.count(" s | ") >= 6
 
 
+def test_half_car_speed_quick_nulls_are_the_closed_form(out):
+    """The speed table's nulls, read off the linearised half car on a uniform grid, are the
+    wheelbase filter's closed form (k + 1/2) v / L_eff (heave) and k v / L_eff (pitch),
+    L_eff = round(L / (v dt)) v dt written out here, to half the grid's step."""
+    from png_check import assert_drawn_png
+
+    _run("half_car_speed.py", "--quick", "--out", out)
+    with open(os.path.join(out, "half_car_speed_quick.json")) as fh:
+        res = json.load(fh)
+    df, f_max = res["df_hz"], res["f_max_hz"]
+    assert set(res["speeds"]) == {"10", "30"}
+    for v, e in res["speeds"].items():
+        v = float(v)
+        n_l = round(3.378 / (v * 1e-3))
+        L_eff = n_l * v * 1e-3
+        assert e["delay_steps"] == n_l and e["wheelbase_eff_m"] == pytest.approx(L_eff)
+        for name, offset in (("heave", 0.5), ("pitch", 0.0)):
+            want = [(k + offset) * v / L_eff for k in range(1 - round(2 * offset), 50)]
+            want = [x for x in want if x < f_max]
+            got = e[f"{name}_nulls_hz"]
+            assert len(got) == len(want) >= 2, (v, name, got, want)
+            np.testing.assert_allclose(got, want, atol=df / 2 + 1e-9)
+    md = open(os.path.join(out, "half_car_speed_quick.md")).read()
+    assert md.count("| 10 m/s | 338 | 3.380 m |") == 1 and "| 30 m/s | 113 | 3.390 m |" in md
+    assert_drawn_png(os.path.join(out, "half_car_speed_quick.png"), figsize=(10, 6), dpi=110,
+                     colours=("tab:blue", "tab:orange"))
+
+
 def test_half_car_wheelbase_quick(out):
     """Experiment 2 at tiny sizes: every law on both grounds; the tuned law's held-out
     numbers are those `jaxsus tune` reported for it on the same roads (its own scoring);
