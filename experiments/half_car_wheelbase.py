@@ -22,7 +22,8 @@ soil sandy_loam_15) the laws are scored on the same held-out roads:
     python experiments/half_car_wheelbase.py [--steps 50] [--quick] [--out experiments/out]
 
 Writes half_car_wheelbase.json (every law's held-out means and the grid), half_car_wheelbase.md
-(the table) and the tuning runs' folders under half_car_wheelbase/ (heldout.json,
+(the table), half_car_wheelbase.png (comfort and constraints per ground) and the tuning
+runs' folders under half_car_wheelbase/ (heldout.json,
 coupled_tuned.json, ...). --quick: tiny sizes, outputs with the suffix _quick.
 """
 
@@ -70,6 +71,60 @@ def summarise(m: dict, p: dict, margin_se: float = 0.0) -> dict:
     out["holds"] = bool(max(out["peak_susp_defl_front_m"], out["peak_susp_defl_rear_m"])
                         <= RATTLE and np.all(r.mean(axis=0) + margin_se * se <= 1.0))
     return out
+
+
+FIGSIZE = (12, 8)  # in, at 110 dpi
+COMFORT = (("rms_acc_cg", "heave acc.\nCoM"), ("rms_acc_pitch", "pitch acc."),
+           ("rms_body_acc_rear", "rear body\nacc."), ("rms_body_acc_front", "front body\nacc."))
+
+
+def law_colour(name: str) -> str:
+    """One colour per kind of law (the same on both grounds)."""
+    if name.startswith("tuned"):
+        return "tab:red"
+    if "rigid-model" in name:
+        return "tab:orange"
+    if "at the no-preview q" in name:
+        return "tab:blue"
+    return "tab:cyan" if "wheelbase" in name else "0.35"
+
+
+def plot(res: dict, path: str) -> str:
+    """Per ground: comfort relative to the no-preview coupled LQR (top) and each
+    per-corner constraint's held-out value as a share of its bound (bottom)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=FIGSIZE, layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(2, 2)
+    cons = [(f"peak_susp_defl_{c}_m", f"rattle\n{c}", 1 / RATTLE) for c in CORNER] + [
+        (f"rel_rms_tire_defl_{c}", f"road holding\n{c}", 1.0) for c in CORNER]
+    for j, (terr, r) in enumerate(res["terrains"].items()):
+        laws = r["laws"]
+        base = laws["coupled LQR, no preview"]
+        w = 0.8 / len(laws)
+        for k, (name, s) in enumerate(laws.items()):
+            x = np.arange(len(COMFORT)) + (k - (len(laws) - 1) / 2) * w
+            label = name.replace("coupled ", "").replace(" (also its own best)", "")
+            axes[0, j].bar(x, [100 * s[key] / base[key] for key, _ in COMFORT], w,
+                           color=law_colour(name), label=label)
+            x = np.arange(len(cons)) + (k - (len(laws) - 1) / 2) * w
+            axes[1, j].bar(x, [100 * s[key] * scale for key, _, scale in cons], w,
+                           color=law_colour(name), label=label)
+        axes[0, j].set_xticks(np.arange(len(COMFORT)), [lab for _, lab in COMFORT])
+        axes[0, j].set(title=f"{terr} ground: RMS comfort (held-out mean)",
+                       ylabel="% of the no-preview coupled LQR")
+        axes[1, j].set_xticks(np.arange(len(cons)), [c[1] for c in cons])
+        axes[1, j].set(title=f"{terr} ground: per-corner constraints (held-out)",
+                       ylabel="% of the bound (75 mm; passive's RMS)")
+        for ax in axes[:, j]:
+            ax.axhline(100, color="k", lw=0.8)
+            ax.grid(alpha=0.3, axis="y")
+        axes[0, j].legend(fontsize=7, loc="lower left")
+    fig.suptitle("half car, ISO C at 20 m/s: what the rear's free wheelbase preview is worth")
+    fig.savefig(path, dpi=110)
+    return path
 
 
 def main(argv=None) -> int:
@@ -216,6 +271,7 @@ def main(argv=None) -> int:
     with open(os.path.join(a.out, f"{stem}.md"), "w") as fh:
         fh.write(text + head + "\n".join(rows) + "\n")
     print(head + "\n".join(rows))
+    plot(res, os.path.join(a.out, f"{stem}.png"))
     print(f"done in {res['wall_s']:.0f} s")
     return 0
 

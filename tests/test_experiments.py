@@ -201,3 +201,7 @@ def test_half_car_wheelbase_quick(out):
     md = open(os.path.join(out, "half_car_wheelbase_quick.md")).read()
     for terr, r in res["terrains"].items():
         assert md.count(f"| {terr} |") == len(r["laws"])
+    from png_check import assert_drawn_png
+
+    assert_drawn_png(os.path.join(out, "half_car_wheelbase_quick.png"), figsize=(12, 8),
+                     dpi=110, colours=("tab:blue", "tab:red", "tab:orange"))
