@@ -21,7 +21,8 @@ heldout.json is there is not run again unless --rerun); the wall time of the who
 is measured here. Writes tune_defaults.json and tune_defaults.md (the table, with the
 targets of the preview runs: held-out RMS body acceleration at most 30 % of passive with
 the ideal actuator, 45 % with the real one, every constraint held). `--quick` runs each at
-tiny sizes (2 roads x 0.2 s, 2 steps) into tune_defaults_quick*, to check the script.
+tiny sizes (2 roads x 0.2 s, 2 steps; three of the runs) into tune_defaults_quick*, to
+check the script.
 """
 
 from __future__ import annotations
@@ -52,13 +53,15 @@ RUNS = (  # name, extra options, tuned row in heldout.json, target (RMS acc / pa
            "preview_tuned", None) for h in (0.0, 0.05, 0.1, 0.3, 0.5))
 
 
+QUICK_RUNS = ("preview", "vic", "vic_penalty")  # --quick: enough for every table
 QUICK = ["--n-roads", "2", "--duration", "0.2", "--steps", "2", "--n-heldout", "2",
          "--heldout-duration", "0.2"]
 
 
 def run(out: str, rerun: bool, quick: bool = False) -> dict:
     rows = {}
-    for name, extra, row, target in RUNS:
+    runs = [r for r in RUNS if r[0] in QUICK_RUNS] if quick else RUNS
+    for name, extra, row, target in runs:
         folder = os.path.join(out, "tune_defaults_quick" if quick else "tune_defaults", name)
         extra = [*extra, *QUICK] if quick else extra
         path = os.path.join(folder, "heldout.json")

@@ -118,8 +118,8 @@ def test_tune_defaults_quick(out):
     _run("tune_defaults.py", "--quick", "--out", out)
     with open(os.path.join(out, "tune_defaults_quick.json")) as fh:
         rows = json.load(fh)
-    assert list(rows)[:3] == ["preview", "preview_actuator", "vic"] and len(rows) == 10
-    assert rows["preview"]["target"] == 0.30 and rows["preview_actuator"]["target"] == 0.45
+    assert list(rows) == ["preview", "vic", "vic_penalty"]  # --quick's three runs
+    assert rows["preview"]["target"] == 0.30 and rows["vic"]["target"] is None
     folder = os.path.join(out, "tune_defaults_quick", "preview")
     law = js.Preview.from_json(os.path.join(folder, "preview_tuned.json"))
     soil = js.get_soil("sandy_loam_15")
@@ -129,7 +129,9 @@ def test_tune_defaults_quick(out):
     rel = float(np.mean(np.asarray(m.rms_body_acc) / np.asarray(p.rms_body_acc)))
     assert rows["preview"]["rms_body_acc_rel"] == pytest.approx(rel, rel=1e-9)
     md = open(os.path.join(out, "tune_defaults_quick.md")).read()
-    assert md.count("| `jaxsus tune") == 4 and md.count(" s | ") >= 6
+    assert md.count("| `jaxsus tune") == 2 and "| 0.2 s | 204 |" in md
+    cons = open(os.path.join(out, "tune_defaults_quick_constraints.md")).read()
+    assert "fixed penalty" in cons and cons.count("holds") + cons.count("violated") == 4
 
 
 def test_half_car_speed_quick_nulls_are_the_closed_form(out):
@@ -205,3 +207,17 @@ def test_half_car_wheelbase_quick(out):
 
     assert_drawn_png(os.path.join(out, "half_car_wheelbase_quick.png"), figsize=(12, 8),
                      dpi=110, colours=("tab:blue", "tab:red", "tab:orange"))
+
+
+def test_half_car_corners_quick_draws_front_and_rear(out):
+    """The front/rear table and its figure (bars of both corners for every law and car)."""
+    from png_check import assert_drawn_png
+
+    _run("half_car_corners.py", "--quick", "--out", out)
+    with open(os.path.join(out, "half_car_corners.json")) as fh:
+        data = json.load(fh)
+    assert len(data["means"]) == 6
+    for d in data["means"].values():
+        assert len(d["rms_body_acc"]) == 2 and all(np.isfinite(d["rms_body_acc"]))
+    assert_drawn_png(os.path.join(out, "half_car_corners.png"), figsize=(14, 4.2), dpi=110,
+                     colours=("tab:blue", "tab:orange"))
