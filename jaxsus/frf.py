@@ -19,6 +19,12 @@ give at d = 0, a = 0 (M_d = M_base + gamma delta_ref, C_d = C_base + lambda
 delta_ref - epsilon a_ref, K_d = K_base, each clipped). The kinks of |.| at 0
 do not matter for the same reason.
 
+On a `RutTerrain` (the soil with memory) the soil's impedance is complex and frequency
+dependent: `linearise` returns a `RutLinearisation`, the vector field's Jacobians at a given
+tire force (`field_at_force`) closed per frequency with the tire in series with
+`SoilImpedance` (docs/rut-soil.md, "The frequency response with memory"); `sine_dwell`
+checks it (or any quarter car's linearisation) against the simulator at single frequencies.
+
 `frf_table`, `frf_json` and `plot_frf` tabulate, serialise and draw what `run_frf` returns
 (`jaxsus frf` and `jaxsus paper` pass the paper's numbers as their `reference`).
 """
@@ -38,6 +44,7 @@ from jaxtyping import Array, Complex, Float
 from ._io import ensure_parent
 from ._model import Model
 from ._progress import Progress
+from ._soil import wheel_coefficient
 from ._road import DEFAULT_F_MIN, DEFAULT_SPEED, Road, generate_roads, n_steps_for
 from ._simulate import simulate
 from ._step import State, init_state
@@ -76,10 +83,19 @@ def rhs(model: Model, rest: State, y, z_r):
     `z_r` the road elevation, m. **Returns:** a 4-tuple (v_s, a_s, v_u, a_u), SI.
     """
     veh = model.vehicle
+    W, _ = contact(veh.tire_compression(y, z_r), veh.tire, model.terrain)
+    return field_at_force(model, rest, y, z_r, W)
+
+
+def field_at_force(model: Model, rest: State, y, z_r, W):
+    """The vehicle's vector field with the tire force `W` (N) given rather than solved:
+    what `rhs` evaluates once the contact has answered (the controller's force as there).
+    The frequency response with soil memory differentiates it in `W` and closes the loop
+    with a complex, frequency-dependent contact stiffness (`RutLinearisation`)."""
+    veh = model.vehicle
     (z_s, v_s, z_u, v_u), = veh.corner_states(y, rest.rest)
     dev = Deviation(z_s=z_s, v_s=v_s, z_u=z_u, v_u=v_u, z_r=z_r - rest.z_r0)
     F = model.controller.force(veh, dev, rest.memory)
-    W, _ = contact(veh.tire_compression(y, z_r), veh.tire, model.terrain)
     return veh.vector_field(y, F, W)
 
 
@@ -108,6 +124,14 @@ class Linearisation(eqx.Module):
     def gain_db(self, f_hz) -> Float[Array, "..."]:
         """|H| in dB re 1 s^-2 (20 log10)."""
         return 20.0 * jnp.log10(jnp.abs(self.response(f_hz)))
+
+    def state_response(self, f_hz) -> Complex[Array, "... 4"]:
+        """Y(j 2 pi f) / z_r = (sI - A)^-1 B: the state's deviations per unit road."""
+        s = 2j * math.pi * jnp.asarray(f_hz, dtype=jnp.result_type(float))
+        n = self.A.shape[0]
+        M = s[..., None, None] * jnp.eye(n, dtype=s.dtype) - self.A.astype(s.dtype)
+        rhs_ = jnp.broadcast_to(self.B.astype(s.dtype), s.shape + (n,))[..., None]
+        return jnp.linalg.solve(M, rhs_)[..., 0]
 
     def modes(self) -> list[dict]:
         """Oscillatory modes (eigenvalue pairs of A), by frequency: `f_hz` (the modulus of
@@ -169,6 +193,221 @@ class HalfCarLinearisation(eqx.Module):
         return Linearisation.modes(self)
 
 
+class SoilImpedance(eqx.Module):
+    """The rut soil's small-signal impedance under a wheel rolling steadily on virgin ground
+    (docs/rut-soil.md, "Frequency response with memory"), SI units.
+
+    K_soil(s) = g'(z1) + b [ (n k_w z1^(n-1) - k_u) x_r phi(s x_r / v) + k_u x_r ] with
+    phi(a) = (1 - exp(-a)) / a: the front arc is Bekker's virgin load g(z) (eq. 18) and
+    the rear arc, over x_r = sqrt(D p0 / k_u) behind the bottom dead centre, a hereditary
+    element (each rear cell remembers the sinkage it had when it passed the bottom dead
+    centre, x / v ago). Without memory (`memory=False`) only g'(z0), z0 eq. 18's sinkage.
+
+    **Fields:** `g_slope` g'(z1), N/m; `width` b, m; `n`; `k_w` N/m^(n+2); `z1` the steady
+    sinkage, m; `k_u` the unloading stiffness at z1, Pa/m; `x_r` the rear-arc length, m;
+    `speed` v, m/s; `memory`.
+    """
+
+    g_slope: Float[Array, ""]
+    width: Float[Array, ""]
+    n: Float[Array, ""]
+    k_w: Float[Array, ""]
+    z1: Float[Array, ""]
+    k_u: Float[Array, ""]
+    x_r: Float[Array, ""]
+    speed: float = eqx.field(static=True)
+    memory: bool = eqx.field(static=True)
+
+    def rear(self, s) -> Complex[Array, "..."]:
+        """dW_rear/dz at the Laplace variable `s` (1/s, complex), N/m."""
+        s = jnp.asarray(s, dtype=jnp.result_type(complex))
+        a = s * self.x_r / self.speed
+        small = jnp.abs(a) < 1e-6
+        a_safe = jnp.where(small, 1.0, a)
+        phi = jnp.where(small, 1.0 - a / 2.0 + a * a / 6.0, -jnp.expm1(-a_safe) / a_safe)
+        elastic = self.n * self.k_w * self.z1 ** (self.n - 1.0)
+        out = self.width * ((elastic - self.k_u) * self.x_r * phi + self.k_u * self.x_r)
+        return out if self.memory else jnp.zeros_like(out)
+
+    def __call__(self, s) -> Complex[Array, "..."]:
+        """K_soil(s), N/m."""
+        return self.g_slope + self.rear(s)
+
+    @property
+    def spring(self) -> Float[Array, ""]:
+        """The small-frequency spring of the rear arc, b n k_w z1^(n-1) x_r, N/m."""
+        return (self.width * self.n * self.k_w * self.z1 ** (self.n - 1.0) * self.x_r
+                if self.memory else jnp.zeros(()))
+
+    @property
+    def damper(self) -> Float[Array, ""]:
+        """The small-frequency damper of the rear arc, b (k_u - n k_w z1^(n-1)) x_r^2 /
+        (2 v), N s/m: b D p0 / (2 v) up to the factor 1 - n k_w z1^(n-1) / k_u."""
+        if not self.memory:
+            return jnp.zeros(())
+        return (self.width * (self.k_u - self.n * self.k_w * self.z1 ** (self.n - 1.0))
+                * self.x_r ** 2 / (2.0 * self.speed))
+
+
+def soil_impedance(model: Model) -> SoilImpedance:
+    """The `SoilImpedance` of `model`'s `RutTerrain` under its quarter car's static load,
+    about the library's steady first pass (`RutContact.static_sinkage`)."""
+    check_rut_frf(model)
+    terrain = model.terrain
+    return SoilImpedance(*_impedance_arrays(model), speed=terrain.speed, memory=terrain.memory)
+
+
+def check_rut_frf(model: Model) -> None:
+    """Raise `JaxsusError` unless the frequency response with soil memory covers `model`: a
+    quarter car on a `RutTerrain` with a constant unloading stiffness (A_u = 0)."""
+    from .rut_soil import RutTerrain
+
+    terrain, veh = model.terrain, model.vehicle
+    if not isinstance(terrain, RutTerrain):
+        raise JaxsusError("soil_impedance needs a model on a RutTerrain")
+    if veh.n_corners != 1:
+        raise JaxsusError("the frequency response with soil memory covers the quarter car "
+                          "(the half car's rear wheel rolls in a rut: an open point)")
+    rut = terrain.rut
+    if terrain.memory and is_concrete(rut.A_u) and float(rut.A_u) != 0.0:
+        raise JaxsusError("the frequency response with soil memory needs A_u = 0 (a constant "
+                          "unloading stiffness)")
+
+
+@eqx.filter_jit
+def _impedance_arrays(model: Model):
+    """g'(z1), b, n, k_w, z1, k_u(z1), x_r: `SoilImpedance`'s arrays (one program)."""
+    veh, terrain = model.vehicle, model.terrain
+    rut, tire = terrain.rut, veh.tire
+    b, D, n = jnp.asarray(tire.width), jnp.asarray(tire.diameter), jnp.asarray(rut.soil.n)
+    z1 = model.contact_strategy.static_sinkage(veh, terrain)
+    C, m = wheel_coefficient(rut.soil, b, D)
+    g_slope = m * C * z1 ** (m - 1.0)  # g'(z1), g(z) = C z^m eq. 18's load
+    k_w = rut.column_modulus(b)
+    k_u = rut.unloading_stiffness(z1, b)
+    p0 = k_w * z1 ** n
+    x_r = jnp.sqrt(D * p0 / k_u)
+    return g_slope, b, n, k_w, z1, k_u, x_r
+
+
+class RutLinearisation(eqx.Module):
+    """The quarter car linearised about its steady rolling on a `RutTerrain` (SI units).
+
+    The soil's impedance is complex and frequency dependent, so the response is not one
+    state-space model: with y the deviations of (z_s, v_s, z_u, v_u), the vector field's
+    Jacobians at a given tire force (`field_at_force`) are y' = A0 y + B0 z_r + b_W dW,
+    the tire compression dq = q_y y + q_z z_r, and the contact closes the loop per
+    frequency with dW = K_c(s) dq, K_c = k_t K_soil / (k_t + K_soil) (tire and soil in
+    series). With K_c real this is `linearise`'s A = A0 + b_W q_y K_c.
+
+    **Fields:** `A0` (4, 4), `B0` (4,), `b_W` (4,) (per N), `q_y` (4,), `q_z` (),
+    `k_t` N/m, `soil` the `SoilImpedance`.
+    """
+
+    A0: Float[Array, "4 4"]
+    B0: Float[Array, "4"]
+    b_W: Float[Array, "4"]
+    q_y: Float[Array, "4"]
+    q_z: Float[Array, ""]
+    k_t: Float[Array, ""]
+    soil: SoilImpedance
+
+    def contact_stiffness(self, s) -> Complex[Array, "..."]:
+        """K_c(s) = k_t K_soil / (k_t + K_soil), N/m, at the Laplace variable `s`."""
+        K = self.soil(s)
+        return self.k_t * K / (self.k_t + K)
+
+    @property
+    def k_eq(self) -> Float[Array, ""]:
+        """K_c at zero frequency, N/m (the static stiffness of tire and soil in series)."""
+        return jnp.real(self.contact_stiffness(jnp.zeros((), jnp.result_type(complex))))
+
+    def matrices(self, s):
+        """(A, B) at `s`: the state-space matrices with the contact stiffness K_c(s)."""
+        k = self.contact_stiffness(s)[..., None]
+        A = self.A0 + (self.b_W[:, None] * self.q_y[None, :]) * k[..., None]
+        B = self.B0 + self.b_W * self.q_z * k
+        return A, B
+
+    def response(self, f_hz) -> Complex[Array, "..."]:
+        """H(j 2 pi f) = a_s / z_r, 1/s^2, at frequencies `f_hz` in Hz."""
+        return _rut_response(self, jnp.asarray(f_hz, dtype=jnp.result_type(float)))[0]
+
+    def state_response(self, f_hz) -> Complex[Array, "... 4"]:
+        """Y(j 2 pi f) / z_r: the deviations of (z_s, v_s, z_u, v_u) per unit road."""
+        return _rut_response(self, jnp.asarray(f_hz, dtype=jnp.result_type(float)))[1]
+
+    def gain_db(self, f_hz) -> Float[Array, "..."]:
+        """|H| in dB re 1 s^-2 (20 log10)."""
+        return 20.0 * jnp.log10(jnp.abs(self.response(f_hz)))
+
+    def modes(self, iterations: int = 50) -> list[dict]:
+        """Oscillatory modes: the roots lambda of det(lambda I - A(lambda)) = 0 (the
+        contact stiffness taken at the mode's own lambda), each found by iterating on the
+        eigenvalues of A(lambda) from those with the static stiffness; `f_hz` |lambda| /
+        2 pi and `damping_ratio` -Re/|lambda|, by frequency."""
+        A0 = np.asarray(self.matrices(jnp.zeros((), jnp.result_type(complex)))[0])
+        lam0 = np.linalg.eigvals(A0.real)
+        lam0 = lam0[lam0.imag > 0]
+        out = []
+        for lam in lam0:
+            for _ in range(iterations):
+                ev = np.linalg.eigvals(np.asarray(self.matrices(jnp.asarray(lam))[0]))
+                lam = ev[np.argmin(np.abs(ev - lam))]
+            out.append(lam)
+        out = sorted(out, key=abs)
+        return [{"f_hz": float(abs(x) / (2 * np.pi)), "damping_ratio": float(-x.real / abs(x))}
+                for x in out]
+
+
+@eqx.filter_jit
+def _rut_response(lin: RutLinearisation, f_hz):
+    """(a_s / z_r, Y / z_r) at `f_hz`: one 4 x 4 complex solve per frequency."""
+    s = 2j * math.pi * f_hz
+    A, B = lin.matrices(s)
+    M = s[..., None, None] * jnp.eye(lin.A0.shape[0], dtype=s.dtype) - A
+    y = jnp.linalg.solve(M, B[..., None])[..., 0]
+    return jnp.sum(y * A[..., 1, :], axis=-1) + B[..., 1], y
+
+
+@eqx.filter_jit
+def _rut_jacobians(model: Model):
+    """A0, B0, b_W, q_y, q_z and the vector field at rest on a `RutTerrain` (quarter car)."""
+    rest = rest_state(model)
+    veh = model.vehicle
+    y0 = jnp.stack(rest.y)
+    W0 = veh.static_load
+
+    def f(y, z_r, W):
+        return jnp.stack(field_at_force(model, rest, tuple(y), z_r, W))
+
+    def q(y, z_r):
+        return veh.tire_compression(tuple(y), z_r)
+
+    A0, B0, b_W = jax.jacfwd(f, argnums=(0, 1, 2))(y0, rest.z_r0, W0)
+    q_y, q_z = jax.jacfwd(q, argnums=(0, 1))(y0, rest.z_r0)
+    return A0, B0, b_W, q_y, q_z, f(y0, rest.z_r0, W0)
+
+
+def linearise_rut(model: Model) -> RutLinearisation:
+    """The frequency response with soil memory: `RutLinearisation` of a quarter car on a
+    `RutTerrain` (`linearise` calls it for that terrain). Checks as `linearise`."""
+    if model.actuator.bandwidth_hz is not None:
+        raise JaxsusError("the frequency response covers an actuator without a bandwidth "
+                          "limit (Actuator(bandwidth_hz=None))")
+    soil = soil_impedance(model)
+    A0, B0, b_W, q_y, q_z, ydot0 = _rut_jacobians(model)
+    if is_concrete(ydot0):
+        name = type(model.controller).__name__
+        worst = float(jnp.max(jnp.abs(ydot0)))
+        if not worst <= EQUILIBRIUM_TOL:
+            raise JaxsusError(f"the static equilibrium is not at rest under {name} "
+                              f"(|acceleration| {worst:.3g} m/s^2): the frequency response "
+                              "needs a controller with F = 0 at rest")
+    return RutLinearisation(A0=A0, B0=B0, b_W=b_W, q_y=q_y, q_z=q_z,
+                            k_t=jnp.asarray(model.vehicle.tire.k_t), soil=soil)
+
+
 HALF_CAR_OUTPUTS = ("heave", "pitch")  # a_cg / z (1/s^2), alpha / z (rad/(m s^2))
 HALF_CAR_ROWS = {"heave": 1, "pitch": 3}  # the rows of dv_b/dt and domega/dt in A
 HALF_CAR_UNITS = {"heave": "dB re 1 s^-2", "pitch": "dB re 1 rad m^-1 s^-2"}
@@ -187,6 +426,10 @@ def linearise(model: Model) -> Linearisation:
     is not one (a controller that pushes at rest) or when the controller's force at rest
     depends on its memory (dynamics this linearisation would miss).
     """
+    from .rut_soil import RutTerrain
+
+    if isinstance(model.terrain, RutTerrain):
+        return linearise_rut(model)
     if model.actuator.bandwidth_hz is not None:
         # A lag is a fifth state the right-hand side does not carry. Force and power
         # limits are inactive about rest (the slope of a clip inside its range is 1).
@@ -374,6 +617,63 @@ def _spectra(x, y, fs, nperseg):
     return f, Sxy, Sxx, Syy
 
 
+# --- the sine dwell (a simulated check of the linearisation at single frequencies) -----------
+
+DEFAULT_DWELL_AMPLITUDE = 5e-4  # m: 0.5 mm, within the rut soil's linear range at 20 m/s
+DEFAULT_DWELL_S = 1.5  # s per frequency
+DEFAULT_DWELL_SETTLE_S = 0.3  # s left out at the start of each dwell
+
+
+def sine_dwell(model: Model, f_hz, *, amplitude: float = DEFAULT_DWELL_AMPLITUDE,
+               duration: float = DEFAULT_DWELL_S,
+               settle: float = DEFAULT_DWELL_SETTLE_S) -> np.ndarray:
+    """a_s / z_r simulated at single frequencies: the road z_r = amplitude sin(2 pi f t),
+    one road per frequency of `f_hz`, all run as one batch through the library's step.
+
+    Each dwell starts from the linearisation's steady sinusoidal state (positions and
+    velocities; the soil's window at its steady first pass), so the vehicle's own modes are
+    hardly excited; the first `settle` s are left out and the rest, cut to whole periods,
+    is projected onto exp(j 2 pi f t), for the body acceleration and the held road sample
+    alike. Returns complex H (1/s^2), one per frequency. Quarter car."""
+    from ._simulate import cast_model
+
+    if model.vehicle.n_corners != 1:
+        raise JaxsusError("sine_dwell covers the quarter car")
+    f = np.atleast_1d(np.asarray(f_hz, dtype=float))
+    dt = float(model.dt)
+    n = int(round(duration / dt))
+    t = np.arange(n) * dt
+    dtype = jnp.result_type(float)
+    model = cast_model(model, dtype)
+    roads = amplitude * np.sin(2 * np.pi * f[:, None] * t[None, :])
+    lin = linearise(model)
+    # z_r = Re(-j amplitude e^{j w t}): the steady state's deviations at t = 0
+    dy0 = np.real(np.asarray(lin.state_response(f)) * (-1j * amplitude))
+    a_s, z_r = _dwell(model, jnp.asarray(dy0, dtype), jnp.asarray(roads, dtype))
+    a_s, z_r = np.asarray(a_s), np.asarray(z_r)
+    out = []
+    for k, fk in enumerate(f):
+        i0 = int(round(settle / dt))
+        whole = int(np.floor((n - i0) * dt * fk)) / fk  # s: whole periods
+        i1 = i0 + max(1, int(round(whole / dt)))
+        e = np.exp(-2j * np.pi * fk * t[i0:i1])
+        out.append(np.sum(a_s[k, i0:i1] * e) / np.sum(z_r[k, i0:i1] * e))
+    return np.array(out)
+
+
+@eqx.filter_jit
+def _dwell(model, dy0, roads):
+    from ._simulate import advance
+    from ._step import init_state
+
+    def one(dy, road):
+        st = init_state(model, road[0])
+        st = st._replace(y=tuple(y + d for y, d in zip(st.y, dy)))
+        _, obs = advance(model, st, road, trajectory=True)
+        return obs.a_s, obs.z_r
+    return jax.vmap(one)(dy0, roads)
+
+
 # --- what `jaxsus frf` computes, per terrain ----------------------------------------------
 
 def run_frf(models: dict[str, Model], *, simulate_estimate: bool = True, seed: int = 0,
@@ -455,7 +755,7 @@ def body_and_wheel_peaks(entry: dict) -> dict:
 
 # --- drawing and tabulating `run_frf` (`jaxsus frf`, `jaxsus paper`) ------------------------
 
-FRF_COLORS = {"rigid": "tab:blue", "soft": "tab:orange"}  # per terrain
+FRF_COLORS = {"rigid": "tab:blue", "soft": "tab:orange", "rut": "tab:green"}  # per terrain
 
 
 def _gain_db(H):

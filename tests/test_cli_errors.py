@@ -70,6 +70,11 @@ CASES = [
     ("frf --controller vic --vic-params {vicx} --out {out}", "unknown key(s) bogus"),
     ("frf --vic-params {vicx} --out {out}", "only applies to --controller vic"),
     ("frf --out {blocked}", "cannot write to --out"),
+    ("frf --unloading-stiffness 4e7 --out {out}", "only applies to --terrain rut"),
+    ("frf --terrain rut --unloading-stiffness 0 --out {out}", "--unloading-stiffness must be > 0"),
+    ("frf --terrain rut --speed 0 --out {out}", "--speed must be > 0"),
+    ("frf --terrain rut --vehicle half --out {out}", "covers the quarter car"),
+    ("frf --terrain rut --unloading-slope 1e9 --out {out}", "needs A_u = 0"),
     # tune
     ("tune --init {missing} --steps 1 --out {out}", "VIC parameter file not found"),
     ("tune --init {bad} --steps 1 --out {out}", "is not valid JSON"),

@@ -130,3 +130,26 @@ def test_tune_defaults_quick(out):
     assert rows["preview"]["rms_body_acc_rel"] == pytest.approx(rel, rel=1e-9)
     md = open(os.path.join(out, "tune_defaults_quick.md")).read()
     assert md.count("| `jaxsus tune") == 4 and md.count(" s | ") >= 6
+
+
+def test_rut_frf_quick(out):
+    """The wheel-hop peak against speed at two speeds: the rut soil's peaks at 20 m/s are the
+    linearisation's (computed here again), the memoryless and rigid rows speed-independent,
+    and the table, figure and JSON written."""
+    import jaxsus as js
+    from jaxsus import frf
+
+    _run("rut_frf.py", "--quick", "--out", out)
+    with open(os.path.join(out, "rut_frf_quick.json")) as fh:
+        res = json.load(fh)
+    assert res["speeds_m_s"] == [5.0, 20.0]
+    row = res["rut_4e8"][1]
+    lin = frf.linearise(js.Model(terrain=js.RutTerrain(speed=20.0, dt=1e-3)))
+    f = np.asarray(res["f_hz"])
+    pf, pg = frf.find_peaks(f, np.asarray(lin.gain_db(f)), band=(3.0, 20.0))
+    assert row["f_hz"] == pytest.approx(float(pf[-1]), abs=1e-9)
+    assert row["gain_db"] == pytest.approx(float(pg[-1]), abs=1e-9)
+    assert res["memoryless"]["f_hz"] < row["f_hz"] < res["rigid"]["f_hz"]
+    md = open(os.path.join(out, "rut_frf_quick.md")).read()
+    assert "| 20 |" in md and "rigid to memoryless" in md
+    assert os.path.getsize(os.path.join(out, "rut_frf_quick.png")) > 10_000

@@ -256,7 +256,7 @@ def test_cli_json_and_files(capsys, tmp_path):
     assert json.loads((out / "frf.json").read_text()) == d
     # jaxsus/frf.py draws 9 x 7.5 in at 110 dpi, one colour per terrain.
     assert_drawn_png(out / "frf.png", figsize=(9, 7.5), dpi=110,
-                     colours=tuple(frf.FRF_COLORS.values()))
+                     colours=(frf.FRF_COLORS["rigid"], frf.FRF_COLORS["soft"]))
 
 
 def test_cli_table(capsys, tmp_path):

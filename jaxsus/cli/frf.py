@@ -1,4 +1,5 @@
-"""`jaxsus frf`: frequency response road -> body acceleration, rigid and soft (paper Fig. 10).
+"""`jaxsus frf`: frequency response road -> body acceleration, rigid, soft (paper Fig. 10) and
+the rut soil (the soil with memory: the linearisation with its frequency-dependent impedance).
 
 The library's `jaxsus.frf` computes, draws and tabulates (with the paper's numbers as the
 reference); this module parses the options and writes the files.
@@ -17,17 +18,22 @@ from ..controllers import CONTROLLERS, DEFAULT_C_SKY, PAPER_WEIGHTS
 from ..frf import (DEFAULT_DURATION, DEFAULT_N_ROADS, frf_json, frf_table, half_car_table,
                    plot_frf, plot_half_car_frf)
 from ..paper.numbers import PAPER_FREQUENCY
-from ._args import (add_dt, add_soil, add_vehicle, describe_devices, model_from_args,
-                    nonnegative_float, positive_float, positive_int)
+from ._args import (add_dt, add_rut_options, add_soil, add_vehicle, describe_devices,
+                    model_from_args, nonnegative_float, positive_float, positive_int)
 
 DEFAULT_OUT_DIR = "jaxsus_out"
-TERRAIN_CHOICES = ("rigid", "soft", "both")
+TERRAIN_CHOICES = ("rigid", "soft", "rut", "both")
 def _models(args) -> dict:
     terrains = ("rigid", "soft") if args.terrain == "both" else (args.terrain,)
     # The options `frf` does not offer keep the other commands' defaults: the exact
     # contact (the linearisation's own), one RK4 step per period.
     base = {**vars(args), "contact": "exact", "substeps": 1}
-    return {t: model_from_args(argparse.Namespace(**{**base, "terrain": t})) for t in terrains}
+    models = {t: model_from_args(argparse.Namespace(**{**base, "terrain": t})) for t in terrains}
+    if "rut" in models:
+        from ..frf import check_rut_frf
+
+        check_rut_frf(models["rut"])
+    return models
 
 
 def run(args) -> int:
@@ -36,6 +42,12 @@ def run(args) -> int:
     t0 = time.perf_counter()
     models = _models(args)
     check_writable_dir(args.out_dir)  # now, not after the simulated estimate
+    if args.terrain == "rut" and not args.no_sim:
+        # The random-road H1 estimate would run the rut step (~130 x the memoryless one)
+        # for minutes: the rut soil's simulated check is the sine dwell (docs/rut-soil.md).
+        print("note: no simulated estimate on --terrain rut (linearisation with memory "
+              "only; its check is jaxsus.frf.sine_dwell)", file=sys.stderr)
+        args.no_sim = True
     result = run_frf(models, simulate_estimate=not args.no_sim, seed=args.seed,
                      n_roads=args.n_roads, duration=args.duration,
                      progress=not (args.json or args.no_progress))
@@ -61,8 +73,10 @@ def run(args) -> int:
               f"equilibrium{sim}")
         print(half_car_table(result))
     else:
-        print(f"frequency response a_s / z_r of {args.controller}: linearisation about the "
-              f"static equilibrium{sim}")
+        about = ("steady rolling on the rut soil (its impedance with memory, "
+                 f"{args.speed:g} m/s)" if args.terrain == "rut" else "the static equilibrium")
+        print(f"frequency response a_s / z_r of {args.controller}: linearisation about "
+              f"{about}{sim}")
         print(frf_table(result, reference=PAPER_FREQUENCY))
     print(f"\nwrote {jpath}\nwrote {ppath}")
     print(f"done in {time.perf_counter() - t0:.1f} s")
@@ -73,8 +87,10 @@ def register(sub) -> None:
     c = sub.add_parser("frf", help="frequency response road -> body acceleration, "
                        "linearised and simulated (paper Fig. 10)")
     c.add_argument("--terrain", default="both", choices=list(TERRAIN_CHOICES),
-                   help="default both")
+                   help="rigid, soft (memoryless), rut (the soil with memory, quarter car; "
+                   "--speed and the rut-soil options) or both (rigid and soft; default)")
     add_soil(c)
+    add_rut_options(c)
     c.add_argument("--controller", default="passive",
                    choices=[k for k in CONTROLLERS if k != "mlp"])
     c.add_argument("--vic-params", help="VIC parameter JSON (keys M_base ... K_range, SI units)")
