@@ -386,7 +386,15 @@ def _rut_jacobians(model: Model):
 
     A0, B0, b_W = jax.jacfwd(f, argnums=(0, 1, 2))(y0, rest.z_r0, W0)
     q_y, q_z = jax.jacfwd(q, argnums=(0, 1))(y0, rest.z_r0)
-    return A0, B0, b_W, q_y, q_z, f(y0, rest.z_r0, W0)
+    # the controller's memory, only to check that the force at rest ignores it (`linearise`)
+    leaves = jax.tree.leaves(rest.memory)
+    d_memory = None
+    if leaves and all(eqx.is_inexact_array(x) for x in leaves):
+        def g(memory):
+            return jnp.stack(field_at_force(model, rest._replace(memory=memory), rest.y,
+                                            rest.z_r0, W0))
+        d_memory = jax.jacfwd(g)(rest.memory)
+    return A0, B0, b_W, q_y, q_z, f(y0, rest.z_r0, W0), d_memory
 
 
 def linearise_rut(model: Model) -> RutLinearisation:
@@ -396,7 +404,7 @@ def linearise_rut(model: Model) -> RutLinearisation:
         raise JaxsusError("the frequency response covers an actuator without a bandwidth "
                           "limit (Actuator(bandwidth_hz=None))")
     soil = soil_impedance(model)
-    A0, B0, b_W, q_y, q_z, ydot0 = _rut_jacobians(model)
+    A0, B0, b_W, q_y, q_z, ydot0, d_memory = _rut_jacobians(model)
     if is_concrete(ydot0):
         name = type(model.controller).__name__
         worst = float(jnp.max(jnp.abs(ydot0)))
@@ -404,6 +412,9 @@ def linearise_rut(model: Model) -> RutLinearisation:
             raise JaxsusError(f"the static equilibrium is not at rest under {name} "
                               f"(|acceleration| {worst:.3g} m/s^2): the frequency response "
                               "needs a controller with F = 0 at rest")
+        if any(bool(jnp.any(x != 0)) for x in jax.tree.leaves(d_memory)):
+            raise JaxsusError(f"{name}'s force at rest depends on its memory: the "
+                              "continuous-time linearisation would miss that delay")
     return RutLinearisation(A0=A0, B0=B0, b_W=b_W, q_y=q_y, q_z=q_z,
                             k_t=jnp.asarray(model.vehicle.tire.k_t), soil=soil)
 

@@ -97,6 +97,13 @@ def test_memory_off_is_the_memoryless_frf():
     assert float(lin.k_eq) == pytest.approx(float(soft.k_eq), rel=1e-12)
     np.testing.assert_allclose(np.asarray(lin.matrices(0j)[0]).real, np.asarray(soft.A),
                                rtol=1e-12, atol=1e-9)
+    # a controller with a road feed-through (the LQR's tire-deflection state) too
+    lqr = jaxsus.LQR.design()
+    soft = frf.linearise(jaxsus.Model(terrain=jaxsus.get_soil(), controller=lqr))
+    rut = jaxsus.RutTerrain(rut=jaxsus.RutSoil(), speed=V, dt=1e-3, memory=False)
+    lin = frf.linearise(jaxsus.Model(terrain=rut, controller=lqr))
+    np.testing.assert_allclose(np.asarray(lin.response(F_HZ)), np.asarray(soft.response(F_HZ)),
+                               rtol=1e-11)
 
 
 def test_rigid_unloading_and_fast_rolling_is_the_memoryless_frf():
