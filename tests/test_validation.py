@@ -31,7 +31,7 @@ BAD = [
     (lambda: jaxsus.Model(substeps=0), r"substeps must be an integer >= 1"),
     (lambda: jaxsus.Model(substeps=1.5), r"substeps must be an integer >= 1"),
     (lambda: jaxsus.Model(contact="magic"), r"contact must be one of"),
-    (lambda: jaxsus.Model(terrain="mud"), r"terrain must be Rigid\(\) or a Soil"),
+    (lambda: jaxsus.Model(terrain="mud"), r"terrain must be Rigid\(\), a Soil or a RutTerrain"),
     (lambda: jaxsus.Model(controller="pid"), r"controller must be an AbstractController"),
     (lambda: jaxsus.get_soil("mud"), r"unknown soil 'mud'; valid names: dry_sand"),
     (lambda: jaxsus.iso_road("Z"), r"road class must be one of A-H"),
