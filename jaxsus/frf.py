@@ -397,24 +397,37 @@ def _rut_jacobians(model: Model):
     return A0, B0, b_W, q_y, q_z, f(y0, rest.z_r0, W0), d_memory
 
 
-def linearise_rut(model: Model) -> RutLinearisation:
-    """The frequency response with soil memory: `RutLinearisation` of a quarter car on a
-    `RutTerrain` (`linearise` calls it for that terrain). Checks as `linearise`."""
+def _check_no_lag(model: Model) -> None:
+    # A lag is a fifth state the right-hand side does not carry. Force and power limits
+    # are inactive about rest (the slope of a clip inside its range is 1).
     if model.actuator.bandwidth_hz is not None:
         raise JaxsusError("the frequency response covers an actuator without a bandwidth "
                           "limit (Actuator(bandwidth_hz=None))")
+
+
+def _check_at_rest(model: Model, ydot0, d_memory) -> None:
+    """Refuse a controller that pushes at rest or whose force at rest depends on its memory
+    (no checks inside a trace, e.g. a gradient over parameters)."""
+    if not is_concrete(ydot0):
+        return
+    name = type(model.controller).__name__
+    worst = float(jnp.max(jnp.abs(ydot0)))
+    if not worst <= EQUILIBRIUM_TOL:
+        raise JaxsusError(f"the static equilibrium is not at rest under {name} "
+                          f"(|acceleration| {worst:.3g} m/s^2): the frequency response "
+                          "needs a controller with F = 0 at rest")
+    if any(bool(jnp.any(x != 0)) for x in jax.tree.leaves(d_memory)):
+        raise JaxsusError(f"{name}'s force at rest depends on its memory: the "
+                          "continuous-time linearisation would miss that delay")
+
+
+def linearise_rut(model: Model) -> RutLinearisation:
+    """The frequency response with soil memory: `RutLinearisation` of a quarter car on a
+    `RutTerrain` (`linearise` calls it for that terrain). Checks as `linearise`."""
+    _check_no_lag(model)
     soil = soil_impedance(model)
     A0, B0, b_W, q_y, q_z, ydot0, d_memory = _rut_jacobians(model)
-    if is_concrete(ydot0):
-        name = type(model.controller).__name__
-        worst = float(jnp.max(jnp.abs(ydot0)))
-        if not worst <= EQUILIBRIUM_TOL:
-            raise JaxsusError(f"the static equilibrium is not at rest under {name} "
-                              f"(|acceleration| {worst:.3g} m/s^2): the frequency response "
-                              "needs a controller with F = 0 at rest")
-        if any(bool(jnp.any(x != 0)) for x in jax.tree.leaves(d_memory)):
-            raise JaxsusError(f"{name}'s force at rest depends on its memory: the "
-                              "continuous-time linearisation would miss that delay")
+    _check_at_rest(model, ydot0, d_memory)
     return RutLinearisation(A0=A0, B0=B0, b_W=b_W, q_y=q_y, q_z=q_z,
                             k_t=jnp.asarray(model.vehicle.tire.k_t), soil=soil)
 
@@ -441,22 +454,9 @@ def linearise(model: Model) -> Linearisation:
 
     if isinstance(model.terrain, RutTerrain):
         return linearise_rut(model)
-    if model.actuator.bandwidth_hz is not None:
-        # A lag is a fifth state the right-hand side does not carry. Force and power
-        # limits are inactive about rest (the slope of a clip inside its range is 1).
-        raise JaxsusError("the frequency response covers an actuator without a bandwidth "
-                          "limit (Actuator(bandwidth_hz=None))")
+    _check_no_lag(model)
     A, B, k_eq, ydot0, d_memory = _jacobians(model)
-    if is_concrete(ydot0):  # inside a trace (e.g. a gradient over parameters): no checks
-        name = type(model.controller).__name__
-        worst = float(jnp.max(jnp.abs(ydot0)))
-        if not worst <= EQUILIBRIUM_TOL:
-            raise JaxsusError(f"the static equilibrium is not at rest under {name} "
-                              f"(|acceleration| {worst:.3g} m/s^2): the frequency response "
-                              "needs a controller with F = 0 at rest")
-        if any(bool(jnp.any(x != 0)) for x in jax.tree.leaves(d_memory)):
-            raise JaxsusError(f"{name}'s force at rest depends on its memory: the "
-                              "continuous-time linearisation would miss that delay")
+    _check_at_rest(model, ydot0, d_memory)
     if model.vehicle.n_corners > 1:
         veh = model.vehicle
         return HalfCarLinearisation(A=A, B=B, k_eq=k_eq,
