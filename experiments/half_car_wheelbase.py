@@ -14,17 +14,20 @@ soil sandy_loam_15) the laws are scored on the same held-out roads:
   worse than passive's, with 2 standard errors to spare as the tuner holds it). The
   wheelbase law is also shown at the no-preview law's weights (the preview alone) and,
   on the soil, designed on the rigid model;
-- a coupled law (2 x 8 state and 2 x 169 road gains) tuned with `jaxsus tune --vehicle
-  half --controller coupled --preview-horizon 0` (the default half-car objective above,
-  the same two per-corner constraints by the augmented Lagrangian), from the no-preview
-  LQR, with a small budget.
+- two laws tuned with `jaxsus tune --vehicle half --preview-horizon 0` (the default
+  half-car objective above, the same two per-corner constraints by the augmented
+  Lagrangian, 50 steps of 8 fresh 5 s roads): the coupled law (`--controller coupled`,
+  2 x 8 state and 2 x 169 road gains) from the no-preview coupled LQR, and the per-corner
+  wheelbase law (`--controller wheelbase`: each corner's 4 state gains, the rear's 169
+  road gains between the axles) from the per-corner LQR at the same weights.
 
     python experiments/half_car_wheelbase.py [--steps 50] [--quick] [--out experiments/out]
 
 Writes half_car_wheelbase.json (every law's held-out means and the grid), half_car_wheelbase.md
 (the table), half_car_wheelbase.png (comfort and constraints per ground) and the tuning
-runs' folders under half_car_wheelbase/ (heldout.json,
-coupled_tuned.json, ...). --quick: tiny sizes, outputs with the suffix _quick.
+runs' folders half_car_wheelbase/GROUND/coupled and .../wheelbase (heldout.json,
+coupled_tuned.json or wheelbase_tuned.json, ...). --quick: tiny sizes, outputs with the
+suffix _quick.
 """
 
 from __future__ import annotations
@@ -81,7 +84,7 @@ COMFORT = (("rms_acc_cg", "heave acc.\nCoM"), ("rms_acc_pitch", "pitch acc."),
 def law_colour(name: str) -> str:
     """One colour per kind of law (the same on both grounds)."""
     if name.startswith("tuned"):
-        return "tab:red"
+        return "tab:red" if "coupled" in name else "tab:purple"
     if "rigid-model" in name:
         return "tab:orange"
     if "at the no-preview q" in name:
@@ -106,7 +109,7 @@ def plot(res: dict, path: str) -> str:
         w = 0.8 / len(laws)
         for k, (name, s) in enumerate(laws.items()):
             x = np.arange(len(COMFORT)) + (k - (len(laws) - 1) / 2) * w
-            label = name.replace("coupled ", "").replace(" (also its own best)", "")
+            label = name.removeprefix("coupled ").replace(" (also its own best)", "")
             axes[0, j].bar(x, [100 * s[key] / base[key] for key, _ in COMFORT], w,
                            color=law_colour(name), label=label)
             x = np.arange(len(cons)) + (k - (len(laws) - 1) / 2) * w
@@ -121,7 +124,8 @@ def plot(res: dict, path: str) -> str:
         for ax in axes[:, j]:
             ax.axhline(100, color="k", lw=0.8)
             ax.grid(alpha=0.3, axis="y")
-        axes[0, j].legend(fontsize=7, loc="lower left")
+    handles, labels = axes[0, -1].get_legend_handles_labels()  # the soil's: every law
+    fig.legend(handles, labels, loc="outside lower center", ncol=3, fontsize=8)
     fig.suptitle("half car, ISO C at 20 m/s: what the rear's free wheelbase preview is worth")
     fig.savefig(path, dpi=110)
     return path
@@ -131,7 +135,7 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--steps", type=int, default=50, help="tuning steps per terrain")
     p.add_argument("--n-roads", type=int, default=8, help="training roads per step")
-    p.add_argument("--duration", type=float, default=2.0, help="s per training road")
+    p.add_argument("--duration", type=float, default=5.0, help="s per training road")
     p.add_argument("--select-roads", type=int, default=8)
     p.add_argument("--held-roads", type=int, default=8)
     p.add_argument("--held-duration", type=float, default=5.0, help="s (also selection roads)")
@@ -195,38 +199,49 @@ def main(argv=None) -> int:
         if k_eq is not None:
             laws["coupled LQ + wheelbase preview, rigid-model design, at the no-preview q"] = (
                 js.half_car_preview_lqr(hc, *best[False]).controller(), best[False])
-        # the tuned law: jaxsus tune from the no-preview LQR, on this terrain
-        folder = os.path.join(a.out, stem, terr_name)
-        init = os.path.join(a.out, stem, f"{terr_name}_start.json")
-        os.makedirs(folder, exist_ok=True)
-        with open(init, "w") as fh:
-            json.dump(laws["coupled LQR, no preview"][0].to_dict(), fh, indent=1)
-        argv_tune = ["tune", "--vehicle", "half", "--controller", "coupled",
-                     "--preview-horizon", "0", "--terrain", terr_name, "--soil", soil.name,
-                     "--lq-weights", *(f"{q:g}" for q in best[False]), "--init", init,
-                     "--steps", str(a.steps), "--n-roads", str(a.n_roads),
-                     "--duration", f"{a.duration:g}", "--rattle", f"{RATTLE:g}",
-                     "--n-heldout", str(a.held_roads), "--heldout-duration",
-                     f"{a.held_duration:g}", "--heldout-every", "0", "--seed", "0",
-                     "--out", folder, "--no-progress"]
-        if os.path.exists(os.path.join(folder, "checkpoint.npz")):
-            os.remove(os.path.join(folder, "checkpoint.npz"))  # a fresh run each time
-        t1 = time.perf_counter()
-        from jaxsus.cli import main as cli
-        if cli(argv_tune) != 0:
-            raise SystemExit(f"jaxsus {' '.join(argv_tune)} failed")
-        tune_s = time.perf_counter() - t1
-        os.remove(os.path.join(folder, "checkpoint.npz"))  # the run is done: no resume
-        tuned = js.CoupledPreview.from_json(os.path.join(folder, "coupled_tuned.json"))
-        laws[f"tuned coupled law (jaxsus tune, {a.steps} steps)"] = (tuned, None)
+        # the tuned laws: jaxsus tune on this terrain, the coupled law from the no-preview
+        # coupled LQR, the per-corner wheelbase law from the per-corner LQR (same weights)
+        tune_argv, tune_s = {}, {}
+        for ctrl in ("coupled", "wheelbase"):
+            folder = os.path.join(a.out, stem, terr_name, ctrl)
+            os.makedirs(folder, exist_ok=True)
+            argv_tune = ["tune", "--vehicle", "half", "--controller", ctrl,
+                         "--preview-horizon", "0", "--terrain", terr_name, "--soil", soil.name,
+                         "--lq-weights", *(f"{q:g}" for q in best[False])]
+            if ctrl == "coupled":
+                init = os.path.join(a.out, stem, f"{terr_name}_start.json")
+                with open(init, "w") as fh:
+                    json.dump(laws["coupled LQR, no preview"][0].to_dict(), fh, indent=1)
+                argv_tune += ["--init", init]
+            argv_tune += ["--steps", str(a.steps), "--n-roads", str(a.n_roads),
+                          "--duration", f"{a.duration:g}", "--rattle", f"{RATTLE:g}",
+                          "--n-heldout", str(a.held_roads), "--heldout-duration",
+                          f"{a.held_duration:g}", "--heldout-every", "0", "--seed", "0",
+                          "--out", folder, "--no-progress"]
+            if os.path.exists(os.path.join(folder, "checkpoint.npz")):
+                os.remove(os.path.join(folder, "checkpoint.npz"))  # a fresh run each time
+            t1 = time.perf_counter()
+            from jaxsus.cli import main as cli
+            if cli(argv_tune) != 0:
+                raise SystemExit(f"jaxsus {' '.join(argv_tune)} failed")
+            tune_s[ctrl] = time.perf_counter() - t1
+            os.remove(os.path.join(folder, "checkpoint.npz"))  # the run is done: no resume
+            tuned_file = os.path.join(folder, f"{ctrl}_tuned.json")
+            if ctrl == "coupled":
+                laws[f"tuned coupled law (jaxsus tune, {a.steps} steps)"] = (
+                    js.CoupledPreview.from_json(tuned_file), None)
+            else:
+                laws[f"tuned per-corner wheelbase law (jaxsus tune, {a.steps} steps)"] = (
+                    js.Preview.from_json(tuned_file), None)
+            tune_argv[ctrl] = [os.path.relpath(x, a.out) if x.startswith(a.out) else x
+                               for x in argv_tune[:-3]] + ["..."]
         scores = {name: {"q": q, **summarise(metrics(c, held), p_held)}
                   for name, (c, q) in laws.items()}
         res["terrains"][terr_name] = {"k_eq_n_per_m": None if k_eq is None else k_eq.tolist(),
                                       "grid": grid, "best_q": {"no_preview": best[False],
                                                                "wheelbase": best[True]},
-                                      "laws": scores,  # the command (paths relative to --out)
-                                      "tune_argv": [os.path.relpath(x, a.out) if x == init
-                                                    else x for x in argv_tune[:-3]] + ["..."],
+                                      "laws": scores,
+                                      "tune_argv": tune_argv,  # paths relative to --out
                                       "tune_wall_s": tune_s}
         base = scores["coupled LQR, no preview"]
         for name, s in scores.items():
@@ -264,9 +279,11 @@ def main(argv=None) -> int:
             f"weights are the best of the grid q2 in {{{', '.join(f'{q:g}' for q in q2_grid)}}}"
             f" x q3 in {{{', '.join(f'{q:g}' for q in q3_grid)}}} (q1 = 1) keeping both "
             f"constraints on {a.select_roads} other roads (road holding with "
-            f"{MARGIN_SE:g} standard errors to spare, as the tuner); the tuned law: "
+            f"{MARGIN_SE:g} standard errors to spare, as the tuner); the tuned laws: "
             f"{a.steps} steps "
-            f"of {a.n_roads} fresh {a.duration:g} s roads from the no-preview LQR "
+            f"of {a.n_roads} fresh {a.duration:g} s roads each, the coupled law from the "
+            "no-preview coupled LQR, the per-corner wheelbase law from the per-corner LQR "
+            "at the same q "
             "(`python experiments/half_car_wheelbase.py`).\n\n")
     with open(os.path.join(a.out, f"{stem}.md"), "w") as fh:
         fh.write(text + head + "\n".join(rows) + "\n")

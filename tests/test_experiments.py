@@ -163,7 +163,7 @@ def test_half_car_speed_quick_nulls_are_the_closed_form(out):
 
 
 def test_half_car_wheelbase_quick(out):
-    """Experiment 2 at tiny sizes: every law on both grounds; the tuned law's held-out
+    """Experiment 2 at tiny sizes: every law on both grounds; each tuned law's held-out
     numbers are those `jaxsus tune` reported for it on the same roads (its own scoring);
     the no-preview LQR's, a fresh design at the chosen weights simulated here; the chosen
     weights are the grid's best that keep both constraints."""
@@ -176,14 +176,17 @@ def test_half_car_wheelbase_quick(out):
     assert set(res["terrains"]) == {"rigid", "soft"}
     for terr, r in res["terrains"].items():
         laws = r["laws"]
-        tuned = [k for k in laws if k.startswith("tuned")]
-        assert len(tuned) == 1 and "coupled LQR, no preview" in laws
-        with open(os.path.join(out, "half_car_wheelbase_quick", terr, "heldout.json")) as fh:
-            rep = json.load(fh)["scenarios"][0]["controllers"]["coupled_tuned"]
-        assert laws[tuned[0]]["rms_acc_cg"] == pytest.approx(rep["rms_acc_cg"]["mean"],
+        tuned = {("coupled" if "coupled" in k else "wheelbase"): k for k in laws
+                 if k.startswith("tuned")}
+        assert len(tuned) == 2 and "coupled LQR, no preview" in laws
+        for ctrl, name in tuned.items():
+            with open(os.path.join(out, "half_car_wheelbase_quick", terr, ctrl,
+                                   "heldout.json")) as fh:
+                rep = json.load(fh)["scenarios"][0]["controllers"][f"{ctrl}_tuned"]
+            assert laws[name]["rms_acc_cg"] == pytest.approx(rep["rms_acc_cg"]["mean"],
                                                              rel=1e-12)
-        assert laws[tuned[0]]["rel_rms_tire_defl_rear"] == pytest.approx(
-            rep["rms_tire_defl_rear"]["relative_to_passive"], rel=1e-12)
+            assert laws[name]["rel_rms_tire_defl_rear"] == pytest.approx(
+                rep["rms_tire_defl_rear"]["relative_to_passive"], rel=1e-12)
         fam = [g for g in r["grid"] if not g["wheelbase"]]
         ok = [g for g in fam if g["holds"]] or fam
         assert r["best_q"]["no_preview"] == min(ok, key=lambda g: g["objective"])["q"]
@@ -206,7 +209,7 @@ def test_half_car_wheelbase_quick(out):
     from png_check import assert_drawn_png
 
     assert_drawn_png(os.path.join(out, "half_car_wheelbase_quick.png"), figsize=(12, 8),
-                     dpi=110, colours=("tab:blue", "tab:red", "tab:orange"))
+                     dpi=110, colours=("tab:blue", "tab:red", "tab:orange", "tab:purple"))
 
 
 def test_half_car_corners_quick_draws_front_and_rear(out):
