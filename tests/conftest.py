@@ -120,3 +120,21 @@ if _COMPILE_LOG:
                 trace = (_durations["/jax/core/compile/jaxpr_trace_duration"]
                          + _durations["/jax/core/compile/jaxpr_to_mlir_module_duration"])
                 fh.write(f"{item.nodeid}\t{n}\t{comp:.3f}\t{trace:.3f}\n")
+
+
+# The slowest files first (measured, cold: `--durations`), so that the two xdist workers
+# (`--dist loadfile`: a file whole on one worker) do not end with one long file running
+# alone: longest-first keeps the workers' loads within about one short file of each other.
+# Within a file the order is unchanged; the other files keep their collection order.
+SLOW_FILES_FIRST = (
+    "test_tune_step.py", "test_tuning.py", "test_half_car_tune.py", "test_actuator.py",
+    "test_gradients.py", "test_paper.py", "test_metric_selection.py", "test_rut_step.py",
+    "test_sharding.py", "test_preview.py", "test_dynamics.py", "test_tune_any.py",
+    "test_sweep.py", "test_multihost.py", "test_architecture.py", "test_process.py",
+    "test_comfort.py", "test_montecarlo.py", "test_range.py", "test_half_car.py",
+)
+
+
+def pytest_collection_modifyitems(items):
+    rank = {name: i for i, name in enumerate(SLOW_FILES_FIRST)}
+    items.sort(key=lambda it: rank.get(it.path.name, len(rank)))  # stable: file order kept

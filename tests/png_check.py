@@ -16,12 +16,14 @@ def assert_drawn_png(path, *, figsize=None, dpi=None, colours=(), min_pixels=100
     if figsize is not None:
         w, h = figsize
         assert img.shape[:2] == (round(h * dpi), round(w * dpi)), (path, img.shape)
-    rgb = np.asarray(img[..., :3], np.float64)
-    ink = np.any(rgb < 0.85, axis=-1).mean()  # pixels that are not (near) white
+    # 8-bit channels (PNG's own): the checks below work on integers, fast on large figures
+    rgb = (np.asarray(img[..., :3], np.float32) * 255).round().astype(np.int32)
+    ink = np.any(rgb < round(0.85 * 255), axis=-1).mean()  # pixels that are not (near) white
     assert 0.01 < ink < 0.6, (path, ink)  # a blank canvas has 0, a filled one ~1
-    assert len(np.unique((rgb * 255).round().astype(np.uint8).reshape(-1, 3), axis=0)) > 30
+    packed = (rgb[..., 0] << 16) | (rgb[..., 1] << 8) | rgb[..., 2]  # one integer per colour
+    assert len(np.unique(packed)) > 30
     for name in colours:  # each drawn in at least min_pixels pixels
-        want = np.asarray(mcolors.to_rgb(name))
-        n = int(np.sum(np.all(np.abs(rgb - want) < 0.03, axis=-1)))
+        want = np.asarray(mcolors.to_rgb(name)) * 255
+        n = int(np.sum(np.all(np.abs(rgb - want) < 0.03 * 255, axis=-1)))
         assert n >= min_pixels, (path, name, n)
     return img

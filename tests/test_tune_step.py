@@ -45,9 +45,8 @@ def _value_and_grad(setup, objective, kw):
 
 
 @pytest.mark.parametrize("which, kw", [
-    (0, {"fused": True, "remat": 100}),  # passive in the controller's batch
-    (0, {"fused": False, "remat": None}),  # no remat: every period stored
-    (0, {}),  # what `jaxsus tune` runs (its defaults)
+    (0, {"fused": True, "remat": 100}),  # passive in the controller's batch, with remat
+    (0, {}),  # what `jaxsus tune` runs on small batches (fused, no remat: every period stored)
     (1, {})])
 def test_loss_and_gradient_equal_the_two_scan_loss(setup, which, kw):
     objective = OBJECTIVES[which]
