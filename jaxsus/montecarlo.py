@@ -41,7 +41,7 @@ from ._actuator import Actuator
 from ._batches import DEFAULT_BATCH_SIZE
 from ._checkpoint import fingerprint, resume_or_start, save
 from ._io import ensure_parent, json_safe
-from ._metrics import RANGE_METRICS, metric_names_for, metric_shape
+from ._metrics import RANGE_METRICS, metric_names, metric_shape
 from ._range import warn_if_out_of_range
 from ._model import DEFAULT_DT, TERRAINS, Model
 from .vehicles import Vehicle
@@ -61,6 +61,7 @@ from ._soil import DEFAULT_SOIL, AbstractTerrain, Rigid, get_soil
 from ._stats import mean_ci, t975 as t975  # t975: this module's API before _stats existed
 from ._validate import JaxsusError
 from .controllers import CONTROLLERS, DEFAULT_C_SKY, PAPER_WEIGHTS, VIC, make_controller
+from .rut_soil import RutSoil, RutTerrain
 
 DEFAULT_CLASSES = ("A", "B", "C", "D", "E")
 DEFAULT_SPEEDS = (10.0, 20.0, 30.0)  # m/s
@@ -68,6 +69,8 @@ DEFAULT_TERRAINS = ("rigid", "soft")
 DEFAULT_CONTROLLERS = ("passive", "lqr", "vic")
 DEFAULT_SEGMENT = 1000  # periods per road segment: memory ~ batch x segment
 REFERENCE = "passive"
+RUT = "rut"  # the soil with memory: a terrain choice beside TERRAINS
+MC_TERRAINS = TERRAINS + (RUT,)
 
 @dataclasses.dataclass(frozen=True)
 class MonteCarloResult:
@@ -103,6 +106,16 @@ def _end_stops(vehicle) -> dict | None:
         return None
     k = es.stiffness if es.stiffness is not None else 10.0 * vehicle.k_s
     return {"travel_m": float(es.travel), "stiffness_n_per_m": float(k)}
+
+
+def rut_config(rut: RutSoil, terrains) -> dict:
+    """The rut soil's settings for a JSON record (SI units): its soil, k_0 (Pa/m), A_u
+    (Pa/m^2), the largest cell asked for (m) and, per `RutTerrain` in `terrains` (one per
+    speed), the speed (m/s), sub-steps per period and the cell used (m)."""
+    return {"soil": rut.soil.name, "unloading_stiffness_pa_per_m": float(rut.k_0),
+            "unloading_slope_pa_per_m2": float(rut.A_u), "cell_size_max_m": rut.cell_size,
+            "grids": [{"speed_m_s": t.speed, "n_sub": t.n_sub, "cell_size_m": t.cell_size}
+                      for t in terrains]}
 
 
 def stream_source(road, key, i, dt, dtype):
@@ -181,7 +194,8 @@ def _row_stats(x: np.ndarray, p: np.ndarray, ok: np.ndarray) -> tuple[float, lis
 def montecarlo(classes: Sequence[str], speeds: Sequence[float], terrains: Sequence[str],
                controllers: Sequence[str], *, n_roads: int, duration: float, seed: int,
                dt: float = DEFAULT_DT, vehicle: Vehicle | None = None, vic: VIC | None = None,
-               soil: AbstractTerrain | str | None = None, actuator: Actuator | None = None,
+               soil: AbstractTerrain | str | None = None, rut: RutSoil | None = None,
+               n_sub: int | None = None, actuator: Actuator | None = None,
                lqr_weights=PAPER_WEIGHTS, skyhook_c: float = DEFAULT_C_SKY,
                f_min: float = DEFAULT_F_MIN, gain: str = "iso", contact: str = "exact",
                substeps: int = 1, batch_size: int = DEFAULT_BATCH_SIZE,
@@ -190,7 +204,8 @@ def montecarlo(classes: Sequence[str], speeds: Sequence[float], terrains: Sequen
     """Every (class, speed, terrain, controller) on the same `n_roads` ISO 8608 realisations.
 
     **Arguments:**
-    - `classes`: ISO 8608 classes (A-H); `speeds`: m/s; `terrains`: "rigid" and/or "soft";
+    - `classes`: ISO 8608 classes (A-H); `speeds`: m/s; `terrains`: any of "rigid", "soft"
+      (the memoryless soil) and "rut" (the soil with memory, docs/rut-soil.md);
       `controllers`: names from `jaxsus.CONTROLLERS` (passive is run in any case).
     - `n_roads`, `duration` (s), `seed`: realisation i of every combination is road i of
       `generate_roads(seed, iso_road(class, speed, f_min, gain), n_roads, n_steps, dt)`,
@@ -199,7 +214,11 @@ def montecarlo(classes: Sequence[str], speeds: Sequence[float], terrains: Sequen
       `dataclasses.replace(vehicle, speed=v)`, its own wheelbase delay; realisation i is
       then road i of `generate_roads(...)` with N_L more samples, the rear wheel on sample
       k and the front on k + N_L), `vic` (the VIC used for "vic"), `soil` (the soft
-      terrain: a `Soil` or a built-in name; default the library's), `actuator` (every
+      terrain: a `Soil` or a built-in name; default the library's), `rut` (the "rut"
+      terrain's `RutSoil`; default `RutSoil(soil=soil)`) and `n_sub` (its sub-steps per
+      period; default from its cell size): at each speed v the "rut" terrain is
+      `RutTerrain(rut, speed=v, dt=dt, n_sub=n_sub)`, and its rows also hold the rut
+      metrics (`metric_names_for(vehicle, terrain)`), `actuator` (every
       controller's; default ideal), `lqr_weights`, `skyhook_c`, `contact`, `substeps`: as
       in `Model`.
     - `batch_size`: roads per compiled call; `segment`: periods per road segment. Memory
@@ -226,8 +245,10 @@ def montecarlo(classes: Sequence[str], speeds: Sequence[float], terrains: Sequen
             raise JaxsusError(f"speeds must be > 0 m/s, got {v:g}")
     terrains = _unique("terrains", terrains)
     for t in terrains:
-        if t not in TERRAINS:
-            raise JaxsusError(f"terrain must be one of {list(TERRAINS)}, got {t!r}")
+        if t not in MC_TERRAINS:
+            raise JaxsusError(f"terrain must be one of {list(MC_TERRAINS)}, got {t!r}")
+    if (rut is not None or n_sub is not None) and RUT not in terrains:
+        raise JaxsusError("rut soil settings given but 'rut' is not among the terrains")
     controllers = _unique("controllers", controllers)
     for c in controllers:
         if c not in CONTROLLERS:
@@ -249,25 +270,35 @@ def montecarlo(classes: Sequence[str], speeds: Sequence[float], terrains: Sequen
         raise JaxsusError(f"the half car's dt ({vehicle.dt:g} s) must equal dt ({dt:g} s)")
     if soil is None or isinstance(soil, str):
         soil = get_soil(DEFAULT_SOIL if soil is None else soil)
+    if RUT in terrains:
+        rut = RutSoil(soil=soil) if rut is None else rut
+        if not isinstance(rut, RutSoil):
+            raise JaxsusError(f"rut must be a RutSoil, got {type(rut).__name__}")
     actuator = Actuator() if actuator is None else actuator
     run_ctrls = [REFERENCE] + [c for c in controllers if c != REFERENCE]
     # The half car runs at each speed as its own car (its wheelbase delay N_L = round(L /
     # (v dt)) is static); the quarter car is one model for every speed.
     vehicles = {v: dataclasses.replace(vehicle, speed=v) if half else vehicle for v in speeds}
+    # The rut soil's cells are v dt / n_sub long: a terrain per speed.
+    grounds = {(terr, v): (Rigid() if terr == "rigid" else soil) if terr != RUT else
+               RutTerrain(rut, speed=v, dt=dt, n_sub=n_sub) for terr in terrains for v in speeds}
     models = {}
     for terr in terrains:
-        ground = Rigid() if terr == "rigid" else soil
         for c in run_ctrls:
             for v in speeds:
-                if not half and v != speeds[0]:
+                if not half and terr != RUT and v != speeds[0]:
                     models[terr, c, v] = models[terr, c, speeds[0]]
                     continue
                 ctrl = make_controller(c, vehicles[v], vic=vic, lqr_weights=lqr_weights,
                                        skyhook_c=skyhook_c, dt=dt)
-                models[terr, c, v] = Model(vehicle=vehicles[v], terrain=ground, controller=ctrl,
-                                           dt=dt, substeps=substeps, contact=contact,
-                                           actuator=actuator)
-    names = metric_names_for(vehicle)
+                models[terr, c, v] = Model(vehicle=vehicles[v], terrain=grounds[terr, v],
+                                           controller=ctrl, dt=dt, substeps=substeps,
+                                           contact=contact, actuator=actuator)
+    # Each terrain's metrics (the rut soil's has more); the per-road arrays hold them all,
+    # a terrain's rows only its own.
+    terrain_names = {t: metric_names(vehicle.n_corners, t == RUT) for t in terrains}
+    names = tuple(k for k in metric_names(vehicle.n_corners, RUT in terrains)
+                  if any(k in terrain_names[t] for t in terrains))
     shapes = {k: metric_shape(k, vehicle) for k in names}
     roads = {(c, v): iso_road(c, v, f_min=f_min, gain=gain) for c in classes for v in speeds}
 
@@ -307,7 +338,7 @@ def montecarlo(classes: Sequence[str], speeds: Sequence[float], terrains: Sequen
             idx = np.minimum(np.arange(lo, lo + bs), hi - 1).astype(np.uint32)
             m = _run_batch(cast[terr, ctrl, v], roads[c, v], key, dt_w, jnp.asarray(idx),
                            n_steps, int(segment), mesh)
-            for k in names:
+            for k in terrain_names[terr]:
                 out[k][done:done + hi - lo] = np.asarray(m[k])[:hi - lo]
             done += hi - lo
             if checkpoint:
@@ -318,7 +349,8 @@ def montecarlo(classes: Sequence[str], speeds: Sequence[float], terrains: Sequen
 
     per_road = {}
     for j, job in enumerate(jobs):
-        per_road[job] = {k: out[k][j * n_roads:(j + 1) * n_roads].copy() for k in names}
+        per_road[job] = {k: out[k][j * n_roads:(j + 1) * n_roads].copy()
+                         for k in terrain_names[job[2]]}
     rows, n_bad = [], 0
     for c in classes:
         for v in speeds:
@@ -338,7 +370,7 @@ def montecarlo(classes: Sequence[str], speeds: Sequence[float], terrains: Sequen
                         row["mean"][k], row["ci95"][k], row["relative_to_passive"][k] = (
                             _row_stats(x, ref_flat[k], ok))
                     rows.append(row)
-    fin = _finite_roads(out)
+    fin = np.concatenate([_finite_roads(per_road[job]) for job in jobs])
     # the model's range: one warning for every road run of every combination together
     warn_if_out_of_range({k: out[k][fin] for k in RANGE_METRICS}, vehicle, what="road run")
     if n_bad:
@@ -353,6 +385,8 @@ def montecarlo(classes: Sequence[str], speeds: Sequence[float], terrains: Sequen
               "end_stops": _end_stops(vehicle),
               "vehicle": (" | ".join(vehicles[v].describe() for v in speeds) if half
                           else "quarter")}
+    if RUT in terrains:  # only then: the other terrains' config is unchanged
+        config["rut"] = rut_config(rut, [grounds[RUT, v] for v in speeds])
     return MonteCarloResult(rows=rows, metrics=per_road, config=config)
 
 
@@ -471,6 +505,10 @@ def plot_montecarlo(result: MonteCarloResult, out_dir: str) -> list[str]:
                 ax.legend(fontsize=8)
         _range_map(fig, axes[-1], result, classes, speeds, terr)
         soil = f", soil {cfg['soil']}" if terr == "soft" else ""
+        if terr == RUT:
+            r = cfg["rut"]
+            soil = (f", soil {r['soil']} with memory (k_0 {r['unloading_stiffness_pa_per_m']:g} "
+                    f"Pa/m, A_u {r['unloading_slope_pa_per_m2']:g} Pa/m$^2$)")
         fig.suptitle(f"jaxsus montecarlo: {terr} ground{soil}, mean and 95 % interval over "
                      f"{cfg['n_roads']} roads x {cfg['duration_s']:g} s (seed {cfg['seed']})")
         path = ensure_parent(os.path.join(out_dir, f"montecarlo_{terr}.png"))

@@ -130,22 +130,39 @@ def add_rut_options(p) -> None:
                    help="sub-steps per period (default from --cell-size)")
 
 
-def rut_terrain_from_args(args):
-    """The `RutTerrain` of `--terrain rut` and its options (library defaults where absent)."""
+def refuse_rut_options(args, rut_on: bool, what: str = "--terrain rut") -> None:
+    """A rut option (`add_rut_options`) given where the rut soil is not run: an error naming
+    the option and `what` it needs."""
+    given = [f for f in RUT_FLAGS if getattr(args, f, None) is not None]
+    if given and not rut_on:
+        raise JaxsusError(f"--{given[0].replace('_', '-')} only applies to {what}")
+
+
+def _get(args, name, default):
+    v = getattr(args, name, None)
+    return default if v is None else v
+
+
+def rut_soil_from_args(args):
+    """The `RutSoil` of --soil and the rut options (library defaults where absent)."""
     import jaxsus as js
-    from .._road import DEFAULT_SPEED
     from ..rut_soil import (DEFAULT_CELL_SIZE, DEFAULT_UNLOADING_SLOPE,
                             DEFAULT_UNLOADING_STIFFNESS)
 
-    def get(name, default):
-        v = getattr(args, name, None)
-        return default if v is None else v
+    return js.RutSoil(soil=js.load_soil(args.soil),
+                      k_0=_get(args, "unloading_stiffness", DEFAULT_UNLOADING_STIFFNESS),
+                      A_u=_get(args, "unloading_slope", DEFAULT_UNLOADING_SLOPE),
+                      cell_size=_get(args, "cell_size", DEFAULT_CELL_SIZE))
 
-    rut = js.RutSoil(soil=js.load_soil(args.soil),
-                     k_0=get("unloading_stiffness", DEFAULT_UNLOADING_STIFFNESS),
-                     A_u=get("unloading_slope", DEFAULT_UNLOADING_SLOPE),
-                     cell_size=get("cell_size", DEFAULT_CELL_SIZE))
-    return js.RutTerrain(rut, speed=get("speed", DEFAULT_SPEED), dt=args.dt,
+
+def rut_terrain_from_args(args, speed=None):
+    """The `RutTerrain` of `--terrain rut` and its options (library defaults where absent)
+    at `speed` (m/s; default --speed, else the library's)."""
+    import jaxsus as js
+    from .._road import DEFAULT_SPEED
+
+    speed = _get(args, "speed", DEFAULT_SPEED) if speed is None else speed
+    return js.RutTerrain(rut_soil_from_args(args), speed=speed, dt=args.dt,
                          n_sub=getattr(args, "n_sub", None))
 
 
@@ -282,9 +299,7 @@ def model_from_args(args):
                           + ", ".join(PREVIEW_PARAMS_FOR))
     if getattr(args, "mlp_params", None) and args.controller != "mlp":
         raise JaxsusError("--mlp-params only applies to --controller mlp")
-    given = [f for f in RUT_FLAGS if getattr(args, f, None) is not None]
-    if given and args.terrain != "rut":
-        raise JaxsusError(f"--{given[0].replace('_', '-')} only applies to --terrain rut")
+    refuse_rut_options(args, args.terrain == "rut")
     vehicle = vehicle_from_args(args)
     if args.terrain == "rut":
         terrain = rut_terrain_from_args(args)

@@ -10,7 +10,6 @@ import time
 from .._batches import DEFAULT_BATCH_SIZE
 from .._io import check_writable_dir, ensure_parent
 from .._metrics import RANGE_METRICS
-from .._model import TERRAINS
 from ..controllers import CONTROLLERS
 from ..montecarlo import (
     DEFAULT_CLASSES,
@@ -18,17 +17,22 @@ from ..montecarlo import (
     DEFAULT_SEGMENT,
     DEFAULT_SPEEDS,
     DEFAULT_TERRAINS,
+    MC_TERRAINS,
+    RUT,
 )
 from ._args import (
     actuator_from_args,
     add_controller_options,
     add_dt,
+    add_rut_options,
     add_soil,
     add_vehicle,
     describe_devices,
     metric_unit,
     positive_float,
     positive_int,
+    refuse_rut_options,
+    rut_soil_from_args,
     vehicle_from_args,
 )
 
@@ -38,26 +42,28 @@ DEFAULT_DURATION = 10.0  # s
 
 
 def _cell(row, k) -> str:
+    if k not in row["mean"]:  # a rut soil's metric on another terrain's row
+        return "-"
     m, (lo, hi) = row["mean"][k], row["ci95"][k]
     return f"{m:.4g}" if lo is None else f"{m:.4g} +-{(hi - lo) / 2:.2g}"
 
 
 def _rel(row, k) -> str:
-    r = row["relative_to_passive"][k]
+    r = row["relative_to_passive"].get(k)
     return "-" if r is None else f"{r:.4f}"
 
 
 def shown_metrics(rows, relative: bool = False) -> list[str]:
     """The table's metric columns: every metric, but the model's range metrics only where
     some row has them non-zero (and never as ratios to passive: a fraction's ratio says
-    nothing)."""
+    nothing). The rut soil's rows have more metrics than the others: the union, in order."""
     def nonzero(k):
-        return any(r["mean"][k] not in (0.0, None) for r in rows)
+        return any(r["mean"].get(k) not in (0.0, None) for r in rows)
 
     def base(k):  # the half car's NAME_front, NAME_rear
         return k.removesuffix("_front").removesuffix("_rear")
-    return [k for k in rows[0]["mean"]
-            if base(k) not in RANGE_METRICS or (not relative and nonzero(k))]
+    names = list(dict.fromkeys(k for r in rows for k in r["mean"]))
+    return [k for k in names if base(k) not in RANGE_METRICS or (not relative and nonzero(k))]
 
 
 def _table(rows, cell, units: bool) -> list[str]:
@@ -77,8 +83,15 @@ def format_table(res) -> str:
     """Two tables, a row per combination: the means (+- half the 95 % interval) of every
     metric, then the relative-to-passive values."""
     cfg = res.config
+    rut = []
+    if "rut" in cfg:
+        r = cfg["rut"]
+        grids = ", ".join(f"{g['speed_m_s']:g} m/s: {g['n_sub']} sub-steps, cells "
+                          f"{1e3 * g['cell_size_m']:g} mm" for g in r["grids"])
+        rut = [f"rut soil: {r['soil']} with memory, k_0 {r['unloading_stiffness_pa_per_m']:g} "
+               f"Pa/m, A_u {r['unloading_slope_pa_per_m2']:g} Pa/m^2 ({grids})"]
     return "\n".join(
-        ([cfg["vehicle"]] if cfg.get("vehicle", "quarter") != "quarter" else [])
+        ([cfg["vehicle"]] if cfg.get("vehicle", "quarter") != "quarter" else []) + rut
         + [f"Monte Carlo: {cfg['n_roads']} roads x {cfg['duration_s']:g} s (dt {cfg['dt_s']:g} s, "
          f"seed {cfg['seed']}, soil {cfg['soil']}); the same roads for every class, speed, "
          "terrain and controller", "", "mean +- half the 95 % interval of the mean"]
@@ -96,13 +109,17 @@ def run(args) -> int:
     vic = js.VIC.from_json(args.vic_params) if args.vic_params else None
     if vic is not None and "vic" not in args.controllers:
         raise js.JaxsusError("--vic-params only applies when --controllers includes vic")
-    soil = js.load_soil(args.soil) if "soft" in args.terrain else None
+    rut_on = RUT in args.terrain
+    refuse_rut_options(args, rut_on)
+    soil = js.load_soil(args.soil) if "soft" in args.terrain or rut_on else None
     if args.out is not None:
         check_writable_dir(args.out)  # now, not after the simulations
     t0 = time.perf_counter()
     res = montecarlo(args.classes, args.speeds, args.terrain, args.controllers,
                      n_roads=args.n_roads, duration=args.duration, seed=args.seed, dt=args.dt,
                      vic=vic, soil=soil, actuator=actuator_from_args(args),
+                     rut=rut_soil_from_args(args) if rut_on else None,
+                     n_sub=args.n_sub if rut_on else None,
                      vehicle=vehicle_from_args(args),
                      lqr_weights=args.lqr_weights, skyhook_c=args.skyhook_c,
                      contact=args.contact, substeps=args.substeps, batch_size=args.batch_size,
@@ -148,14 +165,18 @@ def register(sub) -> None:
     m.add_argument("--speeds", nargs="+", type=positive_float("--speeds"),
                    default=list(DEFAULT_SPEEDS), metavar="V",
                    help=f"m/s (default {' '.join(f'{v:g}' for v in DEFAULT_SPEEDS)})")
-    m.add_argument("--terrain", nargs="+", choices=list(TERRAINS),
+    m.add_argument("--terrain", nargs="+", choices=list(MC_TERRAINS),
                    default=list(DEFAULT_TERRAINS),
-                   help=f"default {' '.join(DEFAULT_TERRAINS)}")
+                   help="rigid, soft (the memoryless soil) and/or rut (the soil with memory, "
+                        "docs/rut-soil.md: one terrain per speed, its cells speed dt / n_sub "
+                        "long; about 100x slower than soft) "
+                        f"(default {' '.join(DEFAULT_TERRAINS)})")
     m.add_argument("--controllers", nargs="+", choices=[c for c in CONTROLLERS if c != "mlp"],
                    default=list(DEFAULT_CONTROLLERS),
                    help=f"default {' '.join(DEFAULT_CONTROLLERS)}; passive is always run, "
                         "as the reference of the relative metrics")
     add_soil(m)
+    add_rut_options(m)
     add_controller_options(m)
     add_vehicle(m, speed=False)  # the half car runs at each of --speeds
     m.add_argument("--n-roads", type=positive_int("--n-roads"), default=DEFAULT_N_ROADS,
