@@ -7,16 +7,20 @@ import os
 import time
 
 from .._io import check_writable_dir, ensure_parent
+from .._road import DEFAULT_SPEED
 from ..paper.compare import DEFAULT_DURATION, DEFAULT_N_ROADS
 from ._args import (
     actuator_from_args,
     add_actuator_options,
     add_dt,
     add_end_stops,
+    add_rut_options,
     add_soil,
     add_vehicle,
     positive_float,
     positive_int,
+    refuse_rut_options,
+    rut_terrain_from_args,
     vehicle_from_args,
 )
 
@@ -27,13 +31,17 @@ def run(args) -> int:
     import jaxsus as js
     from ..paper import compare_json, compare_table, plot_compare, run_compare
 
+    rut_on = args.terrain == "rut"
+    refuse_rut_options(args, rut_on)
     soil = js.load_soil(args.soil)
+    # the comparison's speed (the library's default) is the rut soil's
+    rut = rut_terrain_from_args(args, DEFAULT_SPEED) if rut_on else None
     vehicle = vehicle_from_args(args)  # a bad --vehicle fails before the folder is made
     check_writable_dir(args.out_dir, "--out-dir")  # now, not after the simulations
     t0 = time.perf_counter()
     res = run_compare(n_roads=args.n_roads, duration=args.duration, dt=args.dt, seed=args.seed,
                       soil=soil, actuator=actuator_from_args(args),
-                      vehicle=vehicle, progress=True)
+                      vehicle=vehicle, rut=rut, progress=True)
     print(compare_table(res))
     jpath = ensure_parent(os.path.join(args.out_dir, "compare.json"))
     with open(jpath, "w") as fh:
@@ -54,6 +62,13 @@ def register(sub) -> None:
     add_dt(c)
     c.add_argument("--seed", type=int, default=0)
     add_soil(c)
+    c.add_argument("--terrain", default="soft", choices=["soft", "rut"],
+                   help="soft (default): rigid and the memoryless soil; rut: also the soil "
+                        "with memory (docs/rut-soil.md), beside them on the same roads. Joined, "
+                        "not replacing soft: the memoryless soil is the paper's model and the "
+                        "reference that shows what the memory changes, and costs about 1 %% of "
+                        "the rut runs")
+    add_rut_options(c)
     add_actuator_options(c)
     add_end_stops(c)
     add_vehicle(c, speed=False)  # the comparison's speed: the library's default

@@ -17,7 +17,7 @@ import numpy as np
 
 from .._actuator import Actuator
 from .._comfort import COMFORT_BANDS, comfort_band
-from .._metrics import METRIC_NAMES, METRIC_UNITS, RANGE_METRICS
+from .._metrics import ALL_METRIC_UNITS, METRIC_NAMES, RANGE_METRICS
 from .._range import warn_if_out_of_range
 from .._model import DEFAULT_DT, Model
 from ..vehicles import Vehicle
@@ -41,13 +41,17 @@ ONE_PROGRAM_SAMPLES = 1_250_000
 def run_compare(*, n_roads: int = DEFAULT_N_ROADS, duration: float = DEFAULT_DURATION,
                 dt: float = DEFAULT_DT, seed: int = 0, road_class: str = DEFAULT_ROAD_CLASS,
                 speed: float = DEFAULT_SPEED, soil=None, vehicle=None, vic=None,
-                actuator: Actuator | None = None, progress=True) -> dict:
+                actuator: Actuator | None = None, rut=None, progress=True) -> dict:
     """Run the comparison. Returns a dict of per-road metrics, trajectories of road 0, and t.
 
     `actuator` (default the ideal `Actuator()`) is the same for every controller.
     `vehicle` may be a `HalfCar` (at `speed`): its roads hold N_L more samples, the LQR is
     each corner's, the VIC per corner, and its per-corner metrics are NAME_front and
     NAME_rear in `metrics`.
+
+    `rut`: a `RutTerrain` (at `speed` and `dt`) to run as a third terrain "rut" beside
+    rigid and soft, on the same roads (its metrics also hold the rut soil's); None
+    (default): rigid and soft only.
 
     Keys: `metrics[terrain][controller]` -> dict of arrays `(n_roads,)`;
     `traj[terrain][controller]` -> `Observation` of road 0 (numpy arrays `(n_steps,)`);
@@ -60,6 +64,14 @@ def run_compare(*, n_roads: int = DEFAULT_N_ROADS, duration: float = DEFAULT_DUR
                           f"the comparison's roads are at {float(speed):g} m/s: build "
                           f"HalfCar(speed={float(speed):g})")
     soil = get_soil(DEFAULT_SOIL) if soil is None else soil
+    if rut is not None:
+        from ..rut_soil import RutTerrain
+
+        if not isinstance(rut, RutTerrain):
+            raise JaxsusError(f"rut must be a RutTerrain, got {type(rut).__name__}")
+        if abs(rut.speed - float(speed)) > 1e-12 * float(speed):
+            raise JaxsusError(f"the rut terrain's speed ({rut.speed:g} m/s) must be the "
+                              f"comparison's ({float(speed):g} m/s)")
     vic = VIC() if vic is None else vic
     actuator = Actuator() if actuator is None else actuator
     n_steps = n_steps_for(duration, dt)
@@ -77,13 +89,19 @@ def run_compare(*, n_roads: int = DEFAULT_N_ROADS, duration: float = DEFAULT_DUR
         out["config"]["vehicle"] = vehicle.describe()
         # the dynamics' arms l_f L_eff / L, l_r L_eff / L (m): heave and pitch from the corners
         out["config"]["arms_m"] = [float(vehicle.l_f_eff), float(vehicle.l_r_eff)]
+    grounds = {"rigid": Rigid(), "soft": soil}
+    if rut is not None:  # only then: the default comparison's config is unchanged
+        from ..montecarlo import rut_config
+
+        grounds["rut"] = rut
+        out["config"]["rut"] = rut_config(rut.rut, [rut])
     raw = {}
-    jobs = [(t, c) for t in ("rigid", "soft") for c in CONTROLLER_ORDER]
+    jobs = [(t, c) for t in grounds for c in CONTROLLER_ORDER]
     for i, (terr, name) in enumerate(jobs, 1):
         if progress:
             print(f"[{i}/{len(jobs)}] {terr:5s} {name:7s} {n_roads} roads x {duration:g} s",
                   file=sys.stderr, flush=True)
-        model = Model(vehicle=vehicle, terrain=Rigid() if terr == "rigid" else soil,
+        model = Model(vehicle=vehicle, terrain=grounds[terr],
                       controller=controllers[name], dt=dt, actuator=actuator)
         if n_roads * n_steps <= ONE_PROGRAM_SAMPLES:
             # one compiled program: the batch keeps every road's history, road 0 is plotted
@@ -98,10 +116,53 @@ def run_compare(*, n_roads: int = DEFAULT_N_ROADS, duration: float = DEFAULT_DUR
         out["metrics"].setdefault(terr, {})[name] = flatten_corners(raw[terr, name])
         out["traj"].setdefault(terr, {})[name] = traj
         out["t"] = np.asarray(res.t)
-    # the model's range: one warning for all six runs together
+    # the model's range: one warning for all the runs together
     warn_if_out_of_range({k: np.concatenate([raw[t, c][k] for t, c in jobs])
                           for k in RANGE_METRICS}, vehicle, what="road run")
     return out
+
+
+def terrains(result: dict) -> tuple[str, ...]:
+    """The terrains of `result` (of `run_compare`): rigid, soft and, if run, rut."""
+    return tuple(result["metrics"])
+
+
+def _title(result: dict, terr: str) -> str:
+    """A terrain block's title: the rut soil's with its settings."""
+    if terr != "rut":
+        return f"{terr.upper()} ground"
+    r = result["config"]["rut"]
+    g = r["grids"][0]
+    return (f"RUT ground ({r['soil']} with memory, k_0 {r['unloading_stiffness_pa_per_m']:g} "
+            f"Pa/m, A_u {r['unloading_slope_pa_per_m2']:g} Pa/m^2, {g['n_sub']} sub-steps, "
+            f"cells {1e3 * g['cell_size_m']:g} mm)")
+
+
+def _rut_block(result: dict) -> list[str]:
+    """Ratios to passive on the soil with memory beside those on the memoryless soil (the
+    same roads): what the memory changes in each controller's gain."""
+    if "rut" not in result["metrics"]:
+        return []
+    half = is_half(result)
+    keys = (("rms_acc_cg", "rms_acc_pitch", "rms_susp_defl_front", "rms_susp_defl_rear",
+             "rms_tire_defl_front", "rms_tire_defl_rear", "rut_depth_front", "rut_depth_rear",
+             "compaction_power_front", "compaction_power_rear") if half else
+            ("rms_body_acc", "rms_susp_defl", "rms_tire_defl", "wk_rms_body_acc", "rut_depth",
+             "compaction_power"))
+    w = max(len(k) for k in keys) + 2
+    lines = ["\nRUT ground relative to passive beside SOFT ground (mean of per-road ratios; "
+             "- : not on the memoryless soil)",
+             f"{'metric':<{w}}" + "".join(f"{h:>10}" for h in ("LQR soft", "LQR rut",
+                                                               "VIC soft", "VIC rut"))]
+    for k in keys:
+        row = f"{k:<{w}}"
+        for c in ("lqr", "vic"):
+            for terr in ("soft", "rut"):
+                m = result["metrics"][terr]
+                row += (f"{100 * np.mean(m[c][k] / m['passive'][k]):>9.1f}%" if k in m[c]
+                        else f"{'-':>10}")
+        lines.append(row)
+    return lines
 
 
 def is_half(result: dict) -> bool:
@@ -137,7 +198,7 @@ def comfort_summary(result: dict) -> list[tuple[str, str, dict]]:
     roads, the mean per-road ratio of the Wk RMS to passive, and the ISO 2631-1 comfort band
     of the mean Wk RMS. Rows `(terrain, controller, summary)` in table order."""
     rows = []
-    for terr in ("rigid", "soft"):
+    for terr in terrains(result):
         by_c = result["metrics"][terr]
         for c in CONTROLLER_ORDER:
             for key in _wk_keys(result):  # the half car: a row per corner (terrain, "vic front")
@@ -156,16 +217,14 @@ def _half_table(result: dict) -> str:
     """The half car's tables: every metric (per corner: NAME_front, NAME_rear) as mean +- sd
     over roads per terrain, then the soft-ground ratios to passive of its body's heave and
     pitch and each corner's deflections, and the corners' ISO 2631-1 Wk comfort."""
-    from .._metrics import ALL_METRIC_UNITS
-
     n = result["config"]["n_roads"]
     lines = [result["config"]["vehicle"],
              Actuator(**result["config"].get("actuator", {})).describe()]
-    for terr in ("rigid", "soft"):
+    for terr in terrains(result):
         m = result["metrics"][terr]
         names = list(m["passive"])
         w = max(len(k) for k in names) + 1
-        lines.append(f"\n{terr.upper()} ground: mean over {n} roads (+- standard deviation)")
+        lines.append(f"\n{_title(result, terr)}: mean over {n} roads (+- standard deviation)")
         lines.append(f"{'metric':<{w}}{'unit':<9}" + "".join(f"{c:>22}" for c in CONTROLLER_ORDER))
         for k in names:
             base = k.removesuffix("_front").removesuffix("_rear")
@@ -180,11 +239,12 @@ def _half_table(result: dict) -> str:
     keys = ("rms_acc_cg", "rms_acc_pitch", "rms_susp_defl_front", "rms_susp_defl_rear",
             "rms_tire_defl_front", "rms_tire_defl_rear")
     lines.append(f"{'terrain':<8}{'metric':<22}" + "".join(f"{c:>10}" for c in ("lqr", "vic")))
-    for terr in ("rigid", "soft"):
+    for terr in terrains(result):
         m = result["metrics"][terr]
         for k in keys:
             lines.append(f"{terr:<8}{k:<22}" + "".join(
                 f"{100 * np.mean(m[c][k] / m['passive'][k]):>9.1f}%" for c in ("lqr", "vic")))
+    lines += _rut_block(result)
     lines.append(f"\nRIDE COMFORT per ISO 2631-1: each corner's vertical body acceleration "
                  f"weighted by Wk, mean over {n} roads (rms_acc_pitch is unweighted: "
                  "docs/comfort.md)")
@@ -207,14 +267,18 @@ def compare_table(result: dict) -> str:
     n = result["config"]["n_roads"]
     lines = [Actuator(**result["config"].get("actuator", {})).describe()]
     w = max(16, max(len(k) for k in METRIC_NAMES) + 1)  # the metric name column
-    for terr in ("rigid", "soft"):
+    for terr in terrains(result):
         m = result["metrics"][terr]
-        lines.append(f"\n{terr.upper()} ground: mean over {n} roads (+- standard deviation)")
-        lines.append(f"{'metric':<{w}}{'unit':<7}" + "".join(f"{c:>22}" for c in CONTROLLER_ORDER))
-        for k in METRIC_NAMES:
+        # the rut soil's own metrics after the others (compaction_resistance: a wider name)
+        names = list(METRIC_NAMES) + [k for k in m["passive"] if k not in METRIC_NAMES]
+        w_t = max(w, max(len(k) for k in names) + 1)
+        lines.append(f"\n{_title(result, terr)}: mean over {n} roads (+- standard deviation)")
+        lines.append(f"{'metric':<{w_t}}{'unit':<7}"
+                     + "".join(f"{c:>22}" for c in CONTROLLER_ORDER))
+        for k in names:
             if k in RANGE_METRICS and k not in _range_shown(m):
                 continue  # 0 everywhere: inside the model's range
-            row = f"{k:<{w}}{METRIC_UNITS[k]:<7}"
+            row = f"{k:<{w_t}}{ALL_METRIC_UNITS[k]:<7}"
             for c in CONTROLLER_ORDER:
                 v = m[c][k]
                 row += f"{np.mean(v):>13.4g} +-{np.std(v):<7.2g}"
@@ -244,6 +308,7 @@ def compare_table(result: dict) -> str:
         lines.append(f"{c:<12}{1e3 * s['max_m']:>7.1f} mm"
                      f"{1e3 * s['mean_of_road_peaks_m']:>17.1f} mm"
                      f"{s['n_roads_over_bound']:>14d} of {s['n_roads']}")
+    lines += _rut_block(result)
     lines.append(f"\nRIDE COMFORT per ISO 2631-1 (docs/model.md section 9): body acceleration "
                  f"weighted by Wk, mean over {n} roads")
     lines.append(f"{'terrain':<8}{'controller':<12}{'Wk RMS':>10}{'VDV':>13}{'vs passive':>12}"

@@ -29,9 +29,10 @@ def plot_compare(result: dict, path: str, window_s: float = 5.0) -> str:
     t = result["t"]
     sel = t <= window_s
     soft, rigid = result["traj"]["soft"], result["traj"]["rigid"]
-    fig = Figure(figsize=(12, 10), layout="constrained")
+    rut = result["traj"].get("rut")  # the soil with memory: one more row of panels
+    fig = Figure(figsize=(12, 10 if rut is None else 13.3), layout="constrained")
     FigureCanvasAgg(fig)
-    axes = fig.subplots(3, 2)
+    axes = fig.subplots(3 if rut is None else 4, 2)
 
     ax = axes[0, 0]
     ax.plot(t[sel], rigid["passive"].a_s[sel], color="tab:blue", lw=0.8, label="rigid road")
@@ -75,11 +76,40 @@ def plot_compare(result: dict, path: str, window_s: float = 5.0) -> str:
     ax.set_xticks(x, ["RMS body acc.", "RMS susp. defl.", "RMS tire defl.", "Wk RMS body acc."])
     ax.set(title="Soft soil: relative to passive (mean over roads)", ylabel="% of passive")
     ax.legend(fontsize=8)
+    if rut is not None:
+        _rut_row(axes[3], result, t, sel, keys)
     cfg = result["config"]
     fig.suptitle(f"jaxsus compare: ISO {cfg['road_class']}, {cfg['speed_m_s']:g} m/s, "
                  f"soil {cfg['soil']}, road 0 of {cfg['n_roads']} (first {window_s:g} s)")
     fig.savefig(ensure_parent(path), dpi=FIG_DPI)
     return path
+
+
+def _rut_row(axes, result, t, sel, keys) -> None:
+    """The rut soil's row: passive's body acceleration on the soil with and without memory
+    (road 0), and each controller's RMS relative to passive on both."""
+    soft, rut = result["traj"]["soft"], result["traj"]["rut"]
+    ax = axes[0]
+    ax.plot(t[sel], soft["passive"].a_s[sel], color="tab:orange", lw=0.8,
+            label="soft soil (memoryless)")
+    ax.plot(t[sel], rut["passive"].a_s[sel], color="tab:brown", lw=0.8,
+            label="rut soil (with memory)")
+    ax.set(title="Passive: body acceleration, soil without and with memory",
+           xlabel="time t [s]", ylabel="a_s [m/s$^2$]")
+    ax.legend(loc="upper right")
+    ax = axes[1]
+    x, w = np.arange(len(keys)), 0.2
+    for j, c in enumerate(("lqr", "vic")):
+        for i, (terr, alpha) in enumerate((("soft", 0.35), ("rut", 1.0))):
+            m = result["metrics"][terr]
+            rel = [100 * np.mean(m[c][k] / m["passive"][k]) for k in keys]
+            ax.bar(x + (2 * j + i - 1.5) * w, rel, w, color=COLORS[c], alpha=alpha,
+                   label=f"{LABELS[c]} ({terr})")
+    ax.axhline(100, color="k", lw=0.8)
+    ax.set_xticks(x, ["RMS body acc.", "RMS susp. defl.", "RMS tire defl.", "Wk RMS body acc."])
+    ax.set(title="Rut soil beside soft soil: relative to passive (mean over roads)",
+           ylabel="% of passive")
+    ax.legend(fontsize=8)
 
 
 HALF_BARS = (("rms_acc_cg", "heave\nacc. CoM"), ("rms_acc_pitch", "pitch\nacc."),
@@ -111,12 +141,15 @@ def plot_compare_half(result: dict, path: str, window_s: float = 5.0) -> str:
         ("rear suspension deflection", "z_s,r - z_u,r [mm]", 1e3,
          lambda o: o.z_s[:, 1] - o.z_u[:, 1]),
     )
-    fig = Figure(figsize=HALF_FIGSIZE, layout="constrained")
+    terrains = tuple(result["traj"])  # rigid, soft and, if run, rut: a column each
+    size = HALF_FIGSIZE if len(terrains) == 2 else (HALF_FIGSIZE[0] * 1.5, HALF_FIGSIZE[1])
+    fig = Figure(figsize=size, layout="constrained")
     FigureCanvasAgg(fig)
-    axes = fig.subplots(len(rows) + 1, 2)
-    for j, terr in enumerate(("rigid", "soft")):
+    axes = fig.subplots(len(rows) + 1, len(terrains))
+    names = {"rigid": "Rigid road", "soft": "Soft soil", "rut": "Rut soil"}
+    for j, terr in enumerate(terrains):
         traj = result["traj"][terr]
-        name = "Rigid road" if terr == "rigid" else "Soft soil"
+        name = names[terr]
         for i, (title, ylabel, scale, sig) in enumerate(rows):
             ax = axes[i, j]
             for c in ctrls:

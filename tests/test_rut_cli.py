@@ -1,0 +1,101 @@
+"""`--terrain rut` on the study commands (montecarlo, compare, sweep): each command's numbers
+against `simulate` on the same `RutTerrain` and roads, the memory switched off against the
+memoryless soil, and the rut options refused without `--terrain rut`.
+
+Small: the rut step is ~100x slower than the memoryless one and each rut program takes
+seconds to compile, so every run here is 1-2 roads x 0.2 s of passive (or few) controllers.
+"""
+
+import json
+
+import numpy as np
+import pytest
+from cli_check import assert_usage_error
+
+import jaxsus
+from jaxsus.cli import main
+
+N_STEPS = 200  # 0.2 s at 1 ms
+K_0 = 4e7  # a softer unloading line than the default: the rut metrics differ from it
+
+
+def _roads(seed, n_roads, speed=20.0, n_steps=N_STEPS, extra=0):
+    return np.asarray(jaxsus.generate_roads(seed, jaxsus.iso_road("C", speed), n_roads,
+                                            n_steps + extra, 1e-3, dtype=np.float64))
+
+
+def test_montecarlo_rut_rows_are_simulate_on_the_rut_terrain(capsys, tmp_path):
+    """The CLI's rut row (JSON) is the mean of `simulate` on RutTerrain(k_0, speed 20) over
+    the same roads, the rut metrics included; the soft row has none of them."""
+    code = main(["montecarlo", "--classes", "C", "--speeds", "20", "--terrain", "soft", "rut",
+                 "--controllers", "passive", "--n-roads", "2", "--duration", "0.2",
+                 "--seed", "3", "--unloading-stiffness", str(K_0), "--json", "--no-progress",
+                 "--out", str(tmp_path)])
+    out, err = capsys.readouterr()
+    assert code == 0, err
+    d = json.loads(out)
+    soft, rut = d["rows"]
+    assert (soft["terrain"], rut["terrain"]) == ("soft", "rut")
+    assert set(soft["mean"]) == set(jaxsus.METRIC_NAMES)
+    terrain = jaxsus.RutTerrain(jaxsus.RutSoil(k_0=K_0), speed=20.0, dt=1e-3)
+    model = jaxsus.Model(terrain=terrain)
+    names = jaxsus.metric_names_for(model.vehicle, terrain)
+    assert tuple(rut["mean"]) == names and set(jaxsus.RUT_METRICS) <= set(names)
+    m = jaxsus.simulate(model, _roads(3, 2), devices=None).metrics.as_dict()
+    for k in names:
+        assert rut["mean"][k] == pytest.approx(np.mean(m[k]), rel=1e-10, abs=1e-300), k
+    assert rut["relative_to_passive"]["rut_depth"] == pytest.approx(1.0)
+    grid = d["config"]["rut"]
+    assert grid["unloading_stiffness_pa_per_m"] == K_0
+    assert grid["grids"] == [{"speed_m_s": 20.0, "n_sub": 4, "cell_size_m": 0.005}]
+    assert json.loads((tmp_path / "montecarlo.json").read_text()) == d
+    assert (tmp_path / "montecarlo_rut.png").stat().st_size > 0
+
+
+REFUSED = [
+    ("montecarlo --terrain soft --unloading-stiffness 4e7",
+     "--unloading-stiffness only applies to --terrain rut"),
+    ("montecarlo --terrain rigid --cell-size 0.01", "--cell-size only applies to --terrain rut"),
+    ("montecarlo --terrain rut --unloading-stiffness 0", "--unloading-stiffness must be > 0"),
+    ("montecarlo --terrain rut --unloading-slope=-1", "--unloading-slope must be >= 0"),
+    ("montecarlo --terrain rut --n-sub 0", "--n-sub must be >= 1"),
+    ("compare --unloading-stiffness 4e7", "--unloading-stiffness only applies to --terrain rut"),
+    ("compare --terrain rigid", "--terrain: invalid choice"),
+    ("compare --terrain rut --cell-size 0", "--cell-size must be > 0"),
+]
+
+
+@pytest.mark.parametrize("argv,match", REFUSED, ids=[a for a, _ in REFUSED])
+def test_rut_options_are_refused_with_the_option_named(capsys, tmp_path, monkeypatch, argv,
+                                                       match):
+    monkeypatch.chdir(tmp_path)
+    extra = ["--no-progress"] if argv.startswith("montecarlo") else []
+    assert_usage_error(capsys, argv.split() + extra, tmp_path, match)
+
+
+def test_compare_with_the_memory_off_is_the_memoryless_soil():
+    """`run_compare(rut=RutTerrain(memory=False))`: its rut block is eq. 18 through the rut
+    soil's 4 sub-steps, i.e. `simulate` on the memoryless soil with 4 RK4 sub-steps (to
+    rounding) and the soft block to the RK4 sub-steps' difference; the table and JSON hold
+    the rut block beside rigid and soft."""
+    from jaxsus.paper import compare_json, compare_table, run_compare
+
+    off = jaxsus.RutTerrain(memory=False)
+    res = run_compare(n_roads=1, duration=0.2, seed=2, rut=off, progress=False)
+    assert tuple(res["metrics"]) == ("rigid", "soft", "rut")
+    rut, soft = res["metrics"]["rut"]["passive"], res["metrics"]["soft"]["passive"]
+    memoryless = jaxsus.simulate(jaxsus.Model(terrain=jaxsus.get_soil(), substeps=4),
+                                 _roads(2, 1), devices=None).metrics.as_dict()
+    for k in ("rms_body_acc", "rms_susp_defl", "rms_tire_defl", "wk_rms_body_acc"):
+        np.testing.assert_allclose(rut[k], memoryless[k], rtol=1e-12, err_msg=k)
+        np.testing.assert_allclose(rut[k], soft[k], rtol=1e-3, err_msg=k)
+    assert set(jaxsus.RUT_METRICS) <= set(rut) and not set(jaxsus.RUT_METRICS) & set(soft)
+    table = compare_table(res)
+    assert "RUT ground (sandy_loam_15 with memory" in table
+    assert "RUT ground relative to passive beside SOFT ground" in table
+    d = compare_json(res)
+    assert set(d["metrics"]) == {"rigid", "soft", "rut"} and "rut" in d["comfort"]
+    assert d["config"]["rut"]["grids"] == [{"speed_m_s": 20.0, "n_sub": 4,
+                                            "cell_size_m": 0.005}]
+    with pytest.raises(jaxsus.JaxsusError, match="must be the comparison's"):
+        run_compare(n_roads=1, duration=0.2, rut=jaxsus.RutTerrain(speed=10.0))
