@@ -24,6 +24,7 @@ from ._model import Model
 from ._progress import Progress
 from ._simulate import simulate
 from ._soil import Soil
+from .rut_soil import RutTerrain
 from ._validate import JaxsusError, check_roads, warn
 from .controllers import VIC, Passive
 # Aliased: not this module's own API (docs/api.md lists every public module constant).
@@ -86,11 +87,20 @@ def _set(model, param: str, value):
         name, other = _PATHS[param][1], _OTHER_ARM[param]
         return eqx.tree_at(lambda m: (getattr(m.vehicle, name), getattr(m.vehicle, other)),
                            model, (value, model.vehicle.L - value))
-    return eqx.tree_at(_getter(param), model, value)
+    return eqx.tree_at(_getter(param, model), model, value)
 
 
-def _getter(param: str):
+def _path(param: str, model) -> tuple[tuple[str, ...], str]:
+    """Where `param` lives in `model`: the rut soil's Bekker soil is the terrain's
+    `rut.soil`, the memoryless one the terrain itself."""
     path, name = _PATHS[param]
+    if param in SOIL_PARAMS and isinstance(model.terrain, RutTerrain):
+        path = ("terrain", "rut", "soil")
+    return path, name
+
+
+def _getter(param: str, model):
+    path, name = _path(param, model)
 
     def get(model):
         obj = model
@@ -103,7 +113,7 @@ def _getter(param: str):
 def _replaced(model: Model, param: str, value) -> Model:
     """`model` with `param` = `value`, rebuilt through the constructors so that every
     construction check (ranges, warnings) of the library applies to the value."""
-    path, name = _PATHS[param]
+    path, name = _path(param, model)
     if param in _OTHER_ARM:
         veh = model.vehicle
         v = dataclasses.replace(veh, **{name: value, _OTHER_ARM[param]: veh.L - value})
@@ -140,9 +150,9 @@ def check_param(model: Model, param: str, *, fixed: bool = False) -> None:
     if param in VIC_PARAMS and not isinstance(model.controller, VIC):
         raise JaxsusError(f"parameter {param} belongs to the VIC; the controller is "
                           f"{type(model.controller).__name__} (use --controller vic)")
-    if param in SOIL_PARAMS and not isinstance(model.terrain, Soil):
+    if param in SOIL_PARAMS and not isinstance(model.terrain, (Soil, RutTerrain)):
         raise JaxsusError(f"parameter {param} needs soft soil; the terrain is rigid "
-                          "(use --terrain soft)")
+                          "(use --terrain soft or rut)")
     if fixed and not isinstance(model.controller, VIC):
         raise JaxsusError("fixed impedance applies only to the VIC controller")
     if fixed and param in ADAPTATION_GAINS:
@@ -277,7 +287,7 @@ def sweep(model: Model, roads, param: str, values, *, fixed: bool = False,
 
     passive = simulate(dataclasses.replace(model, controller=Passive()), roads, throw=False,
                        devices=devices, range_warning=False).metrics.as_dict()
-    names = metric_names_for(model.vehicle)
+    names = metric_names_for(model.vehicle, model.terrain)  # the rut soil's: more
     shape = {k: metric_shape(k, model.vehicle) for k in names}
     if param in STATIC_PARAMS:
         return _static_sweep(model, roads, param, vals, passive, names, shape, fixed, devices)

@@ -99,3 +99,29 @@ def test_compare_with_the_memory_off_is_the_memoryless_soil():
                                             "cell_size_m": 0.005}]
     with pytest.raises(jaxsus.JaxsusError, match="must be the comparison's"):
         run_compare(n_roads=1, duration=0.2, rut=jaxsus.RutTerrain(speed=10.0))
+
+
+def test_sweep_on_the_rut_soil_is_simulate_and_its_derivative_the_difference(capsys,
+                                                                              tmp_path):
+    """`jaxsus sweep --terrain rut`: each value's metrics (the rut soil's included) are
+    `simulate` on the RutTerrain with that k_s, and the derivative is the central
+    difference of `simulate` there."""
+    code = main(["sweep", "--terrain", "rut", "--controller", "passive", "--param",
+                 "vehicle.k_s", "--values", "15000", "25000", "--n-roads", "1", "--duration",
+                 "0.2", "--seed", "4", "--json", "--no-progress", "--out", str(tmp_path)])
+    out, err = capsys.readouterr()
+    assert code == 0, err
+    d = json.loads(out)
+    roads = _roads(4, 1)
+
+    def run(k_s):
+        model = jaxsus.Model(vehicle=jaxsus.Vehicle(k_s=k_s), terrain=jaxsus.RutTerrain())
+        return jaxsus.simulate(model, roads, devices=None).metrics.as_dict()
+
+    assert set(jaxsus.RUT_METRICS) <= set(d["metrics"])
+    h = 1.0  # N/m
+    at, plus, minus = run(15000.0), run(15000.0 + h), run(15000.0 - h)
+    for k in ("rms_body_acc", "rms_tire_defl", "mean_sink", "rut_depth", "compaction_power"):
+        assert d["metrics"][k][0][0] == pytest.approx(float(at[k][0]), rel=1e-10), k
+        fd = float(plus[k][0] - minus[k][0]) / (2 * h)
+        assert d["gradient"][k][0][0] == pytest.approx(fd, rel=1e-5), k

@@ -48,8 +48,9 @@ def _roads(args, dt: float, extra: int = 0):
     import jaxsus as js
 
     # the half car's --speed is its own too (a road file is sampled at dx = speed dt)
+    # and the rut soil's (its cells are speed dt / n_sub long)
     given = [_FLAG[k] for k in _ROAD_GEN if getattr(args, k) is not None
-             and not (k == "speed" and args.vehicle != "quarter")]
+             and not (k == "speed" and (args.vehicle != "quarter" or args.terrain == "rut"))]
     if args.road is not None:
         if given:
             raise JaxsusError(f"--road takes its roads from the file: drop {', '.join(given)}")
@@ -118,6 +119,10 @@ def run(args) -> int:
     else:
         mode = " (fixed impedance)" if args.fixed_impedance else ""
         terrain = f"soft ({model.terrain.name})" if args.terrain == "soft" else "rigid"
+        if args.terrain == "rut":
+            t = model.terrain
+            terrain = (f"rut ({t.name} with memory, k_0 {float(t.rut.k_0):g} Pa/m, A_u "
+                       f"{float(t.rut.A_u):g} Pa/m^2, {t.speed:g} m/s, {t.n_sub} sub-steps)")
         n_roads, n_steps = np.shape(roads)
         n_steps = res.info["n_steps"]  # periods (the half car's front runs N_L ahead)
         print(f"{args.controller}{mode} on {terrain} ground, {where}: {values.size} value(s) "
@@ -150,7 +155,7 @@ def register(sub) -> None:
     s.add_argument("--duration", type=positive_float("--duration"),
                    help=f"s per road (default {DEFAULT_DURATION:g})")
     s.add_argument("--seed", type=int, help="(default 0)")
-    add_model_options(s, controller_default="vic")
+    add_model_options(s, controller_default="vic", rut=True)
     add_vehicle(s, speed=False)  # the half car's speed: --speed (the generated roads')
     s.add_argument("--fixed-impedance", action="store_true",
                    help="VIC adaptation gains alpha, beta, gamma, lambda, epsilon = 0 "
