@@ -236,7 +236,8 @@ def sweep(model: Model, roads, param: str, values, *, fixed: bool = False,
       run's dtype is theirs.
     - `param`: a VIC key of docs/model.md section 4 (`M_base` ... `a_ref`; needs a `VIC`),
       `vehicle.m_s`, `vehicle.m_u`, `vehicle.k_s`, `vehicle.c_s`, `vehicle.k_t` (the
-      tire's), or `soil.n`, `soil.k_c`, `soil.k_phi` (needs soft soil). See `SWEEP_PARAMS`.
+      tire's), or `soil.n`, `soil.k_c`, `soil.k_phi` (needs soft soil: a `Soil`, or a
+      `RutTerrain`, where they are its Bekker soil's). See `SWEEP_PARAMS`.
       On a `HalfCar` (`sweep_params_for`): `vehicle.M`, `vehicle.I_y`, `vehicle.l_f` (l_r =
       L - l_f), `vehicle.l_r` (l_f = L - l_r), `vehicle.L` (l_f / L kept; static: one run
       per value on the same periods, gradient NaN) and the corners' `vehicle.m_u`,

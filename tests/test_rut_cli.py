@@ -62,6 +62,9 @@ REFUSED = [
     ("compare --unloading-stiffness 4e7", "--unloading-stiffness only applies to --terrain rut"),
     ("compare --terrain rigid", "--terrain: invalid choice"),
     ("compare --terrain rut --cell-size 0", "--cell-size must be > 0"),
+    ("sweep --param vehicle.k_s --values 1e4 --unloading-slope 1e9",
+     "--unloading-slope only applies to --terrain rut"),
+    ("sweep --param soil.n --values 0.5 --terrain rigid", "use --terrain soft or rut"),
 ]
 
 
@@ -69,7 +72,7 @@ REFUSED = [
 def test_rut_options_are_refused_with_the_option_named(capsys, tmp_path, monkeypatch, argv,
                                                        match):
     monkeypatch.chdir(tmp_path)
-    extra = ["--no-progress"] if argv.startswith("montecarlo") else []
+    extra = [] if argv.startswith("compare") else ["--no-progress"]
     assert_usage_error(capsys, argv.split() + extra, tmp_path, match)
 
 
