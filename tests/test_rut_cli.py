@@ -1,4 +1,4 @@
-"""`--terrain rut` on the study commands (montecarlo, compare, sweep): each command's numbers
+"""`--terrain rut` on the study commands (montecarlo, compare, sweep, tune): each command's numbers
 against `simulate` on the same `RutTerrain` and roads, the memory switched off against the
 memoryless soil, and the rut options refused without `--terrain rut`.
 
@@ -65,6 +65,9 @@ REFUSED = [
     ("sweep --param vehicle.k_s --values 1e4 --unloading-slope 1e9",
      "--unloading-slope only applies to --terrain rut"),
     ("sweep --param soil.n --values 0.5 --terrain rigid", "use --terrain soft or rut"),
+    ("tune --unloading-stiffness 4e7 --out o",
+     "--unloading-stiffness only applies to --terrain rut"),
+    ("tune --terrain rut --speeds 10 20 --out o", "--terrain rut tunes at one speed"),
 ]
 
 
@@ -128,3 +131,29 @@ def test_sweep_on_the_rut_soil_is_simulate_and_its_derivative_the_difference(cap
         assert d["metrics"][k][0][0] == pytest.approx(float(at[k][0]), rel=1e-10), k
         fd = float(plus[k][0] - minus[k][0]) / (2 * h)
         assert d["gradient"][k][0][0] == pytest.approx(fd, rel=1e-5), k
+
+
+def test_tune_on_the_rut_soil_reports_simulate_on_the_rut_terrain(capsys, tmp_path):
+    """`jaxsus tune --terrain rut`: a gradient step through the soil with memory moves the
+    VIC, and the held-out report of the tuned file is `simulate` of it on RutTerrain(k_0,
+    speed 20) over the tuner's held-out roads (`heldout_roads(seed, ...)`)."""
+    from jaxsus.tuning import heldout_roads
+
+    out = tmp_path / "t"
+    code = main(["tune", "--terrain", "rut", "--unloading-stiffness", str(K_0), "--n-roads",
+                 "2", "--duration", "0.2", "--steps", "1", "--n-heldout", "2",
+                 "--heldout-duration", "0.2", "--heldout-every", "0", "--seed", "4",
+                 "--out", str(out), "--no-progress"])
+    text, err = capsys.readouterr()
+    assert code == 0, err
+    assert "on rut ground (sandy_loam_15: the soil with memory, k_0 4e+07 Pa/m" in text
+    tuned = jaxsus.VIC.from_json(out / "vic_tuned.json")
+    assert tuned.C_base != jaxsus.VIC().C_base  # the step moved it
+    rep = json.loads((out / "heldout.json").read_text())
+    assert rep["settings"]["terrain"] == "rut"
+    got = rep["scenarios"][0]["controllers"]["vic_tuned"]
+    terrain = jaxsus.RutTerrain(jaxsus.RutSoil(k_0=K_0), speed=20.0, dt=1e-3)
+    held = heldout_roads(4, jaxsus.iso_road("C", 20.0), 2, N_STEPS, 1e-3)
+    m = jaxsus.simulate(jaxsus.Model(terrain=terrain, controller=tuned), held).metrics
+    assert got["rms_body_acc"]["mean"] == pytest.approx(float(np.mean(m.rms_body_acc)),
+                                                        rel=1e-10)

@@ -17,9 +17,10 @@ from ..controllers.mlp import DEFAULT_DECIMATION, DEFAULT_DEPTH, DEFAULT_FORCE_S
 from ..tuning.loss import CONSTRAINT_METHODS, CONSTRAINTS as CONSTRAINT_NAMES
 from ..tuning.loss import DEFAULT_MARGIN_SE, DEFAULT_RATTLE, HALF_CAR_WEIGHTS
 from ..controllers import HALF_CAR_ONLY
-from ._args import (actuator_from_args, add_actuator_options, add_dt, add_end_stops, add_soil,
-                    add_vehicle, end_stops_dict, flatten_corners, is_half, nonnegative_float,
-                    number, positive_float, positive_int, vehicle_from_args)
+from ._args import (actuator_from_args, add_actuator_options, add_dt, add_end_stops,
+                    add_rut_options, add_soil, add_vehicle, end_stops_dict, flatten_corners,
+                    is_half, nonnegative_float, number, positive_float, positive_int,
+                    refuse_rut_options, rut_terrain_from_args, vehicle_from_args)
 
 DEFAULT_OUT = os.path.join("jaxsus_out", "tune")
 METHOD_WORDS = {"lagrangian": "augmented Lagrangian", "penalty": "fixed penalty"}
@@ -282,7 +283,15 @@ def run(args) -> int:
     roads = tuple(js.iso_road(c, v) for c in args.classes for v in args.speeds)
     args.speed = args.speeds[0]  # the half car's (its wheelbase delay)
     vehicle = vehicle_from_args(args)
-    terrain = js.Rigid() if args.terrain == "rigid" else js.load_soil(args.soil)
+    refuse_rut_options(args, args.terrain == "rut")
+    if args.terrain == "rut":
+        if len(args.speeds) != 1:  # the rut grid's cells per period depend on the speed
+            raise js.JaxsusError(f"--terrain rut tunes at one speed (its cells, speed dt / "
+                                 f"n_sub long, depend on it): give one --speeds value, got "
+                                 f"{len(args.speeds)}")
+        terrain = rut_terrain_from_args(args, speed=args.speeds[0])
+    else:
+        terrain = js.Rigid() if args.terrain == "rigid" else js.load_soil(args.soil)
     design_w = tuple(args.lq_weights) if args.lq_weights else PAPER_WEIGHTS
     if args.fixed_impedance and args.controller != "vic":
         raise js.JaxsusError("--fixed-impedance applies to --controller vic only")
@@ -320,6 +329,10 @@ def run(args) -> int:
           f"{'fixed impedance: ' if args.fixed_impedance else ''}{space_keys}), "
           f"{args.objective} objective, on {args.terrain} ground"
           + (f" ({terrain.name})" if args.terrain == "soft" else "")
+          + (f" ({terrain.name}: the soil with memory, k_0 {float(terrain.rut.k_0):g} Pa/m, "
+             f"A_u {float(terrain.rut.A_u):g} Pa/m^2, {terrain.n_sub} sub-steps, cells "
+             f"{terrain.cell_size * 1e3:g} mm)"
+             if args.terrain == "rut" else "")
           + f", {scen}; {args.n_roads} {'fixed' if args.fixed_roads else 'fresh'} roads x "
           f"{args.duration:g} s per {'candidate' if args.method != 'gradient' else 'step'}, "
           f"{args.steps} {unit}" + (f", lr {args.lr:g}" if args.method == "gradient" else
@@ -496,8 +509,12 @@ def register(sub) -> None:
                    help=f"ISO 8608 classes trained jointly (default {DEFAULT_ROAD_CLASS})")
     t.add_argument("--speeds", nargs="+", type=positive_float("--speeds"),
                    default=[DEFAULT_SPEED], help=f"m/s (default {DEFAULT_SPEED:g})")
-    t.add_argument("--terrain", default="soft", choices=["rigid", "soft"])
+    t.add_argument("--terrain", default="soft", choices=["rigid", "soft", "rut"],
+                   help="rigid, soft (the memoryless soil, default) or rut (the soil with "
+                        "memory, docs/rut-soil.md: over 100 x the memoryless step's cost, so "
+                        "small batches; one --speeds value)")
     add_soil(t)
+    add_rut_options(t)
     add_dt(t)
     add_actuator_options(t)
     add_end_stops(t)
