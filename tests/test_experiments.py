@@ -91,8 +91,11 @@ def test_preview_soft_quick(out):
 
 def test_preview_figure_quick(out):
     """Experiment 5 draws what the others wrote (here: the two quick runs above)."""
+    from png_check import assert_drawn_png
+
     _run("preview_figure.py", "--quick", "--out", out)
-    assert os.path.getsize(os.path.join(out, "preview_figure_quick.png")) > 10_000
+    # drawn, with the tuned kernels in C3 (its width grows with the soft runs it finds)
+    assert_drawn_png(os.path.join(out, "preview_figure_quick.png"), colours=("C3",))
 
 
 def test_preview_vs_analytic_quick_stem(out):
@@ -246,4 +249,8 @@ def test_rut_frf_quick(out):
     assert res["memoryless"]["f_hz"] < row["f_hz"] < res["rigid"]["f_hz"]
     md = open(os.path.join(out, "rut_frf_quick.md")).read()
     assert "| 20 |" in md and "rigid to memoryless" in md
-    assert os.path.getsize(os.path.join(out, "rut_frf_quick.png")) > 10_000
+    from png_check import assert_drawn_png
+
+    # rigid, memoryless and the two unloading stiffnesses (experiments/rut_frf.py's colours)
+    assert_drawn_png(os.path.join(out, "rut_frf_quick.png"), figsize=(11, 4.8), dpi=110,
+                     colours=("tab:blue", "tab:orange", "tab:green", "tab:red"))

@@ -190,4 +190,7 @@ def test_cli_terrain_rut_json(capsys, tmp_path):
     lin = frf.linearise(_rut_model(k_0=4e7))
     np.testing.assert_allclose(e["gain_db"], np.asarray(lin.gain_db(e["f_hz"])), rtol=1e-12)
     assert e["peaks_hz"][-1] == pytest.approx(8.11, abs=0.01)
-    assert (out / "frf.png").stat().st_size > 10_000
+    from png_check import assert_drawn_png
+
+    assert_drawn_png(out / "frf.png", figsize=(9, 7.5), dpi=110,
+                     colours=(frf.FRF_COLORS["rut"],))  # the rut soil's gain curve
