@@ -17,7 +17,8 @@ linearisation (`frf.linearise`, the soil impedance at small frequency) against t
 form b D p0 / (2 v) at 2-30 m/s.
 
 Writes rut_front_rear.json, rut_front_rear.md (the tables) and rut_front_rear.png;
-`--quick` (2 roads x 0.4 s, passive, two speeds) writes them with the suffix `_quick`.
+`--quick` (2 roads x 0.4 s, passive, two speeds) writes them with the suffix `_quick`;
+`--plot-only` writes the tables and the figure again from the JSON.
 """
 
 from __future__ import annotations
@@ -178,10 +179,16 @@ def main(argv=None) -> int:
     p.add_argument("--quick", action="store_true", help="2 roads x 0.4 s, passive, 2 speeds")
     p.add_argument("--out", default=os.path.join(os.path.dirname(os.path.abspath(__file__)),
                                                  "out"))
+    p.add_argument("--plot-only", action="store_true",
+                   help="write the tables and the figure again from the JSON")
     a = p.parse_args(argv)
     if a.quick:
         a.n_roads, a.duration = 2, 0.4
     stem = "rut_front_rear" + ("_quick" if a.quick else "")
+    if a.plot_only:
+        with open(os.path.join(a.out, stem + ".json")) as fh:
+            write(json.load(fh), a.out, stem, a.quick)
+        return 0
     hc = js.HalfCar()
     roads = road_batch(hc, a.n_roads, a.duration)
     ground = grounds(hc)
@@ -220,12 +227,16 @@ def main(argv=None) -> int:
     os.makedirs(a.out, exist_ok=True)
     with open(os.path.join(a.out, stem + ".json"), "w") as fh:
         json.dump(res, fh, indent=1)
-    md = tables(res, a.quick)
-    with open(os.path.join(a.out, stem + ".md"), "w") as fh:
-        fh.write(md + "\n")
-    plot(res, os.path.join(a.out, stem + ".png"))
-    print(md)
+    write(res, a.out, stem, a.quick)
     return 0
+
+
+def write(res, out, stem, quick) -> None:
+    md = tables(res, quick)
+    with open(os.path.join(out, stem + ".md"), "w") as fh:
+        fh.write(md + "\n")
+    plot(res, os.path.join(out, stem + ".png"))
+    print(md)
 
 
 def compaction(hc, rut, res) -> dict:
@@ -284,13 +295,13 @@ def hysteresis_linear(hc, res) -> dict:
     return out
 
 
-def _cell(d, k, scale, per_corner, fmt):
+def _cell(d, k, scale, per_corner, fmt, sd_fmt="{:.2g}"):
     if d is None or k not in d:
         return "-"
     m, s = np.asarray(d[k]["mean"]) * scale, np.asarray(d[k]["sd"]) * scale
     if per_corner:
-        return " / ".join(f"{fmt.format(m[i])} ± {fmt.format(s[i])}" for i in range(2))
-    return f"{fmt.format(float(m))} ± {fmt.format(float(s))}"
+        return " / ".join(f"{fmt.format(m[i])} ± {sd_fmt.format(s[i])}" for i in range(2))
+    return f"{fmt.format(float(m))} ± {sd_fmt.format(float(s))}"
 
 
 def _ref(name, k):
@@ -418,6 +429,7 @@ FRONT, REAR = "tab:blue", "tab:orange"
 
 
 def plot(res, path) -> str:
+    import matplotlib.ticker
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -478,7 +490,7 @@ def plot(res, path) -> str:
                         label=f"{corner}: {law} on the roads")
     ax.set(xlabel="wheel load W [kN]", ylabel="compaction resistance R_c [N]",
            title="R_c: random roads vs steady")
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=7, loc="upper left")
     ax.grid(alpha=0.3)
     # c_eq against speed
     ax = axes[1, 3]
@@ -489,6 +501,8 @@ def plot(res, path) -> str:
               label="library, small w")
     ax.loglog(v, [r["c_hop_n_s_per_m"] for r in res["damping"]], "x", color="tab:red",
               label=f"library, {HOP_HZ:g} Hz")
+    ax.set_xticks(v, [f"{s:g}" for s in v], minor=False)
+    ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
     ax.set(xlabel="speed [m/s]", ylabel="c_eq [N s/m]", title="rear-arc damping vs speed")
     ax.legend(fontsize=8)
     ax.grid(True, which="both", alpha=0.3)
