@@ -96,6 +96,12 @@ def test_rut_front_rear_quick(tmp_path):
                                rtol=1e-9)
     assert run["static_pitch_rad"] == pytest.approx(
         (two[1].sinkage_m - two[0].sinkage_m) / float(hc.l_f_eff + hc.l_r_eff), rel=1e-9)
+    # the attitude's sign and size: on a flat road the simulated body pitch (nose up, from the
+    # corners' body displacements) is the soil bin's sinkage difference over the wheelbase
+    flat = js.simulate(model, np.zeros((1, hc.delay_steps + 20)), trajectory=True).trajectory
+    z_s = np.asarray(flat.z_s)[0]
+    np.testing.assert_allclose((z_s[:, 0] - z_s[:, 1]) / float(hc.l_f_eff + hc.l_r_eff),
+                               run["static_pitch_rad"], rtol=1e-9)
     # the compaction rows are the runs' numbers
     c = res["compaction"]["passive"]
     assert c["front"]["dynamic_n"] == pytest.approx(
