@@ -281,11 +281,11 @@ def observers_for(names, model, dtype) -> tuple[AbstractObserver, ...]:
     if half:
         z_static = model.contact_strategy.static_sinkage(veh, model.terrain)
         out.append(HalfCarMoments(names=half, l_f=veh.l_f_eff, l_r=veh.l_r_eff,
-                                  c_s=veh.c_s * jnp.ones(shape), z_static=z_static))
+                                  c_s=veh.c_s * jnp.ones(shape, dtype), z_static=z_static))
     rut = tuple(k for k in RutMoments.provides if k in names and k not in half)
     if rut:
         z_static = model.contact_strategy.static_sinkage(veh, model.terrain)
-        out.append(RutMoments(names=rut, c_s=veh.c_s * jnp.ones(shape), z_static=z_static,
+        out.append(RutMoments(names=rut, c_s=veh.c_s * jnp.ones(shape, dtype), z_static=z_static,
                               speed=model.terrain.speed, shape=shape))
     return tuple(out)
 

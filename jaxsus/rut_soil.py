@@ -47,6 +47,11 @@ DEFAULT_CELL_SIZE = 5e-3  # m
 DEFAULT_WINDOW_FRONT = 0.30  # m ahead of the bottom dead centre
 DEFAULT_WINDOW_REAR = 0.10  # m behind it
 NEWTON_ITERATIONS = 20  # safeguarded Newton steps of every contact solve (a fixed count)
+# The Newton stop (a Newton step below sqrt(rtol) times z) assumes quadratic convergence,
+# which W_soil's kinks (a column reaching its past maximum: the slope jumps tenfold) break.
+# In float64 sqrt(rtol) is 1.2e-7; in float32 it would be 2.8e-3 and leave errors of 1e-4
+# in the metrics (tests/test_rut_float32.py): capped here, float64 is unchanged.
+_NEWTON_RTOL_MAX = 1e-6
 
 
 def _pow(x, n):
@@ -251,8 +256,10 @@ class RutSoil(eqx.Module):
         d = z - x * x / D
         if constants is None:
             constants = self.window_constants(zeta, b)
-        # the line is offset + k_u d (the form that keeps its small value in float32)
-        _, k_u, offset = constants
+        # The line as p_max - k_u (zeta - d): zeta - d is exact where the two are close
+        # (Sterbenz), so its rounding is eps p_max; offset + k_u d would cancel two terms of
+        # size k_u zeta ~ 100 p_max (an error of ~100 eps p_max, 1e-5 p_max in float32).
+        p_max, k_u, _ = constants
         virgin = k_w * _pow(d, n)
         # n k_w d^(n-1) = n virgin / d: one power per cell, not two (they are the costly ops)
         pos = d > 0
@@ -260,9 +267,10 @@ class RutSoil(eqx.Module):
         is_rear = np.arange(self.n_cells) < self.n_rear  # static masks
         w = np.where(is_rear, 0.0, 1.0)
         w[self.n_rear] = 0.5
+        w = jnp.asarray(w, dtype=x.dtype)  # a float64 numpy array would promote float32 runs
 
         # Front arc.
-        line_raw = offset + k_u * d
+        line_raw = p_max - k_u * (zeta - d)
         line = jnp.maximum(line_raw, 0.0)
         reload = d < zeta
         on_line = reload & (line < virgin)
@@ -294,7 +302,8 @@ class RutSoil(eqx.Module):
         r = slice(0, self.n_rear)
         xr = jnp.abs(x[r])
         past_r = d[r] > zeta[r]
-        A = jnp.where(past_r, virgin[r] + k_u[r] * xr * xr / D, offset[r] + k_u[r] * z)
+        A = jnp.where(past_r, virgin[r] + k_u[r] * xr * xr / D,
+                      p_max[r] - k_u[r] * (zeta[r] - z))
         dA = jnp.where(past_r, dvirgin[r], k_u[r])
         line_int, dline = _line_integral(A, k_u[r] / D, xr - 0.5 * dx, xr + 0.5 * dx, dA, 0.0)
         cap = dx * virgin[r]
@@ -319,8 +328,8 @@ class RutSoil(eqx.Module):
         differentiation (in q, the tire, the soil and the window). `constants`: the
         window's `window_constants`, when at hand (the iteration then also starts without
         evaluating the bracket's ends: the simulator's fast path). `rtol`: stop early once a
-        step is below `rtol` times the sinkage, or a Newton step below sqrt(rtol) times it
-        (at most `iterations` steps, a `lax.while_loop`); None (default): always
+        step is below `rtol` times the sinkage, or a Newton step below min(sqrt(rtol), 1e-6)
+        times it (at most `iterations` steps, a `lax.while_loop`); None (default): always
         `iterations` steps."""
         q = jnp.asarray(q)
         pos = q > 0
@@ -393,8 +402,9 @@ def _rtsafe(residual, theta, lo, hi, guess, iterations, rtol=None, f_ends=None):
     a column reaches its past maximum, and a bracket straddling such a kink keeps failing
     Newton's test; regula falsi with the Illinois halving leaves the kink behind in a few
     steps and converges superlinearly on the smooth piece). `rtol` not None: stop once a
-    step is below rtol |z|, or a Newton step below sqrt(rtol) |z| (Newton's error is then
-    of order rtol: it converges quadratically), in a `lax.while_loop` of at most
+    step is below rtol |z|, or a Newton step below min(sqrt(rtol), 1e-6) |z| (Newton's
+    error is then of order rtol where it converges quadratically; the cap for float32's
+    large rtol, see `_NEWTON_RTOL_MAX`), in a `lax.while_loop` of at most
     `iterations` steps. `f_ends`: the residuals at lo and hi, or estimates of them (they
     only place the regula falsi points, not the root), instead of two evaluations."""
     if f_ends is None:
@@ -429,7 +439,7 @@ def _rtsafe(residual, theta, lo, hi, guess, iterations, rtol=None, f_ends=None):
     start = (guess, lo, hi, f_lo, f_hi, jnp.zeros((), jnp.int32), width, width)
     if rtol is None:
         return jax.lax.fori_loop(0, iterations, lambda _, c: step(c)[0], start)[0]
-    newton_rtol = math.sqrt(rtol)
+    newton_rtol = min(math.sqrt(rtol), _NEWTON_RTOL_MAX)
 
     def more(c):
         it, c, newton = c
