@@ -203,8 +203,8 @@ class RutMoments(AbstractObserver):
     sinkage at period starts and its deviation from the static (steady) sinkage, the
     damper's power c_s (v_s - v_u)^2 (these three on the quarter car; the half car's come
     from `HalfCarMoments`), and from each period's `Observation.soil` (`SoilSignals`) the
-    released cells' rebound depths, the plastic work, the track length and the vertical
-    work of the sub-steps."""
+    released cells' rebound depths, the plastic work and the vertical work of the
+    sub-steps (the track length is v dt per period)."""
 
     provides: ClassVar[tuple[str, ...]] = ("mean_sink", "rms_dyn_sink", "damper_power",
                                            "rut_depth", "compaction_resistance",
@@ -220,8 +220,7 @@ class RutMoments(AbstractObserver):
         for k in self.names:
             need |= {"mean_sink": {"sink"}, "rms_dyn_sink": {"dyn"}, "damper_power": {"damper"},
                      "rut_depth": {"rebound", "released"},
-                     "compaction_resistance": {"energy", "track"},
-                     "compaction_power": {"energy", "track"},
+                     "compaction_resistance": {"energy"}, "compaction_power": {"energy"},
                      "vertical_hysteresis_power": {"vertical_work"}}[k]
         return tuple(sorted(need))
 
@@ -252,9 +251,11 @@ class RutMoments(AbstractObserver):
             elif k == "rut_depth":
                 out[k] = carry["rebound"] / carry["released"]
             elif k == "compaction_resistance":
-                out[k] = carry["energy"] / carry["track"]
+                # the track rolled, v dt per period, not the running sum of the cells'
+                # lengths: in float32 that sum of a constant drifts (1.3e-5 in 1000 periods)
+                out[k] = carry["energy"] / (n_periods * dt * self.speed)
             elif k == "compaction_power":
-                out[k] = self.speed * carry["energy"] / carry["track"]
+                out[k] = carry["energy"] / (n_periods * dt)
             else:  # vertical_hysteresis_power
                 out[k] = carry["vertical_work"] / (n_periods * dt)
         return out

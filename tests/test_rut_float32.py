@@ -14,10 +14,11 @@ Bounds, measured then asserted with a margin (docs/rut-drafts/rut-f32.md):
 - the metrics, relative: measured <= 3.2e-6 on 4 roads x 1 s (ISO C, 20 m/s), asserted
   2e-5 (the bound of the memoryless model's float32 test, tests/test_dynamics.py), except
   the ISO 2631 comfort metrics (Wk's 0.4 Hz high pass amplifies rounding, as without
-  memory: measured <= 7.6e-5, asserted that test's 3e-4) and the compaction resistance and
-  power (the float32 running sum of the track length, a constant added once per period,
-  drifts by 1.3e-5 in 1000 periods: asserted 5e-5). The vertical hysteresis power, a small
-  sum of large terms of both signs (W - W_s) dz, agrees to 1.8e-6 and needs no wider bound.
+  memory: measured <= 7.6e-5, asserted that test's 3e-4). The vertical hysteresis power, a
+  small sum of large terms of both signs (W - W_s) dz, agrees to 1.8e-6 and needs no wider
+  bound. The compaction resistance and power divide the plastic work by the track rolled,
+  v dt per period: a float32 running sum of the cells' lengths (a constant added once per
+  period) drifted by 1.3e-5 in 1000 periods; now measured 1.5e-6.
 
 Before the contact solve's Newton stop was capped (`jaxsus.rut_soil._NEWTON_RTOL_MAX`)
 the same runs disagreed by up to 3.7e-4 (the tire deflection): float32's sqrt(rtol) of
@@ -37,11 +38,10 @@ N_STEPS = 300  # 0.3 s at 1 ms
 B_W = 0.30  # the default tire's width, m
 N = 0.7  # the default soil's exponent
 COMFORT = ("wk_rms_body_acc", "vdv_body_acc")
-TRACK_SUMS = ("compaction_resistance", "compaction_power")
 
 
 def _rtol(name):
-    return 3e-4 if name in COMFORT else 5e-5 if name in TRACK_SUMS else 2e-5
+    return 3e-4 if name in COMFORT else 2e-5
 
 
 @pytest.fixture(scope="module")
