@@ -11,7 +11,8 @@ and a float64 numpy road is converted with one warning.
 from ._validate import JaxsusError as JaxsusError
 from ._params import G as G, Tire as Tire
 from .vehicles import (AbstractVehicle as AbstractVehicle, EndStop as EndStop,
-                       HalfCar as HalfCar, QuarterCar as QuarterCar, Vehicle as Vehicle)
+                       Convoy as Convoy, HalfCar as HalfCar, QuarterCar as QuarterCar,
+                       Vehicle as Vehicle)
 from ._actuator import Actuator as Actuator
 from ._soil import (
     AbstractTerrain as AbstractTerrain,

@@ -84,7 +84,12 @@ def _is_rut(terrain) -> bool:
 
 def metric_shape(name: str, vehicle) -> tuple[int, ...]:
     """The shape of one road's value of metric `name` for `vehicle`: () for the quarter car
-    and the half car's heave and pitch, (corners,) for its per-corner metrics."""
+    and the half car's heave and pitch, (corners,) for its per-corner metrics; a `Convoy`'s
+    with a leading vehicle axis."""
+    from .vehicles import Convoy
+
+    if isinstance(vehicle, Convoy):
+        return (vehicle.n,) + metric_shape(name, vehicle.vehicle)
     return () if vehicle.n_corners == 1 or name in BODY_METRICS else (vehicle.n_corners,)
 
 

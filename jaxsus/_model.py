@@ -14,7 +14,7 @@ from jaxtyping import Array, Float
 
 from ._actuator import Actuator
 from ._comfort import warn_if_dt_too_coarse
-from .vehicles import AbstractVehicle, Vehicle
+from .vehicles import AbstractVehicle, Convoy, Vehicle
 from ._soil import AbstractTerrain, Rigid
 from ._validate import JaxsusError, check_positive, is_concrete, warn
 from .contacts import (CONTACT_MODES, CONTACTS, AbstractContact, RigidContact, RutContact,
@@ -48,7 +48,8 @@ class Model(eqx.Module):
     """Everything a simulation needs except the road: a frozen pytree.
 
     **Fields:**
-    - `vehicle`: `Vehicle` (the quarter car) or `HalfCar`.
+    - `vehicle`: `Vehicle` (the quarter car), `HalfCar`, or a `Convoy` of either (on a
+      `RutTerrain` only).
     - `terrain`: `Rigid()`, a `Soil` or a `RutTerrain` (the soil with memory,
       docs/rut-soil.md: the step then runs its `n_sub` sub-steps per period).
     - `controller`: `Passive()`, `LQR`, `VIC`, `Skyhook` or any `AbstractController`.
@@ -88,12 +89,16 @@ class Model(eqx.Module):
                               f"force_limit=..., power_limit=...)), got "
                               f"{type(self.actuator).__name__}")
         _check_preview_dt(self.controller, self.dt)
-        _check_vehicle_dt(self.vehicle, self.controller, self.dt)
+        vehicle = self.vehicle
+        if isinstance(vehicle, Convoy):  # every vehicle's checks, then the convoy's own
+            vehicle.check(self.terrain)
+            vehicle = vehicle.vehicle
+        _check_vehicle_dt(vehicle, self.controller, self.dt)
         _check_rut_terrain(self)
-        self.contact_strategy.check(self.vehicle, self.terrain)
-        _warn_if_step_too_large(self.vehicle, self.dt, self.substeps)
+        self.contact_strategy.check(vehicle, self.terrain)
+        _warn_if_step_too_large(vehicle, self.dt, self.substeps)
         warn_if_dt_too_coarse(self.dt)  # the comfort metrics' Wk band limit (section 9)
-        _warn_if_sinkage_too_deep(self.vehicle, self.terrain.rut.soil
+        _warn_if_sinkage_too_deep(vehicle, self.terrain.rut.soil
                                   if isinstance(self.terrain, RutTerrain) else self.terrain)
 
     @property

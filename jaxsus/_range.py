@@ -56,7 +56,9 @@ def range_warning(metrics: dict, end_stops: bool, travel: float, what: str = "ro
 
 def warn_if_out_of_range(metrics: dict, vehicle, what: str = "road") -> None:
     """`range_warning` as one `RuntimeWarning` at the caller's line (nothing when traced or
-    inside the range). `vehicle`: the run's `Vehicle` (its end stops and travel)."""
+    inside the range). `vehicle`: the run's `Vehicle` (its end stops and travel; a
+    `Convoy`'s vehicle)."""
+    vehicle = getattr(vehicle, "vehicle", vehicle)  # a Convoy: its vehicles' travel
     vals = [v for v in metrics.values() if v is not None]
     if not all(is_concrete(v) for v in vals) or not is_concrete(vehicle.travel):
         return

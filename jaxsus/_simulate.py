@@ -18,6 +18,7 @@ from jaxtyping import Array, Float
 from ._metrics import RANGE_METRICS, Metrics, check_metric_names, metric_names_for
 from ._model import Model
 from ._observers import Comfort, finalise
+from . import _convoy
 from ._range import warn_if_out_of_range
 from ._step import Observation, default_observers, init_state, step
 from ._sharding import is_traced, place_roads, resolve_devices, road_mesh, run_sharded
@@ -84,6 +85,8 @@ def advance(model: Model, state, z_r, trajectory: bool = False, observers=None):
     None)`. `observers`: those `state` carries (default: all metrics).
     """
     n_ahead = lookahead_steps(model)
+    if _convoy.is_convoy(model):  # the vehicles' steps vmapped, the ruts passed on
+        return _convoy.advance(model, state, z_r, trajectory, observers, n_ahead)
     if n_ahead == 0:
         def body(st, zr):
             st, obs = step(model, st, zr, observers=observers)
@@ -154,7 +157,12 @@ def run(model: Model, source, n_steps: int, z_r0, *, segment: int | None = None,
     Returns `(state, observations or None)`: observations `(n_steps,)` per signal.
     """
     src, next_ = source
-    state = init_state(model, z_r0, observers)
+    if _convoy.is_convoy(model):
+        if observers is None:
+            observers = _convoy.stack(_convoy.observers(model, jnp.asarray(z_r0).dtype))
+        state = _convoy.init_state(model, z_r0, observers)
+    else:
+        state = init_state(model, z_r0, observers)
     n_ahead = lookahead_steps(model)
 
     def seg(carry, length):
@@ -189,10 +197,14 @@ def metrics_of(model: Model, source, n_steps: int, z_r0, *, segment=None, trajec
     if trajectory and names is not None:
         # the trajectory's a_w is the Wk filter's output: it runs whatever the metrics
         run_names = tuple(names) + tuple(k for k in Comfort.provides if k not in names)
-    observers = default_observers(model, jnp.asarray(z_r0).dtype, run_names)
+    dtype = jnp.asarray(z_r0).dtype
+    convoy = _convoy.is_convoy(model)
+    observers = (_convoy.stack(_convoy.observers(model, dtype, run_names)) if convoy else
+                 default_observers(model, dtype, run_names))
     state, obs = run(model, source, n_steps, z_r0, segment=segment, trajectory=trajectory,
                      remat=remat, observers=observers)
-    metrics = Metrics.from_values(finalise(observers, state.observers, n_steps, model.dt))
+    fin = _convoy.finalise_all if convoy else finalise  # a convoy: a leading vehicle axis
+    metrics = Metrics.from_values(fin(observers, state.observers, n_steps, model.dt))
     if names is not None:
         metrics = metrics.select(names)  # an observer may give more than was asked for
     return metrics, obs

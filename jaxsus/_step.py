@@ -94,24 +94,30 @@ def per_corner(vehicle, carry):
     return jax.tree.map(lambda x: jnp.broadcast_to(x, jnp.shape(x) + (n,)), carry)
 
 
-def init_state(model: Model, z_r0, observers=None) -> State:
+def init_state(model: Model, z_r0, observers=None, convoy=None) -> State:
     """Static equilibrium on the terrain in use, at rest (docs/model.md section 2).
 
     `z_r0`: the road elevation at k = 0, m (one per corner for a vehicle of several:
     `vehicle.road_start(z_r)`). `observers`: the metric observers the state carries
-    (default: all metrics)."""
+    (default: all metrics). `convoy`: None, or for one vehicle of a convoy on the rut soil
+    `(ground, n_inlet)`: the steady rut (m) the vehicle ahead left and the cells of its
+    inlet ring (`RutContact.init`)."""
     z_r0 = jnp.asarray(z_r0)
     dtype = z_r0.dtype
     if observers is None:
         observers = default_observers(model, dtype)
     veh, contact = model.vehicle, model.contact_strategy
-    z_static = contact.static_sinkage(veh, model.terrain).astype(dtype)
+    if convoy is None:
+        z_static = contact.static_sinkage(veh, model.terrain).astype(dtype)
+    else:
+        z_static = contact.static_sinkage(veh, model.terrain, ground=convoy[0]).astype(dtype)
     y = veh.rest_state(z_static, z_r0)
     q_static = veh.static_tire_deflection.astype(dtype) + z_static
+    carry = (contact.init(veh, model.terrain, z_static, q_static) if convoy is None else
+             contact.init(veh, model.terrain, z_static, q_static, convoy=convoy))
     return State(y=y, rest=y, z_r0=z_r0, actuator=per_corner(veh, model.actuator.init(dtype)),
                  memory=per_corner(veh, model.controller.init_memory(dtype)),
-                 contact=contact.init(veh, model.terrain, z_static, q_static),
-                 observers=tuple(ob.init(dtype) for ob in observers))
+                 contact=carry, observers=tuple(ob.init(dtype) for ob in observers))
 
 
 def _rk4(model: Model, y, force_at, z_r, stage, W_start):

@@ -246,10 +246,13 @@ def is_half(vehicle) -> bool:
 
 
 def metric_unit(name: str) -> str:
-    """The unit of a metric, also of a corner's (`NAME_front`, `NAME_rear`)."""
+    """The unit of a metric, also of a corner's (`NAME_front`, `NAME_rear`) and a convoy
+    vehicle's (`NAME_v2`, `NAME_v2_front`)."""
+    import re
+
     from .._metrics import ALL_METRIC_UNITS as units
 
-    base = name.removesuffix("_front").removesuffix("_rear")
+    base = re.sub(r"(_v\d+)?(_front|_rear)?$", "", name)
     return units[name] if name in units else units[base]
 
 

@@ -14,8 +14,10 @@ from .._io import check_suffix, check_writable_dir, ensure_parent
 from .._metrics import (ALL_METRIC_NAMES, CORE_METRICS, METRIC_NAMES, check_metric_names,
                         metric_names)
 from .._validate import JaxsusError
+from ..vehicles.convoy import flatten_vehicles
 from ._args import (add_model_options, add_vehicle, describe_devices, describe_end_stops,
-                    end_stops_dict, flatten_corners, metric_unit, model_from_args, positive_int)
+                    end_stops_dict, flatten_corners, metric_unit, model_from_args, positive_float,
+                    positive_int)
 
 METRICS_SUFFIXES = (".csv", ".json")
 
@@ -66,6 +68,34 @@ def write_metrics(path, metrics, actuator=None, vehicle=None) -> None:
                fmt=["%d"] + ["%.17g"] * len(names))
 
 
+def convoy_from_args(args, model):
+    """`model` as a convoy of `--vehicles N` on `--terrain rut` (`--gap`), checked against
+    the rut windows; `--vehicles 1` (and no --vehicles): `model` itself, the one vehicle."""
+    import jaxsus as js
+
+    n, gap = args.vehicles, args.gap
+    if n is None:
+        if gap is not None:
+            raise JaxsusError("--gap only applies to --vehicles N (a convoy)")
+        return model
+    if args.terrain != "rut":
+        raise JaxsusError("--vehicles only applies to --terrain rut (on a memoryless terrain "
+                          "the vehicles do not interact)")
+    if n == 1:
+        return model
+    from ..vehicles.convoy import DEFAULT_GAP
+
+    cv = js.Convoy(model.vehicle, n=n, gap=DEFAULT_GAP if gap is None else gap,
+                   speed=model.terrain.speed, dt=float(model.dt))
+    lo = cv.min_gap(model.terrain)
+    if cv.gap < lo * (1.0 - 1e-12):
+        raise JaxsusError(f"--gap must be in [{lo:g}, inf) m (the rut windows of two vehicles "
+                          f"must not overlap), got {cv.gap:g}")
+    return js.Model(vehicle=cv, terrain=model.terrain, controller=model.controller,
+                    dt=model.dt, substeps=model.substeps, contact=model.contact,
+                    actuator=model.actuator)
+
+
 def run(args) -> int:
     import jaxsus as js
 
@@ -76,9 +106,13 @@ def run(args) -> int:
     # before loading anything: a typo fails at once
     names = parse_metrics(args.metrics, metric_names(2 if half else 1, args.terrain == "rut"))
     roads = js.load_roads(args.road)
-    model = model_from_args(args)
+    model = convoy_from_args(args, model_from_args(args))
+    convoy = isinstance(model.vehicle, js.Convoy)
     n_roads, n_samples = roads.shape
     n_steps = n_samples - model.vehicle.delay_steps  # the half car's front runs ahead
+    if n_steps < 1:
+        raise JaxsusError(f"--road must hold more than {model.vehicle.delay_steps} samples per "
+                          f"row (the vehicles' delay on the profile), got {n_samples}")
     t0 = time.perf_counter()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -86,6 +120,10 @@ def run(args) -> int:
                                       checkpoint=args.checkpoint,
                                       progress=not args.no_progress and not args.json).as_dict()
     elapsed = time.perf_counter() - t0
+    vehicle = model.vehicle.vehicle if convoy else model.vehicle
+    if convoy:  # NAME_v1, NAME_v2, ... (the lead first), then their corners
+        metrics = flatten_vehicles({k: v for k, v in metrics.items() if v is not None})
+        names = list(metrics)
     finite = np.all([np.isfinite(v) for v in flatten_corners(metrics).values()], axis=0)
     if not finite.any():  # one error line, not the per-road warning as well
         raise js.JaxsusError("non-finite metrics on every road (the run diverged: check dt, "
@@ -93,18 +131,24 @@ def run(args) -> int:
     for w in caught:  # e.g. some roads diverged: the results still follow
         warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     if args.out:
-        write_metrics(args.out, metrics, model.actuator, model.vehicle)
+        write_metrics(args.out, metrics, model.actuator, vehicle)
     flat = flatten_corners({k: metrics[k] for k in names})  # NAME_front, NAME_rear
     if args.json:
         extra = {}
         if half:
-            veh = model.vehicle
+            veh = vehicle
             extra = {"vehicle": {"kind": "half", "delay_steps": veh.delay_steps,
                                  "wheelbase_m": veh.L, "wheelbase_eff_m": veh.wheelbase_eff,
                                  "speed_m_s": veh.speed}}
+        if convoy:
+            cv = model.vehicle
+            extra["convoy"] = {"vehicles": cv.n, "gap_m": cv.gap,
+                               "gap_eff_m": cv.gap_steps * cv.speed * cv.dt,
+                               "spacing_steps": cv.spacing_steps,
+                               "delay_steps": cv.delay_steps}
         print(json.dumps({**{k: np.asarray(v, dtype=np.float64).tolist()
                              for k, v in flat.items()}, "actuator": model.actuator.to_dict(),
-                          "end_stops": end_stops_dict(model.vehicle), **extra}))
+                          "end_stops": end_stops_dict(vehicle), **extra}))
         return 0
     names, metrics = list(flat), flat
     soil = f" ({model.terrain.name})" if args.terrain != "rigid" else ""
@@ -116,9 +160,14 @@ def run(args) -> int:
           f"periods of {args.dt:g} s ({n_steps * args.dt:g} s), {elapsed:.2f} s wall on "
           f"{describe_devices()}")
     if half:
-        print(model.vehicle.describe())
+        print(vehicle.describe())
+    if convoy:
+        cv = model.vehicle
+        print(f"convoy: {cv.n} vehicles, gap {cv.gap:g} m ({cv.gap_steps} samples, "
+              f"{cv.gap_steps * cv.speed * cv.dt:g} m), vehicle k's last wheel "
+              f"{cv.spacing_steps} samples behind vehicle k-1's (v1 the lead)")
     print(model.actuator.describe())
-    print(describe_end_stops(model.vehicle))
+    print(describe_end_stops(vehicle))
     print(f"{'road':>5}" + "".join(f"{k:>{_col(k)}}" for k in names))
     print(f"{'':>5}" + "".join(f"{'[' + metric_unit(k) + ']':>{_col(k)}}" for k in names))
     for i in range(n_roads) if args.out is None else ():
@@ -142,6 +191,15 @@ def register(sub) -> None:
                    "six of docs/model.md section 6, without the actuator and ISO 2631 ones: "
                    "1.2-1.4 x faster on one CPU device) or comma-separated names of "
                    "jaxsus.METRIC_NAMES")
+    s.add_argument("--vehicles", type=positive_int("--vehicles"), default=None,
+                   help="--terrain rut only: a convoy of N identical vehicles (default 1), "
+                   "each rolling in the rut of the one ahead; the metrics come per vehicle, "
+                   "NAME_v1 (the lead) ... NAME_vN. A road row must hold (N - 1) (G + N_L) "
+                   "samples more than one vehicle's (G = round(gap / (speed dt)))")
+    s.add_argument("--gap", type=positive_float("--gap"), default=None,
+                   help="with --vehicles: m from one vehicle's last axle to the next one's "
+                   "first (default 10; at least the rut windows' length, n_cells + n_sub "
+                   "cells)")
     s.add_argument("--json", action="store_true", help="print one JSON object of metric lists")
     s.add_argument("--out", help="also write the per-road metrics to a .csv or .json file "
                    "(the table then shows only the mean)")

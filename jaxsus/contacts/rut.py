@@ -14,7 +14,11 @@ n_sub = `RutTerrain.n_sub` sub-steps of dt / n_sub; in each:
    b dx e(zeta_in, zeta_out) are summed) and a new cell enters at the front: virgin
    (zeta = 0) under the quarter car and the half car's front wheel; under the half car's
    rear wheel the cell the front released `ring_length` sub-steps before (a ring of the
-   cells between the two windows, not the whole track).
+   cells between the two windows, not the whole track). In a convoy (`jaxsus.Convoy`) the
+   first wheel takes in the cell the vehicle ahead's last wheel released `inlet_length`
+   sub-steps before: the vehicle's inlet ring, read one cell per sub-step; the cells its
+   own last wheel releases in the period are collected in its outlet, and after every
+   period `pass_cells` writes each vehicle's outlet into the inlet of the one behind.
 
 Each sub-step also adds the vertical work (W_avg - W_s) dz from the last sub-step's end
 solve to its own (dz the change of sinkage, W_avg the mean tire force of the two). The
@@ -51,6 +55,12 @@ class RutCarry(NamedTuple):
     met: Array | None = None  # half car: each window cell's past maximum when it entered, m
     ring: Array | None = None  # half car: the cells between the windows (front's output), m
     pos: Array | None = None  # half car: the ring's next cell (int32)
+    # a convoy (else None): the cells ahead of the first wheel, released by the vehicle
+    # ahead (virgin for the lead), m; the inlet's next cell (int32); the cells the last
+    # wheel released this period, in order, m (`RutTerrain.n_sub` of them)
+    inlet: Array | None = None
+    inlet_pos: Array | None = None
+    outlet: Array | None = None
 
 
 class RutStage(NamedTuple):
@@ -65,6 +75,9 @@ class RutStage(NamedTuple):
     met: Array | None = None  # half car, as `RutCarry`
     ring: Array | None = None
     pos: Array | None = None
+    inlet: Array | None = None  # a convoy, as `RutCarry`
+    inlet_pos: Array | None = None
+    outlet: Array | None = None
 
 
 class SoilSignals(NamedTuple):
@@ -117,6 +130,26 @@ def ring_length(vehicle, terrain) -> int:
     return vehicle.delay_steps * terrain.n_sub - terrain.rut.n_cells
 
 
+def inlet_length(gap_steps: int, terrain) -> int:
+    """A convoy's cells between one vehicle's last window and the next one's first: a cell
+    the last wheel releases enters the next vehicle's first window gap_steps n_sub - n_cells
+    sub-steps later (the gap is gap_steps n_sub cells), as `ring_length` for the axles."""
+    return gap_steps * terrain.n_sub - terrain.rut.n_cells
+
+
+def pass_cells(carry: RutCarry) -> RutCarry:
+    """After a period of a convoy (`carry` with a leading vehicle axis, the lead first):
+    every vehicle's outlet (the n_sub cells its last wheel released) goes into the inlet of
+    the vehicle behind, at the cells that vehicle's first window has just taken in; they come
+    round again `inlet_length` sub-steps after their release (an inlet of at least n_sub
+    cells, `Convoy.check`). The lead's inlet stays virgin ground."""
+    n_in, n_sub = carry.inlet.shape[-1], carry.outlet.shape[-1]
+    src = jnp.concatenate([jnp.zeros_like(carry.outlet[:1]), carry.outlet[:-1]])
+    idx = (carry.inlet_pos[:, None] - n_sub + jnp.arange(n_sub)) % n_in
+    inlet = jax.vmap(lambda r, i, x: r.at[i].set(x))(carry.inlet, idx, src)
+    return carry._replace(inlet=inlet)
+
+
 @partial(jax.custom_jvp, nondiff_argnums=(0,))
 def _at_root(excess, z, theta):
     """`z`, a root of `excess(z, theta)` found without derivatives, with the implicit
@@ -142,20 +175,22 @@ class RutContact(AbstractSubsteppedContact):
     name: ClassVar[str] = "rut"
 
     # -- the AbstractContact part ---------------------------------------------------------
-    def static_sinkage(self, vehicle, terrain: RutTerrain):
+    def static_sinkage(self, vehicle, terrain: RutTerrain, ground=None):
         """The steady sinkage under the static load, m: the wheel has been rolling on flat
         ground before t = 0 (no entry transient). The quarter car and the half car's front
-        wheel: the steady first pass on virgin ground; the half car's rear wheel: the steady
-        pass over the front's steady rut. Memory off: eq. 18's f(W_s)."""
+        wheel: the steady first pass on virgin ground (or, in a convoy, on `ground`, m: the
+        steady rut the vehicle ahead left); the half car's rear wheel: the steady pass over
+        the front's steady rut. Memory off: eq. 18's f(W_s)."""
         t = vehicle.tire
         if not terrain.memory:
             return sinkage(terrain.rut.soil, vehicle.static_load, t.width, t.diameter)
         rut, load = terrain.rut, vehicle.static_load
         if vehicle.n_corners == 1:
-            return _steady(rut, t, load, jnp.zeros_like(load))
+            return _steady(rut, t, load, jnp.zeros_like(load) if ground is None else ground)
         tires = _tires(vehicle)
         pick = lambda i: jax.tree.map(lambda x: x[i], tires)  # noqa: E731
-        z_f = _steady(rut, pick(0), load[0], jnp.zeros_like(load[0]))
+        z_f = _steady(rut, pick(0), load[0],
+                      jnp.zeros_like(load[0]) if ground is None else ground)
         z_r = _steady(rut, pick(1), load[1], z_f)
         return jnp.stack([z_f, z_r])
 
@@ -187,25 +222,38 @@ class RutContact(AbstractSubsteppedContact):
                  f"past the rut window's front ({terrain.rut.window_front:g} m): make "
                  "RutSoil(window_front=...) longer")
 
-    def init(self, vehicle, terrain, z_static, q_static):
+    def init(self, vehicle, terrain, z_static, q_static, convoy=None):
+        """The carry at k = 0, steady rolling. `convoy`: None, or `(ground, n_inlet)` for a
+        vehicle in a convoy: the steady rut the vehicle ahead left (m; 0 for the lead) fills
+        its first window's past and its inlet ring of `n_inlet` cells."""
         from ..multipass import steady_window
 
         rut, tires = terrain.rut, _tires(vehicle)
         W_s = jnp.broadcast_to(vehicle.static_load, jnp.shape(z_static)).astype(z_static.dtype)
         z0 = jax.lax.stop_gradient(z_static)
+        extra = {}
+        if convoy is not None:
+            ground, n_inlet = convoy
+            ground = jnp.asarray(ground, z_static.dtype)
+            extra = dict(inlet=jnp.full((n_inlet,), ground), inlet_pos=jnp.zeros((), jnp.int32),
+                         outlet=jnp.zeros((terrain.n_sub,), z_static.dtype))
         if vehicle.n_corners == 1:
-            zeta = steady_window(rut, z_static, jnp.zeros_like(z_static), tires.diameter)
-            return RutCarry(zeta=zeta, z=z0, W_end=W_s, z_end=z_static)
+            if convoy is None:
+                zeta = steady_window(rut, z_static, jnp.zeros_like(z_static), tires.diameter)
+                return RutCarry(zeta=zeta, z=z0, W_end=W_s, z_end=z_static)
+            zeta = steady_window(rut, z_static, ground, tires.diameter)
+            return RutCarry(zeta=zeta, z=z0, W_end=W_s, z_end=z_static,
+                            met=jnp.full(zeta.shape, ground), **extra)
         # The rear wheel rolls in the front's steady rut: every cell between the windows and
         # every cell the rear window took in was released by the front at its steady maximum.
         z_f = z_static[0]
-        met = jnp.stack([jnp.zeros_like(z_f), z_f])
+        met = jnp.stack([jnp.zeros_like(z_f) if convoy is None else ground, z_f])
         zeta = jax.vmap(lambda z, m, D: steady_window(rut, z, m, D))(z_static, met,
                                                                      tires.diameter)
         met = jnp.broadcast_to(met[:, None], zeta.shape)
         ring = jnp.full((ring_length(vehicle, terrain),), z_f)
         return RutCarry(zeta=zeta, z=z0, W_end=W_s, z_end=z_static, met=met, ring=ring,
-                        pos=jnp.zeros((), jnp.int32))
+                        pos=jnp.zeros((), jnp.int32), **extra)
 
     def _solve(self, vehicle, terrain, q, zeta, constants, guess):
         tires = _tires(vehicle)
@@ -230,7 +278,8 @@ class RutContact(AbstractSubsteppedContact):
                               vertical_work=zero)
         stage = RutStage(zeta=carry.zeta, constants=constants, z=z, W_end=carry.W_end,
                          z_end=carry.z_end, signals=signals, met=carry.met, ring=carry.ring,
-                         pos=carry.pos)
+                         pos=carry.pos, inlet=carry.inlet, inlet_pos=carry.inlet_pos,
+                         outlet=carry.outlet)
         return W, z, stage, None
 
     def stage(self, vehicle, terrain, q, stage: RutStage):
@@ -255,18 +304,32 @@ class RutContact(AbstractSubsteppedContact):
             return jnp.where(W > 0, rut.update_window(zeta, z, tire), zeta)
         zeta = _per_wheel(vehicle, update, stage.zeta, z, W, tires)
         released = zeta[..., 0]
+        convoy = stage.inlet is not None
+        inlet_pos, outlet = None, None
+        if convoy:  # the first wheel's ground from the inlet; the last wheel's release kept
+            first_in = stage.inlet[stage.inlet_pos]
+            inlet_pos = (stage.inlet_pos + 1) % stage.inlet.shape[0]
+            last = released if vehicle.n_corners == 1 else released[-1]
+            outlet = jnp.concatenate([stage.outlet[1:], last[None]])
         if vehicle.n_corners == 1:
-            zeta_in = jnp.zeros_like(released)  # virgin ground ahead, and behind
-            entering = zeta_in
-            met, ring, pos = None, None, None
+            ring, pos = None, None
+            if convoy:
+                zeta_in = stage.met[0]
+                entering = first_in
+                met = jnp.concatenate([stage.met[1:], entering[None]])
+            else:
+                zeta_in = jnp.zeros_like(released)  # virgin ground ahead, and behind
+                entering = zeta_in
+                met = None
         else:
-            # The front takes in virgin ground; the rear the cell the front released
-            # `ring_length` sub-steps ago, and the ring keeps the front's release of now.
+            # The front takes in virgin ground (a convoy: its inlet's); the rear the cell the
+            # front released `ring_length` sub-steps ago, and the ring keeps the front's
+            # release of now.
             zeta_in = stage.met[:, 0]
             out = stage.ring[stage.pos]
             ring = stage.ring.at[stage.pos].set(released[0])
             pos = (stage.pos + 1) % ring.shape[0]
-            entering = jnp.stack([jnp.zeros_like(out), out])
+            entering = jnp.stack([first_in if convoy else jnp.zeros_like(out), out])
             met = jnp.concatenate([stage.met[:, 1:], entering[:, None]], axis=1)
         b, dx = tires.width, rut.cell_size
         s = stage.signals
@@ -277,9 +340,10 @@ class RutContact(AbstractSubsteppedContact):
             vertical_work=s.vertical_work + work)
         window = jnp.concatenate([zeta[..., 1:], entering[..., None]], axis=-1)  # one cell on
         return stage._replace(zeta=window, z=z, W_end=W, z_end=z, signals=signals, met=met,
-                              ring=ring, pos=pos)
+                              ring=ring, pos=pos, inlet_pos=inlet_pos, outlet=outlet)
 
     def finish(self, vehicle, terrain, stage: RutStage):
         return (RutCarry(zeta=stage.zeta, z=jax.lax.stop_gradient(stage.z), W_end=stage.W_end,
-                         z_end=stage.z_end, met=stage.met, ring=stage.ring, pos=stage.pos),
+                         z_end=stage.z_end, met=stage.met, ring=stage.ring, pos=stage.pos,
+                         inlet=stage.inlet, inlet_pos=stage.inlet_pos, outlet=stage.outlet),
                 stage.signals)
