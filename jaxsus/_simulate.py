@@ -308,7 +308,11 @@ def simulate(model: Model, roads, *, metrics=None, trajectory: bool = False,
     One road sample per control period `model.dt`. A `HalfCar` runs both wheels on each
     road profile: at period k the rear wheel is on sample k and the front on sample
     k + N_L (`vehicle.delay_steps`), so a road of n samples runs n - N_L periods; its
-    per-corner metrics have a trailing corner axis (front, rear). The computation runs in the
+    per-corner metrics have a trailing corner axis (front, rear). A `Convoy` (on a
+    `RutTerrain`) runs its n vehicles in one scan, vehicle k (0 the lead) with its last
+    wheel on sample j + (n - 1 - k) P at period j (P = `Convoy.spacing_steps`), so a road
+    of n_s samples runs n_s - `Convoy.delay_steps` periods; every metric gains a vehicle
+    axis after the road axis (before the corner axis). The computation runs in the
     roads' floating dtype (float64 or float32); the model is cast to it.
 
     **Arguments:**
@@ -348,6 +352,10 @@ def simulate(model: Model, roads, *, metrics=None, trajectory: bool = False,
     if roads.shape[-1] < 1:
         raise JaxsusError("roads must hold at least one sample per road")
     n_delay = model.vehicle.delay_steps
+    if n_delay and roads.shape[-1] <= n_delay and _convoy.is_convoy(model):
+        raise JaxsusError(f"a convoy's road must hold more than (n - 1) (G + N_L) + N_L = "
+                          f"{n_delay} samples (the lead's first wheel starts on that sample), "
+                          f"got {roads.shape[-1]}")
     if n_delay and roads.shape[-1] <= n_delay:
         raise JaxsusError(f"a half-car road must hold more than N_L = {n_delay} samples (the "
                           f"front wheel starts on sample N_L), got {roads.shape[-1]}")

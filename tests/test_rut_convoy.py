@@ -184,7 +184,7 @@ def test_the_cli_refuses_bad_convoys(capsys, tmp_path, extra, match):
 @pytest.mark.scripts
 def test_the_convoy_study_quick_run(tmp_path):
     """`experiments/rut_convoy.py --quick` writes its JSON, table and figure."""
-    from png_check import assert_png_has_content
+    from png_check import assert_drawn_png
 
     out = tmp_path / "out"
     r = subprocess.run([sys.executable, os.path.join(ROOT, "experiments", "rut_convoy.py"),
@@ -194,8 +194,44 @@ def test_the_convoy_study_quick_run(tmp_path):
     d = json.loads((out / "rut_convoy_quick.json").read_text())
     rows = d["vehicles"]
     assert [r["vehicle"] for r in rows] == list(range(1, len(rows) + 1))
-    # each vehicle sinks deeper than the one ahead, with less compaction work per metre
-    sink = [r["mean_sink_m"]["front"] for r in rows]
+    # the steady passes are the soil bin's, and each vehicle sinks deeper than the one ahead
+    car = jaxsus.Vehicle()
+    bin_ = jaxsus.multipass.multipass(jaxsus.RutTerrain().rut, car.tire,
+                                      float(car.static_load), 2 * len(rows)).passes
+    for k, r in enumerate(rows):
+        for c, i in (("front", 2 * k), ("rear", 2 * k + 1)):
+            assert r["steady"][c]["sinkage_m"] == pytest.approx(bin_[i].sinkage_m, rel=1e-12)
+    sink = [r["mean_sink_m"][c] for r in rows for c in ("front", "rear")]
     assert all(b > a for a, b in zip(sink, sink[1:], strict=False))
     assert (out / "rut_convoy_quick.md").read_text().count("|") > 10
-    assert_png_has_content(out / "rut_convoy_quick.png")
+    assert_drawn_png(str(out / "rut_convoy_quick.png"), figsize=(13, 4), dpi=110,
+                     colours=("tab:blue", "tab:red", "tab:orange"))
+
+
+def test_the_derivative_in_k0_through_the_convoy_is_the_finite_difference(long_roads):
+    """Forward mode through the convoy (the rut passed from the lead to the follower carries
+    its tangent) against central differences of the forward run. A small step: the
+    follower's response has kinks (a cell of the lead's rut whose past maximum the follower
+    just reaches or not), one within 1e-5 k_0 of the default here; at 1e-6 k_0 the
+    difference agrees to 1e-7."""
+    import equinox as eqx
+    import jax
+    import jax.numpy as jnp
+
+    cv = jaxsus.Convoy(jaxsus.Vehicle(), n=2, gap=1.0)
+    model = jaxsus.Model(vehicle=cv, terrain=jaxsus.RutTerrain())
+    roads = long_roads[:, :N_STEPS + cv.delay_steps]
+    names = ("compaction_resistance", "mean_sink")
+
+    def f(k_0):
+        m = _run(eqx.tree_at(lambda m: m.terrain.rut.k_0, model, k_0), roads, METRICS)
+        return tuple(getattr(m, k) for k in names)
+
+    k_0 = jnp.asarray(float(model.terrain.rut.k_0))
+    _, tangent = jax.jvp(f, (k_0,), (jnp.ones(()),))
+    h = 1e-6 * float(k_0)
+    plus, minus = f(k_0 + h), f(k_0 - h)
+    for k, t, a, b in zip(names, tangent, plus, minus, strict=True):
+        fd = (np.asarray(a) - np.asarray(b)) / (2 * h)
+        np.testing.assert_allclose(t, fd, rtol=1e-6, err_msg=k)
+        assert np.all(np.abs(fd[:, 1]) > 0)  # the follower's too
