@@ -165,6 +165,18 @@ def test_the_cli_convoy_is_the_library(capsys, tmp_path, long_roads):
         for k in range(2):
             np.testing.assert_allclose(d[f"{name}_v{k + 1}"],
                                        np.asarray(getattr(lib, name))[:, k], rtol=1e-12)
+    # the per-vehicle columns of --out, as the JSON's
+    out = tmp_path / "m.csv"
+    capsys.readouterr()
+    assert main([str(a) for a in base[:-2]] + ["--no-progress", "--vehicles", "2", "--gap", "1",
+                                               "--out", str(out)]) == 0
+    header = out.read_text().splitlines()[0].split(",")
+    assert header[0] == "road" and len(header) == 1 + 3 * 2
+    cols = np.loadtxt(out, delimiter=",", skiprows=1)
+    for name, unit in (("mean_sink", "m"), ("compaction_resistance", "N")):
+        for v in ("v1", "v2"):
+            i = header.index(f"{name}_{v} [{unit}]")
+            np.testing.assert_array_equal(cols[:, i], d[f"{name}_{v}"])
     # one vehicle: today's run, number for number
     assert _cli_json(capsys, base + ["--vehicles", "1"]) == _cli_json(capsys, base)
 

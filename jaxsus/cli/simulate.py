@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import time
 import warnings
 
@@ -48,6 +49,8 @@ def write_metrics(path, metrics, actuator=None, vehicle=None) -> None:
     end stops: None or travel and stiffness). `metrics`: a dict of the metrics computed,
     each an array of one value per road."""
     names = [k for k in ALL_METRIC_NAMES if k in metrics]
+    names += [k for k in metrics  # a convoy's NAME_v1, NAME_v2, ...
+              if k not in names and re.sub(r"_v\d+$", "", k) in ALL_METRIC_NAMES]
     if any(np.ndim(metrics[k]) == 2 for k in names):  # the half car's corners
         metrics = flatten_corners({k: metrics[k] for k in names})
         names = list(metrics)
