@@ -388,6 +388,9 @@ def simulate(model: Model, roads, *, metrics=None, trajectory: bool = False,
         elif not bool(_all_finite(metrics)):
             raise JaxsusError(NONFINITE_MESSAGE)
     if range_warning and not is_traced(metrics):  # e.g. under grad some metrics are known
-        warn_if_out_of_range({k: getattr(metrics, k) for k in RANGE_METRICS}, model.vehicle)
+        ranged = {k: getattr(metrics, k) for k in RANGE_METRICS}
+        if roads.ndim == 1 and _convoy.is_convoy(model):  # one road: not one per vehicle
+            ranged = {k: None if v is None else v[None] for k, v in ranged.items()}
+        warn_if_out_of_range(ranged, model.vehicle)
     t = model.dt * jnp.arange(roads.shape[-1] - n_delay, dtype=roads.dtype)
     return SimResult(metrics=metrics, trajectory=obs, t=t)
