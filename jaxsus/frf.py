@@ -451,7 +451,9 @@ def linearise(model: Model) -> Linearisation:
     depends on its memory (dynamics this linearisation would miss).
     """
     from .rut_soil import RutTerrain
+    from .vehicles.convoy import refuse_convoy
 
+    refuse_convoy(model.vehicle, "frf.linearise")
     if isinstance(model.terrain, RutTerrain):
         return linearise_rut(model)
     _check_no_lag(model)

@@ -231,6 +231,8 @@ def montecarlo(classes: Sequence[str], speeds: Sequence[float], terrains: Sequen
     **Returns:** a `MonteCarloResult`. A diverged road keeps its non-finite metrics in
     `metrics`, is left out of its rows, and a `RuntimeWarning` says how many.
     """
+    from .vehicles.convoy import refuse_convoy
+    refuse_convoy(vehicle, "montecarlo")
     classes = [str(c).upper() for c in _unique("classes", classes)]
     for c in classes:
         if c not in ISO_CLASSES:

@@ -259,6 +259,8 @@ def sweep(model: Model, roads, param: str, values, *, fixed: bool = False,
     along the roads, so long roads need no checkpointing. Parameters that enter through
     a clip (a VIC base outside its range, say) have derivative 0 where clipped.
     """
+    from .vehicles.convoy import refuse_convoy
+    refuse_convoy(getattr(model, "vehicle", None), "sweep")
     if not isinstance(model, Model):
         raise JaxsusError(f"model must be a jaxsus Model, got {type(model).__name__}")
     check_param(model, param, fixed=fixed)

@@ -143,6 +143,35 @@ def test_the_library_refuses_bad_convoys():
         jaxsus.Convoy("half")
 
 
+def test_the_one_vehicle_studies_refuse_a_convoy():
+    """Tuning, sweeps, the FRF, Monte Carlo and the comparison run one vehicle per road: a
+    convoy is refused in one line naming the function, before anything is computed."""
+    from jaxsus.frf import linearise
+    from jaxsus.montecarlo import montecarlo
+    from jaxsus.paper.compare import run_compare
+    from jaxsus.sweep import sweep
+    from jaxsus.tuning import cma_es, random_search, tune
+
+    convoy = jaxsus.Convoy(jaxsus.Vehicle())
+    model = jaxsus.Model(vehicle=convoy, terrain=jaxsus.RutTerrain(),
+                         controller=jaxsus.VIC())
+    road = jaxsus.iso_road("C")
+    calls = {"tune": lambda: tune(model, road, steps=1, progress=False),
+             "cma_es": lambda: cma_es(model, road, generations=1, progress=False),
+             "random_search": lambda: random_search(model, road, evaluations=1,
+                                                    progress=False),
+             "sweep": lambda: sweep(model, np.zeros((1, 100)), "vehicle.k_s", [2e4]),
+             "frf.linearise": lambda: linearise(model),
+             "montecarlo": lambda: montecarlo(
+                 ["C"], [20.0], ["rut"], ["passive"], n_roads=1, duration=0.1, seed=0,
+                 vehicle=convoy, progress=False),
+             "run_compare": lambda: run_compare(n_roads=1, duration=0.1, vehicle=convoy,
+                                                progress=False)}
+    for what, call in calls.items():
+        with pytest.raises(jaxsus.JaxsusError, match=f"^{what} runs one vehicle, not a Convoy"):
+            call()
+
+
 def _cli_json(capsys, argv):
     capsys.readouterr()
     code = main([str(a) for a in argv])

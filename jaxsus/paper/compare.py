@@ -57,6 +57,8 @@ def run_compare(*, n_roads: int = DEFAULT_N_ROADS, duration: float = DEFAULT_DUR
     `traj[terrain][controller]` -> `Observation` of road 0 (numpy arrays `(n_steps,)`);
     `t` (s); `config`. Memory: one road's time history per model, whatever `n_roads`.
     """
+    from ..vehicles.convoy import refuse_convoy
+    refuse_convoy(vehicle, "run_compare")
     vehicle = Vehicle() if vehicle is None else vehicle
     half = vehicle.n_corners > 1
     if half and vehicle.speed != float(speed):

@@ -117,6 +117,8 @@ def random_search(model: Model, road, *, space: VICSpace | None = None,
     feasibility rule of the module docstring). History: one row per round.
     `time_budget` (s of training wall time): stop after the first round past it.
     """
+    from ..vehicles.convoy import refuse_convoy
+    refuse_convoy(getattr(model, "vehicle", None), "random_search")
     scenarios, space, objective = _setup(model, road, space, objective)
     check_time_budget(time_budget)
     _check_counts(n_roads=(n_roads, 1), n_steps=(n_steps, 2), evaluations=(evaluations, 1),
@@ -179,6 +181,8 @@ def cma_es(model: Model, road, *, space: VICSpace | None = None,
     with). Above `CMA_DIAGONAL_ABOVE` parameters the covariance is diagonal.
     `time_budget` (s of training wall time): stop after the first generation past it.
     """
+    from ..vehicles.convoy import refuse_convoy
+    refuse_convoy(getattr(model, "vehicle", None), "cma_es")
     try:
         import cma
     except ImportError:

@@ -359,6 +359,8 @@ def tune(model: Model, road: Road | tuple[Road, ...], *, space: VICSpace | None 
     **Returns:** `TuneResult` (the tuned controller, its vector `u`, the per-step history,
     the multipliers; with `heldout`, the final held-out terms and constraint report).
     """
+    from ..vehicles.convoy import refuse_convoy
+    refuse_convoy(getattr(model, "vehicle", None), "tune")
     scenarios = _scenarios(road, model)
     if space is None:
         space = default_space(model)

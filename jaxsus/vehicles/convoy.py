@@ -143,3 +143,12 @@ def flatten_vehicles(metrics: dict) -> dict:
         v = np.asarray(v)
         out.update({f"{k}_v{i + 1}": v[:, i] for i in range(v.shape[1])})
     return out
+
+
+def refuse_convoy(vehicle, what: str) -> None:
+    """A `Convoy` given to a study that runs one vehicle per road (`what` names it): a
+    one-line error instead of a failure deep inside it."""
+    if isinstance(vehicle, Convoy):
+        raise JaxsusError(f"{what} runs one vehicle, not a Convoy: convoys run in "
+                          "jaxsus.simulate (jaxsus simulate --terrain rut --vehicles N); "
+                          "give the convoy's vehicle instead")
