@@ -47,12 +47,13 @@ from jaxsus.tuning import Objective, default_space, heldout_roads, tune
 CLASS, SPEED, DT, SEED = "C", 20.0, 1e-3, 0  # ISO class, m/s, s, the held-out/training seed
 # (n_roads, duration s) per setting; the rut soil's sizes are what two cores afford
 FULL = {"held_rut": (16, 5.0), "held_mem": (64, 10.0), "rut_train": (8, 2.0), "rut_steps": 40,
-        "pass_train": (64, 2.0), "pass_steps": 60, "passes": 5}
+        "pass_train": (64, 5.0), "pass_steps": 60, "passes": 5}
 QUICK = {"held_rut": (2, 0.5), "held_mem": (4, 1.0), "rut_train": (2, 0.3), "rut_steps": 1,
          "pass_train": (4, 0.5), "pass_steps": 3, "passes": 2}
 METRICS = ("rms_body_acc", "rms_tire_defl", "rms_susp_defl", "peak_susp_defl",
            "mean_abs_power")
-QUICK_CONTROLLERS = ("passive", "vic_tuned_memoryless", "vic_tuned_rut")
+QUICK_CONTROLLERS = ("passive", "vic_tuned_memoryless", "vic_tuned_memoryless_same_budget",
+                     "vic_tuned_rut")
 
 
 def with_controller(model, controller):
@@ -118,13 +119,20 @@ def main() -> None:
                    seed=SEED, progress=False)
     rut_tune_s = time.perf_counter() - t0
     print(f"tuned on the rut soil in {rut_tune_s:.0f} s", flush=True)
+    # the control: the same budget, start, seed and training roads on the memoryless soil,
+    # so that the difference is the soil's, not the small batch's (its wide constraint margin)
+    res_same = tune(base, road, space=default_space(base), objective=objective,
+                    n_roads=n_r, n_steps=js.n_steps_for(d_r, DT), steps=cfg["rut_steps"],
+                    seed=SEED, progress=False)
 
     # 1. every controller on both grounds, the same held-out roads
     n_h, d_h = cfg["held_rut"]
     held = heldout_roads(SEED, road, n_h, js.n_steps_for(d_h, DT), DT)
     controllers = {"passive": make_controller("passive"),
                    "lqr_paper": make_controller("lqr", vehicle), "vic_untuned": js.VIC(),
-                   "vic_tuned_memoryless": shipped, "vic_tuned_rut": res_rut.vic}
+                   "vic_tuned_memoryless": shipped,
+                   "vic_tuned_memoryless_same_budget": res_same.vic,
+                   "vic_tuned_rut": res_rut.vic}
     if args.quick:  # each controller type is one more rut-soil compile (10-15 s)
         controllers = {k: v for k, v in controllers.items() if k in QUICK_CONTROLLERS}
     grounds = {}
@@ -134,7 +142,10 @@ def main() -> None:
                           "summary": {c: summary(ms[c], ms["passive"]) for c in ms},
                           # what tuning on the rut soil buys (negative: more comfort)
                           "rut_tuned_minus_memoryless_tuned": paired(
-                              ms["vic_tuned_rut"], ms["vic_tuned_memoryless"], ms["passive"])}
+                              ms["vic_tuned_rut"], ms["vic_tuned_memoryless"], ms["passive"]),
+                          "rut_tuned_minus_same_budget": paired(
+                              ms["vic_tuned_rut"], ms["vic_tuned_memoryless_same_budget"],
+                              ms["passive"])}
 
     print(f"held-out runs done at {time.perf_counter() - t_all:.0f} s", flush=True)
 
@@ -193,7 +204,9 @@ def main() -> None:
                                         "start": TUNED_VIC_FILE.name, "wall_s": pass_s},
                         "objective": repr(objective), "tuned_keys": list(keys),
                         "quick": args.quick},
-           "vic_tuned_memoryless": shipped.to_dict(), "vic_tuned_rut": res_rut.vic.to_dict(),
+           "vic_tuned_memoryless": shipped.to_dict(),
+           "vic_tuned_memoryless_same_budget": res_same.vic.to_dict(),
+           "vic_tuned_rut": res_rut.vic.to_dict(),
            "grounds": grounds, "multipass": multipass_json(mp), "passes": passes}
     os.makedirs(args.out, exist_ok=True)
     with open(os.path.join(args.out, stem + ".json"), "w") as fh:
@@ -235,13 +248,20 @@ def tables(res, quick) -> str:
                          f"{_pct(m['rel_tire'])} [{_pct(tlo)}, {_pct(thi)}] | "
                          f"{1e3 * m['max_peak_susp_defl_m']:.1f} | "
                          f"{m['mean_abs_power_w']:.1f} |")
-    for g in ("rut", "memoryless"):
-        d = res["grounds"][g]["rut_tuned_minus_memoryless_tuned"]
-        lines += ["", f"On the {g} soil, vic_tuned_rut minus vic_tuned_memoryless, comfort "
-                  f"ratio paired per road: {100 * d['mean']:+.2f} percentage points "
-                  f"[{100 * d['ci95'][0]:+.2f}, {100 * d['ci95'][1]:+.2f}]"
-                  + (" (negative: tuning through the compacting soil buys comfort; this is the "
-                     "cost of ignoring compaction in the tuning)." if g == "rut" else ".")]
+    lines += ["", "vic_tuned_memoryless is the shipped VIC (`jaxsus tune`'s defaults: 64 "
+              "roads x 10 s, 100 steps); vic_tuned_memoryless_same_budget is tuned from it on "
+              "the memoryless soil with vic_tuned_rut's budget, seed and training roads. "
+              "Differences of comfort ratios, paired per road [percentage points, 95 % "
+              "interval; negative: vic_tuned_rut more comfortable]:", "",
+              "| ground | vic_tuned_rut - vic_tuned_memoryless | "
+              "vic_tuned_rut - vic_tuned_memoryless_same_budget |", "|---|---|---|"]
+    for g in ("memoryless", "rut"):
+        cells = []
+        for k in ("rut_tuned_minus_memoryless_tuned", "rut_tuned_minus_same_budget"):
+            d = res["grounds"][g][k]
+            cells.append(f"{100 * d['mean']:+.2f} [{100 * d['ci95'][0]:+.2f}, "
+                         f"{100 * d['ci95'][1]:+.2f}]")
+        lines.append(f"| {g} | " + " | ".join(cells) + " |")
     nm, dm = s["heldout_pass_soils"].values()
     keys = s["tuned_keys"]
     lines += ["", f"Per pass N: the equivalent memoryless soil of the soil bin's pass N "
@@ -287,9 +307,9 @@ def plot(res, path) -> str:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(13, 4.6), layout="constrained")
+    fig = Figure(figsize=(17, 4.8), layout="constrained")
     FigureCanvasAgg(fig)
-    ax, axg, axc = fig.subplots(1, 3, width_ratios=(1.3, 1, 1))
+    ax, axg, axc, axt = fig.subplots(1, 4, width_ratios=(1.4, 1, 1, 1))
     names = [c for c in res["grounds"]["rut"]["summary"] if c != "passive"]
     x = np.arange(len(names))
     for j, (g, colour) in enumerate((("memoryless", "tab:orange"), ("rut", "tab:green"))):
@@ -301,8 +321,9 @@ def plot(res, path) -> str:
         ax.bar(x + (j - 0.5) * 0.38, v, 0.38, color=colour, yerr=err, capsize=3,
                label=f"{g} soil")
     ax.axhline(100, color="k", lw=1, ls="--")
-    ax.set_xticks(x, [n.replace("vic_", "VIC ").replace("_", " ") for n in names],
-                  rotation=15, fontsize=8)
+    ax.set_xticks(x, [n.replace("vic_", "VIC ").replace("memoryless_same_budget", "same\nbudget")
+                      .replace("_", " ") for n in names],
+                  rotation=20, fontsize=7)
     ax.set(ylabel="RMS body acc. / passive, same ground [%]",
            title="held-out roads: comfort per controller and ground")
     ax.legend(fontsize=8)
@@ -324,10 +345,16 @@ def plot(res, path) -> str:
                                ("vic_own", "tab:blue", "pass N's own gains")):
         axc.plot(n, [100 * r["heldout"][key]["rel_acc"] for r in rows], "o-", color=colour,
                  label=label)
+        axt.plot(n, [100 * r["heldout"][key]["rel_tire"] for r in rows], "o-", color=colour,
+                 label=label)
     axc.set(xlabel="pass N", ylabel="RMS body acc. / passive [%]", xticks=n,
-            title="on pass N's equivalent soil (held-out)")
+            title="comfort on pass N's equivalent soil")
     axc.legend(fontsize=8)
-    for a in (ax, axg, axc):
+    axt.axhline(100, color="k", lw=1, ls="--", label="road-holding bound")
+    axt.set(xlabel="pass N", ylabel="RMS tire defl. / passive [%]", xticks=n,
+            title="road holding on pass N's equivalent soil")
+    axt.legend(fontsize=8)
+    for a in (ax, axg, axc, axt):
         a.grid(True, alpha=0.3)
     fig.savefig(path, dpi=110)
     return path
