@@ -13,8 +13,10 @@ The default quarter car (`jaxsus.Vehicle()`), ISO C at 20 m/s, control period 1 
 2. The VIC tuned on the rut soil (`jaxsus.tune` on a Model whose terrain is the
    RutTerrain, from the shipped tuned VIC, `jaxsus tune`'s objective and constraints, a
    small budget: the rut step costs over 100 x the memoryless one), on the same held-out
-   rut-soil roads: what tuning through the compacting soil buys over the memoryless-tuned
-   gains.
+   roads; and the control: the same budget, start, seed and training roads on the
+   memoryless soil. The rut-tuned VIC against that control is what tuning through the
+   compacting soil changes (a small batch of short roads widens the constraints' margin by
+   itself).
 3. Per pass N of the soil bin (`jaxsus.multipass`), the equivalent memoryless soil of
    pass N (n_eff, k_eff; `jaxsus.multipass.equivalent_soil`); the VIC tuned on each from
    the shipped tuned VIC (same objective, seed and training roads); the drift of its 8
