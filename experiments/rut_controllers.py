@@ -290,8 +290,8 @@ def tables(res, quick) -> str:
               "ignoring compaction = pass 1's comfort minus pass N's own [percentage points], "
               "paired per road with its 95 % interval.",
               "", "| N | shipped acc. | pass-1 gains acc. | own gains acc. | cost [pp] | "
-              "pass-1 gains tire | own gains tire | own peak [mm] |",
-              "|---|---|---|---|---|---|---|---|"]
+              "shipped tire | pass-1 gains tire | own gains tire | own peak [mm] |",
+              "|---|---|---|---|---|---|---|---|---|"]
     for row in res["passes"]:
         if "skipped" in row:
             continue
@@ -300,6 +300,7 @@ def tables(res, quick) -> str:
                      f"{_pct(h['vic_pass1']['rel_acc'])} | {_pct(h['vic_own']['rel_acc'])} | "
                      f"{100 * row['cost_of_ignoring_compaction']:+.2f} "
                      f"[{100 * row['cost_ci95'][0]:+.2f}, {100 * row['cost_ci95'][1]:+.2f}] | "
+                     f"{_pct(h['vic_shipped']['rel_tire'])} | "
                      f"{_pct(h['vic_pass1']['rel_tire'])} | {_pct(h['vic_own']['rel_tire'])} | "
                      f"{1e3 * h['vic_own']['max_peak_susp_defl_m']:.1f} |")
     return "\n".join(lines)

@@ -97,6 +97,31 @@ def test_rut_soil_numbers_equal_simulate(quick):
                                    np.max(m.peak_susp_defl), rtol=1e-9)
     # the tuning moved the gains: the two rows are not the same controller
     assert res["vic_tuned_rut"] != res["vic_tuned_memoryless"]
+    # the paired difference is the per-road one
+    pr = got["per_road"]
+    d = ((np.asarray(pr["vic_tuned_rut"]["rms_body_acc"])
+          - np.asarray(pr["vic_tuned_memoryless_same_budget"]["rms_body_acc"]))
+         / np.asarray(pr["passive"]["rms_body_acc"]))
+    assert got["rut_tuned_minus_same_budget"]["mean"] == pytest.approx(np.mean(d), rel=1e-12)
+
+
+def test_same_budget_control_equals_a_separate_tune(quick):
+    """The memoryless control is `tune` with the rut tuning's budget, start and seed."""
+    import jaxsus as js
+    from jaxsus.paper.report import TUNED_VIC_FILE
+    from jaxsus.tuning import tune
+
+    _, res = quick
+    base, _, _ = _setup(res)
+    s = res["settings"]
+    rt = s["rut_tuning"]
+    model = _with(base, controller=js.VIC.from_json(str(TUNED_VIC_FILE)))
+    vic = tune(model, js.iso_road(s["road_class"], s["speed_m_s"]), n_roads=rt["n_roads"],
+               n_steps=js.n_steps_for(rt["duration_s"], s["dt_s"]), steps=rt["steps"],
+               seed=s["seed"], progress=False).vic.to_dict()
+    got = res["vic_tuned_memoryless_same_budget"]
+    for k in s["tuned_keys"]:
+        assert got[k] == pytest.approx(vic[k], rel=1e-9), k
 
 
 def test_pass_soils_equal_multipass_and_own_gains_simulate(quick):
