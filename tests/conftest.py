@@ -127,11 +127,12 @@ if _COMPILE_LOG:
 # alone: longest-first keeps the workers' loads within about one short file of each other.
 # Within a file the order is unchanged; the other files keep their collection order.
 SLOW_FILES_FIRST = (
-    "test_tune_step.py", "test_tuning.py", "test_half_car_tune.py", "test_actuator.py",
-    "test_gradients.py", "test_paper.py", "test_metric_selection.py", "test_rut_step.py",
-    "test_sharding.py", "test_preview.py", "test_dynamics.py", "test_tune_any.py",
-    "test_sweep.py", "test_multihost.py", "test_architecture.py", "test_process.py",
-    "test_comfort.py", "test_montecarlo.py", "test_range.py", "test_half_car.py",
+    "test_rut_cli.py", "test_rut_convoy.py", "test_tune_step.py", "test_tuning.py",
+    "test_half_car_tune.py", "test_multihost.py", "test_rut_float32.py", "test_paper.py",
+    "test_actuator.py", "test_gradients.py", "test_metric_selection.py", "test_rut_step.py",
+    "test_sharding.py", "test_process.py", "test_preview.py", "test_dynamics.py",
+    "test_tune_any.py", "test_sweep.py", "test_architecture.py", "test_comfort.py",
+    "test_montecarlo.py", "test_range.py", "test_half_car.py", "test_rut_study.py",
 )
 
 
