@@ -581,26 +581,3 @@ def test_shipped_tuned_gains_beat_the_untuned_vic_on_heldout_roads(iso_c_roads):
                 for k in ("untuned", "tuned")}
     assert np.all(per_road["tuned"] < per_road["untuned"] - 0.1), per_road
 
-
-def test_the_shipped_tuned_vic_beats_the_untuned_one_on_unseen_roads():
-    """`jaxsus/data/vic_tuned.json` (what `jaxsus paper` and the docs call the tuned VIC), on
-    8 ISO C roads of 5 s that no tuning run used (held-out seed 7; the file was tuned with
-    seed 0) on the default soil: a lower RMS body acceleration than the untuned VIC and
-    passive, with the constraints it was tuned under (rattle peak within 75 mm, RMS tire
-    deflection no worse than passive's on average)."""
-    from jaxsus.paper.report import TUNED_VIC_FILE
-    from jaxsus.tuning import heldout_roads
-
-    roads = heldout_roads(7, jaxsus.iso_road("C"), 8, 5000, 1e-3)
-    soil = jaxsus.get_soil()
-
-    def run(c):
-        return jaxsus.simulate(jaxsus.Model(terrain=soil, controller=c), roads).metrics
-
-    p, untuned = run(jaxsus.Passive()), run(jaxsus.VIC())
-    tuned = run(jaxsus.VIC.from_json(str(TUNED_VIC_FILE)))
-    acc = {k: float(np.mean(np.asarray(m.rms_body_acc) / np.asarray(p.rms_body_acc)))
-           for k, m in (("untuned", untuned), ("tuned", tuned))}
-    assert acc["tuned"] < acc["untuned"] < 1.0, acc
-    assert float(np.max(tuned.peak_susp_defl)) <= 0.075
-    assert float(np.mean(np.asarray(tuned.rms_tire_defl) / np.asarray(p.rms_tire_defl))) <= 1.0
