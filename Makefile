@@ -50,10 +50,19 @@ $(VENV_MIN)/.jaxsus-installed: pyproject.toml jaxsus/_version.py
 	$(VENV_MIN)/bin/python -m jaxsus.contacts.native build
 	touch $@
 
+# It takes about 2 minutes. The oldest jaxlib once hung here for good (every thread waiting,
+# no CPU: a thread-pool deadlock of its CPU runtime with two host devices, not seen with
+# current jax): a run with no end in 15 minutes is stopped and run once more, so that a hang
+# cannot stall CI. A failing test fails either way.
+MIN_TIMEOUT ?= 900
+MIN_PYTEST = timeout $(MIN_TIMEOUT) $(VENV_MIN)/bin/python -m pytest -n $(TEST_WORKERS) \
+	--dist loadfile -p no:cacheprovider -W ignore::DeprecationWarning $(MIN_TESTS)
+
 test-min: $(VENV_MIN)/.jaxsus-installed
 	$(VENV_MIN)/bin/python -m pip list 2>/dev/null | grep -E "^(jax|jaxlib|equinox|numpy) "
-	$(VENV_MIN)/bin/python -m pytest -n $(TEST_WORKERS) --dist loadfile -p no:cacheprovider \
-		-W ignore::DeprecationWarning $(MIN_TESTS)
+	$(MIN_PYTEST); rc=$$?; if [ $$rc -eq 124 ]; then \
+		echo "test-min: no end in $(MIN_TIMEOUT) s (a hang of the oldest jaxlib): once more"; \
+		$(MIN_PYTEST); rc=$$?; fi; exit $$rc
 
 # The documentation site: the API reference regenerated from the docstrings, the pages
 # assembled with their generated tables, figures and executed notebooks (docs/build.py),
