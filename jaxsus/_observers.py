@@ -234,7 +234,7 @@ class RutMoments(AbstractObserver):
             "dyn": lambda: (obs.sinkage - self.z_static)**2,
             "damper": lambda: self.c_s * (obs.v_s - obs.v_u)**2,
             "rebound": lambda: soil.rebound, "released": lambda: soil.released,
-            "energy": lambda: soil.energy, "track": lambda: soil.track,
+            "energy": lambda: soil.energy,
             "vertical_work": lambda: soil.vertical_work,
         }
         return {k: carry[k] + weight * terms[k]() for k in carry}, None

@@ -352,13 +352,12 @@ def simulate(model: Model, roads, *, metrics=None, trajectory: bool = False,
     if roads.shape[-1] < 1:
         raise JaxsusError("roads must hold at least one sample per road")
     n_delay = model.vehicle.delay_steps
-    if n_delay and roads.shape[-1] <= n_delay and _convoy.is_convoy(model):
-        raise JaxsusError(f"a convoy's road must hold more than (n - 1) (G + N_L) + N_L = "
-                          f"{n_delay} samples (the lead's first wheel starts on that sample), "
-                          f"got {roads.shape[-1]}")
     if n_delay and roads.shape[-1] <= n_delay:
-        raise JaxsusError(f"a half-car road must hold more than N_L = {n_delay} samples (the "
-                          f"front wheel starts on sample N_L), got {roads.shape[-1]}")
+        what = ("a convoy's road must hold more than (n - 1) (G + N_L) + N_L = {} samples (the "
+                "lead's first wheel starts on that sample)" if _convoy.is_convoy(model) else
+                "a half-car road must hold more than N_L = {} samples (the front wheel starts "
+                "on sample N_L)")
+        raise JaxsusError(f"{what.format(n_delay)}, got {roads.shape[-1]}")
     if remat_segment is not None and int(remat_segment) < 1:
         raise JaxsusError(f"remat_segment must be >= 1 or None, got {remat_segment}")
     available = metric_names_for(model.vehicle, model.terrain)

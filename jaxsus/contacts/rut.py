@@ -86,7 +86,6 @@ class SoilSignals(NamedTuple):
     energy: Array  # plastic work on the cells released, b dx e(zeta_in, zeta_out), J
     rebound: Array  # sum of the released cells' rebound (rut) depths, m
     released: Array  # cells released, 1
-    track: Array  # track length rolled, m
     vertical_work: Array  # sum over sub-steps of (W_avg - W_s) dz, J
 
 
@@ -274,8 +273,7 @@ class RutContact(AbstractSubsteppedContact):
         constants = self._constants(vehicle, terrain, carry.zeta)
         W, z = self._solve(vehicle, terrain, q, carry.zeta, constants, carry.z)
         zero = jnp.zeros_like(W)
-        signals = SoilSignals(energy=zero, rebound=zero, released=zero, track=zero,
-                              vertical_work=zero)
+        signals = SoilSignals(energy=zero, rebound=zero, released=zero, vertical_work=zero)
         stage = RutStage(zeta=carry.zeta, constants=constants, z=z, W_end=carry.W_end,
                          z_end=carry.z_end, signals=signals, met=carry.met, ring=carry.ring,
                          pos=carry.pos, inlet=carry.inlet, inlet_pos=carry.inlet_pos,
@@ -336,7 +334,7 @@ class RutContact(AbstractSubsteppedContact):
         signals = SoilSignals(
             energy=s.energy + b * dx * rut.plastic_work(zeta_in, released, b),
             rebound=s.rebound + rut.rebound_depth(released, b),
-            released=s.released + 1.0, track=s.track + dx,
+            released=s.released + 1.0,
             vertical_work=s.vertical_work + work)
         window = jnp.concatenate([zeta[..., 1:], entering[..., None]], axis=-1)  # one cell on
         return stage._replace(zeta=window, z=z, W_end=W, z_end=z, signals=signals, met=met,
