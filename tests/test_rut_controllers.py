@@ -4,7 +4,6 @@ pass's equivalent soil, `multipass`'s equivalent parameters)."""
 
 import json
 import os
-import subprocess
 import sys
 
 import equinox as eqx
@@ -13,6 +12,7 @@ import pytest
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # png_check
+from test_experiments import _run  # noqa: E402  (after the path: the scripts' runner)
 
 pytestmark = pytest.mark.scripts
 
@@ -20,11 +20,7 @@ pytestmark = pytest.mark.scripts
 @pytest.fixture(scope="module")
 def quick(tmp_path_factory):
     out = str(tmp_path_factory.mktemp("rut_controllers"))
-    env = {**os.environ, "PYTHONPATH": ROOT}
-    r = subprocess.run([sys.executable, os.path.join(ROOT, "experiments", "rut_controllers.py"),
-                        "--quick", "--out", out], capture_output=True, text=True, timeout=900,
-                       env=env, cwd=ROOT)
-    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    _run("rut_controllers.py", "--quick", "--out", out)  # the experiment tests' runner
     with open(os.path.join(out, "rut_controllers_quick.json")) as fh:
         return out, json.load(fh)
 

@@ -7,8 +7,6 @@ from __future__ import annotations
 
 import json
 import os
-import subprocess
-import sys
 
 import jax.numpy as jnp
 import numpy as np
@@ -17,6 +15,7 @@ import pytest
 import jaxsus as js
 from jaxsus import frf
 from jaxsus.multipass import multipass
+from test_experiments import _run  # the scripts' runner
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -55,11 +54,7 @@ def test_rut_front_rear_quick(tmp_path):
     from png_check import assert_drawn_png
 
     out = str(tmp_path)
-    env = {**os.environ, "PYTHONPATH": ROOT}
-    r = subprocess.run([sys.executable, os.path.join(ROOT, "experiments", "rut_front_rear.py"),
-                        "--quick", "--out", out], capture_output=True, text=True, timeout=900,
-                       env=env, cwd=ROOT)
-    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    _run("rut_front_rear.py", "--quick", "--out", out)  # the experiment tests' runner
     with open(os.path.join(out, "rut_front_rear_quick.json")) as fh:
         res = json.load(fh)
     md = open(os.path.join(out, "rut_front_rear_quick.md")).read()
