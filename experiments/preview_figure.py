@@ -73,13 +73,18 @@ def main(argv=None) -> int:
                     label=f"analytic optimum, weights {w} "
                           f"({', '.join(f'{x:g}' for x in res['weights'])})")
             if "gradient" in res["methods"]:
-                ax.plot(j, res["methods"]["gradient"]["K_preview"], "C3", ls=ls, lw=1,
+                ax.plot(j, res["methods"]["gradient"]["K_preview"], "C3", ls=ls, lw=1.8,
                         label=f"gradient-tuned, weights {w}")
-    ax.axhline(0, color="grey", lw=0.6)
+    ax.axhline(0, color="grey", lw=0.6, zorder=1)  # under the kernels, which often sit near 0
     ax.set(xlabel="preview time j dt [s]", ylabel="preview gain K_j [N/m]",
            title="rigid road, LQ objective (experiment 1)")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    if rigid:
+        ax.legend(fontsize=8)
+    else:
+        ax.text(0.5, 0.5, f"no rigid-road run in {args.out}:\n"
+                "run experiments/preview_vs_analytic.py", ha="center", va="center",
+                transform=ax.transAxes)
     ax = axes[1][1]
     for (_, r), ls, c in zip(soft, ("-", "--"), ("C3", "C0")):
         run = r["runs"].get("preview")
@@ -90,9 +95,9 @@ def main(argv=None) -> int:
         ax.plot(j, run["analytic_K_preview"], "k", ls=ls, lw=2,
                 label=f"analytic, rigid model, weights (1, {w[0]:.3g}, {w[1]:.3g}): "
                       + r["title"].split(", ")[-1])
-        ax.plot(j, run["tuned_K_preview"], c, ls=ls, lw=1.2,
+        ax.plot(j, run["tuned_K_preview"], c, ls=ls, lw=1.8,
                 label="tuned on soft soil (start 0): " + r["title"].split(", ")[-1])
-    ax.axhline(0, color="grey", lw=0.6)
+    ax.axhline(0, color="grey", lw=0.6, zorder=1)
     ax.set(xlabel="preview time j dt [s]", ylabel="preview gain K_j [N/m]",
            title="sandy loam 15 %, relative objective (experiments 3, 4)")
     ax.grid(alpha=0.3)
