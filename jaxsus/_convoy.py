@@ -83,7 +83,10 @@ def advance(model, state, z_r, trajectory, observers_stacked, n_ahead: int):
     `n_ahead` read beyond them): at period j vehicle k's last wheel is on sample j +
     `offsets[k]`, and its own look-ahead (preview, front wheel) follows that sample."""
     one = solo(model)
-    n_own = one.controller.preview_steps + one.vehicle.delay_steps
+    # the front wheel's delay, then the preview or the contact's look-ahead (as
+    # `_simulate.lookahead_steps`)
+    n_own = one.vehicle.delay_steps + max(one.controller.preview_steps,
+                                          one.contact_strategy.road_lookahead(one.terrain))
     offsets = jnp.asarray(model.vehicle.offsets, jnp.int32)
 
     def body(st, j):

@@ -71,9 +71,12 @@ def _astype_all(arrays, dtype):
 
 
 def lookahead_steps(model: Model) -> int:
-    """How many road samples after each period's the step reads: the controller's preview
-    plus the vehicle's wheelbase delay (the front wheel's road is ahead of the rear's)."""
-    return model.controller.preview_steps + model.vehicle.delay_steps
+    """How many road samples after each period's the step reads: the vehicle's wheelbase
+    delay (the front wheel's road is ahead of the rear's) plus the larger of the
+    controller's preview and the contact's own look-ahead (`road_lookahead`: the enveloping
+    rut soil's window of cells reaches ahead of each wheel; 0 for every other contact)."""
+    return model.vehicle.delay_steps + max(model.controller.preview_steps,
+                                           model.contact_strategy.road_lookahead(model.terrain))
 
 
 def advance(model: Model, state, z_r, trajectory: bool = False, observers=None):

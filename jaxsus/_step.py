@@ -194,6 +194,18 @@ def _rk4_substepped(model: Model, y, force_at, z_r, stage):
     return jax.lax.fori_loop(0, n, body, (y, stage))
 
 
+def _wheel_roads(veh, z_r, ahead, n: int, z_r0):
+    """Each wheel's road samples k .. k + n (m, relative to its road at k = 0: small
+    numbers, no rounding of absolute heights in float32) from the last wheel's sample `z_r`
+    and the `ahead` samples after it: the quarter car's `(n + 1,)`; the half car's `(2,
+    n + 1)`, the front wheel's (N_L samples further on) first."""
+    profile = jnp.concatenate([jnp.asarray(z_r)[None], ahead])
+    if veh.n_corners == 1:
+        return profile[:n + 1] - z_r0
+    d = veh.delay_steps
+    return jnp.stack([profile[d:d + n + 1], profile[:n + 1]]) - z_r0[:, None]
+
+
 def step(model: Model, state: State, z_r, weight=1.0, observers=None, ahead=None
          ) -> tuple[State, Observation]:
     """Advance one control period with the road sample `z_r` (m) held over it.
@@ -203,12 +215,22 @@ def step(model: Model, state: State, z_r, weight=1.0, observers=None, ahead=None
     `ahead`: the coming road samples z_r[k+1..k+N], m, for a controller that previews
     N = `model.controller.preview_steps` samples (None for the others); for a vehicle
     whose wheels follow one another on the profile (the half car) `z_r` is the last
-    wheel's sample and `ahead` the `vehicle.delay_steps + N` samples after it.
+    wheel's sample and `ahead` the `vehicle.delay_steps + N` samples after it. A contact
+    that reads the road ahead of each wheel (`contact.road_lookahead(terrain)` = N_c > 0,
+    the enveloping rut soil) needs `vehicle.delay_steps + max(N, N_c)` samples
+    (`_simulate.lookahead_steps`).
     """
     y = state.y
     veh, act = model.vehicle, model.actuator
+    contact = model.contact_strategy
     if observers is None:
         observers = default_observers(model, state.z_r0.dtype)
+    n_c = contact.road_lookahead(model.terrain)
+    wheel_roads = None
+    if n_c:  # a Python branch: the other contacts' program is unchanged
+        wheel_roads = _wheel_roads(veh, z_r, ahead, n_c, state.z_r0)
+        n_ctrl = veh.delay_steps + model.controller.preview_steps
+        ahead = ahead[:n_ctrl] if n_ctrl else None  # what the vehicle and controller read
     # the road at each corner and each corner's preview window (the quarter car: as given)
     z_r, ahead = veh.road_at_corners(z_r, ahead, model.controller.preview_steps)
     (z_s, v_s, z_u, v_u), = veh.corner_states(y, state.rest)
@@ -229,9 +251,12 @@ def step(model: Model, state: State, z_r, weight=1.0, observers=None, ahead=None
         return act.force_at(state.actuator, u_s, t)
 
     F = force_at(0.0)  # applied at the period start
-    contact = model.contact_strategy
-    W, z0, stage, carry = contact.start(
-        veh, model.terrain, veh.tire_compression(y, z_r), state.contact)
+    q0 = veh.tire_compression(y, z_r)
+    if n_c:
+        W, z0, stage, carry = contact.start(veh, model.terrain, q0, state.contact,
+                                            road=wheel_roads)
+    else:
+        W, z0, stage, carry = contact.start(veh, model.terrain, q0, state.contact)
     a_s = veh.body_acceleration(veh.vector_field(y, F, W))
     zs_abs, vs_abs, zu_abs, vu_abs = veh.corner_signals(y)
     obs = Observation(z_s=zs_abs, v_s=vs_abs, z_u=zu_abs, v_u=vu_abs, z_r=z_r, sinkage=z0, W=W, F=F,

@@ -209,16 +209,26 @@ class RutSoil(eqx.Module):
         return stored(zo) - stored(zi)
 
     # -- the window -----------------------------------------------------------------------
-    def penetration(self, z, diameter) -> Float[Array, "n_cells"]:
-        """d_m = z - x_m^2 / D, m: how deep the wheel's lowest point at sinkage `z` (m)
-        reaches into each window cell (the wheel surface as the parabola x^2 / D)."""
+    def penetration(self, z, diameter, heights=None) -> Float[Array, "n_cells"]:
+        """d_m = z + h_m - x_m^2 / D, m: how deep the wheel's lowest point at sinkage `z` (m)
+        reaches into each window cell (the wheel surface as the parabola x^2 / D). `heights`:
+        each cell's road height above the bottom dead centre's, h_m (m, `n_cells`; the
+        enveloping contact), None: 0 (the point road)."""
         x = jnp.asarray(self.offsets(), dtype=jnp.result_type(z, float))
-        return z - x * x / diameter
+        zc = z if heights is None else z + heights
+        return zc - x * x / diameter
 
-    def update_window(self, zeta, z, tire: Tire) -> Float[Array, "n_cells"]:
+    def update_window(self, zeta, z, tire: Tire, heights=None) -> Float[Array, "n_cells"]:
         """The window's past maxima after the wheel has been at sinkage `z` (m):
-        zeta <- max(zeta, d_m)."""
-        return jnp.maximum(zeta, self.penetration(z, tire.diameter))
+        zeta <- max(zeta, d_m) (`heights` as `penetration`)."""
+        return jnp.maximum(zeta, self.penetration(z, tire.diameter, heights))
+
+    def lowest_contact(self, heights, diameter) -> Float[Array, ""]:
+        """min_m (x_m^2 / D - h_m), m (<= 0): the sinkage below which no cell of the window
+        with road heights `heights` (m, as `penetration`) is touched, W_soil = 0 (every
+        d_m <= 0). 0 on a flat window."""
+        x = jnp.asarray(self.offsets(), dtype=jnp.result_type(heights, float))
+        return jnp.min(x * x / diameter - heights)
 
     def window_constants(self, zeta, width) -> tuple[Array, Array, Array]:
         """`(p_max, k_u, offset)` of every window cell (Pa, Pa/m, Pa) from its past maximum
@@ -231,7 +241,8 @@ class RutSoil(eqx.Module):
         k_u, _ = self._k_u(zeta, k_w)
         return p_max, k_u, p_max - k_u * zeta
 
-    def window_force(self, z, zeta, tire: Tire, constants=None) -> tuple[Array, Array]:
+    def window_force(self, z, zeta, tire: Tire, constants=None, heights=None
+                     ) -> tuple[Array, Array]:
         """`(W_soil, dW_soil/dz)`: the vertical soil force on a rigid wheel at sinkage `z`
         (m) over a window of past maxima `zeta` (`n_cells`, m), N, and its analytic slope,
         N/m (docs/rut-soil.md):
@@ -246,14 +257,18 @@ class RutSoil(eqx.Module):
           the cell length times the virgin pressure at its centre.
 
         `constants`: `window_constants(zeta, tire.width)` when already at hand (the same
-        values; default: computed here).
+        values; default: computed here). `heights`: each cell's road height above the bottom
+        dead centre's (m, `n_cells`; the enveloping contact: cell m's penetration is
+        z + h_m - x_m^2 / D wherever it enters, S_0 stays the flat-ground sum); None: the
+        point road (h = 0).
         """
         z = jnp.asarray(z)
         zeta = jnp.asarray(zeta)
         n, b, D, dx = self.soil.n, tire.width, tire.diameter, self.cell_size
         k_w = self.column_modulus(b)
         x = jnp.asarray(self.offsets(), dtype=jnp.result_type(z, zeta))
-        d = z - x * x / D
+        d_flat = z - x * x / D
+        d = d_flat if heights is None else (z + heights) - x * x / D
         if constants is None:
             constants = self.window_constants(zeta, b)
         # The line as p_max - k_u (zeta - d): zeta - d is exact where the two are close
@@ -277,7 +292,14 @@ class RutSoil(eqx.Module):
         p = jnp.where(reload, jnp.minimum(virgin, line), virgin)
         dp = jnp.where(on_line, jnp.where(line_raw > 0, k_u, 0.0), dvirgin)
         S_f, dS_f = jnp.sum(w * p), jnp.sum(w * dp)
-        S_0, dS_0 = jnp.sum(w * virgin), jnp.sum(w * dvirgin)
+        if heights is None:
+            S_0, dS_0 = jnp.sum(w * virgin), jnp.sum(w * dvirgin)
+        else:  # the normaliser of g(z) stays the flat ground's (a Python branch: the point
+            # road's program is unchanged)
+            virgin_0 = k_w * _pow(d_flat, n)
+            pos_0 = d_flat > 0
+            dvirgin_0 = jnp.where(pos_0, n * virgin_0 / jnp.where(pos_0, d_flat, 1.0), 0.0)
+            S_0, dS_0 = jnp.sum(w * virgin_0), jnp.sum(w * dvirgin_0)
         C, m = wheel_coefficient(self.soil, b, D)
         g, dg = C * _pow(z, m), m * C * _pow(z, m - 1.0)
         has = S_0 > 0
@@ -289,11 +311,12 @@ class RutSoil(eqx.Module):
         # Rear half of the bottom-dead-centre cell: the line from the current maximum.
         i0 = self.n_rear
         zeta_0 = zeta[i0]
-        past = z > zeta_0
-        top = jnp.maximum(zeta_0, z)
+        z0 = z if heights is None else z + heights[i0]  # heights[i0] is 0 in the simulator
+        past = z0 > zeta_0
+        top = jnp.maximum(zeta_0, z0)
         k_u0, dk_u0 = self._k_u(top, k_w)
-        A0 = k_w * _pow(top, n) - k_u0 * (top - z)
-        dA0 = jnp.where(past, n * k_w * _pow(z, n - 1.0), k_u0)
+        A0 = k_w * _pow(top, n) - k_u0 * (top - z0)
+        dA0 = jnp.where(past, n * k_w * _pow(z0, n - 1.0), k_u0)
         dB0 = jnp.where(past, dk_u0 / D, 0.0)
         zero = jnp.zeros_like(z)
         I0, dI0 = _line_integral(A0, k_u0 / D, zero, zero + 0.5 * dx, dA0, dB0)
@@ -302,8 +325,9 @@ class RutSoil(eqx.Module):
         r = slice(0, self.n_rear)
         xr = jnp.abs(x[r])
         past_r = d[r] > zeta[r]
+        z_r = z if heights is None else z + heights[r]  # the cells' own surface
         A = jnp.where(past_r, virgin[r] + k_u[r] * xr * xr / D,
-                      p_max[r] - k_u[r] * (zeta[r] - z))
+                      p_max[r] - k_u[r] * (zeta[r] - z_r))
         dA = jnp.where(past_r, dvirgin[r], k_u[r])
         line_int, dline = _line_integral(A, k_u[r] / D, xr - 0.5 * dx, xr + 0.5 * dx, dA, 0.0)
         cap = dx * virgin[r]
@@ -318,7 +342,7 @@ class RutSoil(eqx.Module):
     # -- the contact solves ---------------------------------------------------------------
     def contact(self, q, zeta, tire: Tire, z_guess=None, *,
                 iterations: int = NEWTON_ITERATIONS, constants=None,
-                rtol: float | None = None) -> tuple[Array, Array]:
+                rtol: float | None = None, heights=None) -> tuple[Array, Array]:
         """`(W, z)`: tire force (N) and sinkage (m) with the tire in series, at tire
         compression `q` against the undisturbed surface (m) over the window `zeta`.
 
@@ -330,26 +354,39 @@ class RutSoil(eqx.Module):
         evaluating the bracket's ends: the simulator's fast path). `rtol`: stop early once a
         step is below `rtol` times the sinkage, or a Newton step below min(sqrt(rtol), 1e-6)
         times it (at most `iterations` steps, a `lax.while_loop`); None (default): always
-        `iterations` steps."""
+        `iterations` steps.
+
+        `heights`: the cells' road heights above the bottom dead centre's (m, the enveloping
+        contact, see `window_force`); the wheel may then ride on a cell ahead with its lowest
+        point above the bottom dead centre's surface: z lies in [z_lo, q] with z_lo =
+        `lowest_contact(heights, D)` <= 0, and q <= z_lo is lift-off."""
         q = jnp.asarray(q)
-        pos = q > 0
-        q_safe = jnp.where(pos, q, 1.0)
-        zero = jnp.zeros_like(q_safe)
-        guess = q_safe if z_guess is None else jax.lax.stop_gradient(jnp.asarray(z_guess))
-        guess = jnp.clip(guess, 0.0, q_safe)
         zeta = jnp.asarray(zeta)
+        if heights is None:
+            zero = jnp.zeros_like(q)
+        else:  # a Python branch: the point road's program is unchanged (z_lo = 0 there)
+            heights = jnp.asarray(heights)
+            zero = jax.lax.stop_gradient(
+                jnp.broadcast_to(self.lowest_contact(heights, tire.diameter), q.shape)
+            ).astype(q.dtype)
+        pos = q > zero
+        q_safe = jnp.where(pos, q, zero + 1.0)
+        guess = q_safe if z_guess is None else jax.lax.stop_gradient(jnp.asarray(z_guess))
+        guess = jnp.clip(guess, zero, q_safe)
         hi = jax.lax.stop_gradient(q_safe)
         if constants is None:
-            z = _root(_tire_residual, (q_safe, self, zeta, tire), zero, hi, guess, None,
-                      iterations, rtol)
+            z = _root(_tire_residual, (q_safe, self, zeta, tire, heights), zero, hi, guess,
+                      None, iterations, rtol)
         else:
-            # The end residuals without evaluating the window: h(0) = k_t q exactly (the
-            # soil carries nothing at z = 0, every rebound surface being at or below the
-            # undisturbed one), and h(q) = -W_soil(q) estimated as -k_t q (a soil as stiff
-            # as the tire): they only place the regula falsi points.
-            f_lo = jax.lax.stop_gradient(tire.k_t * q_safe)
-            z = _root(_tire_residual_held, (q_safe, self, zeta, tire, tuple(constants)), zero,
-                      hi, guess, (f_lo, -f_lo), iterations, rtol)
+            # The end residuals without evaluating the window: h(z_lo) = k_t (q - z_lo)
+            # exactly (the soil carries nothing where no cell is touched, every rebound
+            # surface being at or below the undisturbed one), and h(q) = -W_soil(q)
+            # estimated as -k_t (q - z_lo) (a soil as stiff as the tire): they only place the
+            # regula falsi points.
+            f_lo = jax.lax.stop_gradient(tire.k_t * (q_safe - zero))
+            z = _root(_tire_residual_held,
+                      (q_safe, self, zeta, tire, tuple(constants), heights), zero, hi, guess,
+                      (f_lo, -f_lo), iterations, rtol)
         W = tire.k_t * (q_safe - z)
         return jnp.where(pos, W, 0.0), jnp.where(pos, z, 0.0)
 
@@ -377,14 +414,14 @@ class RutSoil(eqx.Module):
 
 
 def _tire_residual(z, theta):
-    q, rut, zeta, tire = theta
-    W, dW = rut.window_force(z, zeta, tire)
+    q, rut, zeta, tire, heights = theta
+    W, dW = rut.window_force(z, zeta, tire, heights=heights)
     return tire.k_t * (q - z) - W, -tire.k_t - dW
 
 
 def _tire_residual_held(z, theta):
-    q, rut, zeta, tire, constants = theta
-    W, dW = rut.window_force(z, zeta, tire, constants)
+    q, rut, zeta, tire, constants, heights = theta
+    W, dW = rut.window_force(z, zeta, tire, constants, heights=heights)
     return tire.k_t * (q - z) - W, -tire.k_t - dW
 
 
@@ -501,9 +538,17 @@ class RutTerrain(AbstractTerrain):
       sub-steps, window updates and metrics (a check of the time stepping against the
       memoryless model, and the memoryless reference of the rut metrics).
 
-    `speed`, `dt`, `n_sub` and `memory` are static (they fix the window's shape and the
-    sub-step count). The ground ahead of the (front) wheel is virgin (zeta = 0); a half
-    car's rear wheel rolls in the front's rut.
+    - `enveloping`: False (default): the window is flat, every cell at the road height of
+      the sample held over the period (the point road). True: each cell has its own road
+      height, that of the road sample held over the period in which the wheel crosses it
+      (cell c of the ground, counted from the start, lies on sample floor(c / n_sub)), so
+      cell m's penetration is z + (h_m - z_r) - x_m^2 / D. The contact then reads
+      `road_ahead` samples past the wheel's own; on a road of constant height it is the
+      point road's exactly. Needs `memory=True` (the memoryless soil has no window).
+
+    `speed`, `dt`, `n_sub`, `memory` and `enveloping` are static (they fix the window's
+    shape and the sub-step count). The ground ahead of the (front) wheel is virgin
+    (zeta = 0); a half car's rear wheel rolls in the front's rut.
     """
 
     rut: RutSoil
@@ -511,9 +556,10 @@ class RutTerrain(AbstractTerrain):
     dt: float = eqx.field(static=True)
     n_sub: int = eqx.field(static=True)
     memory: bool = eqx.field(static=True)
+    enveloping: bool = eqx.field(static=True)
 
     def __init__(self, rut: RutSoil | None = None, *, speed=DEFAULT_RUT_SPEED, dt=1e-3,
-                 n_sub=None, memory: bool = True):
+                 n_sub=None, memory: bool = True, enveloping: bool = False):
         rut = RutSoil() if rut is None else rut
         if not isinstance(rut, RutSoil):
             raise JaxsusError(f"rut_terrain.rut must be a RutSoil, got {type(rut).__name__}")
@@ -529,9 +575,41 @@ class RutTerrain(AbstractTerrain):
             n_sub = default_substeps(speed, dt, rut.cell_size)
         if isinstance(n_sub, bool) or not isinstance(n_sub, (int, np.integer)) or n_sub < 1:
             raise JaxsusError(f"rut_terrain.n_sub must be an integer >= 1, got {n_sub!r}")
+        if not isinstance(enveloping, (bool, np.bool_)):
+            raise JaxsusError(f"rut_terrain.enveloping must be True or False, got "
+                              f"{enveloping!r}")
+        if enveloping and not memory:
+            raise JaxsusError("rut_terrain.enveloping=True needs memory=True (the memoryless "
+                              "soil has no window of cells)")
         self.n_sub = int(n_sub)
         self.speed, self.dt, self.memory = speed, dt, bool(memory)
+        self.enveloping = bool(enveloping)
         self.rut = dataclasses.replace(rut, cell_size=speed * dt / self.n_sub)
+
+    @property
+    def road_behind(self) -> int:
+        """Road samples behind the wheel's own that the window's cells lie on (enveloping;
+        else 0): ceil(n_rear / n_sub)."""
+        return -((-self.rut.n_rear) // self.n_sub) if self.enveloping else 0
+
+    @property
+    def road_ahead(self) -> int:
+        """Road samples after the wheel's own that the window's cells lie on in some
+        sub-step (enveloping; else 0): floor((n_sub - 1 + n_front) / n_sub)."""
+        return (self.n_sub - 1 + self.rut.n_front) // self.n_sub if self.enveloping else 0
+
+    def cell_heights(self, road) -> Float[Array, "... n_sub n_cells"]:
+        """Each window cell's road height above the bottom dead centre's, m, at every
+        sub-step of a period: `road` holds the samples k - `road_behind` .. k + `road_ahead`
+        around the wheel's own k (m, last axis). In sub-step i the cell at offset m lies on
+        sample k + floor((i + m) / n_sub) (piecewise constant: the sample held while the
+        wheel crosses it); the bottom dead centre's (m = 0) is sample k, so its height is
+        0 and a road of constant height gives 0 everywhere."""
+        n_b = self.road_behind
+        m = np.arange(self.rut.n_cells) - self.rut.n_rear
+        idx = n_b + (np.arange(self.n_sub)[:, None] + m[None, :]) // self.n_sub  # static
+        road = jnp.asarray(road)
+        return road[..., idx] - road[..., n_b, None, None]
 
     @property
     def name(self) -> str:

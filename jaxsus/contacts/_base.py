@@ -56,6 +56,13 @@ class AbstractContact(eqx.Module):
     def check(self, vehicle: Vehicle, terrain: AbstractTerrain) -> None:
         """Construction-time warnings for this vehicle and terrain."""
 
+    def road_lookahead(self, terrain: AbstractTerrain) -> int:
+        """Road samples after each wheel's own that the contact reads (a static int): 0
+        (the wheel sees its own sample only), except the rut soil's enveloping contact,
+        whose window of cells reaches ahead (`RutTerrain.road_ahead`); the step then passes
+        `start` each wheel's samples k .. k + that many (`road=`)."""
+        return 0
+
 
 class AbstractSubsteppedContact(AbstractContact):
     """Base class of the contacts whose own state changes inside the period (the rut

@@ -61,6 +61,9 @@ class RutCarry(NamedTuple):
     inlet: Array | None = None
     inlet_pos: Array | None = None
     outlet: Array | None = None
+    # enveloping (else None): the road samples k - N_b .. k - 1 behind the wheel's own (m,
+    # relative to its road at k = 0; `RutTerrain.road_behind` of them, flat before the start)
+    road: Array | None = None
 
 
 class RutStage(NamedTuple):
@@ -78,6 +81,12 @@ class RutStage(NamedTuple):
     inlet: Array | None = None  # a convoy, as `RutCarry`
     inlet_pos: Array | None = None
     outlet: Array | None = None
+    # enveloping (else None): the next period's road behind (as `RutCarry.road`), every
+    # sub-step's cell heights (`RutTerrain.cell_heights`, m), this sub-step's, its index
+    road: Array | None = None
+    heights_all: Array | None = None
+    heights: Array | None = None
+    sub: Array | None = None
 
 
 class SoilSignals(NamedTuple):
@@ -231,15 +240,19 @@ class RutContact(AbstractSubsteppedContact):
         W_s = jnp.broadcast_to(vehicle.static_load, jnp.shape(z_static)).astype(z_static.dtype)
         z0 = jax.lax.stop_gradient(z_static)
         extra = {}
+        if terrain.enveloping:  # the ground behind each wheel flat at its start height
+            extra["road"] = jnp.zeros(jnp.shape(z_static) + (terrain.road_behind,),
+                                      z_static.dtype)
         if convoy is not None:
             ground, n_inlet = convoy
             ground = jnp.asarray(ground, z_static.dtype)
-            extra = dict(inlet=jnp.full((n_inlet,), ground), inlet_pos=jnp.zeros((), jnp.int32),
+            extra.update(inlet=jnp.full((n_inlet,), ground),
+                         inlet_pos=jnp.zeros((), jnp.int32),
                          outlet=jnp.zeros((terrain.n_sub,), z_static.dtype))
         if vehicle.n_corners == 1:
             if convoy is None:
                 zeta = steady_window(rut, z_static, jnp.zeros_like(z_static), tires.diameter)
-                return RutCarry(zeta=zeta, z=z0, W_end=W_s, z_end=z_static)
+                return RutCarry(zeta=zeta, z=z0, W_end=W_s, z_end=z_static, **extra)
             zeta = steady_window(rut, z_static, ground, tires.diameter)
             return RutCarry(zeta=zeta, z=z0, W_end=W_s, z_end=z_static,
                             met=jnp.full(zeta.shape, ground), **extra)
@@ -254,34 +267,52 @@ class RutContact(AbstractSubsteppedContact):
         return RutCarry(zeta=zeta, z=z0, W_end=W_s, z_end=z_static, met=met, ring=ring,
                         pos=jnp.zeros((), jnp.int32), **extra)
 
-    def _solve(self, vehicle, terrain, q, zeta, constants, guess):
+    def road_lookahead(self, terrain: RutTerrain) -> int:
+        return terrain.road_ahead
+
+    def _solve(self, vehicle, terrain, q, zeta, constants, guess, heights=None):
         tires = _tires(vehicle)
         if not terrain.memory:  # the memoryless soil's eq. 18, exactly
             return soft_contact(q, vehicle.tire, terrain.rut.soil, guess, solver="jax")
         rtol = _rtol(q)
 
-        def one(q, zeta, constants, guess, tire):
+        def one(q, zeta, constants, guess, tire, heights):
             return terrain.rut.contact(q, zeta, tire, guess, iterations=NEWTON_ITERATIONS,
-                                       constants=constants, rtol=rtol)
-        return _per_wheel(vehicle, one, q, zeta, constants, guess, tires)
+                                       constants=constants, rtol=rtol, heights=heights)
+        return _per_wheel(vehicle, one, q, zeta, constants, guess, tires, heights)
 
     def _constants(self, vehicle, terrain, zeta):
         return _per_wheel(vehicle, terrain.rut.window_constants, zeta, _tires(vehicle).width)
 
-    def start(self, vehicle, terrain, q, carry: RutCarry):
+    def start(self, vehicle, terrain, q, carry: RutCarry, road=None):
+        """As every contact's; `road` (enveloping only): each wheel's road samples k ..
+        k + `road_ahead` (m, relative to its road at k = 0; a leading wheel axis on the half
+        car)."""
         q = jnp.asarray(q)
+        env = {}
+        if terrain.enveloping:
+            if road is None:
+                raise JaxsusError("the enveloping rut contact needs the road ahead of each "
+                                  "wheel (step(..., ahead=...))")
+            window = jnp.concatenate([carry.road, jnp.asarray(road, carry.road.dtype)],
+                                     axis=-1)
+            heights_all = terrain.cell_heights(window)
+            env = dict(road=window[..., 1:terrain.road_behind + 1], heights_all=heights_all,
+                       heights=heights_all[..., 0, :], sub=jnp.zeros((), jnp.int32))
         constants = self._constants(vehicle, terrain, carry.zeta)
-        W, z = self._solve(vehicle, terrain, q, carry.zeta, constants, carry.z)
+        W, z = self._solve(vehicle, terrain, q, carry.zeta, constants, carry.z,
+                           env.get("heights"))
         zero = jnp.zeros_like(W)
         signals = SoilSignals(energy=zero, rebound=zero, released=zero, vertical_work=zero)
         stage = RutStage(zeta=carry.zeta, constants=constants, z=z, W_end=carry.W_end,
                          z_end=carry.z_end, signals=signals, met=carry.met, ring=carry.ring,
                          pos=carry.pos, inlet=carry.inlet, inlet_pos=carry.inlet_pos,
-                         outlet=carry.outlet)
+                         outlet=carry.outlet, **env)
         return W, z, stage, None
 
     def stage(self, vehicle, terrain, q, stage: RutStage):
-        return self._solve(vehicle, terrain, q, stage.zeta, stage.constants, stage.z)[0]
+        return self._solve(vehicle, terrain, q, stage.zeta, stage.constants, stage.z,
+                           stage.heights)[0]
 
     # -- the sub-steps --------------------------------------------------------------------
     def substeps(self, terrain: RutTerrain) -> int:
@@ -289,18 +320,26 @@ class RutContact(AbstractSubsteppedContact):
 
     def substep_start(self, vehicle, terrain, q, stage: RutStage):
         constants = self._constants(vehicle, terrain, stage.zeta)
-        W, z = self._solve(vehicle, terrain, q, stage.zeta, constants, stage.z)
+        W, z = self._solve(vehicle, terrain, q, stage.zeta, constants, stage.z, stage.heights)
         return W, stage._replace(constants=constants, z=z)
 
     def substep_end(self, vehicle, terrain, q, stage: RutStage):
         rut, tires = terrain.rut, _tires(vehicle)
-        W, z = self._solve(vehicle, terrain, q, stage.zeta, stage.constants, stage.z)
+        W, z = self._solve(vehicle, terrain, q, stage.zeta, stage.constants, stage.z,
+                           stage.heights)
         # from the last end solve to this one (the window's advance in between included)
         work = 0.5 * (stage.W_end + W - 2.0 * vehicle.static_load) * (z - stage.z_end)
 
-        def update(zeta, z, W, tire):  # the columns keep their maxima where the wheel bears
-            return jnp.where(W > 0, rut.update_window(zeta, z, tire), zeta)
-        zeta = _per_wheel(vehicle, update, stage.zeta, z, W, tires)
+        def update(zeta, z, W, tire, heights):  # the maxima kept where the wheel bears
+            return jnp.where(W > 0, rut.update_window(zeta, z, tire, heights), zeta)
+        zeta = _per_wheel(vehicle, update, stage.zeta, z, W, tires, stage.heights)
+        env = {}
+        if terrain.enveloping:  # the next sub-step's cell heights (the last one's kept after
+            # the period's last sub-step: the next period's start brings its own)
+            sub = jnp.minimum(stage.sub + 1, terrain.n_sub - 1)
+            heights = jax.lax.dynamic_index_in_dim(stage.heights_all, sub, axis=-2,
+                                                   keepdims=False)
+            env = dict(sub=sub, heights=heights)
         released = zeta[..., 0]
         convoy = stage.inlet is not None
         inlet_pos, outlet = None, None
@@ -338,10 +377,11 @@ class RutContact(AbstractSubsteppedContact):
             vertical_work=s.vertical_work + work)
         window = jnp.concatenate([zeta[..., 1:], entering[..., None]], axis=-1)  # one cell on
         return stage._replace(zeta=window, z=z, W_end=W, z_end=z, signals=signals, met=met,
-                              ring=ring, pos=pos, inlet_pos=inlet_pos, outlet=outlet)
+                              ring=ring, pos=pos, inlet_pos=inlet_pos, outlet=outlet, **env)
 
     def finish(self, vehicle, terrain, stage: RutStage):
         return (RutCarry(zeta=stage.zeta, z=jax.lax.stop_gradient(stage.z), W_end=stage.W_end,
                          z_end=stage.z_end, met=stage.met, ring=stage.ring, pos=stage.pos,
-                         inlet=stage.inlet, inlet_pos=stage.inlet_pos, outlet=stage.outlet),
+                         inlet=stage.inlet, inlet_pos=stage.inlet_pos, outlet=stage.outlet,
+                         road=stage.road),
                 stage.signals)
