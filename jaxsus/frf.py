@@ -268,6 +268,9 @@ def check_rut_frf(model: Model) -> None:
     if veh.n_corners != 1:
         raise JaxsusError("the frequency response with soil memory covers the quarter car "
                           "(the half car's rear wheel rolls in a rut: an open point)")
+    if terrain.enveloping:
+        raise JaxsusError("the frequency response with soil memory is the point road's "
+                          "(RutTerrain(enveloping=False))")
     rut = terrain.rut
     if terrain.memory and is_concrete(rut.A_u) and float(rut.A_u) != 0.0:
         raise JaxsusError("the frequency response with soil memory needs A_u = 0 (a constant "

@@ -114,7 +114,8 @@ def rut_config(rut: RutSoil, terrains) -> dict:
     speed), the speed (m/s), sub-steps per period and the cell used (m)."""
     return {"soil": rut.soil.name, "unloading_stiffness_pa_per_m": float(rut.k_0),
             "unloading_slope_pa_per_m2": float(rut.A_u), "cell_size_max_m": rut.cell_size,
-            "grids": [{"speed_m_s": t.speed, "n_sub": t.n_sub, "cell_size_m": t.cell_size}
+            "grids": [{"speed_m_s": t.speed, "n_sub": t.n_sub, "cell_size_m": t.cell_size,
+                       **({"enveloping": True} if t.enveloping else {})}  # the default: absent
                       for t in terrains]}
 
 
@@ -195,8 +196,9 @@ def montecarlo(classes: Sequence[str], speeds: Sequence[float], terrains: Sequen
                controllers: Sequence[str], *, n_roads: int, duration: float, seed: int,
                dt: float = DEFAULT_DT, vehicle: Vehicle | None = None, vic: VIC | None = None,
                soil: AbstractTerrain | str | None = None, rut: RutSoil | None = None,
-               n_sub: int | None = None, actuator: Actuator | None = None,
-               lqr_weights=PAPER_WEIGHTS, skyhook_c: float = DEFAULT_C_SKY,
+               n_sub: int | None = None, enveloping: bool = False,
+               actuator: Actuator | None = None, lqr_weights=PAPER_WEIGHTS,
+               skyhook_c: float = DEFAULT_C_SKY,
                f_min: float = DEFAULT_F_MIN, gain: str = "iso", contact: str = "exact",
                substeps: int = 1, batch_size: int = DEFAULT_BATCH_SIZE,
                segment: int = DEFAULT_SEGMENT, checkpoint: str | None = None,
@@ -217,7 +219,8 @@ def montecarlo(classes: Sequence[str], speeds: Sequence[float], terrains: Sequen
       terrain: a `Soil` or a built-in name; default the library's), `rut` (the "rut"
       terrain's `RutSoil`; default `RutSoil(soil=soil)`) and `n_sub` (its sub-steps per
       period; default from its cell size): at each speed v the "rut" terrain is
-      `RutTerrain(rut, speed=v, dt=dt, n_sub=n_sub)`, and its rows also hold the rut
+      `RutTerrain(rut, speed=v, dt=dt, n_sub=n_sub, enveloping=enveloping)` (`enveloping`:
+      each cell at its own road height, see `RutTerrain`), and its rows also hold the rut
       metrics (`metric_names_for(vehicle, terrain)`), `actuator` (every
       controller's; default ideal), `lqr_weights`, `skyhook_c`, `contact`, `substeps`: as
       in `Model`.
@@ -283,7 +286,8 @@ def montecarlo(classes: Sequence[str], speeds: Sequence[float], terrains: Sequen
     vehicles = {v: dataclasses.replace(vehicle, speed=v) if half else vehicle for v in speeds}
     # The rut soil's cells are v dt / n_sub long: a terrain per speed.
     grounds = {(terr, v): (Rigid() if terr == "rigid" else soil) if terr != RUT else
-               RutTerrain(rut, speed=v, dt=dt, n_sub=n_sub) for terr in terrains for v in speeds}
+               RutTerrain(rut, speed=v, dt=dt, n_sub=n_sub, enveloping=enveloping)
+               for terr in terrains for v in speeds}
     models = {}
     for terr in terrains:
         for c in run_ctrls:

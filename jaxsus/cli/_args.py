@@ -108,11 +108,11 @@ def add_model_options(p, *, controller_default: str = "passive", rut: bool = Fal
                         "--controller mlp`: its structure, input scales and weights)")
 
 
-RUT_FLAGS = ("unloading_stiffness", "unloading_slope", "cell_size", "n_sub")
+RUT_FLAGS = ("unloading_stiffness", "unloading_slope", "cell_size", "n_sub", "enveloping")
 
 
 def add_rut_options(p) -> None:
-    """--unloading-stiffness --unloading-slope --cell-size --n-sub: the rut soil of
+    """--unloading-stiffness --unloading-slope --cell-size --n-sub --enveloping: the rut soil of
     `--terrain rut` (with --soil and --speed); what `rut_terrain_from_args` reads."""
     from ..rut_soil import (DEFAULT_CELL_SIZE, DEFAULT_UNLOADING_SLOPE,
                             DEFAULT_UNLOADING_STIFFNESS)
@@ -128,6 +128,10 @@ def add_rut_options(p) -> None:
                         f"period, cells speed dt / n_sub long (default {DEFAULT_CELL_SIZE:g})")
     g.add_argument("--n-sub", type=positive_int("--n-sub"), metavar="N",
                    help="sub-steps per period (default from --cell-size)")
+    # default None, not False: `refuse_rut_options` tells a given flag by `is not None`
+    g.add_argument("--enveloping", action="store_true", default=None,
+                   help="each ground cell under the wheel at its own road height (the road "
+                        "sample held while the wheel crosses it), not the flat point road")
 
 
 def refuse_rut_options(args, rut_on: bool, what: str = "--terrain rut") -> None:
@@ -163,7 +167,8 @@ def rut_terrain_from_args(args, speed=None):
 
     speed = _get(args, "speed", DEFAULT_SPEED) if speed is None else speed
     return js.RutTerrain(rut_soil_from_args(args), speed=speed, dt=args.dt,
-                         n_sub=getattr(args, "n_sub", None))
+                         n_sub=getattr(args, "n_sub", None),
+                         enveloping=bool(_get(args, "enveloping", False)))
 
 
 def add_controller_options(p) -> None:

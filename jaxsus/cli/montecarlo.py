@@ -87,7 +87,8 @@ def format_table(res) -> str:
     if "rut" in cfg:
         r = cfg["rut"]
         grids = ", ".join(f"{g['speed_m_s']:g} m/s: {g['n_sub']} sub-steps, cells "
-                          f"{1e3 * g['cell_size_m']:g} mm" for g in r["grids"])
+                          f"{1e3 * g['cell_size_m']:g} mm"
+                          + (", enveloping" if g.get("enveloping") else "") for g in r["grids"])
         rut = [f"rut soil: {r['soil']} with memory, k_0 {r['unloading_stiffness_pa_per_m']:g} "
                f"Pa/m, A_u {r['unloading_slope_pa_per_m2']:g} Pa/m^2 ({grids})"]
     return "\n".join(
@@ -120,6 +121,7 @@ def run(args) -> int:
                      vic=vic, soil=soil, actuator=actuator_from_args(args),
                      rut=rut_soil_from_args(args) if rut_on else None,
                      n_sub=args.n_sub if rut_on else None,
+                     enveloping=bool(args.enveloping) if rut_on else False,
                      vehicle=vehicle_from_args(args),
                      lqr_weights=args.lqr_weights, skyhook_c=args.skyhook_c,
                      contact=args.contact, substeps=args.substeps, batch_size=args.batch_size,

@@ -158,7 +158,8 @@ def run(args) -> int:
     if args.terrain == "rut":
         t = model.terrain
         soil = (f" ({t.name}, k_0 {float(t.rut.k_0):g} Pa/m, A_u {float(t.rut.A_u):g} Pa/m^2, "
-                f"{t.speed:g} m/s, {t.n_sub} sub-steps, cells {1e3 * t.cell_size:g} mm)")
+                f"{t.speed:g} m/s, {t.n_sub} sub-steps, cells {1e3 * t.cell_size:g} mm"
+                f"{', enveloping' if t.enveloping else ''})")
     print(f"{args.controller} on {args.terrain} ground{soil}: {n_roads} road(s) x {n_steps} "
           f"periods of {args.dt:g} s ({n_steps * args.dt:g} s), {elapsed:.2f} s wall on "
           f"{describe_devices()}")

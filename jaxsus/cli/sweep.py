@@ -122,7 +122,8 @@ def run(args) -> int:
         if args.terrain == "rut":
             t = model.terrain
             terrain = (f"rut ({t.name} with memory, k_0 {float(t.rut.k_0):g} Pa/m, A_u "
-                       f"{float(t.rut.A_u):g} Pa/m^2, {t.speed:g} m/s, {t.n_sub} sub-steps)")
+                       f"{float(t.rut.A_u):g} Pa/m^2, {t.speed:g} m/s, {t.n_sub} sub-steps"
+                       f"{', enveloping' if t.enveloping else ''})")
         n_roads, n_steps = np.shape(roads)
         n_steps = res.info["n_steps"]  # periods (the half car's front runs N_L ahead)
         print(f"{args.controller}{mode} on {terrain} ground, {where}: {values.size} value(s) "

@@ -331,7 +331,7 @@ def run(args) -> int:
           + (f" ({terrain.name})" if args.terrain == "soft" else "")
           + (f" ({terrain.name}: the soil with memory, k_0 {float(terrain.rut.k_0):g} Pa/m, "
              f"A_u {float(terrain.rut.A_u):g} Pa/m^2, {terrain.n_sub} sub-steps, cells "
-             f"{terrain.cell_size * 1e3:g} mm)"
+             f"{terrain.cell_size * 1e3:g} mm{', enveloping' if terrain.enveloping else ''})"
              if args.terrain == "rut" else "")
           + f", {scen}; {args.n_roads} {'fixed' if args.fixed_roads else 'fresh'} roads x "
           f"{args.duration:g} s per {'candidate' if args.method != 'gradient' else 'step'}, "

@@ -137,7 +137,7 @@ def _title(result: dict, terr: str) -> str:
     g = r["grids"][0]
     return (f"RUT ground ({r['soil']} with memory, k_0 {r['unloading_stiffness_pa_per_m']:g} "
             f"Pa/m, A_u {r['unloading_slope_pa_per_m2']:g} Pa/m^2, {g['n_sub']} sub-steps, "
-            f"cells {1e3 * g['cell_size_m']:g} mm)")
+            f"cells {1e3 * g['cell_size_m']:g} mm{', enveloping' if g.get('enveloping') else ''})")
 
 
 def _rut_block(result: dict) -> list[str]:
