@@ -259,16 +259,16 @@ class RutSoil(eqx.Module):
         `constants`: `window_constants(zeta, tire.width)` when already at hand (the same
         values; default: computed here). `heights`: each cell's road height above the bottom
         dead centre's (m, `n_cells`; the enveloping contact: cell m's penetration is
-        z + h_m - x_m^2 / D wherever it enters, S_0 stays the flat-ground sum); None: the
-        point road (h = 0).
+        z + h_m - x_m^2 / D wherever it enters; the front arc's normaliser g / S_0 stays the
+        flat ground's, taken at max(z, (2 dx)^2 / D): z may be <= 0 where a raised cell
+        ahead carries the wheel); None: the point road (h = 0).
         """
         z = jnp.asarray(z)
         zeta = jnp.asarray(zeta)
         n, b, D, dx = self.soil.n, tire.width, tire.diameter, self.cell_size
         k_w = self.column_modulus(b)
         x = jnp.asarray(self.offsets(), dtype=jnp.result_type(z, zeta))
-        d_flat = z - x * x / D
-        d = d_flat if heights is None else (z + heights) - x * x / D
+        d = z - x * x / D if heights is None else (z + heights) - x * x / D
         if constants is None:
             constants = self.window_constants(zeta, b)
         # The line as p_max - k_u (zeta - d): zeta - d is exact where the two are close
@@ -292,16 +292,25 @@ class RutSoil(eqx.Module):
         p = jnp.where(reload, jnp.minimum(virgin, line), virgin)
         dp = jnp.where(on_line, jnp.where(line_raw > 0, k_u, 0.0), dvirgin)
         S_f, dS_f = jnp.sum(w * p), jnp.sum(w * dp)
+        C, m = wheel_coefficient(self.soil, b, D)
         if heights is None:
             S_0, dS_0 = jnp.sum(w * virgin), jnp.sum(w * dvirgin)
-        else:  # the normaliser of g(z) stays the flat ground's (a Python branch: the point
-            # road's program is unchanged)
-            virgin_0 = k_w * _pow(d_flat, n)
-            pos_0 = d_flat > 0
-            dvirgin_0 = jnp.where(pos_0, n * virgin_0 / jnp.where(pos_0, d_flat, 1.0), 0.0)
-            S_0, dS_0 = jnp.sum(w * virgin_0), jnp.sum(w * dvirgin_0)
-        C, m = wheel_coefficient(self.soil, b, D)
-        g, dg = C * _pow(z, m), m * C * _pow(z, m - 1.0)
+            g, dg = C * _pow(z, m), m * C * _pow(z, m - 1.0)
+        else:  # a Python branch: the point road's program is unchanged
+            # The normaliser g(z) / S_0(z) stays the flat ground's, the quadrature correction
+            # of the trapezoid sum. It vanishes with z (S_0 -> k_w z^n / 2, g ~ z^(n + 1/2)),
+            # and a wheel riding on a raised cell ahead has z <= 0: taken at
+            # max(z, z_c), z_c = (2 dx)^2 / D (the flat contact two cells long), so that the
+            # front arc stays b dx S_f times a bounded factor. z >= z_c: exactly g S_f / S_0.
+            above = z >= 4.0 * dx * dx / D
+            z_n = jnp.maximum(z, 4.0 * dx * dx / D)
+            d_0 = z_n - x * x / D
+            virgin_0 = k_w * _pow(d_0, n)
+            pos_0 = d_0 > 0
+            dvirgin_0 = jnp.where(pos_0, n * virgin_0 / jnp.where(pos_0, d_0, 1.0), 0.0)
+            S_0 = jnp.sum(w * virgin_0)
+            dS_0 = jnp.where(above, jnp.sum(w * dvirgin_0), 0.0)
+            g, dg = C * _pow(z_n, m), jnp.where(above, m * C * _pow(z_n, m - 1.0), 0.0)
         has = S_0 > 0
         S_0s = jnp.where(has, S_0, 1.0)
         front = jnp.where(has, g * S_f / S_0s, 0.0)
