@@ -150,7 +150,8 @@ def plot(res, path) -> str:
         for i, (k, col) in enumerate(zip(keys, colours)):
             r = res["roads"][c][k]["ratio"]
             x = j * (len(keys) + 1) + i + np.linspace(-0.25, 0.25, len(r))
-            ax.plot(x, r, "o", color=col, ms=5, label=NAMES[k] if j == 0 else None)
+            ax.plot(x, r, "o", color=col, ms=5,
+                    label=NAMES[k].split(" [")[0] if j == 0 else None)  # a ratio: no unit
     ax.axhline(1.0, color="0.5", lw=1, ls="--")
     ax.set_xticks([j * (len(keys) + 1) + 1.5 for j in range(len(res["roads"]))],
                   [f"ISO {c}" for c in res["roads"]])
@@ -159,7 +160,9 @@ def plot(res, path) -> str:
     lam = np.asarray([s["wavelength_m"] for s in res["sines"]])
     rel = np.abs([s["relative_difference"] for s in res["sines"]])
     axs.loglog(lam, rel, "o-", color="tab:orange", lw=1.6, label="|relative difference|")
-    axs.loglog(lam, rel[0] * lam[0] / lam, color="0.4", lw=1, ls="--", label="~ 1 / wavelength")
+    # the reference line through the longest wave (the short ones are past the asymptote)
+    axs.loglog(lam, rel[-1] * lam[-1] / lam, color="0.4", lw=1, ls="--",
+               label="~ 1 / wavelength")
     axs.set(xlabel="wavelength [m]", ylabel="tire-force amplitude, |enveloping / point - 1|",
             title=f"sinusoids, {1e3 * res['amplitude_m']:g} mm")
     for a in (ax, axs):
