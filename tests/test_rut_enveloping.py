@@ -345,5 +345,7 @@ def test_cli_enveloping_is_simulate_on_the_enveloping_terrain(capsys, tmp_path, 
     for k in names:
         np.testing.assert_allclose(d[k], np.asarray(getattr(env.metrics, k))[ISO], rtol=1e-12,
                                    err_msg=k)
-    assert_usage_error(capsys, ["simulate", "--road", path, "--enveloping"], tmp_path,
-                       "--enveloping only applies to --terrain rut")
+    for argv in (["simulate", "--road", path, "--enveloping"],
+                 ["montecarlo", "--terrain", "soft", "--enveloping"],
+                 ["compare", "--enveloping"]):
+        assert_usage_error(capsys, argv, tmp_path, "--enveloping only applies to --terrain rut")
