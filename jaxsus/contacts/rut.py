@@ -20,6 +20,12 @@ n_sub = `RutTerrain.n_sub` sub-steps of dt / n_sub; in each:
    own last wheel releases in the period are collected in its outlet, and after every
    period `pass_cells` writes each vehicle's outlet into the inlet of the one behind.
 
+On an enveloping terrain (`RutTerrain(enveloping=True)`) every cell has its own road height:
+`start` takes each wheel's road samples k .. k + `RutTerrain.road_ahead` (`road_lookahead`,
+served by the step), joins them to the `road_behind` samples kept in the carry and gives
+every sub-step's cell heights (`RutTerrain.cell_heights`), which the solves and the column
+update of that sub-step use.
+
 Each sub-step also adds the vertical work (W_avg - W_s) dz from the last sub-step's end
 solve to its own (dz the change of sinkage, W_avg the mean tire force of the two). The
 sums go to the observers as the period's `SoilSignals`.
