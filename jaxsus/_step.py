@@ -161,36 +161,31 @@ def _rk4_substepped(model: Model, y, force_at, z_r, stage):
     n = contact.substeps(terrain)
     h = model.dt / n
 
-    def f(y, t, stage, W=None):
-        if W is None:
-            W = contact.stage(veh, terrain, veh.tire_compression(y, z_r), stage)
+    def f(y, t, stage):
+        W = contact.stage(veh, terrain, veh.tire_compression(y, z_r), stage)
         return veh.vector_field(y, force_at(t), W)
 
     def ahead(y, a, k):
         return tuple(yi + a * ki for yi, ki in zip(y, k, strict=True))
 
-    def sub(i, y, stage, W0):
-        t0 = h * i
-        k1 = f(y, t0, stage, W0)
-        # Stages 2-4 in a loop of one contact solve (a smaller program to compile), summed in
-        # RK4's order: k1 + 2 k2 + 2 k3 + k4.
-        c_stage = jnp.asarray([0.5, 0.5, 1.0], h.dtype)
-        w_stage = jnp.asarray([2.0, 2.0, 1.0], h.dtype)
+    # The four RK4 stages in a loop of one contact solve (a smaller program to trace and
+    # compile: one solve site for them all), summed in RK4's order k1 + 2 k2 + 2 k3 + k4.
+    c_stage = jnp.asarray([0.0, 0.5, 0.5, 1.0], h.dtype)
+    w_stage = jnp.asarray([1.0, 2.0, 2.0, 1.0], h.dtype)
 
-        def later(j, c):
+    def body(i, c):
+        y, stage = c
+        stage = contact.substep_start(veh, terrain, stage)
+        t0 = h * i
+
+        def rk_stage(j, c):
             k, acc = c
             k = f(ahead(y, c_stage[j] * h, k), t0 + c_stage[j] * h, stage)
             return k, tuple(a + w_stage[j] * ki for a, ki in zip(acc, k, strict=True))
-        _, acc = jax.lax.fori_loop(0, 3, later, (k1, k1))
+        zero = tuple(jnp.zeros_like(yi) for yi in y)
+        _, acc = jax.lax.fori_loop(0, 4, rk_stage, (zero, zero))  # stage 1: y + 0 k = y
         y = tuple(yi + (h / 6.0) * a for yi, a in zip(y, acc, strict=True))
         return y, contact.substep_end(veh, terrain, veh.tire_compression(y, z_r), stage)
-
-    # One loop body for every sub-step (a smaller program to compile): the first sub-step's
-    # start solve repeats `start`'s from its root (one Newton step: settled at once).
-    def body(i, c):
-        y, stage = c
-        W0, stage = contact.substep_start(veh, terrain, veh.tire_compression(y, z_r), stage)
-        return sub(i, y, stage, W0)
     return jax.lax.fori_loop(0, n, body, (y, stage))
 
 

@@ -230,16 +230,20 @@ class RutSoil(eqx.Module):
         x = jnp.asarray(self.offsets(), dtype=jnp.result_type(heights, float))
         return jnp.min(x * x / diameter - heights)
 
-    def window_constants(self, zeta, width) -> tuple[Array, Array, Array]:
-        """`(p_max, k_u, offset)` of every window cell (Pa, Pa/m, Pa) from its past maximum
-        `zeta` (m): what `window_force` needs of the columns, held constant while the window
-        does not change (a simulator's sub-step). `offset = p_max - k_u zeta`, so the
-        unloading line is `offset + k_u d`."""
+    def window_constants(self, zeta, width, diameter=None) -> tuple:
+        """`(p_max, k_u, offset, k_w, C)` from the window's past maxima `zeta` (m): every
+        cell's p_max, k_u and `offset = p_max - k_u zeta` (Pa, Pa/m, Pa; the unloading line
+        is `offset + k_u d`), the column modulus k_w and eq. 18's wheel coefficient C (for
+        a wheel of `diameter`, m; None when not at hand: computed where needed). What
+        `window_force` needs of the columns and the soil, held constant while the window
+        does not change (a simulator's sub-step): the soil's scalars (a beta function among
+        them) are then computed once per sub-step, not in every Newton iteration."""
         zeta = jnp.asarray(zeta)
         k_w = self.column_modulus(width)
         p_max = k_w * _pow(zeta, self.soil.n)
         k_u, _ = self._k_u(zeta, k_w)
-        return p_max, k_u, p_max - k_u * zeta
+        C = None if diameter is None else wheel_coefficient(self.soil, width, diameter)[0]
+        return p_max, k_u, p_max - k_u * zeta, k_w, C
 
     def window_force(self, z, zeta, tire: Tire, constants=None, heights=None
                      ) -> tuple[Array, Array]:
@@ -256,7 +260,7 @@ class RutSoil(eqx.Module):
           (from the line through its centre where it is loaded past its maximum), at most
           the cell length times the virgin pressure at its centre.
 
-        `constants`: `window_constants(zeta, tire.width)` when already at hand (the same
+        `constants`: `window_constants(zeta, tire.width, tire.diameter)` when at hand (the same
         values; default: computed here). `heights`: each cell's road height above the bottom
         dead centre's (m, `n_cells`; the enveloping contact: cell m's penetration is
         z + h_m - x_m^2 / D wherever it enters; the front arc's normaliser g / S_0 stays the
@@ -266,15 +270,17 @@ class RutSoil(eqx.Module):
         z = jnp.asarray(z)
         zeta = jnp.asarray(zeta)
         n, b, D, dx = self.soil.n, tire.width, tire.diameter, self.cell_size
-        k_w = self.column_modulus(b)
         x = jnp.asarray(self.offsets(), dtype=jnp.result_type(z, zeta))
         d = z - x * x / D if heights is None else (z + heights) - x * x / D
         if constants is None:
-            constants = self.window_constants(zeta, b)
+            constants = self.window_constants(zeta, b, D)
         # The line as p_max - k_u (zeta - d): zeta - d is exact where the two are close
         # (Sterbenz), so its rounding is eps p_max; offset + k_u d would cancel two terms of
         # size k_u zeta ~ 100 p_max (an error of ~100 eps p_max, 1e-5 p_max in float32).
-        p_max, k_u, _ = constants
+        p_max, k_u, _, k_w, C = constants
+        m = (2.0 * n + 1.0) / 2.0  # eq. 18's exponent (`wheel_coefficient`)
+        if C is None:
+            C = wheel_coefficient(self.soil, b, D)[0]
         virgin = k_w * _pow(d, n)
         # n k_w d^(n-1) = n virgin / d: one power per cell, not two (they are the costly ops)
         pos = d > 0
@@ -292,7 +298,6 @@ class RutSoil(eqx.Module):
         p = jnp.where(reload, jnp.minimum(virgin, line), virgin)
         dp = jnp.where(on_line, jnp.where(line_raw > 0, k_u, 0.0), dvirgin)
         S_f, dS_f = jnp.sum(w * p), jnp.sum(w * dp)
-        C, m = wheel_coefficient(self.soil, b, D)
         if heights is None:
             S_0, dS_0 = jnp.sum(w * virgin), jnp.sum(w * dvirgin)
             g, dg = C * _pow(z, m), m * C * _pow(z, m - 1.0)

@@ -56,12 +56,12 @@ class AbstractContact(eqx.Module):
     def check(self, vehicle: Vehicle, terrain: AbstractTerrain) -> None:
         """Construction-time warnings for this vehicle and terrain."""
 
+    @abc.abstractmethod
     def road_lookahead(self, terrain: AbstractTerrain) -> int:
         """Road samples after each wheel's own that the contact reads (a static int): 0
         (the wheel sees its own sample only), except the rut soil's enveloping contact,
         whose window of cells reaches ahead (`RutTerrain.road_ahead`); the step then passes
         `start` each wheel's samples k .. k + that many (`road=`)."""
-        return 0
 
 
 class AbstractSubsteppedContact(AbstractContact):
@@ -72,12 +72,12 @@ class AbstractSubsteppedContact(AbstractContact):
     `Model.substeps`) and shows the contact the state at every sub-step boundary:
 
     - `start(vehicle, terrain, q, carry)` at the period start, as every contact, gives
-      `(W, z_0, stage, None)`: the first sub-step's first RK4 stage uses this W;
-    - `stage(vehicle, terrain, q, stage)` at the later RK4 stages: W;
+      `(W, z_0, stage, None)` (W and z_0 the period start's, for the observers);
+    - `substep_start(vehicle, terrain, stage)` at the start of every sub-step: the stage
+      for its RK4 stages (e.g. the window's constants, held over the sub-step);
+    - `stage(vehicle, terrain, q, stage)` at every RK4 stage: W;
     - `substep_end(vehicle, terrain, q, stage)` at each sub-step's end state: the new
       `stage` (e.g. the columns' update and the window's advance);
-    - `substep_start(vehicle, terrain, q, stage)` at the start of every sub-step after the
-      first: `(W, stage)`, W for its first RK4 stage;
     - `finish(vehicle, terrain, stage)` after the last sub-step: `(carry, signals)`, the
       carry for the next period and the period's signals for the observers
       (`Observation.soil`).
@@ -88,8 +88,8 @@ class AbstractSubsteppedContact(AbstractContact):
         """RK4 sub-steps per control period (a static int >= 1)."""
 
     @abc.abstractmethod
-    def substep_start(self, vehicle: Vehicle, terrain: AbstractTerrain, q, stage):
-        """`(W N, stage)` at the start of a sub-step after the first."""
+    def substep_start(self, vehicle: Vehicle, terrain: AbstractTerrain, stage):
+        """The stage at the start of a sub-step (before its first RK4 stage)."""
 
     @abc.abstractmethod
     def substep_end(self, vehicle: Vehicle, terrain: AbstractTerrain, q, stage):
@@ -103,6 +103,9 @@ class AbstractSubsteppedContact(AbstractContact):
 class AbstractSoilContact(AbstractContact):
     """Base class of the contacts with a sinking wheel (exact, unit delay): they start
     from the memoryless soil's static sinkage f(W_s) (0 on a rigid road)."""
+
+    def road_lookahead(self, terrain: AbstractTerrain) -> int:
+        return 0  # the wheel reads its own road sample only
 
     def static_sinkage(self, vehicle: Vehicle, terrain: AbstractTerrain) -> Float[Array, ""]:
         return static_sinkage(vehicle, terrain)

@@ -27,6 +27,9 @@ class RigidContact(AbstractContact):
     def check(self, vehicle, terrain):
         pass  # nothing can go wrong on rigid ground
 
+    def road_lookahead(self, terrain):
+        return 0  # the wheel reads its own road sample only
+
     def init(self, vehicle, terrain, z_static, q_static):
         return None
 

@@ -288,7 +288,9 @@ class RutContact(AbstractSubsteppedContact):
         return _per_wheel(vehicle, one, q, zeta, constants, guess, tires, heights)
 
     def _constants(self, vehicle, terrain, zeta):
-        return _per_wheel(vehicle, terrain.rut.window_constants, zeta, _tires(vehicle).width)
+        tires = _tires(vehicle)
+        return _per_wheel(vehicle, terrain.rut.window_constants, zeta, tires.width,
+                          tires.diameter)
 
     def start(self, vehicle, terrain, q, carry: RutCarry, road=None):
         """As every contact's; `road` (enveloping only): each wheel's road samples k ..
@@ -324,10 +326,9 @@ class RutContact(AbstractSubsteppedContact):
     def substeps(self, terrain: RutTerrain) -> int:
         return terrain.n_sub
 
-    def substep_start(self, vehicle, terrain, q, stage: RutStage):
-        constants = self._constants(vehicle, terrain, stage.zeta)
-        W, z = self._solve(vehicle, terrain, q, stage.zeta, constants, stage.z, stage.heights)
-        return W, stage._replace(constants=constants, z=z)
+    def substep_start(self, vehicle, terrain, stage: RutStage):
+        # the window's constants, held over the sub-step's four RK4 stages (each a solve)
+        return stage._replace(constants=self._constants(vehicle, terrain, stage.zeta))
 
     def substep_end(self, vehicle, terrain, q, stage: RutStage):
         rut, tires = terrain.rut, _tires(vehicle)
