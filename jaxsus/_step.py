@@ -173,6 +173,9 @@ def _rk4_substepped(model: Model, y, force_at, z_r, stage):
     c_stage = jnp.asarray([0.0, 0.5, 0.5, 1.0], h.dtype)
     w_stage = jnp.asarray([1.0, 2.0, 2.0, 1.0], h.dtype)
 
+    if contact.integrates(terrain):  # a Python branch: the other contacts' program unchanged
+        return _rk4_with_contact_state(model, y, force_at, z_r, stage, c_stage, w_stage, h, n)
+
     def body(i, c):
         y, stage = c
         stage = contact.substep_start(veh, terrain, stage)
@@ -186,6 +189,35 @@ def _rk4_substepped(model: Model, y, force_at, z_r, stage):
         _, acc = jax.lax.fori_loop(0, 4, rk_stage, (zero, zero))  # stage 1: y + 0 k = y
         y = tuple(yi + (h / 6.0) * a for yi, a in zip(y, acc, strict=True))
         return y, contact.substep_end(veh, terrain, veh.tire_compression(y, z_r), stage)
+    return jax.lax.fori_loop(0, n, body, (y, stage))
+
+
+def _rk4_with_contact_state(model: Model, y, force_at, z_r, stage, c_stage, w_stage, h, n):
+    """`_rk4_substepped` for a contact with its own state x (`contact.integrates`): x's RK4
+    stages at the same stage times as y's, each stage's W and dx/dt from
+    `contact.stage(..., x_stage)`, x's update handed to `contact.substep_end`."""
+    veh, terrain, contact = model.vehicle, model.terrain, model.contact_strategy
+
+    def body(i, c):
+        y, stage = c
+        stage = contact.substep_start(veh, terrain, stage)
+        x = contact.state(stage)
+        t0 = h * i
+
+        def rk_stage(j, c):
+            (k, kx), (acc, accx) = c
+            a = c_stage[j] * h
+            yj = tuple(yi + a * ki for yi, ki in zip(y, k, strict=True))
+            W, kx = contact.stage(veh, terrain, veh.tire_compression(yj, z_r), stage, x + a * kx)
+            k = veh.vector_field(yj, force_at(t0 + a), W)
+            acc = tuple(ai + w_stage[j] * ki for ai, ki in zip(acc, k, strict=True))
+            return (k, kx), (acc, accx + w_stage[j] * kx)
+        zero = tuple(jnp.zeros_like(yi) for yi in y)
+        zx = jnp.zeros_like(x)
+        _, (acc, accx) = jax.lax.fori_loop(0, 4, rk_stage, ((zero, zx), (zero, zx)))
+        y = tuple(yi + (h / 6.0) * a for yi, a in zip(y, acc, strict=True))
+        x = x + (h / 6.0) * accx
+        return y, contact.substep_end(veh, terrain, veh.tire_compression(y, z_r), stage, x)
     return jax.lax.fori_loop(0, n, body, (y, stage))
 
 

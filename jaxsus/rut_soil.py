@@ -43,6 +43,7 @@ from ._validate import JaxsusError, check_nonnegative, check_positive
 
 DEFAULT_UNLOADING_STIFFNESS = 4e8  # k_0, Pa/m
 DEFAULT_UNLOADING_SLOPE = 0.0  # A_u, Pa/m^2
+DEFAULT_DAMPING = 0.0  # R, Pa s/m (the viscous term is off)
 DEFAULT_CELL_SIZE = 5e-3  # m
 DEFAULT_WINDOW_FRONT = 0.30  # m ahead of the bottom dead centre
 DEFAULT_WINDOW_REAR = 0.10  # m behind it
@@ -101,6 +102,9 @@ class RutSoil(eqx.Module):
       shape). Default 5 mm.
     - `window_front`, `window_rear`: how far ahead of and behind the wheel's bottom dead
       centre the contact window reaches, m (> 0; static). Defaults 0.30 and 0.10.
+    - `damping`: the soil's viscous coefficient R, Pa s/m (>= 0): every loaded cell's pressure
+      gains R dz/dt, dz/dt the wheel's sinkage rate, and the sinkage becomes a state of the
+      simulation (`RutTerrain.damped`). Default 0: no viscous term, today's contact.
 
     The window has `n_rear` cells behind the bottom dead centre, one at it and `n_front`
     ahead (`n_cells` in all, offsets `offsets()`); a window state `zeta` is an array of
@@ -121,6 +125,7 @@ class RutSoil(eqx.Module):
     cell_size: float = eqx.field(static=True, converter=float, default=DEFAULT_CELL_SIZE)
     window_front: float = eqx.field(static=True, converter=float, default=DEFAULT_WINDOW_FRONT)
     window_rear: float = eqx.field(static=True, converter=float, default=DEFAULT_WINDOW_REAR)
+    damping: Float[Array, ""] = eqx.field(converter=jnp.asarray, default=DEFAULT_DAMPING)
 
     def __check_init__(self):
         if not isinstance(self.soil, Soil):
@@ -130,6 +135,7 @@ class RutSoil(eqx.Module):
         check_positive("rut_soil.cell_size", self.cell_size, "m")
         check_positive("rut_soil.window_front", self.window_front, "m")
         check_positive("rut_soil.window_rear", self.window_rear, "m")
+        check_nonnegative("rut_soil.damping", self.damping, "Pa s/m")
 
     # -- the window's shape (static) ----------------------------------------------------
     @property
@@ -353,6 +359,38 @@ class RutSoil(eqx.Module):
         dW = dfront + b * (dI0 + jnp.sum(dI_r))
         return W, dW
 
+    def loaded_length(self, z, zeta, tire: Tire, constants=None, heights=None
+                      ) -> Float[Array, ""]:
+        """l(z), m: the length of the window over which the wheel at sinkage `z` (m) presses
+        its cells (`zeta`, `constants`, `heights` as `window_force`). Cell m carries pressure
+        where the wheel's surface lies below the cell's rebound surface, d(x) = z + h_m -
+        x^2 / D > t_m, t_m = max(0, s(zeta_m)) (s the rebound depth of the cell's past
+        maximum: 0 on virgin ground, the rut a past pass left elsewhere); over the cell's
+        span [x_a, x_b] of |x| (the bottom-dead-centre cell: two half-cells [0, dx/2]) the
+        loaded part is clip(sqrt(D (z + h_m - t_m)), x_a, x_b) - x_a.
+        l is the sum over the cells: continuous in z; sqrt(D z) ahead of the wheel plus the
+        rear arc's reach on a first pass. The viscous term's area per unit width."""
+        z = jnp.asarray(z)
+        zeta = jnp.asarray(zeta)
+        b, D, dx = tire.width, tire.diameter, self.cell_size
+        x = jnp.asarray(self.offsets(), dtype=jnp.result_type(z, zeta))
+        zc = z if heights is None else z + heights
+        if constants is None:
+            constants = self.window_constants(zeta, b, D)
+        p_max, k_u = constants[0], constants[1]
+        # the cells' rebound surfaces, held over the sub-step with the constants (0 on virgin
+        # ground): exact on a virgin front arc (loaded out to sqrt(D z)) and behind the wheel
+        t = jnp.maximum(zeta - p_max / k_u, 0.0)
+        reach2 = D * (zc - t)
+        pos = reach2 > 0
+        reach = jnp.where(pos, jnp.sqrt(jnp.where(pos, reach2, 1.0)), 0.0)
+        ax = np.abs(self.offsets())
+        lo, hi = np.maximum(ax - 0.5 * dx, 0.0), ax + 0.5 * dx
+        lo[self.n_rear], hi[self.n_rear] = 0.0, 0.5 * dx  # one half-cell each side of BDC
+        span = np.where(np.arange(self.n_cells) == self.n_rear, 2.0, 1.0)  # BDC: both halves
+        lo, hi = jnp.asarray(lo, x.dtype), jnp.asarray(hi, x.dtype)
+        return jnp.sum(jnp.asarray(span, x.dtype) * (jnp.clip(reach, lo, hi) - lo))
+
     # -- the contact solves ---------------------------------------------------------------
     def contact(self, q, zeta, tire: Tire, z_guess=None, *,
                 iterations: int = NEWTON_ITERATIONS, constants=None,
@@ -560,9 +598,15 @@ class RutTerrain(AbstractTerrain):
       `road_ahead` samples past the wheel's own; on a road of constant height it is the
       point road's exactly. Needs `memory=True` (the memoryless soil has no window).
 
-    `speed`, `dt`, `n_sub`, `memory` and `enveloping` are static (they fix the window's
-    shape and the sub-step count). The ground ahead of the (front) wheel is virgin
-    (zeta = 0); a half car's rear wheel rolls in the front's rut.
+    `damped`: whether the soil's viscous term runs (static, from `rut.damping` > 0 at
+    construction; a traced `rut.damping` counts as damped). Damped, the sinkage is a state
+    of the simulation, integrated with the vehicle's RK4 stages (docs/rut-soil.md); the
+    explicit stages are stable while h = dt / n_sub stays below about 2.8 times the time
+    constant R b l / (k_t + k_soil) (`RutContact.check` warns). Needs `memory=True`.
+
+    `speed`, `dt`, `n_sub`, `memory`, `enveloping` and `damped` are static (they fix the
+    window's shape, the sub-step count and the program). The ground ahead of the (front)
+    wheel is virgin (zeta = 0); a half car's rear wheel rolls in the front's rut.
     """
 
     rut: RutSoil
@@ -571,6 +615,7 @@ class RutTerrain(AbstractTerrain):
     n_sub: int = eqx.field(static=True)
     memory: bool = eqx.field(static=True)
     enveloping: bool = eqx.field(static=True)
+    damped: bool = eqx.field(static=True)
 
     def __init__(self, rut: RutSoil | None = None, *, speed=DEFAULT_RUT_SPEED, dt=1e-3,
                  n_sub=None, memory: bool = True, enveloping: bool = False):
@@ -595,6 +640,17 @@ class RutTerrain(AbstractTerrain):
         if enveloping and not memory:
             raise JaxsusError("rut_terrain.enveloping=True needs memory=True (the memoryless "
                               "soil has no window of cells)")
+        # A Python-level flag: R = 0 runs exactly the undamped program (no state z). A traced
+        # R (a gradient in it) is taken as R > 0.
+        try:
+            damped = bool(np.any(np.asarray(rut.damping) > 0.0))
+        except (TypeError, jax.errors.ConcretizationTypeError,
+                jax.errors.TracerArrayConversionError):
+            damped = True
+        if damped and not memory:
+            raise JaxsusError("rut_soil.damping > 0 needs rut_terrain.memory=True (the "
+                              "memoryless soil has no window of cells)")
+        self.damped = damped
         self.n_sub = int(n_sub)
         self.speed, self.dt, self.memory = speed, dt, bool(memory)
         self.enveloping = bool(enveloping)

@@ -81,7 +81,22 @@ class AbstractSubsteppedContact(AbstractContact):
     - `finish(vehicle, terrain, stage)` after the last sub-step: `(carry, signals)`, the
       carry for the next period and the period's signals for the observers
       (`Observation.soil`).
+
+    A contact with a state of its own x integrated with the vehicle's (the rut soil's
+    sinkage under a viscous soil) says so by `integrates(terrain)` (static; default False):
+    the step then takes x at each sub-step's start from `state(stage)`, calls
+    `stage(vehicle, terrain, q, stage, x)` with x's RK4 stage value, which gives `(W,
+    dx/dt)`, forms x's RK4 update alongside the vehicle's and hands it to
+    `substep_end(vehicle, terrain, q, stage, x)`.
     """
+
+    def integrates(self, terrain: AbstractTerrain) -> bool:
+        """Whether the contact has its own state, integrated with the vehicle's (static)."""
+        return False
+
+    def state(self, stage):
+        """The contact's own state at a sub-step's start (only where `integrates`)."""
+        raise NotImplementedError
 
     @abc.abstractmethod
     def substeps(self, terrain: AbstractTerrain) -> int:

@@ -308,8 +308,12 @@ class RutContact(AbstractSubsteppedContact):
             env = dict(road=window[..., 1:terrain.road_behind + 1], heights_all=heights_all,
                        heights=heights_all[..., 0, :], sub=jnp.zeros((), jnp.int32))
         constants = self._constants(vehicle, terrain, carry.zeta)
-        W, z = self._solve(vehicle, terrain, q, carry.zeta, constants, carry.z,
-                           env.get("heights"))
+        if terrain.damped:  # the sinkage is a state: the last sub-step's end, carried over
+            z = carry.z_end
+            W = self._tire_force(vehicle, q, z)
+        else:
+            W, z = self._solve(vehicle, terrain, q, carry.zeta, constants, carry.z,
+                               env.get("heights"))
         zero = jnp.zeros_like(W)
         signals = SoilSignals(energy=zero, rebound=zero, released=zero, vertical_work=zero)
         stage = RutStage(zeta=carry.zeta, constants=constants, z=z, W_end=carry.W_end,
@@ -318,9 +322,38 @@ class RutContact(AbstractSubsteppedContact):
                          outlet=carry.outlet, **env)
         return W, z, stage, None
 
-    def stage(self, vehicle, terrain, q, stage: RutStage):
-        return self._solve(vehicle, terrain, q, stage.zeta, stage.constants, stage.z,
-                           stage.heights)[0]
+    def stage(self, vehicle, terrain, q, stage: RutStage, x=None):
+        """W at tire compression `q`; damped (`x` the stage's sinkage, m): `(W, dz/dt)`."""
+        if x is None:
+            return self._solve(vehicle, terrain, q, stage.zeta, stage.constants, stage.z,
+                               stage.heights)[0]
+        return self._damped_rate(vehicle, terrain, q, x, stage)
+
+    # -- the viscous soil (`RutTerrain.damped`) -------------------------------------------
+    def integrates(self, terrain: RutTerrain) -> bool:
+        return terrain.damped
+
+    def state(self, stage: RutStage):
+        return stage.z_end
+
+    def _tire_force(self, vehicle, q, z):
+        """k_t max(q - z, 0), N: the tire in series with the soil; it pushes, never pulls."""
+        return _tires(vehicle).k_t * jnp.maximum(q - z, 0.0)
+
+    def _damped_rate(self, vehicle, terrain, q, z, stage: RutStage):
+        """`(W, dz/dt)` with the viscous soil: the soil's force W_soil(z) + R b l(z) dz/dt
+        balances the tire's W = k_t max(q - z, 0), so dz/dt = (W - W_soil(z)) / (R b l(z)),
+        l floored at one cell (a wheel barely touching: the rate stays finite)."""
+        rut = terrain.rut
+
+        def one(q, z, zeta, constants, tire, heights):
+            W = tire.k_t * jnp.maximum(q - z, 0.0)
+            W_soil = rut.window_force(z, zeta, tire, constants, heights=heights)[0]
+            length = jnp.maximum(rut.loaded_length(z, zeta, tire, constants, heights),
+                                 rut.cell_size)
+            return W, (W - W_soil) / (rut.damping * tire.width * length)
+        return _per_wheel(vehicle, one, q, z, stage.zeta, stage.constants, _tires(vehicle),
+                          stage.heights)
 
     # -- the sub-steps --------------------------------------------------------------------
     def substeps(self, terrain: RutTerrain) -> int:
@@ -330,10 +363,14 @@ class RutContact(AbstractSubsteppedContact):
         # the window's constants, held over the sub-step's four RK4 stages (each a solve)
         return stage._replace(constants=self._constants(vehicle, terrain, stage.zeta))
 
-    def substep_end(self, vehicle, terrain, q, stage: RutStage):
+    def substep_end(self, vehicle, terrain, q, stage: RutStage, x=None):
         rut, tires = terrain.rut, _tires(vehicle)
-        W, z = self._solve(vehicle, terrain, q, stage.zeta, stage.constants, stage.z,
-                           stage.heights)
+        if x is None:
+            W, z = self._solve(vehicle, terrain, q, stage.zeta, stage.constants, stage.z,
+                               stage.heights)
+        else:  # damped: the sinkage is the RK4 step's, the tire force at it
+            z = x
+            W = self._tire_force(vehicle, q, z)
         # from the last end solve to this one (the window's advance in between included)
         work = 0.5 * (stage.W_end + W - 2.0 * vehicle.static_load) * (z - stage.z_end)
 
