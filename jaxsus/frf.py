@@ -271,6 +271,9 @@ def check_rut_frf(model: Model) -> None:
     if terrain.enveloping:
         raise JaxsusError("the frequency response with soil memory is the point road's "
                           "(RutTerrain(enveloping=False))")
+    if terrain.damped:
+        raise JaxsusError("the frequency response with soil memory has no viscous soil term: "
+                          "rut_soil.damping must be 0")
     rut = terrain.rut
     if terrain.memory and is_concrete(rut.A_u) and float(rut.A_u) != 0.0:
         raise JaxsusError("the frequency response with soil memory needs A_u = 0 (a constant "

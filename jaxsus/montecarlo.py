@@ -110,10 +110,14 @@ def _end_stops(vehicle) -> dict | None:
 
 def rut_config(rut: RutSoil, terrains) -> dict:
     """The rut soil's settings for a JSON record (SI units): its soil, k_0 (Pa/m), A_u
-    (Pa/m^2), the largest cell asked for (m) and, per `RutTerrain` in `terrains` (one per
-    speed), the speed (m/s), sub-steps per period and the cell used (m)."""
+    (Pa/m^2), the viscous R (Pa s/m, only where > 0), the largest cell asked for (m) and,
+    per `RutTerrain` in `terrains` (one per speed), the speed (m/s), sub-steps per period
+    and the cell used (m)."""
     return {"soil": rut.soil.name, "unloading_stiffness_pa_per_m": float(rut.k_0),
             "unloading_slope_pa_per_m2": float(rut.A_u), "cell_size_max_m": rut.cell_size,
+            # the default (0, off): absent, as the records made before the option
+            **({"soil_damping_pa_s_per_m": float(rut.damping)} if float(rut.damping) > 0
+               else {}),
             "grids": [{"speed_m_s": t.speed, "n_sub": t.n_sub, "cell_size_m": t.cell_size,
                        **({"enveloping": True} if t.enveloping else {})}  # the default: absent
                       for t in terrains]}

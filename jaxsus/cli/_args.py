@@ -108,13 +108,15 @@ def add_model_options(p, *, controller_default: str = "passive", rut: bool = Fal
                         "--controller mlp`: its structure, input scales and weights)")
 
 
-RUT_FLAGS = ("unloading_stiffness", "unloading_slope", "cell_size", "n_sub", "enveloping")
+RUT_FLAGS = ("unloading_stiffness", "unloading_slope", "cell_size", "n_sub", "enveloping",
+             "soil_damping")
 
 
 def add_rut_options(p) -> None:
-    """--unloading-stiffness --unloading-slope --cell-size --n-sub --enveloping: the rut soil of
-    `--terrain rut` (with --soil and --speed); what `rut_terrain_from_args` reads."""
-    from ..rut_soil import (DEFAULT_CELL_SIZE, DEFAULT_UNLOADING_SLOPE,
+    """--unloading-stiffness --unloading-slope --cell-size --n-sub --enveloping --soil-damping:
+    the rut soil of `--terrain rut` (with --soil and --speed); what `rut_terrain_from_args`
+    reads."""
+    from ..rut_soil import (DEFAULT_CELL_SIZE, DEFAULT_DAMPING, DEFAULT_UNLOADING_SLOPE,
                             DEFAULT_UNLOADING_STIFFNESS)
 
     g = p.add_argument_group("rut soil (--terrain rut; docs/rut-soil.md)")
@@ -132,6 +134,10 @@ def add_rut_options(p) -> None:
     g.add_argument("--enveloping", action="store_true", default=None,
                    help="each ground cell under the wheel at its own road height (the road "
                         "sample held while the wheel crosses it), not the flat point road")
+    g.add_argument("--soil-damping", type=nonnegative_float("--soil-damping"), metavar="R",
+                   help="the soil's viscous coefficient R, Pa s/m: every loaded cell's "
+                        "pressure gains R times the sinkage rate (default "
+                        f"{DEFAULT_DAMPING:g}: off)")
 
 
 def refuse_rut_options(args, rut_on: bool, what: str = "--terrain rut") -> None:
@@ -150,13 +156,14 @@ def _get(args, name, default):
 def rut_soil_from_args(args):
     """The `RutSoil` of --soil and the rut options (library defaults where absent)."""
     import jaxsus as js
-    from ..rut_soil import (DEFAULT_CELL_SIZE, DEFAULT_UNLOADING_SLOPE,
+    from ..rut_soil import (DEFAULT_CELL_SIZE, DEFAULT_DAMPING, DEFAULT_UNLOADING_SLOPE,
                             DEFAULT_UNLOADING_STIFFNESS)
 
     return js.RutSoil(soil=js.load_soil(args.soil),
                       k_0=_get(args, "unloading_stiffness", DEFAULT_UNLOADING_STIFFNESS),
                       A_u=_get(args, "unloading_slope", DEFAULT_UNLOADING_SLOPE),
-                      cell_size=_get(args, "cell_size", DEFAULT_CELL_SIZE))
+                      cell_size=_get(args, "cell_size", DEFAULT_CELL_SIZE),
+                      damping=_get(args, "soil_damping", DEFAULT_DAMPING))
 
 
 def rut_terrain_from_args(args, speed=None):
