@@ -36,6 +36,7 @@ from __future__ import annotations
 from functools import partial
 from typing import ClassVar, NamedTuple
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -179,6 +180,11 @@ def _at_root_jvp(excess, primals, tangents):
     return z, -d / slope
 
 
+@eqx.filter_jit
+def _time_constant(contact, vehicle, terrain):
+    return contact._time_constant(vehicle, terrain)
+
+
 def _rtol(x) -> float:
     return SOLVE_RTOL_EPS * float(jnp.finfo(jnp.result_type(x)).eps)
 
@@ -223,6 +229,8 @@ class RutContact(AbstractSubsteppedContact):
                     f"{vehicle.delay_steps * terrain.n_sub} cells, each window "
                     f"{terrain.rut.n_cells}; shorten RutSoil(window_front=..., "
                     "window_rear=...)")
+        if terrain.damped:
+            self._check_damped(vehicle, terrain)
         # eq. 18's sinkage bounds the first pass's from above (the rear arc carries a share)
         t = vehicle.tire
         vals = concrete_floats(jnp.max(sinkage(terrain.rut.soil, vehicle.static_load, t.width,
@@ -235,6 +243,39 @@ class RutContact(AbstractSubsteppedContact):
             warn(f"the static contact reaches {reach:.3f} m ahead of the bottom dead centre, "
                  f"past the rut window's front ({terrain.rut.window_front:g} m): make "
                  "RutSoil(window_front=...) longer")
+
+    def time_constant(self, vehicle, terrain: RutTerrain):
+        """tau = R b l / (k_t + k_soil), s (one per wheel on the half car): the time constant
+        of the viscous soil (`RutSoil.damping` = R) at the static state, the sinkage relaxing
+        towards the undamped contact's with the window held; l the loaded length
+        (`RutSoil.loaded_length`) and k_soil = dW_soil/dz (`RutSoil.window_force`) at the
+        static sinkage over its steady window. 0 where R = 0."""
+        return _time_constant(self, vehicle, terrain)
+
+    def _time_constant(self, vehicle, terrain):
+        z = self.static_sinkage(vehicle, terrain)
+        carry = self.init(vehicle, terrain, z, vehicle.static_tire_deflection + z)
+        rut = terrain.rut
+
+        def one(z, zeta, tire):
+            k_soil = rut.window_force(z, zeta, tire)[1]
+            return rut.damping * tire.width * rut.loaded_length(z, zeta, tire) / (
+                tire.k_t + k_soil)
+        return _per_wheel(vehicle, one, z, carry.zeta, _tires(vehicle))
+
+    def _check_damped(self, vehicle, terrain):
+        # The sinkage's explicit RK4 stages: stable for h / tau below 2.8, accurate to ~1 % of
+        # a relaxation below ~0.8; warned past 2 (R under ~5e3 Pa s/m on the default grid).
+        try:
+            tau = float(np.min(np.asarray(self.time_constant(vehicle, terrain))))
+        except (TypeError, jax.errors.ConcretizationTypeError,
+                jax.errors.TracerArrayConversionError):
+            return  # inside a trace: not checked
+        h = terrain.dt / terrain.n_sub
+        if h > 2.0 * tau:
+            warn(f"the viscous soil's time constant ({tau:.3g} s, RutContact.time_constant) is "
+                 f"under half the sub-step ({h:.3g} s): its explicit RK4 stages are inaccurate "
+                 "or unstable; raise rut_soil.damping or RutTerrain(n_sub=...)")
 
     def init(self, vehicle, terrain, z_static, q_static, convoy=None):
         """The carry at k = 0, steady rolling. `convoy`: None, or `(ground, n_inlet)` for a
