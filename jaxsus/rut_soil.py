@@ -116,7 +116,8 @@ class RutSoil(eqx.Module):
     `plastic_work(zeta_in, zeta_out, width)`, `penetration(z, diameter)`,
     `update_window(zeta, z, tire)`, `window_force(z, zeta, tire)` -> (W_soil, dW_soil/dz),
     `contact(q, zeta, tire, z_guess)` -> (W, z) with the tire in series,
-    `sinkage_under_load(load, zeta, tire, z_guess)` -> z. docs/rut-soil.md states each.
+    `sinkage_under_load(load, zeta, tire, z_guess)` -> z, `loaded_length(z, zeta, tire)` -> l
+    (the viscous term's contact length). docs/rut-soil.md states each.
     """
 
     soil: Soil = eqx.field(default_factory=get_soil)
