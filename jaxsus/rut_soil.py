@@ -603,7 +603,8 @@ class RutTerrain(AbstractTerrain):
     construction; a traced `rut.damping` counts as damped). Damped, the sinkage is a state
     of the simulation, integrated with the vehicle's RK4 stages (docs/rut-soil.md); the
     explicit stages are stable while h = dt / n_sub stays below about 2.8 times the time
-    constant R b l / (k_t + k_soil) (`RutContact.check` warns). Needs `memory=True`.
+    constant R b l / (k_t + k_soil) (`RutContact.check` warns). Needs `memory=True` and
+    `enveloping=False`.
 
     `speed`, `dt`, `n_sub`, `memory`, `enveloping` and `damped` are static (they fix the
     window's shape, the sub-step count and the program). The ground ahead of the (front)
@@ -651,6 +652,12 @@ class RutTerrain(AbstractTerrain):
         if damped and not memory:
             raise JaxsusError("rut_soil.damping > 0 needs rut_terrain.memory=True (the "
                               "memoryless soil has no window of cells)")
+        if damped and enveloping:
+            # A rough enveloping window can carry the wheel on one raised cell: a contact a
+            # cell long on a stiff unloading line, whose time constant falls below the
+            # sub-step (the explicit stages diverge there).
+            raise JaxsusError("rut_soil.damping > 0 needs rut_terrain.enveloping=False (the "
+                              "viscous soil runs on the point road)")
         self.damped = damped
         self.n_sub = int(n_sub)
         self.speed, self.dt, self.memory = speed, dt, bool(memory)

@@ -77,9 +77,11 @@ def test_bad_damping_is_refused(kwargs, match):
         jaxsus.RutSoil(**kwargs)
 
 
-def test_damping_needs_the_memory():
-    with pytest.raises(jaxsus.JaxsusError, match="rut_soil.damping > 0 needs"):
+def test_damping_needs_the_memory_and_the_point_road():
+    with pytest.raises(jaxsus.JaxsusError, match="rut_soil.damping > 0 needs rut_terrain.mem"):
         jaxsus.RutTerrain(jaxsus.RutSoil(damping=R_DEMO), memory=False)
+    with pytest.raises(jaxsus.JaxsusError, match="rut_soil.damping > 0 needs rut_terrain.env"):
+        jaxsus.RutTerrain(jaxsus.RutSoil(damping=R_DEMO), enveloping=True)
 
 
 # -- 2. the relaxation's time constant ----------------------------------------------------------
@@ -215,6 +217,8 @@ def test_montecarlo_soil_damping_is_simulate_on_the_damped_terrain(capsys, tmp_p
      "--soil-damping only applies to --terrain rut"),
     ("compare --soil-damping 3e4", "--soil-damping only applies to --terrain rut"),
     ("montecarlo --terrain rut --soil-damping=-1", "--soil-damping must be >= 0"),
+    ("montecarlo --terrain rut --soil-damping 3e4 --enveloping",
+     "rut_soil.damping > 0 needs rut_terrain.enveloping=False"),
 ])
 def test_soil_damping_is_refused_with_the_option_named(capsys, tmp_path, monkeypatch, argv,
                                                        match):
