@@ -26,6 +26,11 @@ served by the step), joins them to the `road_behind` samples kept in the carry a
 every sub-step's cell heights (`RutTerrain.cell_heights`), which the solves and the column
 update of that sub-step use.
 
+With the viscous soil (`RutTerrain.damped`, `RutSoil.damping` > 0) the sinkage is a state:
+the step integrates it with the vehicle's RK4 stages (`integrates`), each stage giving the
+tire force k_t max(q - z, 0) and dz/dt = (W - W_soil(z)) / (R b l(z)) at the stage's own
+sinkage; no solve runs, and the end of each sub-step takes the integrated sinkage.
+
 Each sub-step also adds the vertical work (W_avg - W_s) dz from the last sub-step's end
 solve to its own (dz the change of sinkage, W_avg the mean tire force of the two). The
 sums go to the observers as the period's `SoilSignals`.
