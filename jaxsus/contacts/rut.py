@@ -26,6 +26,11 @@ served by the step), joins them to the `road_behind` samples kept in the carry a
 every sub-step's cell heights (`RutTerrain.cell_heights`), which the solves and the column
 update of that sub-step use.
 
+With the viscous soil (`RutTerrain.damped`, `RutSoil.damping` > 0) the sinkage is a state:
+the step integrates it with the vehicle's RK4 stages (`integrates`), each stage giving the
+tire force k_t max(q - z, 0) and dz/dt = (W - W_soil(z)) / (R b l(z)) at the stage's own
+sinkage; no solve runs, and the end of each sub-step takes the integrated sinkage.
+
 Each sub-step also adds the vertical work (W_avg - W_s) dz from the last sub-step's end
 solve to its own (dz the change of sinkage, W_avg the mean tire force of the two). The
 sums go to the observers as the period's `SoilSignals`.
@@ -36,6 +41,7 @@ from __future__ import annotations
 from functools import partial
 from typing import ClassVar, NamedTuple
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -179,6 +185,11 @@ def _at_root_jvp(excess, primals, tangents):
     return z, -d / slope
 
 
+@eqx.filter_jit
+def _time_constant(contact, vehicle, terrain):
+    return contact._time_constant(vehicle, terrain)
+
+
 def _rtol(x) -> float:
     return SOLVE_RTOL_EPS * float(jnp.finfo(jnp.result_type(x)).eps)
 
@@ -223,6 +234,8 @@ class RutContact(AbstractSubsteppedContact):
                     f"{vehicle.delay_steps * terrain.n_sub} cells, each window "
                     f"{terrain.rut.n_cells}; shorten RutSoil(window_front=..., "
                     "window_rear=...)")
+        if terrain.damped:
+            self._check_damped(vehicle, terrain)
         # eq. 18's sinkage bounds the first pass's from above (the rear arc carries a share)
         t = vehicle.tire
         vals = concrete_floats(jnp.max(sinkage(terrain.rut.soil, vehicle.static_load, t.width,
@@ -235,6 +248,39 @@ class RutContact(AbstractSubsteppedContact):
             warn(f"the static contact reaches {reach:.3f} m ahead of the bottom dead centre, "
                  f"past the rut window's front ({terrain.rut.window_front:g} m): make "
                  "RutSoil(window_front=...) longer")
+
+    def time_constant(self, vehicle, terrain: RutTerrain):
+        """tau = R b l / (k_t + k_soil), s (one per wheel on the half car): the time constant
+        of the viscous soil (`RutSoil.damping` = R) at the static state, the sinkage relaxing
+        towards the undamped contact's with the window held; l the loaded length
+        (`RutSoil.loaded_length`) and k_soil = dW_soil/dz (`RutSoil.window_force`) at the
+        static sinkage over its steady window. 0 where R = 0."""
+        return _time_constant(self, vehicle, terrain)
+
+    def _time_constant(self, vehicle, terrain):
+        z = self.static_sinkage(vehicle, terrain)
+        carry = self.init(vehicle, terrain, z, vehicle.static_tire_deflection + z)
+        rut = terrain.rut
+
+        def one(z, zeta, tire):
+            k_soil = rut.window_force(z, zeta, tire)[1]
+            return rut.damping * tire.width * rut.loaded_length(z, zeta, tire) / (
+                tire.k_t + k_soil)
+        return _per_wheel(vehicle, one, z, carry.zeta, _tires(vehicle))
+
+    def _check_damped(self, vehicle, terrain):
+        # The sinkage's explicit RK4 stages: stable for h / tau below 2.8, accurate to ~1 % of
+        # a relaxation below ~0.8; warned past 2 (R under ~5e3 Pa s/m on the default grid).
+        try:
+            tau = float(np.min(np.asarray(self.time_constant(vehicle, terrain))))
+        except (TypeError, jax.errors.ConcretizationTypeError,
+                jax.errors.TracerArrayConversionError):
+            return  # inside a trace: not checked
+        h = terrain.dt / terrain.n_sub
+        if h > 2.0 * tau:
+            warn(f"the viscous soil's time constant ({tau:.3g} s, RutContact.time_constant) is "
+                 f"under half the sub-step ({h:.3g} s): its explicit RK4 stages are inaccurate "
+                 "or unstable; raise rut_soil.damping or RutTerrain(n_sub=...)")
 
     def init(self, vehicle, terrain, z_static, q_static, convoy=None):
         """The carry at k = 0, steady rolling. `convoy`: None, or `(ground, n_inlet)` for a
@@ -308,8 +354,12 @@ class RutContact(AbstractSubsteppedContact):
             env = dict(road=window[..., 1:terrain.road_behind + 1], heights_all=heights_all,
                        heights=heights_all[..., 0, :], sub=jnp.zeros((), jnp.int32))
         constants = self._constants(vehicle, terrain, carry.zeta)
-        W, z = self._solve(vehicle, terrain, q, carry.zeta, constants, carry.z,
-                           env.get("heights"))
+        if terrain.damped:  # the sinkage is a state: the last sub-step's end, carried over
+            z = carry.z_end
+            W = self._tire_force(vehicle, q, z)
+        else:
+            W, z = self._solve(vehicle, terrain, q, carry.zeta, constants, carry.z,
+                               env.get("heights"))
         zero = jnp.zeros_like(W)
         signals = SoilSignals(energy=zero, rebound=zero, released=zero, vertical_work=zero)
         stage = RutStage(zeta=carry.zeta, constants=constants, z=z, W_end=carry.W_end,
@@ -318,9 +368,38 @@ class RutContact(AbstractSubsteppedContact):
                          outlet=carry.outlet, **env)
         return W, z, stage, None
 
-    def stage(self, vehicle, terrain, q, stage: RutStage):
-        return self._solve(vehicle, terrain, q, stage.zeta, stage.constants, stage.z,
-                           stage.heights)[0]
+    def stage(self, vehicle, terrain, q, stage: RutStage, x=None):
+        """W at tire compression `q`; damped (`x` the stage's sinkage, m): `(W, dz/dt)`."""
+        if x is None:
+            return self._solve(vehicle, terrain, q, stage.zeta, stage.constants, stage.z,
+                               stage.heights)[0]
+        return self._damped_rate(vehicle, terrain, q, x, stage)
+
+    # -- the viscous soil (`RutTerrain.damped`) -------------------------------------------
+    def integrates(self, terrain: RutTerrain) -> bool:
+        return terrain.damped
+
+    def state(self, stage: RutStage):
+        return stage.z_end
+
+    def _tire_force(self, vehicle, q, z):
+        """k_t max(q - z, 0), N: the tire in series with the soil; it pushes, never pulls."""
+        return _tires(vehicle).k_t * jnp.maximum(q - z, 0.0)
+
+    def _damped_rate(self, vehicle, terrain, q, z, stage: RutStage):
+        """`(W, dz/dt)` with the viscous soil: the soil's force W_soil(z) + R b l(z) dz/dt
+        balances the tire's W = k_t max(q - z, 0), so dz/dt = (W - W_soil(z)) / (R b l(z)),
+        l floored at one cell (a wheel barely touching: the rate stays finite)."""
+        rut = terrain.rut
+
+        def one(q, z, zeta, constants, tire, heights):
+            W = tire.k_t * jnp.maximum(q - z, 0.0)
+            W_soil = rut.window_force(z, zeta, tire, constants, heights=heights)[0]
+            length = jnp.maximum(rut.loaded_length(z, zeta, tire, constants, heights),
+                                 rut.cell_size)
+            return W, (W - W_soil) / (rut.damping * tire.width * length)
+        return _per_wheel(vehicle, one, q, z, stage.zeta, stage.constants, _tires(vehicle),
+                          stage.heights)
 
     # -- the sub-steps --------------------------------------------------------------------
     def substeps(self, terrain: RutTerrain) -> int:
@@ -330,10 +409,14 @@ class RutContact(AbstractSubsteppedContact):
         # the window's constants, held over the sub-step's four RK4 stages (each a solve)
         return stage._replace(constants=self._constants(vehicle, terrain, stage.zeta))
 
-    def substep_end(self, vehicle, terrain, q, stage: RutStage):
+    def substep_end(self, vehicle, terrain, q, stage: RutStage, x=None):
         rut, tires = terrain.rut, _tires(vehicle)
-        W, z = self._solve(vehicle, terrain, q, stage.zeta, stage.constants, stage.z,
-                           stage.heights)
+        if x is None:
+            W, z = self._solve(vehicle, terrain, q, stage.zeta, stage.constants, stage.z,
+                               stage.heights)
+        else:  # damped: the sinkage is the RK4 step's, the tire force at it
+            z = x
+            W = self._tire_force(vehicle, q, z)
         # from the last end solve to this one (the window's advance in between included)
         work = 0.5 * (stage.W_end + W - 2.0 * vehicle.static_load) * (z - stage.z_end)
 
