@@ -161,10 +161,6 @@ def _rk4_substepped(model: Model, y, force_at, z_r, stage):
     n = contact.substeps(terrain)
     h = model.dt / n
 
-    def f(y, t, stage):
-        W = contact.stage(veh, terrain, veh.tire_compression(y, z_r), stage)
-        return veh.vector_field(y, force_at(t), W)
-
     def ahead(y, a, k):
         return tuple(yi + a * ki for yi, ki in zip(y, k, strict=True))
 
@@ -181,14 +177,20 @@ def _rk4_substepped(model: Model, y, force_at, z_r, stage):
         stage = contact.substep_start(veh, terrain, stage)
         t0 = h * i
 
+        # each stage's solve starts from the one before (the end solve from the last)
         def rk_stage(j, c):
-            k, acc = c
-            k = f(ahead(y, c_stage[j] * h, k), t0 + c_stage[j] * h, stage)
-            return k, tuple(a + w_stage[j] * ki for a, ki in zip(acc, k, strict=True))
+            k, acc, guess = c
+            yj = ahead(y, c_stage[j] * h, k)
+            W, guess = contact.stage_solve(veh, terrain, veh.tire_compression(yj, z_r), stage,
+                                           guess)
+            k = veh.vector_field(yj, force_at(t0 + c_stage[j] * h), W)
+            return k, tuple(a + w_stage[j] * ki for a, ki in zip(acc, k, strict=True)), guess
         zero = tuple(jnp.zeros_like(yi) for yi in y)
-        _, acc = jax.lax.fori_loop(0, 4, rk_stage, (zero, zero))  # stage 1: y + 0 k = y
+        _, acc, guess = jax.lax.fori_loop(0, 4, rk_stage,  # stage 1: y + 0 k = y
+                                          (zero, zero, contact.warm_start(stage)))
         y = tuple(yi + (h / 6.0) * a for yi, a in zip(y, acc, strict=True))
-        return y, contact.substep_end(veh, terrain, veh.tire_compression(y, z_r), stage)
+        return y, contact.substep_end(veh, terrain, veh.tire_compression(y, z_r), stage,
+                                      guess=guess)
     return jax.lax.fori_loop(0, n, body, (y, stage))
 
 

@@ -90,13 +90,23 @@ class AbstractSubsteppedContact(AbstractContact):
     `substep_end(vehicle, terrain, q, stage, x)`.
     """
 
+    @abc.abstractmethod
+    def warm_start(self, stage):
+        """The first guess of a sub-step's RK4 stage solves (the stage's last solution)."""
+
+    @abc.abstractmethod
+    def stage_solve(self, vehicle: Vehicle, terrain: AbstractTerrain, q, stage, guess):
+        """`(W, guess)`: `stage`'s W at tire compression `q` (m) from `guess`, and the guess
+        for the next solve (the step threads it through a sub-step's RK4 stages and into
+        `substep_end(..., guess=...)`: each solve starts from the one before)."""
+
+    @abc.abstractmethod
     def integrates(self, terrain: AbstractTerrain) -> bool:
         """Whether the contact has its own state, integrated with the vehicle's (static)."""
-        return False
 
+    @abc.abstractmethod
     def state(self, stage):
         """The contact's own state at a sub-step's start (only where `integrates`)."""
-        raise NotImplementedError
 
     @abc.abstractmethod
     def substeps(self, terrain: AbstractTerrain) -> int:

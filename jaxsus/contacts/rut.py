@@ -371,9 +371,16 @@ class RutContact(AbstractSubsteppedContact):
     def stage(self, vehicle, terrain, q, stage: RutStage, x=None):
         """W at tire compression `q`; damped (`x` the stage's sinkage, m): `(W, dz/dt)`."""
         if x is None:
-            return self._solve(vehicle, terrain, q, stage.zeta, stage.constants, stage.z,
-                               stage.heights)[0]
+            return self.stage_solve(vehicle, terrain, q, stage, stage.z)[0]
         return self._damped_rate(vehicle, terrain, q, x, stage)
+
+    def warm_start(self, stage: RutStage):
+        return stage.z
+
+    def stage_solve(self, vehicle, terrain, q, stage: RutStage, guess):
+        W, z = self._solve(vehicle, terrain, q, stage.zeta, stage.constants, guess,
+                           stage.heights)
+        return W, jax.lax.stop_gradient(z)  # a guess only: no tangent through the loop
 
     # -- the viscous soil (`RutTerrain.damped`) -------------------------------------------
     def integrates(self, terrain: RutTerrain) -> bool:
@@ -409,11 +416,11 @@ class RutContact(AbstractSubsteppedContact):
         # the window's constants, held over the sub-step's four RK4 stages (each a solve)
         return stage._replace(constants=self._constants(vehicle, terrain, stage.zeta))
 
-    def substep_end(self, vehicle, terrain, q, stage: RutStage, x=None):
+    def substep_end(self, vehicle, terrain, q, stage: RutStage, x=None, guess=None):
         rut, tires = terrain.rut, _tires(vehicle)
         if x is None:
-            W, z = self._solve(vehicle, terrain, q, stage.zeta, stage.constants, stage.z,
-                               stage.heights)
+            W, z = self._solve(vehicle, terrain, q, stage.zeta, stage.constants,
+                               stage.z if guess is None else guess, stage.heights)
         else:  # damped: the sinkage is the RK4 step's, the tire force at it
             z = x
             W = self._tire_force(vehicle, q, z)
