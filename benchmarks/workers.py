@@ -23,6 +23,9 @@ def _jax_setup(n_dev):
 
     import jaxsus
 
+    # float64 and jaxsus's XLA option, as the CLI (importing jaxsus no longer turns float64
+    # on: without this the "float64" runs were float32); the device count is the parent's
+    jaxsus.configure(host_devices=None)
     local = jax.local_devices()
     if n_dev > len(local):
         raise SystemExit(f"asked for {n_dev} devices, have {len(local)}")
