@@ -47,6 +47,13 @@ def _jax_calls(fn, n_calls, label, comp, size, between=None):
     return time_calls(lambda: jax.block_until_ready(fn()), n_calls, label, size, comp, between)
 
 
+def _load_roads(path):
+    """The saved roads as float64 (the workers' "float64" runs take them as they are)."""
+    import numpy as np
+
+    return np.ascontiguousarray(np.load(path), dtype=np.float64)
+
+
 def _metrics_dict(res):
     import numpy as np
 
@@ -139,7 +146,7 @@ def worker_forward(a):
     import jax.numpy as jnp
 
     names = jaxsus.METRIC_NAMES
-    roads_np = np.ascontiguousarray(np.load(a["roads"]))
+    roads_np = _load_roads(a["roads"])
     roads = jnp.asarray(roads_np)
     size = roads.size
     out = {"info": info, "shape": list(roads.shape), "rss_before_mb": maxrss_mb()}
@@ -195,13 +202,12 @@ def worker_forward(a):
 
 
 def worker_grad(a):
-    import numpy as np
 
     jax, jaxsus, model, devices, info, comp = _jax_setup(a["n_dev"])
     import equinox as eqx
     import jax.numpy as jnp
 
-    roads = jaxsus.shard_roads(np.load(a["roads"])[:a["n_roads"], :a["n_steps"]], devices)
+    roads = jaxsus.shard_roads(_load_roads(a["roads"])[:a["n_roads"], :a["n_steps"]], devices)
     size = roads.size
     K = a["K"]
     out = {"info": info, "K": K, "shape": list(roads.shape), "rss_before_mb": maxrss_mb()}
@@ -243,12 +249,11 @@ def worker_grad(a):
 
 
 def worker_scaling(a):
-    import numpy as np
 
     _, jaxsus, model, devices, info, comp = _jax_setup(a["n_dev"])
     import jax.numpy as jnp
 
-    all_roads = np.load(a["roads"])
+    all_roads = _load_roads(a["roads"])
     out = {"info": info, "n_steps": int(all_roads.shape[1]), "points": []}
     for b in a["batches"]:
         r = jnp.asarray(all_roads[:b])
