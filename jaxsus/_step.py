@@ -154,72 +154,42 @@ def _rk4(model: Model, y, force_at, z_r, stage, W_start):
 def _rk4_substepped(model: Model, y, force_at, z_r, stage):
     """Advance y over one period in the sub-stepped contact's `substeps` RK4 sub-steps,
     z_r held; the contact's stage carried through them (`AbstractSubsteppedContact`): W
-    from the contact at every stage, the contact told each sub-step's end state.
+    from the contact at every stage, the contact told each sub-step's end state. A contact
+    with a state of its own x (`contact.integrates`) has x's RK4 stages at the same stage
+    times as y's; for the others x is `()` and adds nothing to the program.
 
     Returns `(y, stage)` at the period's end."""
     veh, terrain, contact = model.vehicle, model.terrain, model.contact_strategy
     n = contact.substeps(terrain)
     h = model.dt / n
-
-    def ahead(y, a, k):
-        return tuple(yi + a * ki for yi, ki in zip(y, k, strict=True))
+    integrates = contact.integrates(terrain)  # static
 
     # The four RK4 stages in a loop of one contact solve (a smaller program to trace and
     # compile: one solve site for them all), summed in RK4's order k1 + 2 k2 + 2 k3 + k4.
     c_stage = jnp.asarray([0.0, 0.5, 0.5, 1.0], h.dtype)
     w_stage = jnp.asarray([1.0, 2.0, 2.0, 1.0], h.dtype)
 
-    if contact.integrates(terrain):  # a Python branch: the other contacts' program unchanged
-        return _rk4_with_contact_state(model, y, force_at, z_r, stage, c_stage, w_stage, h, n)
-
     def body(i, c):
         y, stage = c
         stage = contact.substep_start(veh, terrain, stage)
+        x = contact.state(stage) if integrates else ()
         t0 = h * i
 
         # each stage's solve starts from the one before (the end solve from the last)
         def rk_stage(j, c):
-            k, acc, guess = c
-            yj = ahead(y, c_stage[j] * h, k)
-            W, guess = contact.stage_solve(veh, terrain, veh.tire_compression(yj, z_r), stage,
-                                           guess)
-            k = veh.vector_field(yj, force_at(t0 + c_stage[j] * h), W)
-            return k, tuple(a + w_stage[j] * ki for a, ki in zip(acc, k, strict=True)), guess
-        zero = tuple(jnp.zeros_like(yi) for yi in y)
-        _, acc, guess = jax.lax.fori_loop(0, 4, rk_stage,  # stage 1: y + 0 k = y
-                                          (zero, zero, contact.warm_start(stage)))
-        y = tuple(yi + (h / 6.0) * a for yi, a in zip(y, acc, strict=True))
-        return y, contact.substep_end(veh, terrain, veh.tire_compression(y, z_r), stage,
-                                      guess=guess)
-    return jax.lax.fori_loop(0, n, body, (y, stage))
-
-
-def _rk4_with_contact_state(model: Model, y, force_at, z_r, stage, c_stage, w_stage, h, n):
-    """`_rk4_substepped` for a contact with its own state x (`contact.integrates`): x's RK4
-    stages at the same stage times as y's, each stage's W and dx/dt from
-    `contact.stage(..., x_stage)`, x's update handed to `contact.substep_end`."""
-    veh, terrain, contact = model.vehicle, model.terrain, model.contact_strategy
-
-    def body(i, c):
-        y, stage = c
-        stage = contact.substep_start(veh, terrain, stage)
-        x = contact.state(stage)
-        t0 = h * i
-
-        def rk_stage(j, c):
-            (k, kx), (acc, accx) = c
+            k, acc, guess = c  # k and acc: (y's, x's)
             a = c_stage[j] * h
-            yj = tuple(yi + a * ki for yi, ki in zip(y, k, strict=True))
-            W, kx = contact.stage(veh, terrain, veh.tire_compression(yj, z_r), stage, x + a * kx)
-            k = veh.vector_field(yj, force_at(t0 + a), W)
-            acc = tuple(ai + w_stage[j] * ki for ai, ki in zip(acc, k, strict=True))
-            return (k, kx), (acc, accx + w_stage[j] * kx)
-        zero = tuple(jnp.zeros_like(yi) for yi in y)
-        zx = jnp.zeros_like(x)
-        _, (acc, accx) = jax.lax.fori_loop(0, 4, rk_stage, ((zero, zx), (zero, zx)))
-        y = tuple(yi + (h / 6.0) * a for yi, a in zip(y, acc, strict=True))
-        x = x + (h / 6.0) * accx
-        return y, contact.substep_end(veh, terrain, veh.tire_compression(y, z_r), stage, x)
+            yj, xj = jax.tree.map(lambda v, kv: v + a * kv, (y, x), k)  # stage 1: y + 0 k
+            W, kx, guess = contact.stage_solve(veh, terrain, veh.tire_compression(yj, z_r),
+                                               stage, xj, guess)
+            k = (veh.vector_field(yj, force_at(t0 + a), W), kx)
+            return k, jax.tree.map(lambda s, kv: s + w_stage[j] * kv, acc, k), guess
+        zero = jax.tree.map(jnp.zeros_like, (y, x))
+        _, acc, guess = jax.lax.fori_loop(0, 4, rk_stage,
+                                          (zero, zero, contact.warm_start(stage)))
+        y, x = jax.tree.map(lambda v, s: v + (h / 6.0) * s, (y, x), acc)
+        return y, contact.substep_end(veh, terrain, veh.tire_compression(y, z_r), stage, x,
+                                      guess)
     return jax.lax.fori_loop(0, n, body, (y, stage))
 
 

@@ -104,7 +104,8 @@ def test_relaxation_time_constant_is_the_closed_form(damped_model):
     q_s = veh.static_tire_deflection + carry.z_end
     _, _, stage, _ = contact.start(veh, terrain, q_s, carry)
     stage = contact.substep_start(veh, terrain, stage)
-    assert abs(float(contact.stage(veh, terrain, q_s, stage, carry.z_end)[1])) < 1e-9  # at rest
+    rest_rate = contact.stage_solve(veh, terrain, q_s, stage, carry.z_end, None)[1]
+    assert abs(float(rest_rate)) < 1e-9  # at rest
 
     length = math.sqrt(D_W * z1) + math.sqrt(D_W * _k_w() * z1 ** N / K_0)
     np.testing.assert_allclose(float(rut.loaded_length(z1, carry.zeta, tire)), length,
@@ -117,7 +118,7 @@ def test_relaxation_time_constant_is_the_closed_form(damped_model):
 
     delta = 1e-5
     q = q_s + delta
-    rate = lambda z: contact.stage(veh, terrain, q, stage, z)[1]  # noqa: E731
+    rate = lambda z: contact.stage_solve(veh, terrain, q, stage, z, None)[1]  # noqa: E731
     z_inf = float(rut.contact(q, carry.zeta, tire)[1])
     h = tau / 200.0
 

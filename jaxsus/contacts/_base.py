@@ -75,19 +75,20 @@ class AbstractSubsteppedContact(AbstractContact):
       `(W, z_0, stage, None)` (W and z_0 the period start's, for the observers);
     - `substep_start(vehicle, terrain, stage)` at the start of every sub-step: the stage
       for its RK4 stages (e.g. the window's constants, held over the sub-step);
-    - `stage(vehicle, terrain, q, stage)` at every RK4 stage: W;
-    - `substep_end(vehicle, terrain, q, stage)` at each sub-step's end state: the new
-      `stage` (e.g. the columns' update and the window's advance);
+    - `stage_solve(vehicle, terrain, q, stage, x, guess)` at every RK4 stage: `(W, dx/dt,
+      guess)`, each stage's solve started from the one before (`warm_start(stage)` for a
+      sub-step's first);
+    - `substep_end(vehicle, terrain, q, stage, x, guess)` at each sub-step's end state:
+      the new `stage` (e.g. the columns' update and the window's advance);
     - `finish(vehicle, terrain, stage)` after the last sub-step: `(carry, signals)`, the
       carry for the next period and the period's signals for the observers
       (`Observation.soil`).
 
     A contact with a state of its own x integrated with the vehicle's (the rut soil's
-    sinkage under a viscous soil) says so by `integrates(terrain)` (static; default False):
-    the step then takes x at each sub-step's start from `state(stage)`, calls
-    `stage(vehicle, terrain, q, stage, x)` with x's RK4 stage value, which gives `(W,
-    dx/dt)`, forms x's RK4 update alongside the vehicle's and hands it to
-    `substep_end(vehicle, terrain, q, stage, x)`.
+    sinkage under a viscous soil) says so by `integrates(terrain)` (static): the step then
+    takes x at each sub-step's start from `state(stage)`, passes x's RK4 stage value to
+    `stage_solve`, forms x's RK4 update alongside the vehicle's from the dx/dt it gives and
+    hands it to `substep_end`. For the other contacts x and dx/dt are `()`.
     """
 
     @abc.abstractmethod
@@ -95,10 +96,12 @@ class AbstractSubsteppedContact(AbstractContact):
         """The first guess of a sub-step's RK4 stage solves (the stage's last solution)."""
 
     @abc.abstractmethod
-    def stage_solve(self, vehicle: Vehicle, terrain: AbstractTerrain, q, stage, guess):
-        """`(W, guess)`: `stage`'s W at tire compression `q` (m) from `guess`, and the guess
-        for the next solve (the step threads it through a sub-step's RK4 stages and into
-        `substep_end(..., guess=...)`: each solve starts from the one before)."""
+    def stage_solve(self, vehicle: Vehicle, terrain: AbstractTerrain, q, stage, x, guess):
+        """`(W, dx/dt, guess)`: `stage`'s W at tire compression `q` (m) from `guess`, the
+        rate of the contact's own state at its stage value `x` (both `()` unless
+        `integrates`), and the guess for the next solve (the step threads it through a
+        sub-step's RK4 stages and into `substep_end`: each solve starts from the one
+        before)."""
 
     @abc.abstractmethod
     def integrates(self, terrain: AbstractTerrain) -> bool:
@@ -117,8 +120,9 @@ class AbstractSubsteppedContact(AbstractContact):
         """The stage at the start of a sub-step (before its first RK4 stage)."""
 
     @abc.abstractmethod
-    def substep_end(self, vehicle: Vehicle, terrain: AbstractTerrain, q, stage):
-        """The stage after a sub-step that ended at tire compression `q` (m)."""
+    def substep_end(self, vehicle: Vehicle, terrain: AbstractTerrain, q, stage, x, guess):
+        """The stage after a sub-step that ended at tire compression `q` (m) and contact
+        state `x` (`()` unless `integrates`), its end solve started from `guess`."""
 
     @abc.abstractmethod
     def finish(self, vehicle: Vehicle, terrain: AbstractTerrain, stage):

@@ -368,19 +368,23 @@ class RutContact(AbstractSubsteppedContact):
                          outlet=carry.outlet, **env)
         return W, z, stage, None
 
-    def stage(self, vehicle, terrain, q, stage: RutStage, x=None):
-        """W at tire compression `q`; damped (`x` the stage's sinkage, m): `(W, dz/dt)`."""
-        if x is None:
-            return self.stage_solve(vehicle, terrain, q, stage, stage.z)[0]
-        return self._damped_rate(vehicle, terrain, q, x, stage)
+    def stage(self, vehicle, terrain, q, stage: RutStage):
+        """W at tire compression `q` (damped: at the sub-step start's sinkage)."""
+        x = self.state(stage) if terrain.damped else ()
+        return self.stage_solve(vehicle, terrain, q, stage, x, stage.z)[0]
 
     def warm_start(self, stage: RutStage):
         return stage.z
 
-    def stage_solve(self, vehicle, terrain, q, stage: RutStage, guess):
+    def stage_solve(self, vehicle, terrain, q, stage: RutStage, x, guess):
+        """`(W, dz/dt, guess)`; damped (`x` the stage's sinkage, m): no solve, the guess
+        passed on; otherwise dz/dt is `()`."""
+        if terrain.damped:
+            W, rate = self._damped_rate(vehicle, terrain, q, x, stage)
+            return W, rate, guess
         W, z = self._solve(vehicle, terrain, q, stage.zeta, stage.constants, guess,
                            stage.heights)
-        return W, jax.lax.stop_gradient(z)  # a guess only: no tangent through the loop
+        return W, (), jax.lax.stop_gradient(z)  # a guess only: no tangent through the loop
 
     # -- the viscous soil (`RutTerrain.damped`) -------------------------------------------
     def integrates(self, terrain: RutTerrain) -> bool:
@@ -416,9 +420,9 @@ class RutContact(AbstractSubsteppedContact):
         # the window's constants, held over the sub-step's four RK4 stages (each a solve)
         return stage._replace(constants=self._constants(vehicle, terrain, stage.zeta))
 
-    def substep_end(self, vehicle, terrain, q, stage: RutStage, x=None, guess=None):
+    def substep_end(self, vehicle, terrain, q, stage: RutStage, x=(), guess=None):
         rut, tires = terrain.rut, _tires(vehicle)
-        if x is None:
+        if not terrain.damped:
             W, z = self._solve(vehicle, terrain, q, stage.zeta, stage.constants,
                                stage.z if guess is None else guess, stage.heights)
         else:  # damped: the sinkage is the RK4 step's, the tire force at it
