@@ -45,7 +45,7 @@ TARGETS = {
     "jax_vs_numba_rel_diff": 1e-9,  # ~
     # issue 13, against the strongest peers (peers_soa.py, peer_simd.c), float64, all cores
     "forward_speedup_vs_soa_numba": 1.5,  # >=
-    "forward_ratio_vs_simd_c": 0.7,  # >=
+    "forward_ratio_vs_simd_c": 0.8,  # >= (issue 29 raised it from 0.7)
     "float32_speed_ratio_issue13": 1.5,  # >= (jaxsus f32 throughput / f64 throughput)
 }
 

@@ -18,7 +18,7 @@ NEW_PEERS = (("soa_numba", "SoA numba"), ("simd_c", "SIMD C"))
 # Judged like-for-like: jaxsus computing the peers' six metrics (metrics=CORE_METRICS).
 T13 = {"soa_numba": ("forward_speedup_vs_soa_numba", "forward >= 1.5x SoA numba (float64, "
                      "all cores, the peers' six metrics)"),
-       "simd_c": ("forward_ratio_vs_simd_c", "forward >= 0.7x SIMD C (float64, all cores, "
+       "simd_c": ("forward_ratio_vs_simd_c", "forward >= 0.8x SIMD C (float64, all cores, "
                   "the peers' six metrics)")}
 T13_F32 = "float32 >= 1.5x float64"
 # issue 29: a gradient target that a faster forward cannot fail (it replaced "gradient <= 3x
@@ -390,7 +390,7 @@ def _headline(R):
     rows.append(("recompilation on 2nd and later calls",
                  ", ".join(S["recompiled_on_later_calls"]) or "none", "", "", "none",
                  _status(ok["no recompilation on later calls"])))
-    notes = ["gradient / forward is shown, not a target (issue 29): it made a faster forward "
+    notes = ["gradient / forward is shown, not a target: as a target it made a faster forward "
              "unwelcome. The gradient is judged by its throughput against the SoA numba peer's "
              "forward throughput in the same run."]
     return Section("Headline figures (targets: measured, not asserted)",

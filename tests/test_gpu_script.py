@@ -33,3 +33,33 @@ def test_gpu_script_cpu_smoke(tmp_path):
                 "argument_size_in_bytes"] > 0
     (step,) = R["tune_step"]
     assert step["n_roads"] == 2 and step["best_s"] > 0
+
+
+def test_montecarlo_scale_script_small(tmp_path):
+    """benchmarks/montecarlo_scale.py at tiny sizes: its rates are its timings, its mean is
+    `simulate`'s on the same roads (stored, not streamed), and its table is written."""
+    import numpy as np
+
+    import jaxsus
+
+    out, md = tmp_path / "mc.json", tmp_path / "mc.md"
+    env = dict(os.environ, JAX_PLATFORMS="cpu", PYTHONPATH=str(ROOT))
+    r = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "montecarlo_scale.py"),
+                        "--n-roads", "6", "--duration", "0.5", "--small-roads", "2",
+                        "--small-duration", "0.2", "--batch-size", "4", "--json", str(out),
+                        "--md", str(md)], capture_output=True, text=True, env=env,
+                       timeout=600, check=False)
+    assert r.returncode == 0, r.stderr[-3000:]
+    R = json.loads(out.read_text())
+    for key in ("small", "full"):
+        run = R[key]
+        steps = run["n_roads"] * run["n_steps"]
+        assert run["road_steps_per_s"] * run["wall_s"] == pytest.approx(steps, rel=1e-9)
+    assert R["full"]["n_roads"] == 6 and R["full"]["n_steps"] == 500
+    model = jaxsus.Model(terrain=jaxsus.get_soil(R["soil"]), controller=jaxsus.Passive(),
+                         dt=R["dt_s"])
+    roads = jaxsus.generate_roads(0, jaxsus.iso_road("C", 20.0), 6, 500, R["dt_s"],
+                                  dtype=np.float64)
+    m = jaxsus.simulate(model, roads, devices=None).metrics
+    assert R["mean_rms_body_acc"] == pytest.approx(float(np.mean(m.rms_body_acc)), rel=1e-9)
+    assert "Monte Carlo (full) / simulate at the same batch" in md.read_text()
