@@ -154,6 +154,20 @@ def test_a_damped_wheel_on_flat_ground_stays_at_rest(damped_model, roads):
     assert np.all(np.asarray(m["rms_dyn_sink"]) < 1e-12)
 
 
+def test_a_damped_half_car_on_flat_ground_stays_at_rest():
+    """The half car's rest point is the steady state the library starts from (each wheel
+    on its steady window, the rear in the front's rut: `init_state`, solved without time
+    stepping): with damping on flat ground both wheels' sinkage stays there."""
+    model = jaxsus.Model(vehicle=jaxsus.HalfCar(),
+                         terrain=jaxsus.RutTerrain(jaxsus.RutSoil(damping=R_DEMO)))
+    flat = np.zeros((1, model.vehicle.delay_steps + 100))
+    m = _metrics(model, flat)
+    z_static = np.asarray(jaxsus.init_state(model, jnp.zeros(2)).contact.z_end)
+    assert z_static[1] > 1.2 * z_static[0]  # the rear sinks deeper, in the front's rut
+    np.testing.assert_allclose(np.asarray(m["mean_sink"])[0], z_static, rtol=1e-12)
+    assert np.all(np.asarray(m["rms_dyn_sink"]) < 1e-12)
+
+
 # -- 3. small R, and the derivative in R -------------------------------------------------------
 def test_small_damping_approaches_the_undamped_model(damped_model, roads, undamped):
     """On the sine road halving R halves the viscous term's effect on the sinkage's

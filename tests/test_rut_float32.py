@@ -61,8 +61,8 @@ def soils():
     return rut64, rut32
 
 
-def _compare(vehicle, roads):
-    terrain = jaxsus.RutTerrain(jaxsus.RutSoil(), speed=20.0, dt=1e-3)
+def _compare(vehicle, roads, rut=None):
+    terrain = jaxsus.RutTerrain(jaxsus.RutSoil() if rut is None else rut, speed=20.0, dt=1e-3)
     model = jaxsus.Model(vehicle=vehicle, terrain=terrain)
     names = jaxsus.metric_names_for(vehicle, terrain)
     # unsharded: one program per dtype, as small as it gets (results do not depend on it)
@@ -83,6 +83,12 @@ def test_the_quarter_car_on_rut_soil_in_float32(roads):
 
 def test_the_half_car_on_rut_soil_in_float32(roads):
     _compare(jaxsus.HalfCar(), roads)
+
+
+def test_the_viscous_rut_soil_in_float32(roads):
+    """The damped soil (the sinkage a state integrated with the vehicle's, SCM's R = 3e4
+    Pa s/m) holds the same bounds: its rate divides the force balance's residual by R b l."""
+    _compare(jaxsus.QuarterCar(), roads[:, :N_STEPS], jaxsus.RutSoil(damping=3e4))
 
 
 @jax.jit
