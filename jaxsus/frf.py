@@ -24,6 +24,10 @@ dependent: `linearise` returns a `RutLinearisation`, the vector field's Jacobian
 tire force (`field_at_force`) closed per frequency with the tire in series with
 `SoilImpedance` (docs/rut-soil.md, "The frequency response with memory"); `sine_dwell`
 checks it (or any quarter car's linearisation) against the simulator at single frequencies.
+The half car on that soil has no linearisation (its rear wheel reloads the front's rut over
+a band narrower than a cell): its response is `sine_dwell`'s, simulated (heave and pitch over
+the front wheel's road), which `run_frf` and `jaxsus frf --terrain rut --vehicle half` draw
+against the memoryless half car's linearisation on the same soil (`memoryless_equivalent`).
 
 `frf_table`, `frf_json` and `plot_frf` tabulate, serialise and draw what `run_frf` returns
 (`jaxsus frf` and `jaxsus paper` pass the paper's numbers as their `reference`).
@@ -187,6 +191,16 @@ class HalfCarLinearisation(eqx.Module):
         """|H| in dB (20 log10) re 1 s^-2 (heave) or 1 rad/(m s^2) (pitch)."""
         return 20.0 * jnp.log10(jnp.abs(self.response(f_hz, output)))
 
+    def state_response(self, f_hz) -> Complex[Array, "... 8"]:
+        """Y(j 2 pi f) / z = (sI - A)^-1 (B_f + B_r e^{-s delay}): the state's deviations per
+        unit road at the front wheel (the rear's delayed by `delay`)."""
+        s = 2j * math.pi * jnp.asarray(f_hz, dtype=jnp.result_type(float))
+        n = self.A.shape[0]
+        M = s[..., None, None] * jnp.eye(n, dtype=s.dtype) - self.A.astype(s.dtype)
+        b = (self.B[:, 0].astype(s.dtype)
+             + self.B[:, 1].astype(s.dtype) * jnp.exp(-s * self.delay)[..., None])
+        return jnp.linalg.solve(M, jnp.broadcast_to(b, s.shape + (n,))[..., None])[..., 0]
+
     def modes(self) -> list[dict]:
         """Oscillatory modes (eigenvalue pairs of A), by frequency: `f_hz` (|lambda| / 2 pi)
         and `damping_ratio` (-Re/|lambda|)."""
@@ -257,17 +271,26 @@ def soil_impedance(model: Model) -> SoilImpedance:
     return SoilImpedance(*_impedance_arrays(model), speed=terrain.speed, memory=terrain.memory)
 
 
+# The half car's rear wheel rolls in the front's rut: its small-signal stiffness hangs on a
+# reload band narrower than a cell, so no analytic impedance exists for it.
+HALF_CAR_RUT_REFUSAL = (
+    "the linearisation with soil memory covers the quarter car only (the half car's rear "
+    "wheel reloads the front's rut over a band narrower than a cell): for the half car use "
+    "the simulated sine dwell, frf.sine_dwell(model, f_hz) or `jaxsus frf --terrain rut "
+    "--vehicle half`")
+
+
 def check_rut_frf(model: Model) -> None:
     """Raise `JaxsusError` unless the frequency response with soil memory covers `model`: a
-    quarter car on a `RutTerrain` with a constant unloading stiffness (A_u = 0)."""
+    quarter car on a `RutTerrain` with a constant unloading stiffness (A_u = 0). (The half
+    car on that soil has the simulated `sine_dwell` instead.)"""
     from .rut_soil import RutTerrain
 
     terrain, veh = model.terrain, model.vehicle
     if not isinstance(terrain, RutTerrain):
         raise JaxsusError("soil_impedance needs a model on a RutTerrain")
     if veh.n_corners != 1:
-        raise JaxsusError("the frequency response with soil memory covers the quarter car "
-                          "(the half car's rear wheel rolls in a rut: an open point)")
+        raise JaxsusError(HALF_CAR_RUT_REFUSAL)
     if terrain.enveloping:
         raise JaxsusError("the frequency response with soil memory is the point road's "
                           "(RutTerrain(enveloping=False))")
@@ -455,12 +478,19 @@ def linearise(model: Model) -> Linearisation:
     Differentiable in the model's parameters. Raises `JaxsusError` when the equilibrium
     is not one (a controller that pushes at rest) or when the controller's force at rest
     depends on its memory (dynamics this linearisation would miss).
+
+    On a `RutTerrain`: the quarter car's `RutLinearisation` (`linearise_rut`); the half car
+    with the memory off, the memoryless half car's (`memoryless_equivalent`); the half car
+    with the memory on is refused (its response is `sine_dwell`'s).
     """
     from .rut_soil import RutTerrain
     from .vehicles.convoy import refuse_convoy
 
     refuse_convoy(model.vehicle, "frf.linearise")
     if isinstance(model.terrain, RutTerrain):
+        if model.vehicle.n_corners > 1 and not model.terrain.memory:
+            # memory off: every solve is eq. 18 on rut.soil, the memoryless half car exactly
+            return linearise(memoryless_equivalent(model))
         return linearise_rut(model)
     _check_no_lag(model)
     A, B, k_eq, ydot0, d_memory = _jacobians(model)
@@ -641,63 +671,178 @@ def _spectra(x, y, fs, nperseg):
 DEFAULT_DWELL_AMPLITUDE = 5e-4  # m: 0.5 mm, within the rut soil's linear range at 20 m/s
 DEFAULT_DWELL_S = 1.5  # s per frequency
 DEFAULT_DWELL_SETTLE_S = 0.3  # s left out at the start of each dwell
+# the half car's corner outputs of a dwell besides heave and pitch: the body's acceleration
+# over the front and the rear axle, a_f / z and a_r / z (1/s^2)
+HALF_CAR_CORNER_OUTPUTS = ("front", "rear")
+
+
+def memoryless_equivalent(model: Model) -> Model:
+    """`model` with its `RutTerrain` replaced by the memoryless soil it is built on
+    (`terrain.rut.soil`, eq. 18): the same vehicle, load, controller and actuator. What
+    `RutTerrain(memory=False)` computes, as a model `linearise` covers for every vehicle."""
+    from .rut_soil import RutTerrain
+
+    if not isinstance(model.terrain, RutTerrain):
+        return model
+    return Model(vehicle=model.vehicle, terrain=model.terrain.rut.soil,
+                 controller=model.controller, dt=model.dt, actuator=model.actuator)
+
+
+def _check_dwell(f, dt, amplitude, duration, settle) -> None:
+    if f.size == 0 or not np.all(np.isfinite(f)) or np.any(f <= 0) or np.any(f >= 0.5 / dt):
+        raise JaxsusError(f"sine_dwell f_hz must be in (0, {0.5 / dt:g}) Hz (below Nyquist at "
+                          f"dt {dt:g} s), got {np.array2string(f, precision=4)}")
+    if not (math.isfinite(amplitude) and amplitude > 0):
+        raise JaxsusError(f"sine_dwell amplitude must be in (0, inf) m, got {amplitude:g}")
+    if not (math.isfinite(settle) and settle >= 0):
+        raise JaxsusError(f"sine_dwell settle must be in [0, duration) s, got {settle:g}")
+    period = 1.0 / float(np.min(f))
+    if not (math.isfinite(duration) and duration - settle >= period - 0.5 * dt):
+        raise JaxsusError(f"sine_dwell duration - settle ({duration:g} - {settle:g} s) must hold "
+                          f"one period of the lowest frequency: duration must be in "
+                          f"[settle + {period:g}, inf) s")
 
 
 def sine_dwell(model: Model, f_hz, *, amplitude: float = DEFAULT_DWELL_AMPLITUDE,
                duration: float = DEFAULT_DWELL_S,
-               settle: float = DEFAULT_DWELL_SETTLE_S) -> np.ndarray:
-    """a_s / z_r simulated at single frequencies: the road z_r = amplitude sin(2 pi f t),
-    one road per frequency of `f_hz`, all run as one batch through the library's step.
+               settle: float = DEFAULT_DWELL_SETTLE_S):
+    """The response simulated at single frequencies: the road z = amplitude sin(2 pi f t),
+    one road per frequency of `f_hz` (Hz, below Nyquist), all run as one batch through the
+    library's step, `duration` s each.
 
-    Each dwell starts from the linearisation's steady sinusoidal state (positions and
-    velocities; the soil's window at its steady first pass), so the vehicle's own modes are
-    hardly excited; the first `settle` s are left out and the rest, cut to whole periods,
-    is projected onto exp(j 2 pi f t), for the body acceleration and the held road sample
-    alike. Returns complex H (1/s^2), one per frequency. Quarter car."""
-    from ._simulate import cast_model
+    The quarter car: returns complex H = a_s / z_r (1/s^2), one per frequency. The half car:
+    the same road at the front wheel and at the rear wheel the wheelbase later (z(t -
+    N_L dt), the half car's own road delay); returns a dict of complex arrays over the
+    FRONT wheel's road z, as `HalfCarLinearisation.response`: "heave" a_cg / z (1/s^2),
+    "pitch" alpha / z (rad/(m s^2)), and "front", "rear" the body's acceleration over each
+    axle / z (1/s^2).
 
-    if model.vehicle.n_corners != 1:
-        raise JaxsusError("sine_dwell covers the quarter car")
+    Start: from a linearisation's steady sinusoidal state (positions and velocities; the
+    soil's window at its steady pass), so the vehicle's own modes are hardly excited: the
+    model's own linearisation where it has one (rigid, memoryless soil, the quarter car on a
+    `RutTerrain`); the half car on a `RutTerrain` from the memoryless half car's on the same
+    soil (`memoryless_equivalent`: exact with the memory off). With the memory on that start
+    is off by only the difference of the two steady responses (the rear wheel's stiffer,
+    compacted ground), a smaller transient than a start from rest, which excites the lightly
+    damped body modes at the full response. The first `settle` s are left out and the rest,
+    cut to whole periods, is projected onto exp(j 2 pi f t), for the acceleration and the held
+    road sample alike; `duration - settle` must hold one period of the lowest frequency."""
+    from ._simulate import cast_model, lookahead_steps
+    from .vehicles.convoy import refuse_convoy
+
+    refuse_convoy(model.vehicle, "frf.sine_dwell")
+    veh = model.vehicle
+    half = veh.n_corners > 1
     f = np.atleast_1d(np.asarray(f_hz, dtype=float))
     dt = float(model.dt)
+    _check_dwell(f, dt, float(amplitude), float(duration), float(settle))
     n = int(round(duration / dt))
     t = np.arange(n) * dt
     dtype = jnp.result_type(float)
     model = cast_model(model, dtype)
-    roads = amplitude * np.sin(2 * np.pi * f[:, None] * t[None, :])
-    lin = linearise(model)
-    # z_r = Re(-j amplitude e^{j w t}): the steady state's deviations at t = 0
+    # road sample j is met by the last (rear) wheel at period j and by the front wheel at
+    # period j - N_L: with t_j = (j - N_L) dt the front's road is amplitude sin(w t)
+    n_l, n_ahead = veh.delay_steps, lookahead_steps(model)
+    t_road = (np.arange(n + n_ahead) - n_l) * dt
+    roads = amplitude * np.sin(2 * np.pi * f[:, None] * t_road[None, :])
+    ref = memoryless_equivalent(model) if half else model
+    lin = linearise(ref)
+    # z = Re(-j amplitude e^{j w t}): the steady state's deviations at t = 0
     dy0 = np.real(np.asarray(lin.state_response(f)) * (-1j * amplitude))
-    a_s, z_r = _dwell(model, jnp.asarray(dy0, dtype), jnp.asarray(roads, dtype))
+    a_s, z_r = _dwell_run(model, jnp.asarray(dy0, dtype), jnp.asarray(roads, dtype))
     a_s, z_r = np.asarray(a_s), np.asarray(z_r)
-    out = []
+    if half:
+        a_f, a_r = a_s[..., 0], a_s[..., 1]
+        l_f, l_r = float(veh.l_f_eff), float(veh.l_r_eff)
+        ys = {"heave": (l_r * a_f + l_f * a_r) / (l_f + l_r),
+              "pitch": (a_f - a_r) / (l_f + l_r), "front": a_f, "rear": a_r}
+        x = z_r[..., 0]  # the front wheel's held road sample
+    else:
+        ys, x = {"a_s": a_s}, z_r
+    out = {k: [] for k in ys}
     for k, fk in enumerate(f):
         i0 = int(round(settle / dt))
-        whole = int(np.floor((n - i0) * dt * fk)) / fk  # s: whole periods
+        whole = int(np.floor((n - i0) * dt * fk + 1e-9)) / fk  # s: whole periods
         i1 = i0 + max(1, int(round(whole / dt)))
         e = np.exp(-2j * np.pi * fk * t[i0:i1])
-        out.append(np.sum(a_s[k, i0:i1] * e) / np.sum(z_r[k, i0:i1] * e))
-    return np.array(out)
+        zx = np.sum(x[k, i0:i1] * e)
+        for name, y in ys.items():
+            out[name].append(np.sum(y[k, i0:i1] * e) / zx)
+    out = {k: np.array(v) for k, v in out.items()}
+    return out if half else out["a_s"]
+
+
+def _dwell_run(model, dy0, roads):
+    """`_dwell`, the batch split over the local devices when there are several (the CLI's
+    one CPU device per core): the rut step is costly, and a batch on one device runs on one
+    core."""
+    from ._sharding import road_mesh, run_sharded
+
+    devs = jax.local_devices()
+    if len(devs) < 2 or roads.shape[0] < 2:
+        return _dwell(model, dy0, roads)
+    packed = jnp.concatenate([dy0, roads], axis=1)  # one sharded array: start and road
+    return run_sharded(_dwell_packed, model, packed, road_mesh(devs), dy0.shape[1])
+
+
+def _dwell_packed(model, packed, n_y):
+    return _dwell(model, packed[:, :n_y], packed[:, n_y:])
 
 
 @eqx.filter_jit
 def _dwell(model, dy0, roads):
+    from jax.flatten_util import ravel_pytree
+
     from ._simulate import advance
     from ._step import init_state
 
+    shape = () if model.vehicle.n_corners == 1 else (model.vehicle.n_corners,)
+
     def one(dy, road):
-        st = init_state(model, road[0])
-        st = st._replace(y=tuple(y + d for y, d in zip(st.y, dy)))
+        # at rest on the road at 0 (the linearisation's rest), then the steady deviations
+        st = init_state(model, jnp.zeros(shape, road.dtype))
+        y0, unravel = ravel_pytree(st.y)
+        st = st._replace(y=unravel(y0 + dy))
         _, obs = advance(model, st, road, trajectory=True)
         return obs.a_s, obs.z_r
     return jax.vmap(one)(dy0, roads)
 
 
 # --- what `jaxsus frf` computes, per terrain ----------------------------------------------
+# The half car on the rut soil with memory: a sine dwell per frequency (no linearisation).
+# The grid is coarse because the rut half-car step costs two to three hundred memoryless
+# ones: 32 log-spaced points over 0.5-25 Hz, 2.5 s each (0.5 s settle: whole periods from
+# 0.5 Hz up), one batch.
+DEFAULT_RUT_DWELL_BAND = (0.5, 25.0)  # Hz
+DEFAULT_RUT_DWELL_N = 32
+DEFAULT_RUT_DWELL_S = 2.5  # s per frequency
+DEFAULT_RUT_DWELL_SETTLE_S = 0.5  # s
+
+
+def dwell_grid(lo: float = DEFAULT_RUT_DWELL_BAND[0], hi: float = DEFAULT_RUT_DWELL_BAND[1],
+               n: int = DEFAULT_RUT_DWELL_N) -> np.ndarray:
+    """The half car's rut dwell frequencies, Hz (log-spaced, `n` >= 1 of them)."""
+    if not (0 < lo <= hi and math.isfinite(hi)):
+        raise JaxsusError(f"the dwell band must satisfy 0 < f_min <= f_max < inf Hz, got "
+                          f"{lo:g}, {hi:g}")
+    if int(n) < 1:
+        raise JaxsusError(f"the dwell's number of frequencies must be in [1, inf), got {n}")
+    return np.geomspace(lo, hi, int(n))
+
+
+def _is_rut_with_memory(model) -> bool:
+    from .rut_soil import RutTerrain
+
+    return isinstance(model.terrain, RutTerrain) and model.terrain.memory
+
+
 
 def run_frf(models: dict[str, Model], *, simulate_estimate: bool = True, seed: int = 0,
             n_roads: int = DEFAULT_N_ROADS, duration: float = DEFAULT_DURATION,
-            f_hz=None, progress: bool = False, passive_reference: bool = True) -> dict:
+            f_hz=None, progress: bool = False, passive_reference: bool = True,
+            dwell_f_hz=None, dwell_amplitude: float = DEFAULT_DWELL_AMPLITUDE,
+            dwell_duration: float = DEFAULT_RUT_DWELL_S,
+            dwell_settle: float = DEFAULT_RUT_DWELL_SETTLE_S) -> dict:
     """Linearisation (and simulated estimate) for each model, keyed by terrain name.
 
     `models`: terrain name ("rigid", "soft") -> `Model`. Returns terrain ->
@@ -706,12 +851,25 @@ def run_frf(models: dict[str, Model], *, simulate_estimate: bool = True, seed: i
     model's controller is not passive and `passive_reference`)}. For a `HalfCar`:
     {"model", "lin" (a `HalfCarLinearisation`), "f_hz", "outputs": {"heave" | "pitch":
     {"H", "peaks_hz", "peaks_db", "sim"}}, "passive"}.
+
+    The half car on a `RutTerrain` with memory has no linearisation: its entry is the
+    simulated `sine_dwell` at `dwell_f_hz` (default `dwell_grid()`, Hz), `dwell_amplitude`
+    m, `dwell_duration` s each with `dwell_settle` s left out: {"model", "lin": None,
+    "f_hz" (the dwell's), "outputs": {"heave" | "pitch": {"H", "peaks_hz", "peaks_db",
+    "sim": None}}, "corners": {"front" | "rear": H}, "dwell": {"amplitude_m",
+    "duration_s", "settle_s"}, "reference" (the memoryless half car's entry on the same
+    soil and load, linearised on `f_hz`), "passive": None}.
     """
     from .controllers import Passive
 
     f = frequency_grid() if f_hz is None else np.asarray(f_hz, dtype=float)
     out = {}
     for name, model in models.items():
+        if model.vehicle.n_corners > 1 and _is_rut_with_memory(model):
+            fd = dwell_grid() if dwell_f_hz is None else np.asarray(dwell_f_hz, dtype=float)
+            out[name] = _half_car_rut_entry(name, model, f, fd, dwell_amplitude,
+                                            dwell_duration, dwell_settle)
+            continue
         if model.vehicle.n_corners > 1:
             out[name] = _half_car_entry(name, model, f, simulate_estimate, seed, n_roads,
                                         duration, progress, passive_reference)
@@ -749,8 +907,29 @@ def _half_car_entry(name, model, f, simulate_estimate, seed, n_roads, duration, 
             "sim": None}
 
 
+def _half_car_rut_entry(name, model, f, f_dwell, amplitude, duration, settle) -> dict:
+    """The half car on the rut soil with memory: the simulated sine dwell, with the
+    memoryless half car's linearisation (same soil, same load) as its reference."""
+    ref = _half_car_entry(name, memoryless_equivalent(model), f, False, 0, 1, 1.0, False,
+                          False)
+    H = sine_dwell(model, f_dwell, amplitude=amplitude, duration=duration, settle=settle)
+    outputs = {}
+    for k in HALF_CAR_OUTPUTS:
+        pk_f, pk_g = find_peaks(f_dwell, _gain_db(H[k]))
+        outputs[k] = {"H": H[k], "peaks_hz": pk_f, "peaks_db": pk_g, "sim": None}
+    return {"model": model, "lin": None, "f_hz": np.asarray(f_dwell, dtype=float),
+            "outputs": outputs, "corners": {k: H[k] for k in HALF_CAR_CORNER_OUTPUTS},
+            "dwell": {"amplitude_m": float(amplitude), "duration_s": float(duration),
+                      "settle_s": float(settle)},
+            "reference": ref, "passive": None, "sim": None}
+
+
 def _is_half(entry) -> bool:
     return "outputs" in entry
+
+
+def _is_dwell(entry) -> bool:
+    return "dwell" in entry
 
 
 def body_and_wheel_peaks(entry: dict) -> dict:
@@ -804,7 +983,11 @@ def frf_json(result: dict) -> dict:
     linearisation), simulated: {f_hz, gain_db, coherence, ...} or null, ...}; Hz, dB re 1 s^-2.
     For the half car the same per output: terrain -> {"heave": {f_hz, gain_db, peaks_hz,
     peaks_db, unit, simulated}, "pitch": {...}, modes, k_eq_n_per_m (front, rear),
-    delay_s, wheelbase_eff_m, speed_m_s, ...}."""
+    delay_s, wheelbase_eff_m, speed_m_s, ...}. The half car on the rut soil with memory
+    (`run_frf`'s dwell entry): {"method": "sine_dwell", "note" (a simulated dwell at amplitude
+    A, not a linearisation), amplitude_m, duration_s, settle_s, "heave" | "pitch" | "front" |
+    "rear": {f_hz, gain_db, phase_deg, unit (heave, pitch: peaks_hz, peaks_db)},
+    "memoryless_reference": the memoryless half car's object, ...}."""
     out = {}
     for name, e in result.items():
         if _is_half(e):
@@ -833,7 +1016,36 @@ def _sim_json(sim):
         "roughness_m3": float(sim.road.roughness), "speed_m_s": float(sim.road.speed)}
 
 
+def _dwell_json(e) -> dict:
+    """The half car on the rut soil with memory: the sine dwell's curves (gain and phase)
+    and peaks, and the memoryless reference's `_half_car_json` under "memoryless_reference"."""
+    veh, dw = e["model"].vehicle, e["dwell"]
+    d = {"controller": _controller_name(e), "vehicle": "half", "soil": e["model"].terrain.name,
+         "method": "sine_dwell",
+         "note": (f"simulated sine dwell at amplitude {dw['amplitude_m']:g} m (the road z = A "
+                  "sin(2 pi f t) at the front wheel, the rear's the wheelbase later), not a "
+                  "linearisation"),
+         "amplitude_m": dw["amplitude_m"], "duration_s": dw["duration_s"],
+         "settle_s": dw["settle_s"], "speed_m_s": veh.speed, "delay_steps": veh.delay_steps,
+         "delay_s": veh.delay_steps * float(e["model"].dt),
+         "wheelbase_eff_m": veh.wheelbase_eff}
+    outs = {**{k: o["H"] for k, o in e["outputs"].items()}, **e["corners"]}
+    for k, H in outs.items():
+        d[k] = {"unit": HALF_CAR_UNITS.get(k, HALF_CAR_UNITS["heave"]),
+                "f_hz": e["f_hz"].tolist(), "gain_db": _gain_db(H).tolist(),
+                "phase_deg": np.degrees(np.angle(H)).tolist()}
+        if k in e["outputs"]:
+            d[k].update(peaks_hz=e["outputs"][k]["peaks_hz"].tolist(),
+                        peaks_db=e["outputs"][k]["peaks_db"].tolist())
+    ref = _half_car_json(e["reference"])
+    ref["note"] = "the memoryless half car on the same soil and load: linearisation"
+    d["memoryless_reference"] = ref
+    return d
+
+
 def _half_car_json(e) -> dict:
+    if _is_dwell(e):
+        return _dwell_json(e)
     veh, lin = e["model"].vehicle, e["lin"]
     d = {"controller": _controller_name(e), "vehicle": "half",
          "soil": None if _is_rigid(e) else e["model"].terrain.name,
@@ -853,6 +1065,9 @@ def half_car_table(result: dict) -> str:
     lines = []
     for name, e in result.items():
         veh = e["model"].vehicle
+        if _is_dwell(e):
+            lines.extend(_dwell_table(name, e))
+            continue
         lines.append(f"{_label(name, e)}: modes " + ", ".join(
             f"{m['f_hz']:.3f} Hz (zeta {m['damping_ratio']:.2f})" for m in e["lin"].modes())
             + f"; rear road {veh.delay_steps} periods after the front (L_eff "
@@ -867,6 +1082,32 @@ def half_car_table(result: dict) -> str:
                 pk.append(txt)
             lines.append(f"  {k:<6} peaks ({HALF_CAR_UNITS[k]}): " + ("; ".join(pk) or "none"))
     return "\n".join(lines)
+
+
+def _peaks_text(f, g) -> str:
+    return "; ".join(f"{fk:.2f} Hz {gk:.1f} dB" for fk, gk in zip(f, g)) or "none"
+
+
+def _dwell_table(name, e) -> list[str]:
+    """The rut half car's lines: the dwell's peaks per output, then the memoryless
+    reference's modes and peaks (its linearisation), labelled as such."""
+    veh, dw, ref, f = e["model"].vehicle, e["dwell"], e["reference"], e["f_hz"]
+    lines = [f"{_label(name, e)}: simulated sine dwell (not a linearisation) at amplitude "
+             f"{dw['amplitude_m']:g} m, {len(f)} frequencies {f[0]:g}-{f[-1]:g} Hz, "
+             f"{dw['duration_s']:g} s each ({dw['settle_s']:g} s settle); rear road "
+             f"{veh.delay_steps} periods after the front (L_eff {veh.wheelbase_eff:.3f} m at "
+             f"{veh.speed:g} m/s)"]
+    for k, o in e["outputs"].items():
+        lines.append(f"  {k:<6} dwell peaks ({HALF_CAR_UNITS[k]}): "
+                     + _peaks_text(o["peaks_hz"], o["peaks_db"]))
+    lines.append(f"  memoryless reference ({ref['model'].terrain.name}, same load; "
+                 "linearisation): modes " + ", ".join(
+                     f"{m['f_hz']:.3f} Hz (zeta {m['damping_ratio']:.2f})"
+                     for m in ref["lin"].modes()))
+    for k, o in ref["outputs"].items():
+        lines.append(f"  {k:<6} reference peaks ({HALF_CAR_UNITS[k]}): "
+                     + _peaks_text(o["peaks_hz"], o["peaks_db"]))
+    return lines
 
 
 def frf_table(result: dict, reference: dict | None = None) -> str:
@@ -980,6 +1221,9 @@ def plot_half_car_frf(result: dict, path: str) -> str:
     for ax, k in zip(axes, HALF_CAR_OUTPUTS):
         for name, e in result.items():
             c, where, o = FRF_COLORS.get(name), _label(name, e), e["outputs"][k]
+            if _is_dwell(e):
+                _draw_dwell(ax, k, where, e)
+                continue
             ax.semilogx(e["f_hz"], _gain_db(o["H"]), color=c, lw=1.6,
                         label=f"{where}: linearisation")
             if e["passive"] is not None:
@@ -991,15 +1235,33 @@ def plot_half_car_frf(result: dict, path: str) -> str:
                 ax.semilogx(sim.f_hz[pick], sim.gain_db[pick], "o", color=c, ms=3.5,
                             mfc="none", mew=0.8, label=f"{where}: simulated H1")
             ax.plot(o["peaks_hz"], o["peaks_db"], "v", color=c, ms=7, mec="k")
+        e0 = next(iter(result.values()))
+        delay = e0["model"].vehicle.delay_steps * float(e0["model"].dt)
         ax.set(ylabel=f"|{'a_cg' if k == 'heave' else 'alpha'} / z| [{HALF_CAR_UNITS[k]}]",
                title=f"half car, {k}: road at the front wheel, the rear's "
-                     f"{next(iter(result.values()))['lin'].delay * 1e3:.0f} ms later")
+                     f"{delay * 1e3:.0f} ms later")
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=7.5, loc="lower left")
     f = next(iter(result.values()))["f_hz"]
     axes[1].set(xlabel="frequency f [Hz]", xlim=(f[0], f[-1]))
     fig.savefig(ensure_parent(path), dpi=110)
     return path
+
+
+def _draw_dwell(ax, k, where, e) -> None:
+    """The rut half car's dwell (dots joined, the terrain's colour) and the memoryless
+    reference's linearisation (a line, the soft soil's colour), each labelled."""
+    ref, dw, o = e["reference"], e["dwell"], e["outputs"][k]
+    c, c_ref = FRF_COLORS["rut"], FRF_COLORS["soft"]
+    ax.semilogx(ref["f_hz"], _gain_db(ref["outputs"][k]["H"]), color=c_ref, lw=1.4,
+                label=f"memoryless {ref['model'].terrain.name}, same load: linearisation "
+                      "(reference)")
+    ax.plot(ref["outputs"][k]["peaks_hz"], ref["outputs"][k]["peaks_db"], "v", color=c_ref,
+            ms=6, mec="k")
+    ax.semilogx(e["f_hz"], _gain_db(o["H"]), "o-", color=c, lw=1.0, ms=4,
+                label=f"{where}: simulated sine dwell ({dw['amplitude_m'] * 1e3:g} mm, "
+                      f"{dw['duration_s']:g} s per frequency)")
+    ax.plot(o["peaks_hz"], o["peaks_db"], "v", color=c, ms=7, mec="k")
 
 
 def _draw_reference(ax, P: dict) -> None:

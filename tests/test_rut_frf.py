@@ -150,9 +150,13 @@ def test_wheel_hop_peak_at_20_m_s_is_the_published_one(k_0, f_ref, db_ref):
 
 
 def test_refuses_the_half_car():
+    """The half car with memory has no linearisation (its dwell is tests/test_rut_frf_half.py):
+    `linearise` and `soil_impedance` say so in one line, pointing to the sine dwell."""
     model = jaxsus.Model(vehicle=jaxsus.HalfCar(), terrain=jaxsus.RutTerrain(speed=20.0))
-    with pytest.raises(jaxsus.JaxsusError, match="quarter car"):
-        frf.linearise(model)
+    for fn in (frf.linearise, frf.soil_impedance):
+        with pytest.raises(jaxsus.JaxsusError, match="quarter car only.*sine_dwell") as e:
+            fn(model)
+        assert "\n" not in str(e.value)
 
 
 def test_sine_dwell_of_the_rut_simulation_agrees_with_the_linearisation():
