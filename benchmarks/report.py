@@ -576,8 +576,8 @@ def tune_step_summary(T):
 
 
 def tune_step_section(T):
-    """The tuning step section from benchmarks/tune_step.py's dict (also written on its own
-    as benchmarks/out/tune_step.md, which docs/performance.md includes)."""
+    """The tuning step section from benchmarks/tune_step.py's dict (`make bench`'s report;
+    `tune_step.py --md` writes it on its own)."""
     n = T["n_periods"]
     rows = []
     for v, r in T["variants"].items():

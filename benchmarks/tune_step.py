@@ -133,8 +133,7 @@ def main(argv=None):
     p.add_argument("--devices", type=int, default=None, help="XLA CPU devices (default all)")
     p.add_argument("--json", default=None, help="write the figures here")
     p.add_argument("--md", default=None,
-                   help="also write the report section as Markdown here (docs/performance.md "
-                        "includes benchmarks/out/tune_step.md)")
+                   help="also write the report section as Markdown here")
     args = p.parse_args(argv)
     import jaxsus
 
