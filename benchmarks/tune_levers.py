@@ -173,7 +173,8 @@ LEVERS = {"fused": "passive and controller in one batch (A) vs two scans (B, the
 def markdown(R):
     """The levers' A/B as a Markdown table (docs/performance.md includes it)."""
     L = [f"Levers on the tuning step, {R['roads']} roads x {R['duration_s']:g} s, each a "
-         "same-run A/B, best of its rounds (s; ratio = A / B)", "",
+         "same-run A/B, best of its rounds (s; ratio = A / B; `python "
+         "benchmarks/tune_levers.py` regenerates it)", "",
          "| lever | rounds | gradient step A | B | A / B | forward A | B | A / B |",
          "|---|---|---|---|---|---|---|---|"]
     for k, name in LEVERS.items():
