@@ -95,9 +95,18 @@ def main(argv=None) -> int:
         t0 = time.perf_counter()
         jax.block_until_ready(jaxsus.simulate(model, roads).metrics)
         best = min(best, time.perf_counter() - t0)
+    # Monte Carlo draws its roads; simulate above did not: generating the same batch of
+    # roads, timed alone, is the rest of what Monte Carlo does per road-step
+    road = jaxsus.iso_road(args.road_class, args.speed)
+    gen_best = float("inf")
+    for i in range(3):
+        t0 = time.perf_counter()
+        jax.block_until_ready(jaxsus.generate_roads(1 + i, road, bs, n_sim, res.config["dt_s"]))
+        gen_best = min(gen_best, time.perf_counter() - t0)
     sim = {"n_roads": bs, "duration_s": args.small_duration, "n_steps": n_sim, "best_s": best,
-           "road_steps_per_s": bs * n_sim / best}
+           "road_steps_per_s": bs * n_sim / best, "generate_roads_best_s": gen_best}
     ratio = rate / sim["road_steps_per_s"]
+    ratio_gen = rate * (best + gen_best) / (bs * n_sim)
 
     devs = jax.local_devices()
     out = {"device": f"{len(devs)} x {devs[0].platform.upper()} ({devs[0].device_kind})",
@@ -107,6 +116,7 @@ def main(argv=None) -> int:
            "peak_rss_mib_after_imports": rss0, "peak_rss_mib_after_warm_up": rss_warm,
            "small": small, "full": big, "simulate_same_batch": sim,
            "montecarlo_over_simulate": ratio,
+           "montecarlo_over_simulate_plus_generate_roads": ratio_gen,
            "extrapolated_target_s": target / rate,
            "mean_rms_body_acc": row["mean"]["rms_body_acc"]}
     print(f"device: {out['device']}, {os.cpu_count()} CPU cores visible")
@@ -121,6 +131,8 @@ def main(argv=None) -> int:
     print(f"simulate, {bs} stored roads x {args.small_duration:g} s: best {best:.2f} s, "
           f"{sim['road_steps_per_s'] / 1e6:.3f} M road-steps/s; montecarlo / simulate "
           f"{ratio:.2f}")
+    print(f"generate_roads, the same batch: best {gen_best:.2f} s; montecarlo / (simulate + "
+          f"generate_roads) {ratio_gen:.2f}")
     print(f"mean rms_body_acc {row['mean']['rms_body_acc']:.4f} m/s^2 over "
           f"{row['n_roads']} roads")
     print(f"extrapolated {args.target_roads} roads x {args.target_duration:g} s: "
@@ -138,7 +150,10 @@ def main(argv=None) -> int:
              f"{big['wall_s']:.1f}", f"{big['road_steps_per_s'] / M:.2f}",
              f"{big['peak_rss_mib_after']:.0f}"),
             ("simulate, one batch of stored roads", f"{bs} x {args.small_duration:g} s",
-             f"{best:.2f} (best of 3)", f"{sim['road_steps_per_s'] / M:.2f}", "")]
+             f"{best:.2f} (best of 3)", f"{sim['road_steps_per_s'] / M:.2f}", ""),
+            ("generate_roads, the same batch (no simulation)",
+             f"{bs} x {args.small_duration:g} s", f"{gen_best:.2f} (best of 3)",
+             f"{bs * n_sim / gen_best / M:.2f}", "")]
         lines = [f"Monte Carlo at scale (`python benchmarks/montecarlo_scale.py --json "
                  f"benchmarks/out/montecarlo_scale.json --md benchmarks/out/montecarlo_scale.md`;"
                  f" {out['device']}, passive on {res.config['soil']}, {out['road']}, batch "
@@ -148,6 +163,8 @@ def main(argv=None) -> int:
         lines += ["| " + " | ".join(r) + " |" for r in rows]
         lines += ["", f"- Monte Carlo (full) / simulate at the same batch: {ratio:.2f} x "
                   "(target: within 10 %, i.e. >= 0.90 x)",
+                  f"- Monte Carlo (full) / (simulate + generate_roads) at the same batch: "
+                  f"{ratio_gen:.2f} x (Monte Carlo draws its roads, simulate's were stored)",
                   f"- peak RSS growth from the small run to the full one: "
                   f"{big['peak_rss_mib_after'] - small['peak_rss_mib_after']:.0f} MiB for "
                   f"{big['n_roads'] * big['n_steps'] / (small['n_roads'] * small['n_steps']):.0f}"

@@ -172,6 +172,14 @@ def run_benchmark(quick, device_counts, out_dir):
                           "repeats": cfg["tune_repeats"], "variants": ["two-scan", "auto"]},
             f"tuning step (jaxsus tune's), {top} device(s), {cfg['tune_sizes']} roads x "
             f"{cfg['tune_duration']:g} s", n_dev=top)
+        # the 64-road step (the target's) in more fresh processes, as the forward's: this
+        # machine makes whole processes fast or slow
+        if 64 in cfg["tune_sizes"]:
+            R["tune_step_64_extra"] = [run.run(
+                "tune_step", {"sizes": [64], "duration": cfg["tune_duration"],
+                              "repeats": cfg["tune_repeats"], "variants": ["auto"]},
+                f"tuning step, 64 roads x {cfg['tune_duration']:g} s (process {i + 2}/"
+                f"{cfg['processes']})", n_dev=top) for i in range(cfg["processes"] - 1)]
 
         # --- scaling
         R["scaling"] = {}
