@@ -73,7 +73,10 @@ CASES = [
     ("frf --unloading-stiffness 4e7 --out {out}", "only applies to --terrain rut"),
     ("frf --terrain rut --unloading-stiffness 0 --out {out}", "--unloading-stiffness must be > 0"),
     ("frf --terrain rut --speed 0 --out {out}", "--speed must be > 0"),
-    ("frf --terrain rut --vehicle half --out {out}", "covers the quarter car"),
+    ("frf --terrain rut --amplitude 1e-3 --out {out}",
+     "--amplitude only applies to --terrain rut --vehicle half"),
+    ("frf --terrain rut --vehicle half --dwell-n 0 --out {out}", "--dwell-n must be"),
+    ("frf --terrain rut --vehicle half --dwell-band 5 2 --out {out}", "the dwell band must"),
     ("frf --terrain rut --unloading-slope 1e9 --out {out}", "needs A_u = 0"),
     # tune
     ("tune --init {missing} --steps 1 --out {out}", "VIC parameter file not found"),
