@@ -631,11 +631,8 @@ def simulated_frf(model: Model, *, n_roads: int = DEFAULT_N_ROADS,
             chunk = np.concatenate([chunk, np.repeat(chunk[-1:], batch - n_real, axis=0)])
         obs = simulate(model, chunk, trajectory=True).trajectory
         if half:
-            a_f, a_r = obs.a_s[..., 0], obs.a_s[..., 1]
-            l_f, l_r = veh.l_f_eff, veh.l_r_eff
             x = obs.z_r[..., 0]
-            ys = {"heave": (l_r * a_f + l_f * a_r) / (l_f + l_r),
-                  "pitch": (a_f - a_r) / (l_f + l_r)}
+            ys = _heave_and_pitch(veh, obs.a_s[..., 0], obs.a_s[..., 1])
         else:
             x, ys = obs.z_r, {"a_s": obs.a_s}
         for k, y in ys.items():
@@ -654,6 +651,13 @@ def simulated_frf(model: Model, *, n_roads: int = DEFAULT_N_ROADS,
         out[k] = SimulatedFRF(f_hz=f[keep], H=H, coherence=coh, n_roads=int(n_roads),
                               duration_s=n_steps * dt, nperseg=nperseg, road=road)
     return out if half else out["a_s"]
+
+
+def _heave_and_pitch(veh, a_f, a_r) -> dict:
+    """The half car's heave a_cg and pitch alpha from the body's acceleration over the front
+    and the rear axle (the effective arms l_f, l_r; SI units)."""
+    l_f, l_r = float(veh.l_f_eff), float(veh.l_r_eff)
+    return {"heave": (l_r * a_f + l_f * a_r) / (l_f + l_r), "pitch": (a_f - a_r) / (l_f + l_r)}
 
 
 @functools.partial(jax.jit, static_argnums=(2, 3))
@@ -753,15 +757,13 @@ def sine_dwell(model: Model, f_hz, *, amplitude: float = DEFAULT_DWELL_AMPLITUDE
     a_s, z_r = np.asarray(a_s), np.asarray(z_r)
     if half:
         a_f, a_r = a_s[..., 0], a_s[..., 1]
-        l_f, l_r = float(veh.l_f_eff), float(veh.l_r_eff)
-        ys = {"heave": (l_r * a_f + l_f * a_r) / (l_f + l_r),
-              "pitch": (a_f - a_r) / (l_f + l_r), "front": a_f, "rear": a_r}
+        ys = {**_heave_and_pitch(veh, a_f, a_r), "front": a_f, "rear": a_r}
         x = z_r[..., 0]  # the front wheel's held road sample
     else:
         ys, x = {"a_s": a_s}, z_r
     out = {k: [] for k in ys}
+    i0 = int(round(settle / dt))
     for k, fk in enumerate(f):
-        i0 = int(round(settle / dt))
         whole = int(np.floor((n - i0) * dt * fk + 1e-9)) / fk  # s: whole periods
         i1 = i0 + max(1, int(round(whole / dt)))
         e = np.exp(-2j * np.pi * fk * t[i0:i1])
@@ -834,7 +836,6 @@ def _is_rut_with_memory(model) -> bool:
     from .rut_soil import RutTerrain
 
     return isinstance(model.terrain, RutTerrain) and model.terrain.memory
-
 
 
 def run_frf(models: dict[str, Model], *, simulate_estimate: bool = True, seed: int = 0,
