@@ -24,14 +24,26 @@ lint: $(STAMP)
 # pytest-xdist worker per core (TEST_WORKERS), each test file whole on one worker (its
 # module fixtures computed once); the 20 slowest tests are listed at the end
 # (docs/testing.md).
+# A run whose only failures are crashed workers (tests/conftest.py writes their tests to
+# tests/.crashed) runs those tests once more in one fresh process, after showing each
+# worker's fatal-error traceback; a test that fails, or crashes again, fails the target.
 TEST_WORKERS ?= 2
+define RERUN_CRASHED
+{ test -s tests/.crashed || exit 1; \
+  echo "== a pytest worker crashed; no test failed. Its traceback:"; cat tests/.crash/*.log; \
+  echo "== running the crashed test(s) once more in a fresh process:"; cat tests/.crashed; \
+  $(1) -m pytest -p no:cacheprovider $(2) $$(cat tests/.crashed); }
+endef
+
 test: lint
-	$(PY) -m pytest -n $(TEST_WORKERS) --dist loadfile -m "not scripts"
+	rm -f tests/.crashed
+	$(PY) -m pytest -n $(TEST_WORKERS) --dist loadfile -m "not scripts" || $(call RERUN_CRASHED,$(PY))
 
 # The experiment and benchmark scripts end to end at tiny sizes (their --quick and
 # --cpu-smoke modes), as the notebooks are smoke-run: CI runs both.
 scripts-smoke: $(STAMP)
-	$(PY) -m pytest -n $(TEST_WORKERS) --dist loadfile -m scripts
+	rm -f tests/.crashed
+	$(PY) -m pytest -n $(TEST_WORKERS) --dist loadfile -m scripts || $(call RERUN_CRASHED,$(PY))
 
 # The oldest versions pyproject.toml accepts (jax 0.6.1 is the first with
 # jax.shard_map(check_vma=); equinox 0.12.2 the first that imports with it), in their
@@ -60,9 +72,11 @@ MIN_PYTEST = timeout $(MIN_TIMEOUT) $(VENV_MIN)/bin/python -m pytest -n $(TEST_W
 
 test-min: $(VENV_MIN)/.jaxsus-installed
 	$(VENV_MIN)/bin/python -m pip list 2>/dev/null | grep -E "^(jax|jaxlib|equinox|numpy) "
-	$(MIN_PYTEST); rc=$$?; if [ $$rc -eq 124 ]; then \
+	rm -f tests/.crashed; $(MIN_PYTEST); rc=$$?; if [ $$rc -eq 124 ]; then \
 		echo "test-min: no end in $(MIN_TIMEOUT) s (a hang of the oldest jaxlib): once more"; \
-		$(MIN_PYTEST); rc=$$?; fi; exit $$rc
+		$(MIN_PYTEST); rc=$$?; fi; \
+	if [ $$rc -ne 0 ] && [ -s tests/.crashed ]; then \
+		$(call RERUN_CRASHED,$(VENV_MIN)/bin/python,-W ignore::DeprecationWarning); rc=$$?; fi; exit $$rc
 
 # The documentation site: the API reference regenerated from the docstrings, the pages
 # assembled with their generated tables, figures and executed notebooks (docs/build.py),

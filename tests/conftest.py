@@ -73,6 +73,18 @@ def _map_count() -> int:
         return 0
 
 
+def _rss_mib() -> int:
+    """The process's resident memory in MiB (diagnostics; 0 where /proc is absent)."""
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) // 1024
+    except OSError:
+        pass
+    return 0
+
+
 @pytest.fixture(autouse=True)
 def _drop_compiled_programs_near_the_map_limit(request):
     """After each test: `jax.clear_caches()` if the process holds over MAX_MAPS memory
@@ -84,7 +96,7 @@ def _drop_compiled_programs_near_the_map_limit(request):
     log = os.environ.get("JAXSUS_TEST_MAPS_LOG")  # diagnostics: the map count per test
     if log:
         with open(log, "a") as fh:
-            fh.write(f"{os.getpid()} {request.node.nodeid} {n}\n")
+            fh.write(f"{os.getpid()} {request.node.nodeid} {n} {_rss_mib()}\n")
     if n > MAX_MAPS:
         jax.clear_caches()
         if log:
@@ -139,3 +151,47 @@ SLOW_FILES_FIRST = (
 def pytest_collection_modifyitems(items):
     rank = {name: i for i, name in enumerate(SLOW_FILES_FIRST)}
     items.sort(key=lambda it: rank.get(it.path.name, len(rank)))  # stable: file order kept
+
+
+# A worker that dies (a segmentation fault or abort inside XLA, once in several full runs
+# on two cores, never reproduced on its own) takes no test result with it but its own: the
+# controller records which tests crashed a worker, in tests/.crashed, when no other test
+# failed; `make test` then runs those once more in a fresh process (docs/testing.md,
+# "A crashed worker"). Each worker's fatal-error traceback goes to tests/.crash/<worker>.log
+# (an xdist worker's stderr is not shown when it dies).
+_CRASH_DIR = pathlib.Path(__file__).resolve().parent / ".crash"
+_CRASHED_FILE = pathlib.Path(__file__).resolve().parent / ".crashed"
+_crashed: list[str] = []
+_failed_otherwise: list[str] = []
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _fatal_errors_to_a_file():
+    worker = os.environ.get("PYTEST_XDIST_WORKER")
+    if worker is None:  # one process: its stderr is the terminal
+        yield
+        return
+    import faulthandler
+
+    _CRASH_DIR.mkdir(exist_ok=True)
+    with open(_CRASH_DIR / f"{worker}.log", "w") as fh:
+        faulthandler.enable(file=fh, all_threads=True)
+        try:
+            yield
+        finally:
+            faulthandler.disable()
+
+
+def pytest_runtest_logreport(report):
+    if report.failed and os.environ.get("PYTEST_XDIST_WORKER") is None:
+        crash = "crashed while running" in str(report.longrepr)
+        (_crashed if crash else _failed_otherwise).append(report.nodeid)
+
+
+def pytest_sessionfinish(session, exitstatus):
+    if os.environ.get("PYTEST_XDIST_WORKER") is not None:
+        return
+    if _crashed and not _failed_otherwise:
+        _CRASHED_FILE.write_text("\n".join(dict.fromkeys(_crashed)) + "\n")
+    else:
+        _CRASHED_FILE.unlink(missing_ok=True)
