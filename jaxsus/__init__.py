@@ -92,6 +92,7 @@ from .controllers import (
     LQR as LQR,
     LQRDesign as LQRDesign,
     MLP as MLP,
+    ModalVIC as ModalVIC,
     PAPER_WEIGHTS as PAPER_WEIGHTS,
     Passive as Passive,
     Preview as Preview,

@@ -107,7 +107,11 @@ CASES = [
     ("tune --controller mlp --init {vicx} --out {out}", "expected an MLP parameter file"),
     ("tune --controller skyhook --init {vicx} --out {out}", "the one key c_sky"),
     ("tune --controller skyhook --init lqr --out {out}", "for skyhook give a file"),
-    ("tune --controller skyhook --fixed-impedance --out {out}", "--controller vic only"),
+    ("tune --controller skyhook --fixed-impedance --out {out}", "--controller vic or modal only"),
+    ("tune --controller modal --out {out}", "needs --vehicle half"),
+    ("tune --vehicle half --controller modal --init lqr --out {out}",
+     "for the modal VIC give a VIC or modal VIC file"),
+    ("tune --vehicle half --controller modal --init {list} --out {out}", "must hold a JSON object"),
     ("tune --constraints exact --out {out}", "invalid choice: 'exact'"),
     ("tune --constraint-margin -1 --out {out}", "--constraint-margin must be >= 0"),
     # montecarlo

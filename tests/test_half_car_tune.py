@@ -237,5 +237,5 @@ def test_library_refuses_a_road_at_another_speed():
     with pytest.raises(jaxsus.JaxsusError, match="every road must be at that speed"):
         tune(model, jaxsus.iso_road("C", 10.0), n_roads=1, n_steps=10, steps=1,
              progress=False)
-    with pytest.raises(jaxsus.JaxsusError, match="needs a VIC, a Preview law"):
+    with pytest.raises(jaxsus.JaxsusError, match="needs a VIC, a ModalVIC, a Preview law"):
         default_space(Model(vehicle=HC, controller=jaxsus.LQR.design(HC)))

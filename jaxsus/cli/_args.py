@@ -183,7 +183,8 @@ def add_controller_options(p) -> None:
     --end-stops: how each controller and the step are set up (shared by commands that pick the
     controllers and terrains their own way, e.g. `jaxsus montecarlo`)."""
     p.add_argument("--vic-params", help="VIC parameter JSON (keys M_base ... K_range, SI units; "
-                   "see docs/model.md section 4)")
+                   "see docs/model.md section 4); for --controller modal also a modal VIC's "
+                   "(keys heave and pitch)")
     p.add_argument("--lqr-weights", type=float, nargs=3, default=list(PAPER_WEIGHTS),
                    metavar=("Q1", "Q2", "Q3"),
                    help="LQR weights (default the paper's {:g} {:g} {:g})".format(*PAPER_WEIGHTS))
@@ -303,12 +304,27 @@ def _preview_params(args):
     return js.Preview.from_json(path)
 
 
+def vic_params(path) -> dict:
+    """`make_controller`'s keywords for the --vic-params file `path` (None: none): a
+    per-corner VIC's (`vic`) or a modal VIC's (`modal`, keys heave and pitch)."""
+    import jaxsus as js
+    from ..controllers import is_modal_dict
+    from .._validate import read_json
+
+    if not path:
+        return {}
+    d = read_json(path, "VIC parameter file")
+    if is_modal_dict(d):
+        return {"modal": js.ModalVIC.from_dict(d, source=path)}
+    return {"vic": js.VIC.from_dict(d, source=path)}
+
+
 def model_from_args(args):
     """The `Model` the model options describe (default vehicle)."""
     import jaxsus as js
 
-    if args.vic_params and args.controller != "vic":
-        raise JaxsusError("--vic-params only applies to --controller vic")
+    if args.vic_params and args.controller not in ("vic", "modal"):
+        raise JaxsusError("--vic-params only applies to --controller vic or modal")
     if getattr(args, "preview_params", None) and args.controller not in PREVIEW_PARAMS_FOR:
         raise JaxsusError("--preview-params only applies to --controller "
                           + ", ".join(PREVIEW_PARAMS_FOR))
@@ -322,8 +338,7 @@ def model_from_args(args):
         terrain = js.Rigid() if args.terrain == "rigid" else js.load_soil(args.soil)
     controller = make_controller(
         args.controller, vehicle, lqr_weights=args.lqr_weights, skyhook_c=args.skyhook_c,
-        vic=js.VIC.from_json(args.vic_params) if args.vic_params else None,
-        preview=_preview_params(args), dt=args.dt,
+        **vic_params(args.vic_params), preview=_preview_params(args), dt=args.dt,
         mlp=js.MLP.from_json(args.mlp_params) if getattr(args, "mlp_params", None) else None)
     return js.Model(vehicle=vehicle, terrain=terrain, controller=controller, dt=args.dt,
                     substeps=args.substeps, contact=args.contact,

@@ -20,7 +20,7 @@ from ..controllers import HALF_CAR_ONLY
 from ._args import (actuator_from_args, add_actuator_options, add_dt, add_end_stops,
                     add_rut_options, add_soil, add_vehicle, end_stops_dict, flatten_corners,
                     is_half, nonnegative_float, number, positive_float, positive_int,
-                    refuse_rut_options, rut_terrain_from_args, vehicle_from_args)
+                    refuse_rut_options, rut_terrain_from_args, vehicle_from_args, vic_params)
 
 DEFAULT_OUT = os.path.join("jaxsus_out", "tune")
 METHOD_WORDS = {"lagrangian": "augmented Lagrangian", "penalty": "fixed penalty"}
@@ -83,8 +83,19 @@ def _start(args, vehicle, design_w):
 
     c = args.controller
     if c in HALF_CAR_ONLY and not is_half(vehicle):
-        raise js.JaxsusError(f"--controller {c} needs --vehicle half (its rear corner previews "
-                             "the road the front wheel has met)")
+        why = ("it acts on the body's heave and pitch" if c == "modal" else
+               "its rear corner previews the road the front wheel has met")
+        raise js.JaxsusError(f"--controller {c} needs --vehicle half ({why})")
+    if c == "modal":
+        if args.init in ("lqr", "preview-lqr"):
+            raise js.JaxsusError(f"--init {args.init} applies to --controller preview, linear "
+                                 "or mlp; for the modal VIC give a VIC or modal VIC file")
+        kw = vic_params(args.init)
+        start = kw.get("modal") or js.ModalVIC.from_corner_vic(kw.get("vic"), vehicle)
+        if args.vic_reference is not None:
+            start = js.ModalVIC.from_dict({m: {**v, "reference": args.vic_reference}
+                                           for m, v in start.to_dict().items()})
+        return start, None
     if is_half(vehicle) and c not in ("vic", "skyhook"):
         return _start_half(args, vehicle, design_w)
     if c == "vic":
@@ -206,6 +217,8 @@ def _half_space(args, model):
 
 def _describe_space(args, start, space) -> str:
     c = args.controller
+    if c == "modal":
+        return ", ".join(space.keys)
     if c == "vic":
         if getattr(space, "corners", 1) == 2:
             return ", ".join(space.keys) + " per corner (front, rear)"
@@ -293,8 +306,8 @@ def run(args) -> int:
     else:
         terrain = js.Rigid() if args.terrain == "rigid" else js.load_soil(args.soil)
     design_w = tuple(args.lq_weights) if args.lq_weights else PAPER_WEIGHTS
-    if args.fixed_impedance and args.controller != "vic":
-        raise js.JaxsusError("--fixed-impedance applies to --controller vic only")
+    if args.fixed_impedance and args.controller not in ("vic", "modal"):
+        raise js.JaxsusError("--fixed-impedance applies to --controller vic or modal only")
     vic, design = _start(args, vehicle, design_w)
     model = js.Model(vehicle=vehicle, terrain=terrain, controller=vic, dt=args.dt,
                      actuator=actuator_from_args(args))
@@ -322,7 +335,8 @@ def run(args) -> int:
     unit = {"gradient": "steps", "cma-es": "generations", "random": "rounds"}[args.method]
     what = {"vic": "VIC", "preview": "preview law", "linear": "linear state feedback",
             "skyhook": "skyhook", "mlp": "MLP policy", "wheelbase": "wheelbase preview law",
-            "coupled": "coupled half-car law"}[args.controller]
+            "coupled": "coupled half-car law",
+            "modal": "modal VIC (heave and pitch)"}[args.controller]
     if half:
         what = f"half car ({vehicle.describe()}), {what}"
     print(f"jaxsus tune ({args.method}): {what} ("
@@ -473,6 +487,7 @@ def run(args) -> int:
            "linear": "--controller preview --preview-params FILE", "mlp": "--mlp-params FILE",
            "wheelbase": "--controller wheelbase --preview-params FILE",
            "coupled": "--controller coupled --preview-params FILE",
+           "modal": "--controller modal --vic-params FILE",
            "skyhook": f"--skyhook-c {float(getattr(res.vic, 'c_sky', 0.0)):.6g}"}[c]
     if half:
         use = f"--vehicle {args.vehicle} --speed {args.speed:g} {use}"
@@ -567,7 +582,7 @@ def register(sub) -> None:
                         "z_s0) or tracked (z_ref a low pass of the wheel, its corner f_ref "
                         "tuned too); default the --init file's, else absolute")
     t.add_argument("--controller", choices=["vic", "preview", "linear", "skyhook", "mlp",
-                                            "wheelbase", "coupled"],
+                                            "wheelbase", "coupled", "modal"],
                    default="vic",
                    help="what to tune: the VIC (default), the linear preview law (its 4 "
                         "state gains and one gain per road sample ahead), linear state "
@@ -576,7 +591,8 @@ def register(sub) -> None:
                         "an MLP policy (every weight; see --mlp-*); with --vehicle half "
                         "each law per corner (not mlp), and the half car's own: wheelbase (the "
                         "rear corner previews the road between the axles, no sensor) and "
-                        "coupled (the coupled half-car law, 2 x 8 state and 2 x n road gains)")
+                        "coupled (the coupled half-car law, 2 x 8 state and 2 x n road gains) "
+                        "and modal (the VIC on the body's heave and pitch: 2 x 8 gains)")
     t.add_argument("--preview-horizon", type=nonnegative_float("--preview-horizon"),
                    default=0.2, metavar="SECONDS",
                    help="preview horizon of --controller preview and mlp, s (a whole number "
@@ -610,7 +626,8 @@ def register(sub) -> None:
                    metavar=("Q1", "Q2", "Q3"), default=None,
                    help="LQ weights (s^4/m^2, 1/m^2, 1/m^2) of --objective lq; also the "
                         "design weights of --init lqr / preview-lqr (default the paper's)")
-    t.add_argument("--init", help="start: a VIC parameter JSON (default the untuned VIC); for "
+    t.add_argument("--init", help="start: a VIC parameter JSON (default the untuned VIC; for "
+                   "--controller modal a per-corner VIC's, mapped, or a modal VIC's); for "
                    "--controller preview, linear or mlp: lqr (the no-preview LQR, every preview "
                    "gain 0; default), preview-lqr (the analytic design) or a parameter JSON of "
                    "that controller; for skyhook a JSON {\"c_sky\": N s/m} (default 5000)")

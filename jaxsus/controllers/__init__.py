@@ -17,16 +17,20 @@ from .half_car_lq import (CoupledPreview as CoupledPreview,
                           half_car_state_space as half_car_state_space)
 from .skyhook import DEFAULT_C_SKY as DEFAULT_C_SKY, Skyhook as Skyhook
 from .vic import VIC as VIC
+from .modal_vic import ModalVIC as ModalVIC, is_modal_dict as is_modal_dict
 
 CONTROLLERS = {"passive": Passive, "lqr": LQR, "vic": VIC, "skyhook": Skyhook, "preview": Preview,
-               "mlp": MLP, "wheelbase": Preview, "coupled": CoupledPreview}
-HALF_CAR_ONLY = ("wheelbase", "coupled")  # the half car's rear preview comes from its front
+               "mlp": MLP, "wheelbase": Preview, "coupled": CoupledPreview, "modal": ModalVIC}
+# the half car's: the rear's preview comes from its front; the modal VIC acts on its heave
+# and pitch
+HALF_CAR_ONLY = ("wheelbase", "coupled", "modal")
 
 
 def make_controller(name: str, vehicle=None, *, vic: VIC | None = None,
                     lqr_weights=PAPER_WEIGHTS, skyhook_c=DEFAULT_C_SKY,
                     preview: Preview | None = None, dt: float = 1e-3,
-                    mlp: MLP | None = None) -> AbstractController:
+                    mlp: MLP | None = None, modal: ModalVIC | None = None
+                    ) -> AbstractController:
     """The controller called `name` (a key of `CONTROLLERS`), the one rule every command
     uses: "passive"; "lqr" designed for `vehicle` (default `Vehicle()`) with `lqr_weights`
     (q1, q2, q3); "vic" the given `vic` or the untuned default; "skyhook" with `skyhook_c`
@@ -37,14 +41,19 @@ def make_controller(name: str, vehicle=None, *, vic: VIC | None = None,
     per-corner LQ laws, the rear's previewing the road between the axles (no sensor);
     "coupled" the coupled half-car LQ law with that wheelbase preview
     (`half_car_preview_lqr`); for either a given `preview` law (a `Preview`, or a
-    `CoupledPreview` for "coupled") replaces the design; "mlp" the given `mlp` policy
-    (required: a tuned one, e.g. `MLP.from_json`)."""
+    `CoupledPreview` for "coupled") replaces the design; "modal" the modal (heave and
+    pitch) VIC: the given `modal` law, or the one the per-corner `vic` (default the
+    untuned `VIC()`) amounts to (`ModalVIC.from_corner_vic`); "mlp" the given `mlp`
+    policy (required: a tuned one, e.g. `MLP.from_json`)."""
     if name not in CONTROLLERS:
         raise JaxsusError(f"controller must be one of {list(CONTROLLERS)}, got {name!r}")
     half = vehicle is not None and vehicle.n_corners > 1
     if name in HALF_CAR_ONLY and not half:
-        raise JaxsusError(f"controller {name!r} needs the half car (--vehicle half): its rear "
-                          "corner previews the road the front wheel has met")
+        why = ("it acts on the body's heave and pitch" if name == "modal" else
+               "its rear corner previews the road the front wheel has met")
+        raise JaxsusError(f"controller {name!r} needs the half car (--vehicle half): {why}")
+    if name == "modal":
+        return modal if modal is not None else ModalVIC.from_corner_vic(vic, vehicle)
     if name == "wheelbase":
         if isinstance(preview, Preview):  # a tuned per-corner law
             return preview

@@ -119,6 +119,16 @@ class VIC(AbstractController):
         K_d = clip(K_d, self.K_range[0], self.K_range[1])
         return M_d, C_d, K_d
 
+    def law(self, F_e, d, x_e, v, a, m):
+        """The impedance law on one coordinate: the force (N; a moment, N m, for a rotation)
+        that gives the mass `m` (kg; an inertia, kg m^2) driven by the environmental force
+        `F_e` the target impedance M_d x_e'' + C_d x_e' + K_d x_e = -F_e, for position
+        error `x_e`, velocity `v`, deflection magnitude `d` and last period's |acceleration|
+        `a` (module docstring; `ModalVIC` applies it to the half car's heave and pitch)."""
+        M_d, C_d, K_d = self.impedance(d, a, m)
+        ratio = m / M_d
+        return (1.0 - ratio) * F_e - ratio * (C_d * v + K_d * x_e)
+
     def force(self, vehicle, x: Deviation, memory):
         defl = x.z_s - x.z_u
         F_e = vehicle.k_s * defl + vehicle.c_s * (x.v_s - x.v_u)
@@ -127,9 +137,7 @@ class VIC(AbstractController):
         else:
             a_prev, z_ref = memory
             x_e = x.z_s - z_ref
-        M_d, C_d, K_d = self.impedance(jnp.abs(defl), a_prev, vehicle.m_s)
-        ratio = vehicle.m_s / M_d
-        return (1.0 - ratio) * F_e - ratio * (C_d * x.v_s + K_d * x_e)
+        return self.law(F_e, jnp.abs(defl), x_e, x.v_s, a_prev, vehicle.m_s)
 
     def init_memory(self, dtype):
         zero = jnp.zeros((), dtype)  # |a_s| before the first period (and z_ref[0], m)
@@ -139,8 +147,13 @@ class VIC(AbstractController):
         if self.reference == "absolute":
             return jnp.abs(body_acc)
         _, z_ref = memory
+        return jnp.abs(body_acc), self.track(z_ref, x.z_u, dt)
+
+    def track(self, z_ref, target, dt):
+        """The tracked reference's next value: the first-order low pass (corner `f_ref` Hz)
+        of `target` over one period `dt` (s), by its exact discretisation."""
         gain = -jnp.expm1(-2.0 * jnp.pi * self.f_ref * dt)  # 1 - exp(-2 pi f_ref dt)
-        return jnp.abs(body_acc), z_ref + gain * (x.z_u - z_ref)
+        return z_ref + gain * (target - z_ref)
 
     # --- parameter files -------------------------------------------------
     def to_dict(self) -> dict:

@@ -46,6 +46,7 @@ from .space import (
     GAIN_BOUNDS as GAIN_BOUNDS,
     GAIN_KEYS as GAIN_KEYS,
     MLPSpace as MLPSpace,
+    ModalSpace as ModalSpace,
     PreviewSpace as PreviewSpace,
     SkyhookSpace as SkyhookSpace,
     VICSpace as VICSpace,

@@ -38,7 +38,7 @@ from .._validate import JaxsusError
 from .loss import CONSTRAINTS, Objective
 from .optimise import (HeldOut, TuneResult, _check_counts, _scenarios, batched_terms,
                        check_time_budget, default_objective, finish, train_roads)
-from .space import SkyhookSpace, VICSpace, default_space
+from .space import ModalSpace, SkyhookSpace, VICSpace, default_space
 
 RANDOM_TAG = 2  # numpy stream of random search's candidates (training roads use fold_in tags)
 NAN_LOSS = 1e3  # score of a candidate whose simulation diverged (CMA-ES needs a number)
@@ -130,8 +130,8 @@ def random_search(model: Model, road, *, space: VICSpace | None = None,
     held = (HeldOut(model, scenarios, space, objective, seed, *heldout)
             if heldout is not None else None)
     rng = np.random.default_rng([seed, RANDOM_TAG])
-    boxed = isinstance(space, (VICSpace, SkyhookSpace))  # a box to draw from; else around
-    # the start
+    boxed = isinstance(space, (VICSpace, ModalSpace, SkyhookSpace))  # a box to draw from; else
+    # around the start
     u0 = np.asarray(space.from_controller(model.controller))
     if boxed:
         lo, hi = np.asarray(space.lo), np.asarray(space.hi)

@@ -33,7 +33,7 @@ from .._validate import JaxsusError
 from ..controllers import VIC, Passive, Preview
 from ..controllers._base import AbstractController
 from .loss import CONSTRAINTS, Objective, half_car_objective
-from .space import VICSpace, default_space
+from .space import ModalSpace, VICSpace, default_space
 
 TRAIN_TAG, HELDOUT_TAG = 0, 1  # fold_in tags: training and held-out keys never meet
 REMAT_SEGMENT = 100  # periods: bounds the gradient's memory on long roads
@@ -375,8 +375,9 @@ def tune(model: Model, road: Road | tuple[Road, ...], *, space: VICSpace | None 
     u = jnp.asarray(space.from_controller(model.controller))
     opt_state = _optimiser(*lr_steps).init(u)
     lam = jnp.zeros(len(CONSTRAINTS), u.dtype)
-    settings = {"space": [space.keys, space.lo, space.hi] if isinstance(space, VICSpace)
-                else repr(space), "objective": repr(objective),
+    boxed = isinstance(space, (VICSpace, ModalSpace))
+    settings = {"space": [space.keys, space.lo, space.hi] if boxed else repr(space),
+                "objective": repr(objective),
                 "model": repr(jax.tree.map(lambda x: np.asarray(x).tolist(), model)),
                 "road": repr(jax.tree.map(lambda x: np.asarray(x).tolist(), scenarios)),
                 "n_roads": n_roads, "n_steps": n_steps, "steps": steps, "lr": lr,

@@ -65,13 +65,15 @@ class VICSpace(eqx.Module):
 
     @classmethod
     def for_vic(cls, vic: VIC, m_s, *, fixed_impedance: bool = False,
-                refs: bool = False, corners: int = 1) -> "VICSpace":
+                refs: bool = False, corners: int = 1,
+                gain_bounds: dict | None = None) -> "VICSpace":
         """The default space around `vic` for body mass `m_s` (kg; the half car's: one per
         corner): bases in the VIC's ranges, gains in [0, GAIN_BOUNDS]; `fixed_impedance`
         tunes the bases only (the gains are then set to 0 by `to_vic`); `refs` adds
         delta_ref and a_ref. `corners` 2: each of the half car's corners its own values
         (M_base from that corner's m_s); 1 with several m_s: shared values, M_base from
-        the largest m_s (within every corner's range)."""
+        the largest m_s (within every corner's range). `gain_bounds`: the gains' upper
+        bounds (default `GAIN_BOUNDS`; the modal VIC's pitch law has its own units)."""
         m_s = np.atleast_1d(np.asarray(m_s, np.float64))
         if corners not in (1, 2) or (corners == 2 and m_s.size not in (1, 2)):
             raise JaxsusError(f"corners must be 1 or 2 (one m_s or one per corner), got "
@@ -83,7 +85,8 @@ class VICSpace(eqx.Module):
                   "C_base": tuple(float(x) for x in np.asarray(vic.C_range)),
                   "K_base": tuple(float(x) for x in np.asarray(vic.K_range))}
         if not fixed_impedance:
-            bounds.update({k: (0.0, GAIN_BOUNDS[k]) for k in GAIN_KEYS})
+            gb = GAIN_BOUNDS if gain_bounds is None else gain_bounds
+            bounds.update({k: (0.0, float(gb[k])) for k in GAIN_KEYS})
             if refs:
                 bounds.update(REF_BOUNDS)
         if vic.reference == "tracked":  # the tracked reference's corner is tuned too
@@ -155,6 +158,60 @@ class VICSpace(eqx.Module):
     def from_values(self, x) -> np.ndarray:
         """The `u` whose `values` are `x` (SI, shape `(size,)`; values on or past a bound are
         moved just inside it)."""
+        return _box_inverse(self.lo, self.hi, x)
+
+
+class ModalSpace(eqx.Module):
+    """The search space of a `ModalVIC`: a `VICSpace` per mode, `heave` then `pitch` (u is
+    the two spaces' vectors, concatenated). `for_modal` bounds the bases by each law's
+    ranges and the gains by `GAIN_BOUNDS` carried to each mode as the modal VIC carries a
+    per-corner VIC's gains (`corner_to_modal`: 10 x the untuned VIC's, in modal units)."""
+
+    heave: VICSpace
+    pitch: VICSpace
+
+    @classmethod
+    def for_modal(cls, ctrl, vehicle, *, fixed_impedance: bool = False) -> "ModalSpace":
+        from ..controllers.modal_vic import corner_to_modal
+
+        heave_gb, pitch_gb = corner_to_modal(GAIN_BOUNDS, vehicle)
+        return cls(heave=VICSpace.for_vic(ctrl.heave, float(vehicle.M),
+                                          fixed_impedance=fixed_impedance, gain_bounds=heave_gb),
+                   pitch=VICSpace.for_vic(ctrl.pitch, float(vehicle.I_y),
+                                          fixed_impedance=fixed_impedance, gain_bounds=pitch_gb))
+
+    @property
+    def keys(self) -> tuple[str, ...]:
+        return tuple(f"{m}.{k}" for m in ("heave", "pitch") for k in getattr(self, m).keys)
+
+    @property
+    def lo(self) -> tuple[float, ...]:
+        return self.heave.lo + self.pitch.lo
+
+    @property
+    def hi(self) -> tuple[float, ...]:
+        return self.heave.hi + self.pitch.hi
+
+    @property
+    def size(self) -> int:
+        return self.heave.size + self.pitch.size
+
+    @property
+    def fixed_impedance(self) -> bool:
+        return self.heave.fixed_impedance
+
+    def values(self, u) -> jax.Array:
+        return _box_values(self.lo, self.hi, u)
+
+    def to_controller(self, u, template):
+        n = self.heave.size
+        return type(template)(heave=self.heave.to_vic(u[:n], template.heave),
+                              pitch=self.pitch.to_vic(u[n:], template.pitch))
+
+    def from_controller(self, ctrl) -> np.ndarray:
+        return np.concatenate([self.heave.from_vic(ctrl.heave), self.pitch.from_vic(ctrl.pitch)])
+
+    def from_values(self, x) -> np.ndarray:
         return _box_inverse(self.lo, self.hi, x)
 
 
@@ -388,16 +445,19 @@ def _ravel(ctrl):
 def default_space(model, *, fixed_impedance: bool = False, shared: bool = False):
     """The tuning space of `model.controller`: `VICSpace.for_vic` (bases and gains, or the
     bases only with `fixed_impedance`), `PreviewSpace.for_preview`, `SkyhookSpace()` or
-    `MLPSpace.for_mlp`; on the half car also `CoupledSpace.for_coupled`, and the VIC's
+    `MLPSpace.for_mlp`; on the half car also `CoupledSpace.for_coupled` and
+    `ModalSpace.for_modal`, and the VIC's
     fields one per corner (`shared`: one set for both corners). `JaxsusError` for a
     controller with nothing to tune (or, on the half car, one of no per-corner form)."""
-    from ..controllers import MLP, CoupledPreview, Skyhook
+    from ..controllers import MLP, CoupledPreview, ModalVIC, Skyhook
 
     c = model.controller
     half = model.vehicle.n_corners > 1
-    if half and not isinstance(c, (VIC, Preview, CoupledPreview, Skyhook)):
-        raise JaxsusError("tuning on the half car needs a VIC, a Preview law (per corner), a "
-                          f"CoupledPreview or a Skyhook, got {type(c).__name__}")
+    if half and not isinstance(c, (VIC, ModalVIC, Preview, CoupledPreview, Skyhook)):
+        raise JaxsusError("tuning on the half car needs a VIC, a ModalVIC, a Preview law (per "
+                          f"corner), a CoupledPreview or a Skyhook, got {type(c).__name__}")
+    if isinstance(c, ModalVIC):
+        return ModalSpace.for_modal(c, model.vehicle, fixed_impedance=fixed_impedance)
     if shared and not (half and isinstance(c, VIC)):
         raise JaxsusError("shared gains apply to the half car's VIC only")
     if isinstance(c, VIC):
