@@ -14,7 +14,9 @@ soil the front already compacted).
    its own sprung mass); the per-corner LQR (`LQR.design(hc)`: each corner's quarter-car
    design); the coupled LQR without preview (`half_car_preview_lqr(hc, wheelbase=False)`:
    both corners' and the body's heave and pitch states); the coupled LQ law with the
-   rear's wheelbase preview (`half_car_preview_lqr(hc)`). Both LQ designs use the paper's
+   rear's wheelbase preview (`half_car_preview_lqr(hc)`); the modal VIC (`ModalVIC`: the
+   impedance law on the body's heave and on its pitch) that the shipped tuned VIC amounts
+   to (`ModalVIC.from_corner_vic`). Both LQ designs use the paper's
    weights on the rigid model (the coupled law minimises the sum of the two corners'
    quarter-car costs), so per-corner against coupled is at equal weights. Per law and
    ground: RMS heave acceleration at the centre of mass, RMS pitch acceleration, each
@@ -27,9 +29,10 @@ soil the front already compacted).
    memoryless soil to the rut soil (paired per road across the grounds: the same roads).
 2. (Unless `--no-tune`.) A few Adam steps of `jaxsus.tuning.tune` with the half-car
    objective ON THE RUT SOIL: the per-corner VIC (16 gains) from the shipped tuned VIC
-   and the coupled law (2 x 8 state and 2 x N_L road gains) from the coupled LQR; and the
-   control: the same budget, start, seed and training roads on the memoryless soil.
-   All four are scored on the same held-out roads on both grounds. The budget is small
+   the coupled law (2 x 8 state and 2 x N_L road gains) from the coupled LQR, and the
+   modal VIC (2 x 8 gains) from its mapped start; and the control: the same budget,
+   start, seed and training roads on the memoryless soil. All six are scored on the same
+   held-out roads on both grounds. The budget is small
    (the rut step costs about 130 x the memoryless one, and the gradient more): read the
    tuned rows as the direction a short tuning through compacting soil moves each law,
    not as converged optima.
@@ -40,10 +43,10 @@ one value per corner (the tuned VICs' shape): each controller type costs one mor
 compile (15-20 s on two cores).
 
 Writes rut_coupled.json, rut_coupled.md (the tables) and rut_coupled.png; `--quick` (2
-roads x 0.3 s, passive and the two coupled LQ laws only, no tuning: the rut-soil gradient
-alone takes about 45 s to compile) writes them with the suffix `_quick`; `--plot-only`
-writes the tables and the figure again from the JSON. The default run takes about 5
-minutes on two loaded CPU cores.
+roads x 0.3 s, passive, the two coupled LQ laws and the mapped modal VIC only, no tuning:
+the rut-soil gradient alone takes about 45 s to compile) writes them with the suffix
+`_quick`; `--plot-only` writes the tables and the figure again from the JSON. The default
+run takes about 10 minutes on two loaded CPU cores.
 """
 
 from __future__ import annotations
@@ -76,7 +79,7 @@ GROUNDS = ("memoryless", "rut")
 FULL = {"held": (8, 2.0), "train": (4, 1.0), "steps": 10, "lr": 0.05}
 QUICK = {"held": (2, 0.3)}  # no tuning: its rut-soil gradient alone compiles for ~45 s
 # each controller type is one more rut-soil compile: --quick keeps the coupled family only
-QUICK_LAWS = ("passive", "coupled_lqr", "coupled_wheelbase")
+QUICK_LAWS = ("passive", "coupled_lqr", "coupled_wheelbase", "modal_tuned_qc")
 LABELS = {"passive": "passive", "vic_default": "VIC (default), per corner",
           "vic_tuned_qc": "VIC (shipped quarter-car tuning), per corner",
           "lqr_per_corner": "LQR, per corner", "coupled_lqr": "coupled LQR (no preview)",
@@ -84,18 +87,25 @@ LABELS = {"passive": "passive", "vic_default": "VIC (default), per corner",
           "vic_tuned_rut": "VIC, tuned on the rut soil",
           "vic_same_budget_memoryless": "VIC, same budget on the memoryless soil",
           "coupled_tuned_rut": "coupled law, tuned on the rut soil",
-          "coupled_same_budget_memoryless": "coupled law, same budget on the memoryless soil"}
+          "coupled_same_budget_memoryless": "coupled law, same budget on the memoryless soil",
+          "modal_tuned_qc": "modal VIC (the shipped tuning mapped onto heave and pitch)",
+          "modal_tuned_rut": "modal VIC, tuned on the rut soil",
+          "modal_same_budget_memoryless": "modal VIC, same budget on the memoryless soil"}
 SHORT = {"passive": "passive", "vic_default": "VIC", "vic_tuned_qc": "VIC tuned\n(quarter)",
          "lqr_per_corner": "LQR\nper corner", "coupled_lqr": "coupled\nLQR",
          "coupled_wheelbase": "coupled\n+ wheelbase", "vic_tuned_rut": "VIC\ntuned rut",
          "vic_same_budget_memoryless": "VIC\ntuned mem.",
          "coupled_tuned_rut": "coupled\ntuned rut",
-         "coupled_same_budget_memoryless": "coupled\ntuned mem."}
+         "coupled_same_budget_memoryless": "coupled\ntuned mem.",
+         "modal_tuned_qc": "modal VIC\n(mapped)", "modal_tuned_rut": "modal VIC\ntuned rut",
+         "modal_same_budget_memoryless": "modal VIC\ntuned mem."}
 # (law, reference): paired differences law - reference of the ratios to passive
 COMPARISONS = (("coupled_lqr", "lqr_per_corner"), ("coupled_lqr", "vic_tuned_qc"),
                ("coupled_wheelbase", "coupled_lqr"), ("coupled_tuned_rut", "vic_tuned_rut"),
                ("vic_tuned_rut", "vic_same_budget_memoryless"),
-               ("coupled_tuned_rut", "coupled_same_budget_memoryless"))
+               ("coupled_tuned_rut", "coupled_same_budget_memoryless"),
+               ("modal_tuned_qc", "vic_tuned_qc"), ("modal_tuned_rut", "vic_tuned_rut"),
+               ("modal_tuned_rut", "modal_same_budget_memoryless"))
 # the metrics of every run: the objective's and the tables' (one list: one compile per law)
 EXTRA = ("rms_acc_cg", "rms_acc_pitch", "rms_tire_defl", "rms_susp_defl", "peak_susp_defl",
          "mean_abs_power", "mean_sink")
@@ -199,12 +209,15 @@ def main(argv=None) -> int:
             "vic_tuned_qc": per_corner(js.VIC.from_json(str(TUNED_VIC_FILE))),
             "lqr_per_corner": js.LQR.design(hc),
             "coupled_lqr": coupled,
-            "coupled_wheelbase": js.half_car_preview_lqr(hc).controller()}
+            "coupled_wheelbase": js.half_car_preview_lqr(hc).controller(),
+            "modal_tuned_qc": js.ModalVIC.from_corner_vic(
+                js.VIC.from_json(str(TUNED_VIC_FILE)), hc)}
     if a.quick:
         laws = {k: v for k, v in laws.items() if k in QUICK_LAWS}
     timing, tuned = {}, {}
     if not (a.no_tune or a.quick):  # 2. the rut-soil tuning and its memoryless control
-        starts = {"vic": laws["vic_tuned_qc"], "coupled": laws["coupled_lqr"]}
+        starts = {"vic": laws["vic_tuned_qc"], "coupled": laws["coupled_lqr"],
+                  "modal": laws["modal_tuned_qc"]}
         for kind, start in starts.items():
             for gname, tag in (("rut", "tuned_rut"), ("memoryless", "same_budget_memoryless")):
                 res, s = tune_law(models[gname], start, road, cfg, objective)
