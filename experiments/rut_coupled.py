@@ -317,7 +317,7 @@ def tables(res: dict, quick: bool) -> str:
             f" Tuned laws: `jaxsus.tuning.tune`, the half-car objective, {tun['steps']} "
             f"steps of {tun['n_roads']} roads x {tun['duration_s']:g} s (seed {tun['seed']}), "
             "the VIC from the shipped quarter-car tuning, the coupled law from the coupled "
-            "LQR."), "",
+            "LQR, the modal VIC from the shipped tuning mapped onto heave and pitch."), "",
          "| law | ground | heave acc. (CoM) / passive [%] | pitch acc. / passive [%] | "
          "objective (2 = passive) | peak susp. defl. F / R [mm] | mean abs power F / R [W] | "
          "constraints (rattle 75 mm, road holding) |", "|---|---|---|---|---|---|---|---|"]
@@ -370,7 +370,7 @@ def tables(res: dict, quick: bool) -> str:
 
 
 MEM, RUT, MEM_R, RUT_R = "tab:blue", "tab:red", "tab:cyan", "tab:orange"
-FIGSIZE, DPI = (17, 9), 100
+FIGSIZE, DPI = (17, 14), 100
 
 
 def plot(res: dict, path: str) -> str:
@@ -382,7 +382,8 @@ def plot(res: dict, path: str) -> str:
 
     fig = Figure(figsize=FIGSIZE, layout="constrained")
     FigureCanvasAgg(fig)
-    axes = fig.subplots(2, 3)
+    # two panels a row: each law's labels need the width
+    axes = fig.subplot_mosaic([["cg", "pitch"], ["tire", "susp"], ["obj", "paired"]])
     laws = [k for k in res["settings"]["laws"] if k != "passive"]
     x = np.arange(len(laws))
     S = {g: res["grounds"][g]["summary"] for g in GROUNDS}
@@ -402,27 +403,27 @@ def plot(res: dict, path: str) -> str:
         return ([100 * z["mean"] for z in cs],
                 np.array([[100 * z["ci95"][0] for z in cs], [100 * z["ci95"][1] for z in cs]]))
 
-    for ax, key, title in ((axes[0, 0], "rel_cg", "RMS heave acc. (CoM) / passive [%]"),
-                           (axes[0, 1], "rel_pitch", "RMS pitch acc. / passive [%]")):
+    for ax, key, title in ((axes["cg"], "rel_cg", "RMS heave acc. (CoM) / passive [%]"),
+                           (axes["pitch"], "rel_pitch", "RMS pitch acc. / passive [%]")):
         bars(ax, [(g, col, *rel(g, key)) for g, col in (("memoryless", MEM), ("rut", RUT))],
              0.38)
         ax.axhline(100, color="k", lw=0.8)
         ax.set_title(title, fontsize=10)
-    ax = axes[0, 2]
+    ax = axes["obj"]
     bars(ax, [(g, col, [S[g][k]["objective"] for k in laws], None)
               for g, col in (("memoryless", MEM), ("rut", RUT))], 0.38)
     ax.axhline(2, color="k", lw=0.8)
     ax.set_title("half-car objective: rel. heave + rel. pitch (2 = passive)", fontsize=10)
-    axes[0, 0].legend(fontsize=8)
-    for ax, key, title in ((axes[1, 0], "rel_tire", "RMS tire deflection / passive [%]"),
-                           (axes[1, 1], "rel_susp", "RMS suspension deflection / passive [%]")):
+    axes["cg"].legend(fontsize=8)
+    for ax, key, title in ((axes["tire"], "rel_tire", "RMS tire deflection / passive [%]"),
+                           (axes["susp"], "rel_susp", "RMS suspension deflection / passive [%]")):
         bars(ax, [(f"{g}, {c}", col, *rel(g, key, i))
                   for g, cols in (("memoryless", (MEM, MEM_R)), ("rut", (RUT, RUT_R)))
                   for i, (c, col) in enumerate(zip(("front", "rear"), cols))], 0.2)
         ax.axhline(100, color="k", lw=0.8)
         ax.set_title(title, fontsize=10)
-    axes[1, 0].legend(fontsize=7)
-    ax = axes[1, 2]
+    axes["tire"].legend(fontsize=7)
+    ax = axes["paired"]
     comps = res["comparisons"]
     keys = list(comps)
     xc = np.arange(len(keys))
@@ -436,7 +437,7 @@ def plot(res: dict, path: str) -> str:
                yerr=np.abs(lohi - v[None]), capsize=2, error_kw={"elinewidth": 0.8})
     flat = {k: v.replace("\n", " ") for k, v in SHORT.items()}
     ax.set_xticks(xc, ["{}\n- {}".format(*(flat[n] for n in c.split(" - "))) for c in keys],
-                  fontsize=6.5, rotation=20, ha="right")
+                  fontsize=6.5, rotation=25, ha="right")
     ax.axhline(0, color="k", lw=0.8)
     ax.set_title("paired difference, law - reference [pp of passive]\n(negative: the law "
                  "is better)", fontsize=10)

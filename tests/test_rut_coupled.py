@@ -77,7 +77,7 @@ def test_quick_files(quick):
     assert res["settings"]["tuning"] is None
     # one row per law and ground in each of the two law tables
     assert md.count("| coupled LQR (no preview) | rut |") == 2
-    assert_drawn_png(os.path.join(out, "rut_coupled_quick.png"), figsize=(17, 9), dpi=100,
+    assert_drawn_png(os.path.join(out, "rut_coupled_quick.png"), figsize=(17, 14), dpi=100,
                      colours=("tab:blue", "tab:red", "tab:cyan", "tab:orange"))
 
 
