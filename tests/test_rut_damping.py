@@ -240,3 +240,33 @@ def test_soil_damping_is_refused_with_the_option_named(capsys, tmp_path, monkeyp
     monkeypatch.chdir(tmp_path)
     extra = [] if argv.startswith("compare") else ["--no-progress"]
     assert_usage_error(capsys, argv.split() + extra, tmp_path, match)
+
+
+def test_a_damped_convoy_is_the_damped_decoupled_half_car():
+    """Two quarter cars in convoy a wheelbase apart on the damped rut soil are the damped
+    half car of dynamic index 1 (its corners decouple: the lead the front corner, the
+    follower the rear one in the front's rut): the viscous sinkage state is carried per
+    vehicle through the convoy as it is per corner through the half car; and a convoy of
+    one is the damped vehicle alone."""
+    car = jaxsus.HalfCar()
+    car = jaxsus.HalfCar(I_y=float(car.M * car.l_f_eff * car.l_r_eff))
+    n_l = car.delay_steps
+    roads = np.asarray(jaxsus.generate_roads(4, jaxsus.iso_road("C", 20.0), 2, N_STEPS + n_l,
+                                             1e-3, dtype=np.float64))
+    terrain = jaxsus.RutTerrain(jaxsus.RutSoil(damping=R_DEMO))
+    names = ("rms_body_acc", "rms_tire_defl", "mean_sink", "vertical_hysteresis_power")
+    half = jaxsus.simulate(jaxsus.Model(vehicle=car, terrain=terrain), roads, metrics=names,
+                           devices=None).metrics
+    cv = jaxsus.Convoy(jaxsus.Vehicle(), n=2, gap=car.wheelbase_eff)
+    convoy = jaxsus.simulate(jaxsus.Model(vehicle=cv, terrain=terrain), roads, metrics=names,
+                             devices=None).metrics
+    for k in names:
+        np.testing.assert_allclose(getattr(convoy, k), getattr(half, k), rtol=1e-9, err_msg=k)
+    one = jaxsus.simulate(jaxsus.Model(vehicle=jaxsus.Convoy(jaxsus.Vehicle(), n=1),
+                                       terrain=terrain), roads[:, :N_STEPS], metrics=names,
+                          devices=None).metrics
+    alone = jaxsus.simulate(jaxsus.Model(terrain=terrain), roads[:, :N_STEPS], metrics=names,
+                            devices=None).metrics
+    for k in names:
+        np.testing.assert_allclose(np.asarray(getattr(one, k))[:, 0], getattr(alone, k),
+                                   rtol=1e-12, err_msg=k)
