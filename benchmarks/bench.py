@@ -1,4 +1,4 @@
-"""Benchmark of jaxsus against its peers (GitHub issues 4 and 13).
+"""Benchmark of jaxsus against its peers.
 
     python benchmarks/bench.py [--quick] [--json] [--out DIR] [--devices 1,2]
 
@@ -10,13 +10,13 @@ count can be chosen before JAX starts):
     float32, on 1 and 2 devices, beside `peers.numba_batch` (prange over roads,
     all threads and 1 thread) on the very same roads; `peers.numpy_loop` and
     `peers.solve_ivp_road` on one short road (extrapolated);
-  * beside them (issue 13) the two strongest peers, interleaved with the same
+  * beside them the two strongest peers, interleaved with the same
     jaxsus calls: `peers_soa.soa_batch` (structure-of-arrays numba, blocks of
     roads per prange iteration, fastmath) and `peer_simd.simd_batch` (C with
     OpenMP and `omp simd`, built here with the system compiler; skipped
     without one), both with 2 warm-started Newton steps per contact solve;
   * agreement of the six metrics: jaxsus vs numba, float32 vs float64, the
-    issue-13 peers vs numba, sharded vs unsharded (in one process and across
+    strongest peers vs numba, sharded vs unsharded (in one process and across
     processes);
   * first-call compile time (first call minus steady-state call) of the
     forward and of the gradient, and the number of XLA compilations per call
@@ -26,7 +26,7 @@ count can be chosen before JAX starts):
     against the forward time in the same process, and peak RSS;
   * scaling: throughput against batch size, one line per device count (and
     numba for reference), plotted to `scaling.png`.
-  * the tuning step as `jaxsus tune` runs it (issue 29, `tune_step.py`): the gradient
+  * the tuning step as `jaxsus tune` runs it (`tune_step.py`): the gradient
     step and the forward-only loss at 1-4096 roads x 10 s (16 and 64 x 2 s in quick mode),
     the two-scan and the fused loss alternating, with the fixed cost per period (fit
     time = a + b * roads).
@@ -35,9 +35,9 @@ Writes `bench.json` (every number), `bench.txt` (the printed report),
 `bench.md` (the same report in Markdown) and `scaling.png` to the output
 directory (default `benchmarks/out/`); prints the report to stdout (`--json`:
 the JSON instead) and one progress line per measurement to stderr. Nothing is
-asserted: the targets of issues 4, 13 and 29 are reported as met or not met (issue 29's
-gradient target: gradient throughput at least 0.5 x the SoA numba peer's forward
-throughput in the same run, replacing "gradient at most 3 x the forward").
+asserted: the targets (`config.py`) are reported as met or not met (the gradient
+target: gradient throughput at least 0.5 x the SoA numba peer's forward throughput in
+the same run, so that a faster forward cannot fail it).
 
 On CPU the devices are XLA host devices
 (`XLA_FLAGS=--xla_force_host_platform_device_count=n`, set in each child). On

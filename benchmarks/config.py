@@ -1,5 +1,4 @@
-"""What the benchmark measures: the problem sizes of each mode and the targets of issues 4,
-13 and 29.
+"""What the benchmark measures: the problem sizes of each mode and the targets it reports.
 
 Kept free of JAX imports: the parent process and the numba worker read it too.
 The soil and the metric names come from `jaxsus` itself, where JAX is loaded anyway.

@@ -1,4 +1,4 @@
-"""SIMD C peer (issue 13): `peer_simd.c` built with the system compiler, called through ctypes.
+"""SIMD C peer: `peer_simd.c` built with the system compiler, called through ctypes.
 
     python benchmarks/peer_simd.py    # build, vectorisation facts, accuracy vs peers.numba_batch
 

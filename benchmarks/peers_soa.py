@@ -1,4 +1,4 @@
-"""Structure-of-arrays numba peer (issue 13): the fastest numba a skilled user would write.
+"""Structure-of-arrays numba peer: the fastest numba a skilled user would write.
 
     python benchmarks/peers_soa.py    # compile, accuracy vs peers.numba_batch, a short timing
 

@@ -1,4 +1,4 @@
-"""Same-run A/B of the levers on the small-batch tuning step (issue 29).
+"""Same-run A/B of the levers on the small-batch tuning step.
 
     python benchmarks/tune_levers.py [--roads 64] [--duration 10] [--rounds 3]
                                      [--json benchmarks/out/tune_levers.json]

@@ -1,4 +1,4 @@
-"""Peak memory and time of one tuning gradient at 1024 roads x 20 s (issue 9's memory target).
+"""Peak memory and time of one tuning gradient at 1024 roads x 20 s.
 
 The gradient is exactly `jaxsus tune`'s: the loss of the full VIC vector
 relative to passive on soft soil, float64, through `simulate` with remat

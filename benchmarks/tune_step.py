@@ -1,4 +1,4 @@
-"""The tuning step as `jaxsus tune` runs it, at small and large batches (issue 29).
+"""The tuning step as `jaxsus tune` runs it, at small and large batches.
 
     python benchmarks/tune_step.py [--sizes 1,16,64,256,1024,4096] [--duration 10]
                                    [--repeats 3] [--variants two-scan,fused] [--json PATH]
@@ -13,7 +13,7 @@ CPU device per core, unless `--devices` says otherwise):
 
 at each batch of `--sizes` roads x `--duration` s. Each variant of the loss
 (`--variants`: `two-scan` the controller run and a stop_gradient passive run as two
-scans, remat segments of 100 periods, as before issue 29; `auto` what `jaxsus tune` runs
+scans, remat segments of 100 periods, the earlier default; `auto` what `jaxsus tune` runs
 now: at most 64 roads x 10 s passive in the controller's batch (`optimise.fused_metrics`) and
 no remat; `VARIANTS` lists the others) is timed in the same process,
 alternating call by call, best of `--repeats` (a same-run A/B: this machine is shared,
@@ -36,7 +36,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 
 # The loss variants: `_loss`'s keywords. "two-scan": the controller run (remat segments of
-# 100 periods) and a passive run, as before issue 29; "no-remat": the same without remat
+# 100 periods) and a passive run, the earlier default; "no-remat": the same without remat
 # (every period's values stored); "fused": passive in the controller's batch; "auto":
 # `_loss`'s defaults, what `jaxsus tune` runs.
 VARIANTS = {"two-scan": {"fused": False, "remat": 100},
