@@ -83,12 +83,15 @@ def test_compare_with_the_memory_off_is_the_memoryless_soil():
     """`run_compare(rut=RutTerrain(memory=False))`: its rut block is eq. 18 through the rut
     soil's 4 sub-steps, i.e. `simulate` on the memoryless soil with 4 RK4 sub-steps (to
     rounding) and the soft block to the RK4 sub-steps' difference; the table and JSON hold
-    the rut block beside rigid and soft."""
+    the rut block beside rigid and soft. Passive and LQR only (`controllers`): the rut
+    block needs one controller beside passive, and each controller is 3 compiled programs."""
     from jaxsus.paper import compare_json, compare_table, run_compare
 
     off = jaxsus.RutTerrain(memory=False)
-    res = run_compare(n_roads=1, duration=0.2, seed=2, rut=off, progress=False)
+    res = run_compare(n_roads=1, duration=0.2, seed=2, rut=off, controllers=("lqr", "passive"),
+                      progress=False)
     assert tuple(res["metrics"]) == ("rigid", "soft", "rut")
+    assert all(tuple(by_c) == ("passive", "lqr") for by_c in res["metrics"].values())
     rut, soft = res["metrics"]["rut"]["passive"], res["metrics"]["soft"]["passive"]
     memoryless = jaxsus.simulate(jaxsus.Model(terrain=jaxsus.get_soil(), substeps=4),
                                  _roads(2, 1), devices=None).metrics.as_dict()
@@ -98,20 +101,25 @@ def test_compare_with_the_memory_off_is_the_memoryless_soil():
     assert set(jaxsus.RUT_METRICS) <= set(rut) and not set(jaxsus.RUT_METRICS) & set(soft)
     table = compare_table(res)
     assert "RUT ground (sandy_loam_15 with memory" in table
-    assert "RUT ground relative to passive beside SOFT ground" in table
+    assert "RUT ground relative to passive beside SOFT ground" in table and "LQR rut" in table
     d = compare_json(res)
     assert set(d["metrics"]) == {"rigid", "soft", "rut"} and "rut" in d["comfort"]
     assert d["config"]["rut"]["grids"] == [{"speed_m_s": 20.0, "n_sub": 4,
                                             "cell_size_m": 0.005}]
     with pytest.raises(jaxsus.JaxsusError, match="must be the comparison's"):
         run_compare(n_roads=1, duration=0.2, rut=jaxsus.RutTerrain(speed=10.0))
+    for bad in (("lqr", "vic"), ("passive", "mpc")):
+        with pytest.raises(jaxsus.JaxsusError, match=r"^controllers must be some of passive, "
+                                                     r"lqr, vic with passive among them"):
+            run_compare(n_roads=1, duration=0.2, controllers=bad)
 
 
 def test_sweep_on_the_rut_soil_is_simulate_and_its_derivative_the_difference(capsys,
                                                                               tmp_path):
     """`jaxsus sweep --terrain rut`: each value's metrics (the rut soil's included) are
     `simulate` on the RutTerrain with that k_s, and the derivative is the central
-    difference of `simulate` there."""
+    difference of `simulate` there. `simulate` on all devices, as the sweep's passive run:
+    one compiled program serves both (the default controller is passive)."""
     code = main(["sweep", "--terrain", "rut", "--controller", "passive", "--param",
                  "vehicle.k_s", "--values", "15000", "25000", "--n-roads", "1", "--duration",
                  "0.2", "--seed", "4", "--json", "--no-progress", "--out", str(tmp_path)])
@@ -122,7 +130,7 @@ def test_sweep_on_the_rut_soil_is_simulate_and_its_derivative_the_difference(cap
 
     def run(k_s):
         model = jaxsus.Model(vehicle=jaxsus.Vehicle(k_s=k_s), terrain=jaxsus.RutTerrain())
-        return jaxsus.simulate(model, roads, devices=None).metrics.as_dict()
+        return jaxsus.simulate(model, roads).metrics.as_dict()
 
     assert set(jaxsus.RUT_METRICS) <= set(d["metrics"])
     h = 1.0  # N/m

@@ -41,7 +41,8 @@ ONE_PROGRAM_SAMPLES = 1_250_000
 def run_compare(*, n_roads: int = DEFAULT_N_ROADS, duration: float = DEFAULT_DURATION,
                 dt: float = DEFAULT_DT, seed: int = 0, road_class: str = DEFAULT_ROAD_CLASS,
                 speed: float = DEFAULT_SPEED, soil=None, vehicle=None, vic=None,
-                actuator: Actuator | None = None, rut=None, progress=True) -> dict:
+                actuator: Actuator | None = None, rut=None, controllers=CONTROLLER_ORDER,
+                progress=True) -> dict:
     """Run the comparison. Returns a dict of per-road metrics, trajectories of road 0, and t.
 
     `actuator` (default the ideal `Actuator()`) is the same for every controller.
@@ -53,12 +54,17 @@ def run_compare(*, n_roads: int = DEFAULT_N_ROADS, duration: float = DEFAULT_DUR
     rigid and soft, on the same roads (its metrics also hold the rut soil's); None
     (default): rigid and soft only.
 
+    `controllers`: which of "passive", "lqr", "vic" to run (default all three; "passive"
+    always, every ratio being to it), run and tabulated in that order whatever the order
+    given: fewer runs (each a compiled program) where only some are wanted.
+
     Keys: `metrics[terrain][controller]` -> dict of arrays `(n_roads,)`;
     `traj[terrain][controller]` -> `Observation` of road 0 (numpy arrays `(n_steps,)`);
     `t` (s); `config`. Memory: one road's time history per model, whatever `n_roads`.
     """
     from ..vehicles.convoy import refuse_convoy
     refuse_convoy(vehicle, "run_compare")
+    run = _check_controllers(controllers)
     vehicle = Vehicle() if vehicle is None else vehicle
     half = vehicle.n_corners > 1
     if half and vehicle.speed != float(speed):
@@ -80,6 +86,7 @@ def run_compare(*, n_roads: int = DEFAULT_N_ROADS, duration: float = DEFAULT_DUR
     # the half car's front wheel runs N_L samples ahead: n_steps periods need N_L more
     roads = generate_roads(seed, iso_road(road_class, speed), n_roads,
                            n_steps + vehicle.delay_steps, dt)
+    # the LQR is designed even when not run: the config records its gain
     controllers = {"passive": Passive(), "lqr": LQR.design(vehicle), "vic": vic}
     out = {"metrics": {}, "traj": {}, "config": dict(
         n_roads=n_roads, duration_s=duration, dt_s=dt, seed=seed, road_class=road_class,
@@ -98,7 +105,7 @@ def run_compare(*, n_roads: int = DEFAULT_N_ROADS, duration: float = DEFAULT_DUR
         grounds["rut"] = rut
         out["config"]["rut"] = rut_config(rut.rut, [rut])
     raw = {}
-    jobs = [(t, c) for t in grounds for c in CONTROLLER_ORDER]
+    jobs = [(t, c) for t in grounds for c in run]
     for i, (terr, name) in enumerate(jobs, 1):
         if progress:
             print(f"[{i}/{len(jobs)}] {terr:5s} {name:7s} {n_roads} roads x {duration:g} s",
@@ -124,6 +131,26 @@ def run_compare(*, n_roads: int = DEFAULT_N_ROADS, duration: float = DEFAULT_DUR
     return out
 
 
+def _check_controllers(controllers) -> tuple[str, ...]:
+    """`controllers` of `run_compare` as a tuple in table order; a one-line error otherwise."""
+    names = (controllers,) if isinstance(controllers, str) else tuple(controllers)
+    bad = [c for c in names if c not in CONTROLLER_ORDER]
+    if bad or "passive" not in names:
+        raise JaxsusError(f"controllers must be some of {', '.join(CONTROLLER_ORDER)} with "
+                          f"passive among them (the ratios are to it), got {list(names)}")
+    return tuple(c for c in CONTROLLER_ORDER if c in names)
+
+
+def controllers_of(result: dict) -> tuple[str, ...]:
+    """The controllers of `result` (of `run_compare`), in table order: passive first."""
+    return tuple(next(iter(result["metrics"].values())))
+
+
+def _active(result: dict) -> tuple[str, ...]:
+    """The controllers of `result` other than passive (those with ratios to it)."""
+    return tuple(c for c in controllers_of(result) if c != "passive")
+
+
 def terrains(result: dict) -> tuple[str, ...]:
     """The terrains of `result` (of `run_compare`): rigid, soft and, if run, rut."""
     return tuple(result["metrics"])
@@ -143,7 +170,8 @@ def _title(result: dict, terr: str) -> str:
 def _rut_block(result: dict) -> list[str]:
     """Ratios to passive on the soil with memory beside those on the memoryless soil (the
     same roads): what the memory changes in each controller's gain."""
-    if "rut" not in result["metrics"]:
+    active = _active(result)
+    if "rut" not in result["metrics"] or not active:
         return []
     half = is_half(result)
     keys = (("rms_acc_cg", "rms_acc_pitch", "rms_susp_defl_front", "rms_susp_defl_rear",
@@ -154,11 +182,11 @@ def _rut_block(result: dict) -> list[str]:
     w = max(len(k) for k in keys) + 2
     lines = ["\nRUT ground relative to passive beside SOFT ground (mean of per-road ratios; "
              "- : not on the memoryless soil)",
-             f"{'metric':<{w}}" + "".join(f"{h:>10}" for h in ("LQR soft", "LQR rut",
-                                                               "VIC soft", "VIC rut"))]
+             f"{'metric':<{w}}" + "".join(f"{f'{c.upper()} {terr}':>10}" for c in active
+                                              for terr in ("soft", "rut"))]
     for k in keys:
         row = f"{k:<{w}}"
-        for c in ("lqr", "vic"):
+        for c in active:
             for terr in ("soft", "rut"):
                 m = result["metrics"][terr]
                 row += (f"{100 * np.mean(m[c][k] / m['passive'][k]):>9.1f}%" if k in m[c]
@@ -202,7 +230,7 @@ def comfort_summary(result: dict) -> list[tuple[str, str, dict]]:
     rows = []
     for terr in terrains(result):
         by_c = result["metrics"][terr]
-        for c in CONTROLLER_ORDER:
+        for c in controllers_of(result):
             for key in _wk_keys(result):  # the half car: a row per corner (terrain, "vic front")
                 suffix = key.removeprefix("wk_rms_body_acc")
                 wk = np.asarray(by_c[c][key])
@@ -220,6 +248,7 @@ def _half_table(result: dict) -> str:
     over roads per terrain, then the soft-ground ratios to passive of its body's heave and
     pitch and each corner's deflections, and the corners' ISO 2631-1 Wk comfort."""
     n = result["config"]["n_roads"]
+    run, active = controllers_of(result), _active(result)
     lines = [result["config"]["vehicle"],
              Actuator(**result["config"].get("actuator", {})).describe()]
     for terr in terrains(result):
@@ -227,25 +256,26 @@ def _half_table(result: dict) -> str:
         names = list(m["passive"])
         w = max(len(k) for k in names) + 1
         lines.append(f"\n{_title(result, terr)}: mean over {n} roads (+- standard deviation)")
-        lines.append(f"{'metric':<{w}}{'unit':<9}" + "".join(f"{c:>22}" for c in CONTROLLER_ORDER))
+        lines.append(f"{'metric':<{w}}{'unit':<9}" + "".join(f"{c:>22}" for c in run))
         for k in names:
             base = k.removesuffix("_front").removesuffix("_rear")
             if base in RANGE_METRICS and not any(np.any(np.asarray(m[c][k]) != 0)
-                                                 for c in CONTROLLER_ORDER):
+                                                 for c in run):
                 continue  # 0 everywhere: inside the model's range
             row = f"{k:<{w}}{ALL_METRIC_UNITS[base]:<9}"
-            for c in CONTROLLER_ORDER:
+            for c in run:
                 row += f"{np.mean(m[c][k]):>13.4g} +-{np.std(m[c][k]):<7.2g}"
             lines.append(row)
-    lines.append("\nratios to passive on the same roads (mean of per-road ratios)")
-    keys = ("rms_acc_cg", "rms_acc_pitch", "rms_susp_defl_front", "rms_susp_defl_rear",
-            "rms_tire_defl_front", "rms_tire_defl_rear")
-    lines.append(f"{'terrain':<8}{'metric':<22}" + "".join(f"{c:>10}" for c in ("lqr", "vic")))
-    for terr in terrains(result):
-        m = result["metrics"][terr]
-        for k in keys:
-            lines.append(f"{terr:<8}{k:<22}" + "".join(
-                f"{100 * np.mean(m[c][k] / m['passive'][k]):>9.1f}%" for c in ("lqr", "vic")))
+    if active:  # no ratios with passive alone
+        lines.append("\nratios to passive on the same roads (mean of per-road ratios)")
+        keys = ("rms_acc_cg", "rms_acc_pitch", "rms_susp_defl_front", "rms_susp_defl_rear",
+                "rms_tire_defl_front", "rms_tire_defl_rear")
+        lines.append(f"{'terrain':<8}{'metric':<22}" + "".join(f"{c:>10}" for c in active))
+        for terr in terrains(result):
+            m = result["metrics"][terr]
+            for k in keys:
+                lines.append(f"{terr:<8}{k:<22}" + "".join(
+                    f"{100 * np.mean(m[c][k] / m['passive'][k]):>9.1f}%" for c in active))
     lines += _rut_block(result)
     lines.append(f"\nRIDE COMFORT per ISO 2631-1: each corner's vertical body acceleration "
                  f"weighted by Wk, mean over {n} roads (rms_acc_pitch is unweighted: "
@@ -267,6 +297,7 @@ def compare_table(result: dict) -> str:
     if is_half(result):
         return _half_table(result)
     n = result["config"]["n_roads"]
+    run, active = controllers_of(result), _active(result)
     lines = [Actuator(**result["config"].get("actuator", {})).describe()]
     w = max(16, max(len(k) for k in METRIC_NAMES) + 1)  # the metric name column
     for terr in terrains(result):
@@ -276,36 +307,38 @@ def compare_table(result: dict) -> str:
         w_t = max(w, max(len(k) for k in names) + 1)
         lines.append(f"\n{_title(result, terr)}: mean over {n} roads (+- standard deviation)")
         lines.append(f"{'metric':<{w_t}}{'unit':<7}"
-                     + "".join(f"{c:>22}" for c in CONTROLLER_ORDER))
+                     + "".join(f"{c:>22}" for c in run))
         for k in names:
             if k in RANGE_METRICS and k not in _range_shown(m):
                 continue  # 0 everywhere: inside the model's range
             row = f"{k:<{w_t}}{ALL_METRIC_UNITS[k]:<7}"
-            for c in CONTROLLER_ORDER:
+            for c in run:
                 v = m[c][k]
                 row += f"{np.mean(v):>13.4g} +-{np.std(v):<7.2g}"
             lines.append(row)
     soft = result["metrics"]["soft"]
-    lines.append("\nSOFT ground relative to passive on the same roads (mean of per-road ratios)"
-                 " beside the paper (docs/model.md section 8)")
-    lines.append(f"{'metric':<16}{'LQR ours':>10}{'LQR paper':>11}{'VIC ours':>10}"
-                 f"{'VIC paper':>11}")
-    for k in ("rms_body_acc", "rms_susp_defl", "rms_tire_defl", "wk_rms_body_acc"):
-        row = f"{k:<16}"
-        for c in ("lqr", "vic"):
-            ratio = np.mean(soft[c][k] / soft["passive"][k])
-            paper = PAPER_RELATIVE_TO_PASSIVE.get(k, {}).get(c)
-            row += f"{100 * ratio:>9.1f}%" + (f"{100 * paper:>10.1f}%" if paper else f"{'-':>11}")
-        lines.append(row)
-    lines.append(f"{'mean_abs_power':<16}" + "".join(
-        f"{np.mean(soft[c]['mean_abs_power']):>8.1f} W{PAPER_MEAN_POWER_W[c]:>9.1f} W"
-        for c in ("lqr", "vic")))
+    if active:  # no ratios with passive alone
+        lines.append("\nSOFT ground relative to passive on the same roads (mean of per-road ratios)"
+                     " beside the paper (docs/model.md section 8)")
+        lines.append(f"{'metric':<16}" + "".join(f"{c.upper() + ' ours':>10}"
+                                                 f"{c.upper() + ' paper':>11}" for c in active))
+        for k in ("rms_body_acc", "rms_susp_defl", "rms_tire_defl", "wk_rms_body_acc"):
+            row = f"{k:<16}"
+            for c in active:
+                ratio = np.mean(soft[c][k] / soft["passive"][k])
+                paper = PAPER_RELATIVE_TO_PASSIVE.get(k, {}).get(c)
+                row += f"{100 * ratio:>9.1f}%" + (f"{100 * paper:>10.1f}%" if paper
+                                                  else f"{'-':>11}")
+            lines.append(row)
+        lines.append(f"{'mean_abs_power':<16}" + "".join(
+            f"{np.mean(soft[c]['mean_abs_power']):>8.1f} W{PAPER_MEAN_POWER_W[c]:>9.1f} W"
+            for c in active))
     bound_mm = 1e3 * PAPER_PEAK_SUSP_DEFL_BOUND_M
     lines.append(f"\nSOFT ground peak suspension deflection |z_s - z_u| over {n} roads "
                  f"(paper: all within +-{bound_mm:.0f} mm)")
     lines.append(f"{'controller':<12}{'largest':>10}{'mean of road peaks':>20}"
                  f"{f'roads over {bound_mm:.0f} mm':>20}")
-    for c in CONTROLLER_ORDER:
+    for c in run:
         s = peak_summary(soft[c]["peak_susp_defl"])
         lines.append(f"{c:<12}{1e3 * s['max_m']:>7.1f} mm"
                      f"{1e3 * s['mean_of_road_peaks_m']:>17.1f} mm"
