@@ -6,7 +6,9 @@ the front's rut through its own, separately written ring), memory off against th
 memoryless model on each vehicle's delayed road, the CLI against the library; refusals.
 
 Small: 2 roads x 0.3 s, passive, one metric selection per vehicle model, so each compiled
-program serves several tests.
+program serves several tests: the CLI's runs (on all devices, `METRICS`, CLI_STEPS samples) are
+the same programs as the library's one vehicle, its two-vehicle convoy and the forward runs of
+the finite difference in k_0.
 """
 
 import json
@@ -27,11 +29,12 @@ METRICS = ("rms_body_acc", "rms_susp_defl", "rms_tire_defl", "mean_sink", "rms_d
            "vertical_hysteresis_power")
 HALF_METRICS = METRICS + ("rms_acc_cg", "rms_acc_pitch")
 N_L = jaxsus.HalfCar().delay_steps  # 169 at 20 m/s, 1 ms
+CLI_STEPS = N_STEPS + 50  # the samples of the CLI's road: a 1 m gap's 50 and N_STEPS
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-def _run(model, roads, metrics=METRICS):
-    return jaxsus.simulate(model, roads, metrics=metrics, devices=None).metrics
+def _run(model, roads, metrics=METRICS, devices=None):
+    return jaxsus.simulate(model, roads, metrics=metrics, devices=devices).metrics
 
 
 @pytest.fixture(scope="module")
@@ -51,10 +54,11 @@ def passes():
 
 
 def test_one_vehicle_is_the_vehicle_alone(long_roads):
-    roads = long_roads[:, :N_STEPS]
-    alone = _run(jaxsus.Model(terrain=jaxsus.RutTerrain()), roads)
+    """On the CLI's roads and devices: the vehicle alone is the CLI's one-vehicle program."""
+    roads = long_roads[:, :CLI_STEPS]
+    alone = _run(jaxsus.Model(terrain=jaxsus.RutTerrain()), roads, devices="auto")
     one = _run(jaxsus.Model(vehicle=jaxsus.Convoy(jaxsus.Vehicle(), n=1),
-                            terrain=jaxsus.RutTerrain()), roads)
+                            terrain=jaxsus.RutTerrain()), roads, devices="auto")
     for k in METRICS:
         v = np.asarray(getattr(one, k))
         assert v.shape == (2, 1), k
@@ -181,15 +185,17 @@ def _cli_json(capsys, argv):
 
 
 def test_the_cli_convoy_is_the_library(capsys, tmp_path, long_roads):
+    """`METRICS` on all devices, as the library calls of the other tests: one program each
+    for the vehicle alone and the two-vehicle convoy serves the CLI and the library."""
     road = tmp_path / "road.npy"
-    np.save(road, long_roads[:, :N_STEPS + 50])
-    base = ["simulate", "--road", road, "--terrain", "rut", "--metrics",
-            "mean_sink,compaction_resistance,rms_body_acc", "--json", "--no-progress"]
+    np.save(road, long_roads[:, :CLI_STEPS])
+    base = ["simulate", "--road", road, "--terrain", "rut", "--metrics", ",".join(METRICS),
+            "--json", "--no-progress"]
     d = _cli_json(capsys, base + ["--vehicles", "2", "--gap", "1"])
     assert d["convoy"]["vehicles"] == 2 and d["convoy"]["delay_steps"] == 50
     cv = jaxsus.Convoy(jaxsus.Vehicle(), n=2, gap=1.0)
-    lib = _run(jaxsus.Model(vehicle=cv, terrain=jaxsus.RutTerrain()), long_roads[:, :N_STEPS + 50],
-               ("mean_sink", "compaction_resistance", "rms_body_acc"))
+    lib = _run(jaxsus.Model(vehicle=cv, terrain=jaxsus.RutTerrain()), long_roads[:, :CLI_STEPS],
+               devices="auto")
     for name in ("mean_sink", "compaction_resistance", "rms_body_acc"):
         for k in range(2):
             np.testing.assert_allclose(d[f"{name}_v{k + 1}"],
@@ -200,7 +206,7 @@ def test_the_cli_convoy_is_the_library(capsys, tmp_path, long_roads):
     assert main([str(a) for a in base[:-2]] + ["--no-progress", "--vehicles", "2", "--gap", "1",
                                                "--out", str(out)]) == 0
     header = out.read_text().splitlines()[0].split(",")
-    assert header[0] == "road" and len(header) == 1 + 3 * 2
+    assert header[0] == "road" and len(header) == 1 + len(METRICS) * 2
     cols = np.loadtxt(out, delimiter=",", skiprows=1)
     for name, unit in (("mean_sink", "m"), ("compaction_resistance", "N")):
         for v in ("v1", "v2"):
@@ -254,7 +260,7 @@ def test_the_derivative_in_k0_through_the_convoy_is_the_finite_difference(long_r
     its tangent) against central differences of the forward run. A small step: the
     follower's response has kinks (a cell of the lead's rut whose past maximum the follower
     just reaches or not), one within 1e-5 k_0 of the default here; at 1e-6 k_0 the
-    difference agrees to 1e-7."""
+    difference agrees to 1e-7. The forward runs on all devices: the CLI test's program."""
     import equinox as eqx
     import jax
     import jax.numpy as jnp
@@ -262,16 +268,17 @@ def test_the_derivative_in_k0_through_the_convoy_is_the_finite_difference(long_r
     cv = jaxsus.Convoy(jaxsus.Vehicle(), n=2, gap=1.0)
     model = jaxsus.Model(vehicle=cv, terrain=jaxsus.RutTerrain())
     roads = long_roads[:, :N_STEPS + cv.delay_steps]
+    assert roads.shape[1] == CLI_STEPS
     names = ("compaction_resistance", "mean_sink")
 
-    def f(k_0):
-        m = _run(eqx.tree_at(lambda m: m.terrain.rut.k_0, model, k_0), roads, METRICS)
+    def f(k_0, devices=None):
+        m = _run(eqx.tree_at(lambda m: m.terrain.rut.k_0, model, k_0), roads, METRICS, devices)
         return tuple(getattr(m, k) for k in names)
 
     k_0 = jnp.asarray(float(model.terrain.rut.k_0))
     _, tangent = jax.jvp(f, (k_0,), (jnp.ones(()),))
     h = 1e-6 * float(k_0)
-    plus, minus = f(k_0 + h), f(k_0 - h)
+    plus, minus = f(k_0 + h, "auto"), f(k_0 - h, "auto")
     for k, t, a, b in zip(names, tangent, plus, minus, strict=True):
         fd = (np.asarray(a) - np.asarray(b)) / (2 * h)
         np.testing.assert_allclose(t, fd, rtol=1e-6, err_msg=k)
