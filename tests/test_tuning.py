@@ -282,12 +282,14 @@ def test_heldout_monitoring_matches_a_direct_evaluation():
     from jaxsus.tuning import heldout_roads, tune
 
     model, road = _vic_model(), jaxsus.iso_road("C")
-    res = tune(model, road, n_roads=2, n_steps=200, steps=4, seed=1, heldout=(3, 300),
+    # 2 held-out roads of 300 steps: the shapes of the random search's below, so the
+    # monitor's batched program and the direct evaluation's are compiled once for both
+    res = tune(model, road, n_roads=2, n_steps=200, steps=4, seed=1, heldout=(2, 300),
                heldout_every=2, progress=False)
     rows = [h for h in res.history if "heldout_loss" in h]
     assert [h["step"] for h in rows] == [1, 3]  # every 2 steps, the last included
     assert [h["road_s"] for h in res.history] == pytest.approx([0.4, 0.8, 1.2, 1.6])
-    held = heldout_roads(1, road, 3, 300, 1e-3)  # the keys the CLI's final report uses
+    held = heldout_roads(1, road, 2, 300, 1e-3)  # the keys the CLI's final report uses
     direct = _heldout_terms(model, res.vic, held, Objective())
     assert rows[-1]["heldout_loss"] == pytest.approx(direct["loss"], rel=1e-12)
     # the result's held-out constraint report: each constraint as stated, from a direct
@@ -449,14 +451,15 @@ def test_cli_tune_baseline_methods_write_the_same_files(tmp_path, capsys, method
     from jaxsus.cli import main
 
     out = tmp_path / method
-    argv = ["tune", "--method", method, "--popsize", "3", "--n-roads", "2", "--duration", "0.2",
+    # popsize 4 on 2 roads x 0.2 s: the library CMA-ES test's batch (one compiled program)
+    argv = ["tune", "--method", method, "--popsize", "4", "--n-roads", "2", "--duration", "0.2",
             "--steps", "2", "--n-heldout", "2", "--heldout-duration", "0.2", "--heldout-every",
             "1", "--out", str(out), "--no-progress"]
     assert main(argv) == 0
     assert "training road-seconds" in capsys.readouterr().out
     held = json.loads((out / "heldout.json").read_text())
     assert held["settings"]["method"] == method
-    assert held["settings"]["train_road_seconds"] == pytest.approx(2 * 3 * 2 * 0.2)
+    assert held["settings"]["train_road_seconds"] == pytest.approx(2 * 4 * 2 * 0.2)
     jaxsus.VIC.from_json(str(out / "vic_tuned.json"))
     header = (out / "history.csv").read_text().splitlines()[0]
     assert "road_s" in header and "heldout_loss" in header
@@ -472,9 +475,11 @@ def test_cli_tune_with_a_real_actuator_echoes_it_and_tunes_on_it(tmp_path, capsy
     from jaxsus.tuning import heldout_roads
 
     out = tmp_path / "act"
+    # no monitoring during the step (--heldout-every 0: one compiled program fewer); the
+    # final held-out report is what is checked
     assert main(["tune", "--actuator-bandwidth", "10", "--force-limit", "1500", "--n-roads", "2",
                  "--duration", "0.2", "--steps", "1", "--n-heldout", "2", "--heldout-duration",
-                 "0.2", "--out", str(out), "--no-progress"]) == 0
+                 "0.2", "--heldout-every", "0", "--out", str(out), "--no-progress"]) == 0
     assert "bandwidth 10 Hz, force limit 1500 N" in capsys.readouterr().out
     held = json.loads((out / "heldout.json").read_text())
     assert held["settings"]["actuator"]["bandwidth_hz"] == 10.0
