@@ -41,7 +41,8 @@ def test_montecarlo_rut_rows_are_simulate_on_the_rut_terrain(capsys, tmp_path):
     model = jaxsus.Model(terrain=terrain)
     names = jaxsus.metric_names_for(model.vehicle, terrain)
     assert tuple(rut["mean"]) == names and set(jaxsus.RUT_METRICS) <= set(names)
-    m = jaxsus.simulate(model, _roads(3, 2), devices=None).metrics.as_dict()
+    # on all devices: the program of the rut tune test's held-out passive run (same shapes)
+    m = jaxsus.simulate(model, _roads(3, 2)).metrics.as_dict()
     for k in names:
         assert rut["mean"][k] == pytest.approx(np.mean(m[k]), rel=1e-10, abs=1e-300), k
     assert rut["relative_to_passive"]["rut_depth"] == pytest.approx(1.0)
