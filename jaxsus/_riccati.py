@@ -108,6 +108,23 @@ def solve_care(A, B, Q, R, N=None):
     A, B, Q, R = (jnp.asarray(x) for x in (A, B, Q, R))
     N = jnp.zeros((A.shape[0], B.shape[1]), A.dtype) if N is None else jnp.asarray(N)
     check_care(A, B, Q, R, N)
+    S, ok = _care(A, B, Q, R, N)
+    if all(is_concrete(x) for x in (ok, S)):
+        if not bool(ok):
+            raise RiccatiError("LQR: the Riccati iteration did not converge to a stabilising "
+                               "solution (residual or sign-function check failed); the weights "
+                               "are too close to a problem without one")
+        return S
+    # Traced (inside a tuning loop's jit/grad/vmap): no exception is possible, so a failed
+    # solve is NaN, which `simulate` then reports as a diverged run instead of silent garbage.
+    return jnp.where(ok, S, jnp.nan)
+
+
+@jax.jit
+def _care(A, B, Q, R, N):
+    """(S, ok): the stabilising solution and whether its checks pass. One compiled program
+    per shape and dtype: op by op, the solve dispatches about a hundred small operations
+    (seconds to compile in a fresh process, 0.4 s a call after)."""
     n = A.shape[0]
     sg = jax.lax.stop_gradient
     H, _ = _hamiltonian(sg(A), sg(B), sg(Q), sg(R), sg(N))
@@ -120,16 +137,7 @@ def solve_care(A, B, Q, R, N=None):
     for _ in range(2):  # polish to machine precision
         S = _kleinman(S, sg(A), sg(B), sg(Q), sg(R), sg(N))
     S = _kleinman(sg(S), A, B, Q, R, N)  # carries the implicit derivative
-    ok = sg(_solution_ok(W, S, A, B, Q, R, N))
-    if all(is_concrete(x) for x in (ok, S)):
-        if not bool(ok):
-            raise RiccatiError("LQR: the Riccati iteration did not converge to a stabilising "
-                               "solution (residual or sign-function check failed); the weights "
-                               "are too close to a problem without one")
-        return S
-    # Traced (inside a tuning loop's jit/grad/vmap): no exception is possible, so a failed
-    # solve is NaN, which `simulate` then reports as a diverged run instead of silent garbage.
-    return jnp.where(ok, S, jnp.nan)
+    return S, sg(_solution_ok(W, S, A, B, Q, R, N))
 
 
 def _solution_ok(W, S, A, B, Q, R, N):

@@ -10,6 +10,7 @@ then also holds the dynamic sinkage: the model mismatch the paper studies.
 from __future__ import annotations
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
@@ -70,16 +71,25 @@ def lqr_design(vehicle: Vehicle | None = None, q1=PAPER_WEIGHTS[0], q2=PAPER_WEI
     for name, q in (("q1", q1), ("q2", q2), ("q3", q3)):
         if is_concrete(q) and not np.isfinite(np.asarray(q, dtype=float)).all():
             raise JaxsusError(f"LQR weight {name} must be finite, got {q}")
+    # the weights as arrays: a Python number would be static to the jit (one compile each)
+    A, B, Q, R, N = _design_matrices(vehicle, *(jnp.asarray(q) for q in (q1, q2, q3)))
+    S = solve_care(A, B, Q, R, N)
+    K = _gain(S, B, R, N)[0]
+    return LQRDesign(K=K, S=S, A=A, B=B, Q=Q, R=R, N=N)
+
+
+_gain = jax.jit(care_gain)
+
+
+@eqx.filter_jit  # one program, not a few dozen operations dispatched one by one
+def _design_matrices(vehicle, q1, q2, q3):
+    """(A, B, Q, R, N) of the paper's LQR on the rigid model (docs/model.md section 4)."""
     A, B, _, C, D = rigid_state_space(vehicle)
     q1, q2, q3 = (jnp.asarray(q, dtype=A.dtype) for q in (q1, q2, q3))
     z = jnp.zeros_like(q2)
     Q = q1 * C.T @ C + jnp.diag(jnp.stack([q2, z, q3, z]))
     Q = 0.5 * (Q + Q.T)  # exactly symmetric (solvers check it bitwise)
-    R = q1 * D.T @ D
-    N = q1 * C.T @ D
-    S = solve_care(A, B, Q, R, N)
-    K = care_gain(S, B, R, N)[0]
-    return LQRDesign(K=K, S=S, A=A, B=B, Q=Q, R=R, N=N)
+    return A, B, Q, q1 * D.T @ D, q1 * C.T @ D
 
 
 class LQR(AbstractMemorylessController):
