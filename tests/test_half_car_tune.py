@@ -16,6 +16,7 @@ import pytest
 
 import jaxsus
 from cli_check import assert_usage_error
+from fd_check import assert_directional_derivative
 from png_check import assert_drawn_png
 from jaxsus import HalfCar, Model
 from jaxsus.tuning import (CoupledSpace, PreviewSpace, VICSpace, default_space,
@@ -68,12 +69,7 @@ def test_half_car_tuning_gradient_and_descent(roads):
     r = (jnp.asarray(roads),)
     vg = jax.jit(jax.value_and_grad(lambda u: _loss(u, r, model, space, obj)[0]))
     u0 = jnp.asarray(space.from_controller(model.controller))
-    f0, g = vg(u0)
-    d = jnp.asarray(np.random.default_rng(0).standard_normal(space.size))
-    d = d / jnp.linalg.norm(d)
-    h = 1e-4
-    fd = (float(vg(u0 + h * d)[0]) - float(vg(u0 - h * d)[0])) / (2 * h)
-    assert float(g @ d) == pytest.approx(fd, rel=1e-5)
+    f0, g = assert_directional_derivative(vg, u0, seed=0)
     # steps down the gradient lower the loss, and the corners' gains part ways
     u = u0
     for _ in range(2):

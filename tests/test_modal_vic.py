@@ -18,6 +18,7 @@ import pytest
 
 import jaxsus
 from cli_check import assert_usage_error
+from fd_check import assert_directional_derivative
 from jaxsus import HalfCar, Model, ModalVIC, VIC
 from jaxsus.controllers import Deviation
 from jaxsus.controllers.modal_vic import corner_to_modal
@@ -203,12 +204,7 @@ def test_the_tuning_gradient_is_the_central_difference_and_the_space_round_trips
     roads = (jnp.asarray(_roads(hc)[:, :100 + hc.delay_steps]),)
     obj = half_car_objective(constraints="penalty")
     vg = jax.jit(jax.value_and_grad(lambda u: _loss(u, roads, model, space, obj)[0]))
-    _, g = vg(u0)
-    d = jnp.asarray(np.random.default_rng(2).standard_normal(space.size))
-    d = d / jnp.linalg.norm(d)
-    h = 1e-4
-    fd = (float(vg(u0 + h * d)[0]) - float(vg(u0 - h * d)[0])) / (2 * h)
-    assert float(g @ d) == pytest.approx(fd, rel=1e-5)
+    _, g = assert_directional_derivative(vg, u0, seed=2)
     assert np.any(np.asarray(g)[8:] != 0)  # the pitch law's gains are in the loss
 
 

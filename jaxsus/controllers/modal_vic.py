@@ -159,15 +159,10 @@ class ModalVIC(AbstractController):
         d_h, d_p = _modes(vehicle, defl)
         acc = memory if self._absolute else memory[0]
         a_h, a_p = _modes(vehicle, acc)  # last period's body accelerations at the corners
-        if self._absolute:
-            e_h, e_p = z_h, theta
-        else:
-            e_h = z_h - _modes(vehicle, memory[1])[0]
-            e_p = theta - _modes(vehicle, memory[2])[1]
-            if self.heave.reference == "absolute":
-                e_h = z_h
-            if self.pitch.reference == "absolute":
-                e_p = theta
+        # each mode's position error: from rest, or from its low-passed wheel motion
+        e_h = z_h if self.heave.reference == "absolute" else z_h - _modes(vehicle, memory[1])[0]
+        e_p = theta if self.pitch.reference == "absolute" else (
+            theta - _modes(vehicle, memory[2])[1])
         F_h = self.heave.law(F_eh, jnp.abs(d_h), e_h, v_h, jnp.abs(a_h), vehicle.M)
         M_u = self.pitch.law(M_e, jnp.abs(d_p), e_p, omega, jnp.abs(a_p), vehicle.I_y)
         return jnp.stack([(lr * F_h + M_u) / L, (lf * F_h - M_u) / L], axis=-1)
