@@ -22,14 +22,21 @@ if _CACHE not in ("", "0"):
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 # The suite's programs are small and compiled once or twice each: a cold run spends most of
-# its time in XLA's compiler, not in the programs. Its LLVM backend optimises less here
-# (in one comparison on a loaded machine, about 20 % less CPU time for the whole suite; no
-# gain measurable on single tests); results agree with the optimised build to rounding, and
-# the CLI, benchmarks and experiments keep full optimisation. Only flags the installed
+# its time in XLA's compiler, not in the programs. So the suite compiles with XLA CPU's
+# older fusion emitters (LLVM IR emitted directly, not through MLIR) and LLVM's
+# optimisation lowered: in one cold run of the whole suite this cut compile time from
+# 1340 s to 478 s (docs/testing.md, "Speed"). At that optimisation level AVX2's fused
+# multiply-add is used in some loops and not in others, so one road alone and the same
+# road in a batch differed in the last bits; capping the instruction set at AVX keeps the
+# suite's bit-for-bit comparisons (sharded, blocked, batched) exact. Results agree with
+# XLA's defaults to rounding (test_process.py compares the two on the paths compiled
+# most); the CLI, benchmarks and experiments keep XLA's defaults. Only flags the installed
 # jaxlib knows are set (an unknown one aborts the process). JAXSUS_TEST_XLA_OPT=1 keeps
 # XLA's defaults.
-_FAST_COMPILE = {"xla_backend_optimization_level": "0",
-                 "xla_llvm_disable_expensive_passes": "true"}
+_FAST_COMPILE = {"xla_cpu_use_fusion_emitters": "false",
+                 "xla_backend_optimization_level": "0",
+                 "xla_llvm_disable_expensive_passes": "true",
+                 "xla_cpu_max_isa": "AVX"}
 if os.environ.get("JAXSUS_TEST_XLA_OPT", "0") in ("", "0"):
     from jaxsus._process import _jaxlib_knows
 
@@ -119,6 +126,25 @@ if _COMPILE_LOG:
 
     jax.monitoring.register_event_duration_secs_listener(_listen)
 
+    # ... and FILE.programs each compiled program's name and seconds (JAX's compile log,
+    # kept off the terminal), to see which programs a cold run compiles most.
+    import logging
+    import re
+
+    class _ProgramLog(logging.Handler):
+        _finished = re.compile(r"Finished XLA compilation of (\S+) in ([0-9.e-]+) sec")
+
+        def emit(self, record):
+            m = self._finished.search(record.getMessage())
+            if m:
+                with open(_COMPILE_LOG + ".programs", "a") as fh:
+                    fh.write(f"{m.group(1)}\t{m.group(2)}\n")
+
+    jax.config.update("jax_log_compiles", True)
+    _jax_logger = logging.getLogger("jax")
+    _jax_logger.addHandler(_ProgramLog())
+    _jax_logger.propagate = False
+
     @pytest.hookimpl(wrapper=True)
     def pytest_runtest_protocol(item, nextitem):
         _durations.clear()
@@ -139,12 +165,14 @@ if _COMPILE_LOG:
 # alone: longest-first keeps the workers' loads within about one short file of each other.
 # Within a file the order is unchanged; the other files keep their collection order.
 SLOW_FILES_FIRST = (
-    "test_rut_cli.py", "test_rut_convoy.py", "test_tune_step.py", "test_tuning.py",
-    "test_half_car_tune.py", "test_multihost.py", "test_rut_float32.py", "test_paper.py",
-    "test_actuator.py", "test_gradients.py", "test_metric_selection.py", "test_rut_step.py",
-    "test_sharding.py", "test_process.py", "test_preview.py", "test_dynamics.py",
-    "test_tune_any.py", "test_sweep.py", "test_architecture.py", "test_comfort.py",
-    "test_montecarlo.py", "test_range.py", "test_half_car.py", "test_rut_study.py",
+    "test_tuning.py", "test_actuator.py", "test_process.py", "test_rut_cli.py",
+    "test_rut_convoy.py", "test_tune_step.py", "test_gradients.py", "test_half_car_tune.py",
+    "test_cli.py", "test_dynamics.py", "test_sharding.py", "test_native_contact.py",
+    "test_multihost.py", "test_rut_float32.py", "test_montecarlo.py", "test_sweep.py",
+    "test_rut_damping.py", "test_identify.py", "test_rut_enveloping.py",
+    "test_metric_selection.py", "test_rut_frf_half.py", "test_native_build.py",
+    "test_half_car.py", "test_comfort.py", "test_frf.py", "test_preview.py", "test_paper.py",
+    "test_tune_any.py", "test_rut_step.py", "test_range.py",
 )
 
 

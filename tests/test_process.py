@@ -7,6 +7,7 @@ import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 import jaxsus
@@ -117,3 +118,49 @@ def test_the_option_removes_loop_copies_and_changes_no_result():
     assert FLAG in on["flags"] and FLAG not in off["flags"]
     assert on["copies"] < off["copies"]  # the loop bodies lose copies
     assert on["metrics"] == off["metrics"]  # every metric of every road, bit for bit
+
+
+
+# The suite's own compiler settings (tests/conftest.py: the legacy fusion emitters, lowered
+# LLVM optimisation) against the compiler a user gets, XLA's defaults in a fresh process:
+# metrics and a gradient on the paths the suite compiles most (VIC on soft soil, the half
+# car, the rut soil's window and Newton loop).
+COMPILER_PROBE = """
+import json
+import equinox as eqx, jax, jax.numpy as jnp, numpy as np
+jax.config.update("jax_enable_x64", True)
+import jaxsus
+roads = jaxsus.generate_roads(3, jaxsus.iso_road("D", 15.0), 2, 300, 1e-3)
+soft = jaxsus.get_soil("sandy_loam_15")
+rut = jaxsus.RutTerrain(jaxsus.RutSoil(), speed=15.0, dt=1e-3)
+out = {}
+for name, model in (("vic_soft", jaxsus.Model(terrain=soft, controller=jaxsus.VIC())),
+                    ("half_vic", jaxsus.Model(vehicle=jaxsus.HalfCar(), terrain=soft,
+                                              controller=jaxsus.VIC())),
+                    ("rut_vic", jaxsus.Model(terrain=rut, controller=jaxsus.VIC()))):
+    m = jaxsus.simulate(model, roads, devices=None).metrics
+    out[name] = [x for k in jaxsus.METRIC_NAMES for x in np.ravel(getattr(m, k)).tolist()]
+def loss(c):
+    vic = eqx.tree_at(lambda v: v.C_base, jaxsus.VIC(), c)
+    m = jaxsus.simulate(jaxsus.Model(terrain=soft, controller=vic), roads, devices=None)
+    return jnp.mean(m.metrics.rms_body_acc)
+out["vic_grad"] = [float(jax.grad(loss)(2500.0))]
+print(json.dumps({"flags": __import__("os").environ.get("XLA_FLAGS", ""), "out": out}))
+"""
+
+
+def test_the_suites_compiler_settings_change_results_only_by_rounding():
+    import contextlib
+    import io
+
+    default = json.loads(_run(COMPILER_PROBE)[0])
+    assert default["flags"] == ""  # the subprocess: XLA's defaults
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        exec(COMPILER_PROBE, {})  # this process: the suite's settings
+    suite = json.loads(buf.getvalue().strip().splitlines()[-1])
+    assert suite["flags"] == os.environ.get("XLA_FLAGS", "")
+    for name, ref in default["out"].items():
+        # measured: 6.1e-14 relative at most (the rut soil; 2.1e-14 the half car)
+        np.testing.assert_allclose(suite["out"][name], ref, rtol=1e-12, atol=1e-300,
+                                   err_msg=name)
