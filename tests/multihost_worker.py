@@ -9,7 +9,9 @@ import os
 import sys
 
 pid, nproc, port, out = int(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3]), sys.argv[4]
-os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=1"
+# One device; the suite's other XLA flags (its faster compilation) kept, as the test passes them
+os.environ["XLA_FLAGS"] = " ".join([os.environ.get("XLA_FLAGS", ""),
+                                    "--xla_force_host_platform_device_count=1"]).strip()
 
 import jax
 
