@@ -120,13 +120,12 @@ def test_the_option_removes_loop_copies_and_changes_no_result():
     assert on["metrics"] == off["metrics"]  # every metric of every road, bit for bit
 
 
-
-# The suite's own compiler settings (tests/conftest.py: the legacy fusion emitters, lowered
-# LLVM optimisation) against the compiler a user gets, XLA's defaults in a fresh process:
-# metrics and a gradient on the paths the suite compiles most (VIC on soft soil, the half
-# car, the rut soil's window and Newton loop).
+# The suite's own compiler settings (tests/conftest.py's _FAST_COMPILE: the older fusion
+# emitters, lowered LLVM optimisation, the AVX cap) against the compiler a user gets, XLA's
+# defaults in a fresh process: metrics and a gradient on the paths the suite compiles most
+# (VIC on soft soil, the half car, the rut soil's window and Newton loop).
 COMPILER_PROBE = """
-import json
+import os
 import equinox as eqx, jax, jax.numpy as jnp, numpy as np
 jax.config.update("jax_enable_x64", True)
 import jaxsus
@@ -145,20 +144,16 @@ def loss(c):
     m = jaxsus.simulate(jaxsus.Model(terrain=soft, controller=vic), roads, devices=None)
     return jnp.mean(m.metrics.rms_body_acc)
 out["vic_grad"] = [float(jax.grad(loss)(2500.0))]
-print(json.dumps({"flags": __import__("os").environ.get("XLA_FLAGS", ""), "out": out}))
+result = {"flags": os.environ.get("XLA_FLAGS", ""), "out": out}
 """
 
 
 def test_the_suites_compiler_settings_change_results_only_by_rounding():
-    import contextlib
-    import io
-
-    default = json.loads(_run(COMPILER_PROBE)[0])
+    default = json.loads(_run(COMPILER_PROBE + "import json; print(json.dumps(result))")[0])
     assert default["flags"] == ""  # the subprocess: XLA's defaults
-    buf = io.StringIO()
-    with contextlib.redirect_stdout(buf):
-        exec(COMPILER_PROBE, {})  # this process: the suite's settings
-    suite = json.loads(buf.getvalue().strip().splitlines()[-1])
+    namespace = {}
+    exec(COMPILER_PROBE, namespace)  # this process: the suite's settings
+    suite = namespace["result"]
     assert suite["flags"] == os.environ.get("XLA_FLAGS", "")
     for name, ref in default["out"].items():
         # measured: 6.1e-14 relative at most (the rut soil; 2.1e-14 the half car)
