@@ -30,13 +30,17 @@ if _CACHE not in ("", "0"):
 # road in a batch differed in the last bits; capping the instruction set at AVX keeps the
 # suite's bit-for-bit comparisons (sharded, blocked, batched) exact. Results agree with
 # XLA's defaults to rounding (test_process.py compares the two on the paths compiled
-# most); the CLI, benchmarks and experiments keep XLA's defaults. Only flags the installed
-# jaxlib knows are set (an unknown one aborts the process). JAXSUS_TEST_XLA_OPT=1 keeps
-# XLA's defaults.
+# most); the CLI, benchmarks and experiments keep XLA's defaults. Each program's machine
+# code is one module, not split for parallel codegen: split, a program holds about 2.5
+# times the memory mappings (measured: 158 against 64 per simulation), which brought the
+# workers to the map limit below and to its cache clears of about 10 s each. Only flags
+# the installed jaxlib knows are set (an unknown one aborts the process).
+# JAXSUS_TEST_XLA_OPT=1 keeps XLA's defaults.
 _FAST_COMPILE = {"xla_cpu_use_fusion_emitters": "false",
                  "xla_backend_optimization_level": "0",
                  "xla_llvm_disable_expensive_passes": "true",
-                 "xla_cpu_max_isa": "AVX"}
+                 "xla_cpu_max_isa": "AVX",
+                 "xla_cpu_parallel_codegen_split_count": "1"}
 if os.environ.get("JAXSUS_TEST_XLA_OPT", "0") in ("", "0"):
     from jaxsus._process import _jaxlib_knows
 

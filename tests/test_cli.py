@@ -179,11 +179,16 @@ def test_simulate_batched_with_checkpoint_and_csv(capsys, road_file, tmp_path):
 
 
 def test_cli_uses_every_core_by_default(tmp_path, road_file):
-    """A fresh `jaxsus` process (no XLA_FLAGS) shards over one CPU device per core."""
+    """A fresh `jaxsus` process (no device count in XLA_FLAGS) shards over one CPU device
+    per core. It keeps the suite's other compiler flags (tests/conftest.py): what is tested
+    is the count jaxsus adds, and the suite's flags compile in a fraction of the time."""
     import os
 
     exe = _exe()
-    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    flags = [f for f in os.environ.get("XLA_FLAGS", "").split()
+             if "xla_force_host_platform_device_count" not in f]
+    env = {**{k: v for k, v in os.environ.items() if k != "XLA_FLAGS"},
+           **({"XLA_FLAGS": " ".join(flags)} if flags else {})}
     r = subprocess.run([exe, "simulate", "--road", str(road_file)], capture_output=True,
                        text=True, timeout=300, env=env)
     assert r.returncode == 0, r.stderr

@@ -17,22 +17,23 @@ FLAG = next(iter(XLA_OPTIONS))
 KNOWN = _jaxlib_knows(FLAG)
 
 # One small simulation: its metrics as exact hex strings, and the program's copy count
-# (the loop bodies' copies are what the option removes).
+# (the loop bodies' copies are what the option removes). Its roads are COMPILER_PROBE's, so
+# the run without the option (XLA's defaults) also serves that probe: one program, one
+# process.
 PROBE = """
 import json, os
 import jax
 import jaxsus
 from jaxsus import _simulate as S
 added = jaxsus.configure(host_devices=None, xla_options=os.environ.get("ADD") == "1")
-roads = jaxsus.generate_roads(3, jaxsus.iso_road("D", 15.0), 4, 500, 1e-3)
+roads = jaxsus.generate_roads(3, jaxsus.iso_road("D", 15.0), 2, 300, 1e-3)
 model = jaxsus.Model(terrain=jaxsus.get_soil("sandy_loam_15"), controller=jaxsus.VIC())
 m = jaxsus.simulate(model, roads, devices=None).metrics
 hlo = jax.jit(lambda mm, r: S._scan_batch(mm, r, False, None)).lower(
     S.cast_model(model, roads.dtype), roads).compile().as_text()
-print(json.dumps({"flags": os.environ.get("XLA_FLAGS", ""), "copies": hlo.count(" copy("),
-                  "metrics": {k: [float(x).hex() for x in getattr(m, k)] for k in m.names}}))
+probe = {"flags": os.environ.get("XLA_FLAGS", ""), "copies": hlo.count(" copy("),
+         "metrics": {k: [float(x).hex() for x in getattr(m, k)] for k in m.names}}
 """
-
 
 def _run(code, **env):
     base = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
@@ -41,16 +42,36 @@ def _run(code, **env):
     return out.stdout.strip().splitlines()[-1], out.stderr
 
 
-def test_importing_jaxsus_changes_no_global_state():
-    code = ("import os, jax, jax.numpy as jnp, numpy as np\n"
-            "before = (jax.config.jax_enable_x64, os.environ.get('XLA_FLAGS'))\n"
-            "import jaxsus\n"
-            "after = (jax.config.jax_enable_x64, os.environ.get('XLA_FLAGS'))\n"
-            # a user's float32 work stays float32 (it became float64 when jaxsus turned x64 on)
-            "x = jnp.asarray(np.ones(3)) * 2.0\n"
-            "print(before == after, after, x.dtype)")
-    line, _ = _run(code)
-    assert line == "True (False, None) float32"
+# One fresh process for both checks of a process where jaxsus was imported and nothing
+# configured (a subprocess is about 2 s of imports): the global state after `import jaxsus`,
+# then a float64 road simulated without float64.
+_UNCONFIGURED = ("import os, warnings, jax, jax.numpy as jnp, numpy as np\n"
+                 "before = (jax.config.jax_enable_x64, os.environ.get('XLA_FLAGS'))\n"
+                 "import jaxsus\n"
+                 "after = (jax.config.jax_enable_x64, os.environ.get('XLA_FLAGS'))\n"
+                 # a user's float32 work stays float32 (it became float64 when jaxsus turned
+                 # x64 on)
+                 "x = jnp.asarray(np.ones(3)) * 2.0\n"
+                 "print(before == after, after, x.dtype)\n"
+                 "roads = np.asarray(jaxsus.generate_roads(1, jaxsus.iso_road('C'), 2, 300, 1e-3),"
+                 " dtype=np.float64)\n"
+                 "with warnings.catch_warnings(record=True) as w:\n"
+                 "    warnings.simplefilter('always')\n"
+                 "    m = jaxsus.simulate(jaxsus.Model(), roads, devices=None).metrics\n"
+                 "print(m.rms_body_acc.dtype, sum('run in float32' in str(x.message) for x in w),"
+                 " all(x.filename == '<string>' for x in w if 'float32' in str(x.message)))")
+
+
+@pytest.fixture(scope="module")
+def unconfigured():
+    out = subprocess.run([sys.executable, "-c", _UNCONFIGURED],
+                         env={k: v for k, v in os.environ.items() if k != "XLA_FLAGS"},
+                         capture_output=True, text=True, timeout=600, check=True)
+    return out.stdout.strip().splitlines()[-2:]
+
+
+def test_importing_jaxsus_changes_no_global_state(unconfigured):
+    assert unconfigured[0] == "True (False, None) float32"
 
 
 def test_configure_sets_float64_devices_and_the_option():
@@ -84,17 +105,8 @@ def test_the_cli_runs_in_float64():
     assert line == "True"
 
 
-def test_without_float64_a_float64_road_runs_in_float32_and_says_so():
-    code = ("import warnings, numpy as np, jaxsus\n"
-            "roads = np.asarray(jaxsus.generate_roads(1, jaxsus.iso_road('C'), 2, 300, 1e-3),"
-            " dtype=np.float64)\n"
-            "with warnings.catch_warnings(record=True) as w:\n"
-            "    warnings.simplefilter('always')\n"
-            "    m = jaxsus.simulate(jaxsus.Model(), roads, devices=None).metrics\n"
-            "print(m.rms_body_acc.dtype, sum('run in float32' in str(x.message) for x in w),"
-            " all(x.filename == '<string>' for x in w if 'float32' in str(x.message)))")
-    line, _ = _run(code)
-    assert line == "float32 1 True"
+def test_without_float64_a_float64_road_runs_in_float32_and_says_so(unconfigured):
+    assert unconfigured[1] == "float32 1 True"
 
 
 def test_available_cpus_is_the_affinity_mask_at_most():
@@ -111,10 +123,18 @@ def test_unknown_names_are_not_found_in_jaxlib():
     assert not _jaxlib_knows("xla_" + "jaxsus_no_such_flag")  # built here: not in this file's text
 
 
+@pytest.fixture(scope="module")
+def without_the_option():
+    """PROBE and COMPILER_PROBE in one fresh process with XLA's defaults."""
+    return json.loads(_run(PROBE + COMPILER_PROBE + "import json\n"
+                           "print(json.dumps({'probe': probe, 'compiler': result}))",
+                           ADD="0")[0])
+
+
 @pytest.mark.skipif(not KNOWN, reason=f"this jaxlib has no {FLAG}: jaxsus leaves it unset")
-def test_the_option_removes_loop_copies_and_changes_no_result():
-    on = json.loads(_run(PROBE, ADD="1")[0])
-    off = json.loads(_run(PROBE, ADD="0")[0])
+def test_the_option_removes_loop_copies_and_changes_no_result(without_the_option):
+    on = json.loads(_run(PROBE + "print(json.dumps(probe))", ADD="1")[0])
+    off = without_the_option["probe"]
     assert FLAG in on["flags"] and FLAG not in off["flags"]
     assert on["copies"] < off["copies"]  # the loop bodies lose copies
     assert on["metrics"] == off["metrics"]  # every metric of every road, bit for bit
@@ -148,8 +168,8 @@ result = {"flags": os.environ.get("XLA_FLAGS", ""), "out": out}
 """
 
 
-def test_the_suites_compiler_settings_change_results_only_by_rounding():
-    default = json.loads(_run(COMPILER_PROBE + "import json; print(json.dumps(result))")[0])
+def test_the_suites_compiler_settings_change_results_only_by_rounding(without_the_option):
+    default = without_the_option["compiler"]
     assert default["flags"] == ""  # the subprocess: XLA's defaults
     namespace = {}
     exec(COMPILER_PROBE, namespace)  # this process: the suite's settings
