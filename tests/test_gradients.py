@@ -24,16 +24,19 @@ def _metric_vector(m):
     return jnp.stack([jnp.mean(getattr(m, k)) for k in jaxsus.METRIC_NAMES])
 
 
-def _check(f, theta, rtol, rel_step=1e-5):
+def _check(f, theta, rtol, rel_step=1e-5, args=(), jac=None):
+    """jacrev of f(theta, *args) (`jac`: that jacobian already jitted) against central
+    differences of f in theta."""
     theta = jnp.asarray(theta, dtype=jnp.float64)
-    J = np.asarray(jax.jit(jax.jacrev(f))(theta))
+    jac = jax.jit(jax.jacrev(f)) if jac is None else jac
+    J = np.asarray(jac(theta, *args))
     f_jit = jax.jit(f)
     assert np.all(np.isfinite(J))
-    f0 = np.abs(np.asarray(f_jit(theta)))
+    f0 = np.abs(np.asarray(f_jit(theta, *args)))
     for i in range(theta.shape[0]):
         h = rel_step * max(abs(float(theta[i])), 1e-3)
         e = jnp.zeros_like(theta).at[i].set(h)
-        fd = (np.asarray(f_jit(theta + e)) - np.asarray(f_jit(theta - e))) / (2 * h)
+        fd = (np.asarray(f_jit(theta + e, *args)) - np.asarray(f_jit(theta - e, *args))) / (2 * h)
         for j, k in enumerate(jaxsus.METRIC_NAMES):
             scale = abs(fd[j]) + 1e-6 * np.max(np.abs(fd)) + 1e-12
             if k in COMFORT_METRICS:
@@ -62,16 +65,26 @@ def test_gradients_vehicle_and_soil(short_roads):
     _check(f, [420.0, 40e3, 2.5e3, 230e3, 0.7, 5.27e3, 1515.04e3], rtol=2e-5)
 
 
-def test_gradients_vic_parameters(short_roads):
+VIC_NAMES = ("M_base", "C_base", "K_base", "alpha", "beta", "gamma", "lambda_", "epsilon")
+
+
+def _vic_metric_vector(th, roads):
+    """Every metric's mean over the roads against the VIC's parameters, on soft soil."""
     base = jaxsus.Model(terrain=jaxsus.get_soil("sandy_loam_15"), controller=jaxsus.VIC())
-    names = ("M_base", "C_base", "K_base", "alpha", "beta", "gamma", "lambda_", "epsilon")
+    m = eqx.tree_at(lambda m: tuple(getattr(m.controller, n) for n in VIC_NAMES), base,
+                    tuple(th))
+    return _metric_vector(jaxsus.simulate(m, roads).metrics)
 
-    def f(th):
-        m = eqx.tree_at(lambda m: tuple(getattr(m.controller, n) for n in names), base, tuple(th))
-        return _metric_vector(jaxsus.simulate(m, short_roads).metrics)
 
+# One jitted jacobian for the two tests below (the roads an argument, not a constant): the
+# float64 program is compiled once for both.
+_vic_jacobian = jax.jit(jax.jacrev(_vic_metric_vector))
+
+
+def test_gradients_vic_parameters(short_roads):
     v = jaxsus.VIC()
-    _check(f, [float(getattr(v, n)) for n in names], rtol=2e-6)
+    _check(_vic_metric_vector, [float(getattr(v, n)) for n in VIC_NAMES], rtol=2e-6,
+           args=(short_roads,), jac=_vic_jacobian)
 
 
 def test_float32_gradients_agree_with_float64(short_roads):
@@ -82,15 +95,8 @@ def test_float32_gradients_agree_with_float64(short_roads):
     entry 6e-3 on entries 1e-3 of the largest: the Wk filter's 0.4 Hz high pass, poles
     1.8e-3 from z = 1, amplifies float32 rounding, tests/test_dynamics.py). Asserted 1e-4
     and 3e-4: far inside float32's 1e-3 level, far outside float64's agreement with itself."""
-    base = jaxsus.Model(terrain=jaxsus.get_soil("sandy_loam_15"), controller=jaxsus.VIC())
-    names = ("M_base", "C_base", "K_base", "alpha", "beta", "gamma", "lambda_", "epsilon")
-
-    def f(th, roads):
-        m = eqx.tree_at(lambda m: tuple(getattr(m.controller, n) for n in names), base, tuple(th))
-        return _metric_vector(jaxsus.simulate(m, roads).metrics)
-
-    jac = jax.jit(jax.jacrev(f))
-    th = np.array([float(getattr(jaxsus.VIC(), n)) for n in names])
+    jac = _vic_jacobian
+    th = np.array([float(getattr(jaxsus.VIC(), n)) for n in VIC_NAMES])
     J64 = np.asarray(jac(jnp.asarray(th), jnp.asarray(short_roads, jnp.float64)))
     J32 = np.asarray(jac(jnp.asarray(th, jnp.float32), jnp.asarray(short_roads, jnp.float32)))
     assert J32.dtype == np.float32 and J64.dtype == np.float64
@@ -310,7 +316,7 @@ def test_derivatives_of_the_blocked_forward_go_through_one_plain_scan(iso_c_road
 def test_no_second_derivative_on_soft_soil():
     """README: first derivatives only; on soft soil a second derivative fails with a clear
     error (the contact solve's derivative rule is not differentiable), not a wrong number."""
-    roads = jaxsus.generate_roads(0, jaxsus.iso_road(), 2, 400, 1e-3)
+    roads = jaxsus.generate_roads(0, jaxsus.iso_road(), 2, 300, 1e-3)  # the suite's standard shape
 
     def f(c):
         m = jaxsus.Model(terrain=jaxsus.get_soil("sandy_loam_15"), controller=jaxsus.VIC())
