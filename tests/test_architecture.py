@@ -51,7 +51,7 @@ def test_generate_roads_keeps_the_exact_discretisation():
 
 
 def test_empty_device_list_is_refused(soil):
-    roads = jaxsus.generate_roads(0, jaxsus.iso_road(), 2, 50, 1e-3)
+    roads = jaxsus.generate_roads(0, jaxsus.iso_road(), 2, 300, 1e-3)  # the standard shape
     with pytest.raises(jaxsus.JaxsusError, match="at least one device"):
         jaxsus.simulate(jaxsus.Model(terrain=soil), roads, devices=[])
     with pytest.raises(jaxsus.JaxsusError, match="devices must be"):
@@ -72,7 +72,8 @@ def test_warnings_point_at_the_callers_line(soil):
 
 def test_cli_warning_is_one_line(capsys, tmp_path):
     roads = tmp_path / "r.npy"
-    assert main(["road", "--duration", "0.1", "--n-roads", "1", "--out", str(roads)]) == 0
+    # 2 roads x 0.3 s: the suite's standard shape (its generator is compiled once)
+    assert main(["road", "--duration", "0.3", "--n-roads", "2", "--out", str(roads)]) == 0
     capsys.readouterr()
     assert main(["simulate", "--road", str(roads), "--contact", "unit_delay"]) == 0
     err = capsys.readouterr().err
@@ -93,7 +94,7 @@ def test_riccati_inside_jit_matches_scipy_and_is_nan_without_a_solution():
     # No stabilising solution (the body mode is free): NaN inside a trace, not garbage.
     assert np.all(np.isnan(np.asarray(design(0.0, 0.0))))
     # ... which simulate then reports instead of returning numbers.
-    roads = jaxsus.generate_roads(0, jaxsus.iso_road(), 2, 100, 1e-3)
+    roads = jaxsus.generate_roads(0, jaxsus.iso_road(), 2, 300, 1e-3)
 
     @jax.jit
     def rms(q2):
@@ -163,10 +164,11 @@ def test_rigid_contact_on_soil_starts_at_rest():
 def test_compare_keeps_one_trajectory_and_reports_the_true_largest_peak(tmp_path, capsys):
     from jaxsus.paper import compare_json, compare_table, run_compare
 
-    res = run_compare(n_roads=3, duration=0.5, progress=False)
+    # 2 roads x 0.3 s, as test_outputs_create_missing_folders's compare: one set of programs
+    res = run_compare(n_roads=2, duration=0.3, progress=False)
     for terr in ("rigid", "soft"):
         for c, obs in res["traj"][terr].items():
-            assert obs.a_s.shape == (500,), (terr, c)  # road 0 only
+            assert obs.a_s.shape == (300,), (terr, c)  # road 0 only
     # Road 0's trajectory is road 0 of the batch: its metrics follow from it.
     obs = res["traj"]["soft"]["vic"]
     np.testing.assert_allclose(np.sqrt(np.mean(obs.a_s ** 2)),
@@ -181,12 +183,13 @@ def test_compare_keeps_one_trajectory_and_reports_the_true_largest_peak(tmp_path
 
 def test_outputs_create_missing_folders(tmp_path, capsys):
     deep = tmp_path / "a" / "b"
-    assert main(["road", "--duration", "0.1", "--n-roads", "1", "--out",
+    assert main(["road", "--duration", "0.3", "--n-roads", "2", "--out",
                  str(deep / "r.npy")]) == 0
     assert main(["simulate", "--road", str(deep / "r.npy"), "--out",
                  str(tmp_path / "c" / "m.json")]) == 0
     assert set(json.loads((tmp_path / "c" / "m.json").read_text())) >= set(jaxsus.METRIC_NAMES)
-    assert main(["compare", "--n-roads", "1", "--duration", "0.2", "--no-plot", "--out-dir",
+    # the shapes of test_compare_keeps_one_trajectory_...: its compiled programs serve
+    assert main(["compare", "--n-roads", "2", "--duration", "0.3", "--no-plot", "--out-dir",
                  str(tmp_path / "d" / "e")]) == 0
     assert (tmp_path / "d" / "e" / "compare.json").exists()
 
