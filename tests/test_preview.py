@@ -280,7 +280,8 @@ def test_a_time_budget_stops_cleanly():
     from jaxsus.tuning import tune
 
     _, start, model, obj, _ = _preview_setup()
-    res = tune(model, jaxsus.iso_road("C", 20.0), objective=obj, n_roads=2, n_steps=200,
+    # 2 roads x 300 steps, as the CLI test below: the same tuning program
+    res = tune(model, jaxsus.iso_road("C", 20.0), objective=obj, n_roads=2, n_steps=300,
                steps=10_000, lr=0.1, progress=False, time_budget=1e-3)
     assert len(res.history) == 1  # the first step ends past the budget
     with pytest.raises(jaxsus.JaxsusError, match="time budget must be > 0 s"):
@@ -291,8 +292,8 @@ def test_cli_tunes_a_preview_law_on_the_lq_objective(tmp_path, capsys):
     out = tmp_path / "t"
     code = main(["tune", "--controller", "preview", "--preview-horizon", "0.02",
                  "--objective", "lq", "--lq-weights", *map(str, W_LQ), "--terrain", "rigid",
-                 "--n-roads", "2", "--duration", "0.5", "--steps", "3", "--n-heldout", "2",
-                 "--heldout-duration", "0.5", "--heldout-every", "0", "--out", str(out),
+                 "--n-roads", "2", "--duration", "0.3", "--steps", "3", "--n-heldout", "2",
+                 "--heldout-duration", "0.3", "--heldout-every", "0", "--out", str(out),
                  "--no-progress"])
     assert code == 0
     txt = capsys.readouterr().out
@@ -364,8 +365,8 @@ def test_tracked_reference_round_trips_and_is_tuned():
 def test_cli_tunes_linear_state_feedback(tmp_path, capsys):
     out = tmp_path / "lin"
     assert main(["tune", "--controller", "linear", "--objective", "lq", "--lq-weights",
-                 *map(str, W_LQ), "--terrain", "rigid", "--n-roads", "2", "--duration", "0.5",
-                 "--steps", "2", "--n-heldout", "2", "--heldout-duration", "0.5",
+                 *map(str, W_LQ), "--terrain", "rigid", "--n-roads", "2", "--duration", "0.3",
+                 "--steps", "2", "--n-heldout", "2", "--heldout-duration", "0.3",
                  "--heldout-every", "0", "--out", str(out), "--no-progress"]) == 0
     assert "linear state feedback (the 4 state gains K)" in capsys.readouterr().out
     c = jaxsus.Preview.from_json(str(out / "linear_tuned.json"))
