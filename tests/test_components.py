@@ -61,6 +61,7 @@ def test_the_step_integrates_the_vehicles_vector_field(soil):
     st = st._replace(y=y)
     z_r = jnp.asarray(0.002)
 
+    @jax.jit  # one program for the four stages (run eagerly, each compiled its own loops)
     def f(y):
         W, _ = jaxsus.soft_contact(veh.tire_compression(y, z_r), veh.tire, soil)
         return jnp.stack(veh.vector_field(y, 0.0, W))
@@ -78,18 +79,22 @@ def test_the_step_integrates_the_vehicles_vector_field(soil):
 
 def test_the_frequency_response_linearises_the_same_vector_field(soil):
     """frf's A and B are the Jacobians of the vehicle's vector field with the exact
-    contact and the controller's force (forward differences here, jacfwd there)."""
+    contact and the controller's force (central differences here, jacfwd there)."""
     model = jaxsus.Model(terrain=soil, controller=jaxsus.LQR.design(jaxsus.Vehicle()))
     lin = jaxsus.linearise(model)
     rest = frf.rest_state(model)
     veh = model.vehicle
 
-    def g(y, z_r):
+    @jax.jit  # one program for the ten evaluations (eagerly, each compiled its own loops)
+    def g_jit(y, z_r):
         dev = jaxsus.Deviation(z_s=y[0] - rest.rest[0], v_s=y[1], z_u=y[2] - rest.rest[2],
                                v_u=y[3], z_r=z_r)
         F = model.controller.force(veh, dev, rest.memory)
         W, _ = jaxsus.soft_contact(veh.tire_compression(tuple(y), z_r), veh.tire, soil)
-        return np.asarray(jnp.stack(veh.vector_field(tuple(y), F, W)))
+        return jnp.stack(veh.vector_field(tuple(y), F, W))
+
+    def g(y, z_r):
+        return np.asarray(g_jit(jnp.asarray(y), jnp.asarray(z_r, jnp.float64)))
 
     y0 = np.asarray(jnp.stack(rest.y))
     h = 1e-7
@@ -130,15 +135,23 @@ def test_a_selection_runs_only_its_observers(iso_c_roads):
     assert ob.a_w is None and len(st.observers) == len(obs)
 
 
-@pytest.mark.parametrize("segment", [None, 250, 333, 2000])
-def test_the_runner_reads_a_road_in_any_segments_alike(segment, soil):
-    """One road read whole, in segments that divide it and in segments that do not (a
-    shorter last one), with and without remat: the same metrics and trajectory."""
+@pytest.fixture(scope="module")
+def whole_road_run(soil):
+    """One ISO D road, its model and the runner's metrics and trajectory reading it whole:
+    computed (and its scan compiled) once for every segment length below."""
     road = jaxsus.generate_roads(5, jaxsus.iso_road("D", 15.0), 1, 2000, 1e-3)[0]
     model = _simulate.cast_model(jaxsus.Model(terrain=soil, controller=jaxsus.VIC()),
                                  road.dtype)
     ref, ref_obs = _simulate.metrics_of(model, _simulate.array_source(road), 2000, road[0],
                                         trajectory=True)
+    return road, model, ref, ref_obs
+
+
+@pytest.mark.parametrize("segment", [None, 250, 333, 2000])
+def test_the_runner_reads_a_road_in_any_segments_alike(segment, whole_road_run):
+    """One road read whole, in segments that divide it and in segments that do not (a
+    shorter last one), with and without remat: the same metrics and trajectory."""
+    road, model, ref, ref_obs = whole_road_run
     for remat in (False, True):
         m, obs = _simulate.metrics_of(model, _simulate.array_source(road), 2000, road[0],
                                       segment=segment, trajectory=True, remat=remat)
