@@ -209,7 +209,9 @@ def test_warning_once_for_class_h_not_for_class_c():
 
 
 def test_no_warning_under_tracing():
-    h = jaxsus.generate_roads(1, jaxsus.iso_road("H", 40.0), 2, 500, 1e-3)
+    # 2 x 300 steps (the suite's standard shape) outside the range: simulated outside a
+    # trace, these roads lift the wheel off in 45-70 % of their periods (measured)
+    h = jaxsus.generate_roads(1, jaxsus.iso_road("H", 40.0), 2, 300, 1e-3)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         jax.jit(lambda r: jaxsus.simulate(jaxsus.Model(), r).metrics.liftoff_fraction)(h)
@@ -232,7 +234,8 @@ def test_cli_end_stops(tmp_path, capsys):
     import json
 
     road = tmp_path / "h.npy"
-    np.save(road, np.asarray(jaxsus.generate_roads(2, jaxsus.iso_road("H", 40.0), 2, 800,
+    # 2 x 300 steps, the suite's standard shape (the passive car's program is shared)
+    np.save(road, np.asarray(jaxsus.generate_roads(2, jaxsus.iso_road("H", 40.0), 2, 300,
                                                    1e-3)))
     rc, out, err = _cli(capsys, "simulate", "--road", str(road), "--terrain", "rigid",
                         "--no-progress", "--end-stops")
@@ -270,12 +273,12 @@ def test_montecarlo_maps_the_range(tmp_path, capsys):
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         res = mc.montecarlo(["C", "H"], [20.0, 40.0], ["rigid"], ["passive"], n_roads=2,
-                            duration=0.8, seed=4, batch_size=2, segment=200, progress=False)
+                            duration=0.3, seed=4, batch_size=2, segment=200, progress=False)
     got = _range_warnings(caught)
     assert len(got) == 1 and "of 8 road runs outside" in str(got[0].message), got
     lift = mc.range_map(res, "rigid", "liftoff_fraction")
     assert lift.shape == (2, 2) and np.all(lift[0] == 0) and np.all(lift[1] > 0.1)
-    roads = jaxsus.generate_roads(4, jaxsus.iso_road("H", 40.0), 2, 800, 1e-3)
+    roads = jaxsus.generate_roads(4, jaxsus.iso_road("H", 40.0), 2, 300, 1e-3)  # standard
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         m = jaxsus.simulate(jaxsus.Model(), roads).metrics
@@ -295,7 +298,7 @@ def test_montecarlo_maps_the_range(tmp_path, capsys):
     # ISO C alone: inside the range, no range columns and no warning
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        res = mc.montecarlo(["C"], [20.0], ["rigid"], ["passive"], n_roads=2, duration=0.8,
+        res = mc.montecarlo(["C"], [20.0], ["rigid"], ["passive"], n_roads=2, duration=0.3,
                             seed=4, batch_size=2, segment=200, progress=False)
     assert not _range_warnings(caught)
     assert not set(shown_metrics(res.rows)) & {"liftoff_fraction", "end_stop_fraction"}
