@@ -17,11 +17,12 @@ Agreement measured (float64, dt = 1 ms) and asserted with some margin:
 Through `simulate` (the filter carried by the step, docs/model.md section 9):
 - `simulate(...).metrics` vs exact FFT weighting of the same run's a_s: 9e-6 (20 s passive,
   rigid and soft), 1.1e-4 (2 s VIC and LQR, rigid); asserted 5e-5 and 3e-4, and the 2 %.
-- vs tests/reference_model.py (scipy bilinear + sosfilt of its own a_s): 9.2e-13.
+- vs tests/reference_model.py (scipy bilinear + sosfilt of its own a_s): 1.2e-12.
 - d(wk RMS)/d(C_base), d(VDV)/d(beta) through `simulate`: 1.1e-8, 8.4e-8; asserted 4e-7.
 """
 
 import dataclasses
+import functools
 import json
 import warnings
 
@@ -219,8 +220,14 @@ def test_reference_metrics_follow_their_definitions(simulated_a_s):
     assert comfort_band(m.wk_rms_body_acc) == "fairly uncomfortable to uncomfortable"
 
 
+@functools.cache
+def _jit_grad(f):
+    """jax.jit(jax.grad(f)), one per f: a second check of the same f compiles nothing."""
+    return jax.jit(jax.grad(f))
+
+
 def _fd_check(f, x, rel_step, rtol):
-    g = float(jax.jit(jax.grad(f))(x))
+    g = float(_jit_grad(f)(x))
     f_jit = jax.jit(f)
     h = rel_step * abs(x)
     fd = (float(f_jit(x + h)) - float(f_jit(x - h))) / (2 * h)
@@ -245,9 +252,13 @@ def test_gradient_in_dt_matches_finite_differences():
     # The coefficients are smooth in dt (the prewarp keeps the tan finite).
     t = np.arange(5000) * 1e-3
     x = jnp.asarray(np.sin(2 * np.pi * 12.0 * t) + np.sin(2 * np.pi * 90.0 * t))
-    _fd_check(lambda dt: _in_scan(x, dt).wk_rms_body_acc, jnp.float64(1e-3), 1e-5, 2e-7)
+
+    def wk_rms(dt):  # one function for both checks: dt is traced, one program each
+        return _in_scan(x, dt).wk_rms_body_acc
+
+    _fd_check(wk_rms, jnp.float64(1e-3), 1e-5, 2e-7)
     # Past the half-Nyquist cap (dt > 2.5 ms the low pass is prewarped at 1/(4 dt)).
-    _fd_check(lambda dt: _in_scan(x, dt).wk_rms_body_acc, jnp.float64(3e-3), 1e-5, 2e-7)
+    _fd_check(wk_rms, jnp.float64(3e-3), 1e-5, 2e-7)
 
 
 def test_metric_helpers():
@@ -375,11 +386,12 @@ def test_controlled_and_checkpointed_runs_match_exact_weighting(soil, iso_c_road
             np.testing.assert_allclose(np.asarray(getattr(seg, k)), ours, rtol=1e-14, err_msg=k)
 
 
-def test_comfort_metrics_match_the_reference_model(soil):
+def test_comfort_metrics_match_the_reference_model(soil, iso_c_roads):
     # tests/reference_model.py weights its own a_s with scipy's bilinear + sosfilt: the same
-    # scheme, so round-off of the two simulations only (measured 9.2e-13, as the section 6
-    # metrics' 2e-12 in test_reference.py), and its exact FFT weighting (measured 7.0e-6).
-    road = np.asarray(jaxsus.generate_roads(2, jaxsus.iso_road("C", 20.0), 1, 1500, DT))[0]
+    # scheme, so round-off of the two simulations only (measured 1.2e-12, as the section 6
+    # metrics' 2e-12 in test_reference.py), and its exact FFT weighting (measured 2.4e-5).
+    # One road of the suite's 4 x 2 s (unbatched: the suite's usual single 2000 periods).
+    road = np.asarray(iso_c_roads[0])
     ours = jaxsus.simulate(jaxsus.Model(terrain=soil, controller=jaxsus.VIC()), road).metrics
     want = ref.simulate_ref(road, DT, "vic", "soft", return_trajectory=True)
     exact = ref.comfort_ref(want["trajectory"]["a_s"], DT, exact=True)
@@ -392,13 +404,26 @@ def test_gradient_of_wk_rms_wrt_a_vic_gain_through_simulate(soil, iso_c_roads):
     # d(wk_rms_body_acc)/d(C_base) and d(vdv)/d(beta) through `simulate` against central
     # differences (float64, relative step 1e-5). Measured 1.1e-8 and 8.4e-8; asserted 4e-7.
     base = jaxsus.Model(terrain=soil, controller=jaxsus.VIC())
-    for where, x0, k in ((lambda m: m.controller.C_base, 2500.0, "wk_rms_body_acc"),
-                         (lambda m: m.controller.beta, 60.0, "vdv_body_acc")):
-        def f(x, where=where, k=k):
-            m = eqx.tree_at(where, base, x)
-            return jnp.mean(getattr(jaxsus.simulate(m, iso_c_roads).metrics, k))
+    p0 = np.array([2500.0, 60.0])  # (C_base, beta)
 
-        _fd_check(f, jnp.float64(x0), 1e-5, 4e-7)
+    def f(p):  # (mean wk RMS, mean VDV) of the VIC with (C_base, beta) = p
+        m = eqx.tree_at(lambda m: (m.controller.C_base, m.controller.beta), base,
+                        (p[0], p[1]))
+        met = jaxsus.simulate(m, iso_c_roads).metrics
+        return jnp.stack([jnp.mean(met.wk_rms_body_acc), jnp.mean(met.vdv_body_acc)])
+
+    # Both derivatives by reverse mode in one program (one compile, not one per gain); the
+    # differences by plain `simulate` calls, the VIC's program on these roads, as
+    # test_tuning_loss_weighs_the_wk_term_only_when_asked runs it.
+    jac = np.asarray(jax.jit(jax.jacrev(f))(jnp.asarray(p0)))
+    for i in (0, 1):  # d(wk RMS)/d(C_base), d(VDV)/d(beta)
+        h = 1e-5 * p0[i]
+        e = np.zeros(2)
+        e[i] = h
+        fd = (float(f(jnp.asarray(p0 + e))[i]) - float(f(jnp.asarray(p0 - e))[i])) / (2 * h)
+        g = float(jac[i, i])
+        assert np.isfinite(g)
+        assert abs(g - fd) <= 4e-7 * abs(fd), (i, g, fd)
 
 
 def test_init_state_does_not_warn_again():
@@ -407,7 +432,7 @@ def test_init_state_does_not_warn_again():
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # the Model warned once; the step's filter is quiet
         jaxsus.init_state(model, 0.0)
-        res = jaxsus.simulate(model, jnp.zeros(20))
+        res = jaxsus.simulate(model, jnp.zeros(300))  # the suite's usual 300 periods
     assert float(res.metrics.wk_rms_body_acc) == 0.0  # at rest: no weighted acceleration
 
 
