@@ -29,9 +29,11 @@ DEGREE_ONE = ("rms_body_acc", "rms_susp_defl", "peak_susp_defl", "rms_tire_defl"
 
 def test_a_realisation_depends_on_neither_the_batch_nor_the_length():
     road = jaxsus.iso_road("C", 20.0)
-    long = np.asarray(jaxsus.generate_roads(5, road, 3, 1000, 1e-3))
-    short = np.asarray(jaxsus.generate_roads(5, road, 2, 600, 1e-3))
-    np.testing.assert_array_equal(long[1, :600], short[1])
+    # The suite's usual road shapes (4 x 2000 as tests/conftest.py's iso_c_roads, 2 x 300):
+    # programs the other files compile too.
+    long = np.asarray(jaxsus.generate_roads(5, road, 4, 2000, 1e-3))
+    short = np.asarray(jaxsus.generate_roads(5, road, 2, 300, 1e-3))
+    np.testing.assert_array_equal(long[1, :300], short[1])
 
 
 def test_the_noise_is_white_and_unit_across_blocks():
