@@ -13,6 +13,9 @@ from jaxsus.sweep import SWEEP_PARAMS, fixed_impedance, sweep
 from png_check import assert_drawn_png
 
 N_ROADS, N_STEPS = 3, 500  # 0.5 s at 1 ms: fast, yet long enough for the VIC to adapt
+# K_base's values wherever it is swept here (a swept parameter and the number of values make
+# a new program): the batch-splitting, the devices, the gradient at 5000 and the CLI.
+K_VALUES = [1000.0, 5000.0, 20000.0]
 
 
 @pytest.fixture(scope="module")
@@ -75,25 +78,27 @@ def test_fixed_impedance_zeroes_exactly_the_adaptation_gains():
 
 
 # One parameter of each kind; relative FD step 1e-5 in float64 (truncation ~1e-10,
-# rounding ~1e-11 relative), so 1e-6 relative agreement is a real check.
-@pytest.mark.parametrize("param, value", [
-    ("K_base", 5000.0), ("vehicle.k_s", 40e3), ("soil.k_phi", 1.2e6),
+# rounding ~1e-11 relative), so 1e-6 relative agreement is a real check. K_base is checked
+# at 5000 within K_VALUES' sweep (its program is the other K_base tests').
+@pytest.mark.parametrize("param, values, i", [
+    ("K_base", K_VALUES, 1), ("vehicle.k_s", [40e3], 0), ("soil.k_phi", [1.2e6], 0),
 ])
-def test_gradient_equals_central_finite_differences(vic_model, roads, param, value):
-    res = sweep(vic_model, roads, param, [value])
+def test_gradient_equals_central_finite_differences(vic_model, roads, param, values, i):
+    value = values[i]
+    res = sweep(vic_model, roads, param, values)
     h = 1e-5 * value
     up, dn = _metrics(_with(vic_model, param, value + h), roads), \
         _metrics(_with(vic_model, param, value - h), roads)
     for k in jaxsus.METRIC_NAMES:
         fd = (up[k] - dn[k]) / (2 * h)
-        scale = np.max(np.abs(res.metrics[k])) / value  # metric per unit param
-        np.testing.assert_allclose(res.gradient[k][0], fd, rtol=1e-5, atol=1e-7 * scale,
+        scale = np.max(np.abs(res.metrics[k][i])) / value  # metric per unit param
+        np.testing.assert_allclose(res.gradient[k][i], fd, rtol=1e-5, atol=1e-7 * scale,
                                    err_msg=f"d{k}/d{param}")
-    assert np.any(res.gradient["rms_body_acc"] != 0)
+    assert np.any(res.gradient["rms_body_acc"][i] != 0)
 
 
 def test_split_batches_equal_one_batch(vic_model, roads):
-    vals = [1000.0, 9000.0, 20000.0]
+    vals = K_VALUES
     one = sweep(vic_model, roads, "K_base", vals)
     split = sweep(vic_model, roads, "K_base", vals, batch_size=2)  # 2 road x 3 value tiles
     assert split.info["compiled_calls"] == 6 and one.info["compiled_calls"] == 1
@@ -125,33 +130,35 @@ def test_param_must_fit_the_model(vic_model, roads):
     assert {"lambda", "a_ref", "vehicle.k_t", "soil.n"} <= set(SWEEP_PARAMS)
 
 
-def test_cli_json_and_files(tmp_path, capsys):
+def test_cli_json_and_files(tmp_path, capsys, roads):
     out = tmp_path / "o"
-    args = ["sweep", "--n-roads", "2", "--duration", "0.3", "--param", "K_base",
-            "--values", "2000", "12000", "--fixed-impedance", "--out", str(out)]
+    # The module's roads (ISO C at 20 m/s is the CLI's default) and K_VALUES: the library
+    # calls below run the programs the tests above compiled.
+    args = ["sweep", "--n-roads", str(N_ROADS), "--duration", str(N_STEPS * 1e-3), "--seed",
+            "11", "--param", "K_base", "--values", *map(str, K_VALUES), "--fixed-impedance",
+            "--out", str(out)]
     assert main(args + ["--json"]) == 0
     cap = capsys.readouterr()
     obj = json.loads(cap.out)
     assert {"param", "values", "metrics", "gradient", "passive"} <= set(obj)
-    assert obj["param"] == "K_base" and obj["values"] == [2000.0, 12000.0]
+    assert obj["param"] == "K_base" and obj["values"] == K_VALUES
     for key in ("metrics", "gradient"):
         assert set(obj[key]) == set(jaxsus.METRIC_NAMES)
-        assert all(np.shape(v) == (2, 2) for v in obj[key].values())
+        assert all(np.shape(v) == (3, N_ROADS) for v in obj[key].values())
     assert set(obj["passive"]) == set(jaxsus.METRIC_NAMES)
-    assert all(np.shape(v) == (2,) for v in obj["passive"].values())
+    assert all(np.shape(v) == (N_ROADS,) for v in obj["passive"].values())
     # The numbers: each value's metrics are a separate `simulate` of the VIC with that
-    # K_base and fixed impedance on the CLI's roads (ISO C, 20 m/s, seed 0: the defaults),
-    # the passive row the passive car's; the derivatives are `sweep`'s (whose own check
-    # against finite differences is above).
-    roads = jaxsus.generate_roads(0, jaxsus.iso_road("C", 20.0), 2, 300, 1e-3)
+    # K_base and fixed impedance on the CLI's roads (ISO C, 20 m/s: the defaults; seed 11,
+    # the module's roads), the passive row the passive car's; the derivatives are `sweep`'s
+    # (whose own check against finite differences is above).
     base = jaxsus.Model(terrain=jaxsus.get_soil(), controller=fixed_impedance(jaxsus.VIC()))
-    for i, v in enumerate((2000.0, 12000.0)):
+    for i, v in enumerate(K_VALUES):
         want = _metrics(_with(base, "K_base", v), roads)
         for k in jaxsus.METRIC_NAMES:
             np.testing.assert_allclose(obj["metrics"][k][i], want[k], rtol=1e-12, atol=1e-15,
                                        err_msg=f"K_base={v}: {k}")
     passive = _metrics(dataclasses.replace(base, controller=jaxsus.Passive()), roads)
-    lib = sweep(base, roads, "K_base", [2000.0, 12000.0])
+    lib = sweep(base, roads, "K_base", K_VALUES)
     for k in jaxsus.METRIC_NAMES:
         np.testing.assert_allclose(obj["passive"][k], passive[k], rtol=1e-12, atol=1e-15)
         np.testing.assert_allclose(obj["gradient"][k], lib.gradient[k], rtol=1e-12,
@@ -166,9 +173,9 @@ def test_cli_json_and_files(tmp_path, capsys):
     assert f"wrote {out / 'sweep_K_base.png'}" in cap.err
 
 
-def test_cli_road_file_and_range(tmp_path, capsys):
+def test_cli_road_file_and_range(tmp_path, capsys, roads):
     road = tmp_path / "r.npy"
-    np.save(road, np.asarray(jaxsus.generate_roads(3, jaxsus.iso_road(), 2, 300, 1e-3)))
+    np.save(road, roads)  # the module's roads: no other shape to draw
     assert main(["sweep", "--road", str(road), "--param", "vehicle.c_s", "--range", "1500",
                  "3500", "--n", "3", "--controller", "passive", "--terrain", "rigid",
                  "--out", str(tmp_path)]) == 0
@@ -216,7 +223,7 @@ def test_all_devices_equal_one_device(vic_model, roads):
     import jax
 
     assert jax.local_device_count() == 2
-    vals = [1000.0, 9000.0, 20000.0]
+    vals = K_VALUES
     every = sweep(vic_model, roads, "K_base", vals)  # devices="auto": the sharded path
     one = sweep(vic_model, roads, "K_base", vals, devices=jax.local_devices()[:1])
     for k in jaxsus.METRIC_NAMES:
