@@ -94,8 +94,10 @@ def test_numbers_equal_separate_library_calls(quick_run):
                                   jaxsus.n_steps_for(QUICK.duration, dt), dt)
 
     def metrics(controller):
-        return jaxsus.simulate(jaxsus.Model(terrain=soil, controller=controller),
-                               roads).metrics.as_dict()
+        # With the trajectory, as the report's comparison runs each model (the same
+        # metrics): its compiled programs serve here too.
+        return jaxsus.simulate(jaxsus.Model(terrain=soil, controller=controller), roads,
+                               trajectory=True).metrics.as_dict()
 
     passive = metrics(jaxsus.Passive())
     lqr = metrics(jaxsus.LQR.design(jaxsus.Vehicle()))
