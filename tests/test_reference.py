@@ -5,9 +5,12 @@ The reference was written from the model statement alone, without reading jaxsus
 brentq for the contact, scipy's Riccati solver for the LQR, and both its own RK4 and
 scipy's solve_ivp (DOP853, rtol 1e-10) per control period.
 
-Tolerances (measured on the CI machine class, 2 ISO C roads x 2 s):
+Tolerances (measured on the CI machine class on 2 ISO C roads x 2 s, the first 2 of the 4
+used now; re-measured on all 4, each worst RK4 figure is within 1.3x of the first 2's):
   * reference RK4 (same scheme, dt = 1 ms): worst relative difference 1.1e-13 (LQR, whose
-    gain comes from a different Riccati solver; 1e-14 for the others): asserted at 2e-12;
+    gain comes from a different Riccati solver; 1e-14 for the others): asserted at 2e-12
+    (re-measured with the suite's compile flags, tests/conftest.py: 1.2e-12, passive on
+    soft ground);
   * reference solve_ivp (near-exact per period): the difference is RK4's own truncation
     error at dt = 1 ms; worst 2.9e-7 passive, 5.7e-5 LQR (its fast closed-loop pole),
     1.7e-6 VIC, 4.7e-7 skyhook: asserted at about 10x that (SOLVE_IVP_TOL), and no
@@ -34,8 +37,10 @@ def _controller(name, vehicle):
 
 @pytest.fixture(scope="module")
 def roads():
-    # Independent roads: the reference's own ISO 8608 recursion (numpy generator).
-    return ref.iso8608_roads_ref(2, 2000, 1e-3, road_class="C", v=20.0, seed=3)
+    # Independent roads: the reference's own ISO 8608 recursion (numpy generator). 4 x 2000,
+    # the shape of tests/conftest.py's iso_c_roads, so the 8 models' programs are the ones
+    # other files compile for it (solve_ivp runs on road 0 only; the RK4 reference is fast).
+    return ref.iso8608_roads_ref(4, 2000, 1e-3, road_class="C", v=20.0, seed=3)
 
 
 @pytest.mark.parametrize("terrain", ["rigid", "soft"])
