@@ -229,7 +229,7 @@ def test_parameter_files_and_bad_input(tmp_path):
 
 def test_cli_simulate_reads_a_modal_or_a_corner_file_as_the_library(tmp_path, capsys):
     hc = HalfCar()
-    roads = _roads(hc, n=1)
+    roads = _roads(hc)  # the module's 2 roads: their road program is compiled already
     np.save(tmp_path / "road.npy", roads)
     corner = VIC(K_base=7000.0)
     (tmp_path / "corner.json").write_text(json.dumps(corner.to_dict()))
