@@ -235,7 +235,9 @@ def test_linearise_refuses_what_it_cannot_linearise(ctrl, match):
 
 def test_cli_json_and_files(capsys, tmp_path):
     out = tmp_path / "f"
-    code = main(["frf", "--n-roads", "1", "--duration", "16", "--json", "--out", str(out)])
+    # 2 roads x 10 s: soft ground's estimate then runs the program the Welch test above
+    # compiled (passive, 2 roads x 10000 periods with trajectories).
+    code = main(["frf", "--n-roads", "2", "--duration", "10", "--json", "--out", str(out)])
     o, err = capsys.readouterr()
     assert code == 0, err
     d = json.loads(o)
@@ -252,7 +254,7 @@ def test_cli_json_and_files(capsys, tmp_path):
         assert len(e["peaks_hz"]) == 2
         s = e["simulated"]
         assert {"f_hz", "gain_db", "coherence"} <= set(s) and len(s["f_hz"]) == len(s["gain_db"])
-        assert s["n_roads"] == 1 and s["duration_s"] == 16.0
+        assert s["n_roads"] == 2 and s["duration_s"] == 10.0
     assert json.loads((out / "frf.json").read_text()) == d
     # jaxsus/frf.py draws 9 x 7.5 in at 110 dpi, one colour per terrain.
     assert_drawn_png(out / "frf.png", figsize=(9, 7.5), dpi=110,
