@@ -101,11 +101,13 @@ def test_diverged_road_does_not_stop_the_others(model, roads):
     wild[2] *= 1e200  # this road's sums overflow: its metrics are not finite
     with pytest.warns(RuntimeWarning, match=r"1 of 7 road\(s\) diverged.*road 2\b"):
         got = jaxsus.simulate_batches(model, wild, batch_size=3, progress=False)
-    ok = jaxsus.simulate(model, np.delete(roads, 2, axis=0)).metrics
+    # The other 6 roads against one call on the unchanged 7 (its program is the tests'
+    # above; every road is simulated on its own, so road 2 there changes none of them).
+    ok = jaxsus.simulate(model, roads).metrics
     assert not all(np.isfinite(np.asarray(getattr(got, k))[2]) for k in jaxsus.METRIC_NAMES)
     for k in jaxsus.METRIC_NAMES:  # its batch-mates and the other batches are unaffected
         v = np.delete(np.asarray(getattr(got, k)), 2)
-        np.testing.assert_allclose(v, np.asarray(getattr(ok, k)), rtol=1e-13)
+        np.testing.assert_allclose(v, np.delete(np.asarray(getattr(ok, k)), 2), rtol=1e-13)
 
 
 def test_float32_roads_give_float32_metrics(model, roads):
