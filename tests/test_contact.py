@@ -222,20 +222,25 @@ def _implicit_gradient(q, tire, n, k_c, k_phi):
         return dW
 
 
+def _W_of(theta):
+    """W at theta = (q, k_t, n, k_c, k_phi), default tire geometry."""
+    q, k_t, n, k_c, k_phi = theta
+    s = jaxsus.Soil(n=n, k_c=k_c, k_phi=k_phi)
+    tire = jaxsus.Tire(k_t=k_t)
+    return jaxsus.soft_contact(q, tire, s)[0]
+
+
+# Module-level: every soil's check runs the same two programs (the soil is in theta).
+_dW_jit, _W_jit = jax.jit(jax.grad(_W_of)), jax.jit(_W_of)
+
+
 @pytest.mark.parametrize("name", ["sandy_loam_15", "sandy_loam_22", "dry_sand"])
 def test_contact_gradient_closed_form_and_finite_difference(vehicle, name):
     soil = jaxsus.get_soil(name)
     q0 = float(vehicle.static_tire_deflection + jaxsus.static_sinkage(vehicle, soil))
-
-    def W_of(theta):
-        q, k_t, n, k_c, k_phi = theta
-        s = jaxsus.Soil(n=n, k_c=k_c, k_phi=k_phi)
-        tire = jaxsus.Tire(k_t=k_t)
-        return jaxsus.soft_contact(q, tire, s)[0]
-
     theta = jnp.array([q0, 230e3, float(soil.n), float(soil.k_c), float(soil.k_phi)])
-    g = np.asarray(jax.jit(jax.grad(W_of))(theta))
-    W_jit = jax.jit(W_of)
+    g = np.asarray(_dW_jit(theta))
+    W_jit = _W_jit
     exact = _implicit_gradient(q0, vehicle.tire, *(float(x) for x in theta[2:]))
     for i, key in enumerate(("q", "k_t", "n", "k_c", "k_phi")):
         # The implicit derivative at the exact root: measured 1.1e-15 relative.
@@ -371,11 +376,11 @@ def test_unit_delay_converges_on_stiff_soil(vehicle, iso_c_roads):
 def test_unit_delay_oscillates_in_simulation(vehicle, soil, iso_c_roads):
     with pytest.warns(RuntimeWarning):
         m = jaxsus.Model(vehicle=vehicle, terrain=soil, contact="unit_delay")
-    res = jaxsus.simulate(m, iso_c_roads[:1], trajectory=True, throw=False)
-    exact = jaxsus.simulate(jaxsus.Model(vehicle=vehicle, terrain=soil), iso_c_roads[:1],
-                            trajectory=True)
-    d_delay = np.diff(np.asarray(res.trajectory.sinkage[0]))
-    d_exact = np.diff(np.asarray(exact.trajectory.sinkage[0]))
+    road = iso_c_roads[0]  # one road, unbatched: the suite's usual single 2000 periods
+    res = jaxsus.simulate(m, road, trajectory=True, throw=False)
+    exact = jaxsus.simulate(jaxsus.Model(vehicle=vehicle, terrain=soil), road, trajectory=True)
+    d_delay = np.diff(np.asarray(res.trajectory.sinkage))
+    d_exact = np.diff(np.asarray(exact.trajectory.sinkage))
     # Period-2 mode: consecutive changes alternate in sign and dwarf the true sinkage rate.
     alternating = np.mean(np.sign(d_delay[1:]) == -np.sign(d_delay[:-1]))
     assert alternating > 0.9
