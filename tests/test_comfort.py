@@ -18,7 +18,7 @@ Through `simulate` (the filter carried by the step, docs/model.md section 9):
 - `simulate(...).metrics` vs exact FFT weighting of the same run's a_s: 9e-6 (20 s passive,
   rigid and soft), 1.1e-4 (2 s VIC and LQR, rigid); asserted 5e-5 and 3e-4, and the 2 %.
 - vs tests/reference_model.py (scipy bilinear + sosfilt of its own a_s): 1.2e-12.
-- d(wk RMS)/d(C_base), d(VDV)/d(beta) through `simulate`: 1.1e-8, 8.4e-8; asserted 4e-7.
+- d(wk RMS)/d(C_base), d(VDV)/d(beta) through `simulate`: 5.6e-9, 1.7e-8; asserted 4e-7.
 """
 
 import dataclasses
@@ -402,7 +402,7 @@ def test_comfort_metrics_match_the_reference_model(soil, iso_c_roads):
 
 def test_gradient_of_wk_rms_wrt_a_vic_gain_through_simulate(soil, iso_c_roads):
     # d(wk_rms_body_acc)/d(C_base) and d(vdv)/d(beta) through `simulate` against central
-    # differences (float64, relative step 1e-5). Measured 1.1e-8 and 8.4e-8; asserted 4e-7.
+    # differences (float64, relative step 1e-5). Measured 5.6e-9 and 1.7e-8; asserted 4e-7.
     base = jaxsus.Model(terrain=soil, controller=jaxsus.VIC())
     p0 = np.array([2500.0, 60.0])  # (C_base, beta)
 
