@@ -206,7 +206,9 @@ def test_cli_road_file_and_range(tmp_path, capsys, roads):
     (["--param", "K_base"], "one of the arguments --values --range is required"),
 ])
 def test_cli_bad_input_is_one_line(tmp_path, capsys, extra, match):
-    gen = [] if "--road" in extra else ["--duration", "0.1", "--n-roads", "1"]
+    # the module's road shape: a road drawn before the value is refused needs no new program
+    gen = [] if "--road" in extra else ["--duration", str(N_STEPS * 1e-3), "--n-roads",
+                                        str(N_ROADS)]
     try:
         code = main(["sweep", "--out", str(tmp_path)] + gen + extra)
     except SystemExit as e:  # argparse usage errors
