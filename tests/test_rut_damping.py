@@ -4,9 +4,11 @@ has the closed-form time constant R b l / (k_t + k_soil); small R approaches the
 model; the derivative in R against a central difference; `--soil-damping` on the command
 line against `simulate`.
 
-Small: 2 roads x 0.2 s (an 8 Hz sine and an ISO class C road), every metric, so the undamped
+Small: 2 roads x 0.3 s (an 8 Hz sine and an ISO class C road), every metric, so the undamped
 and the damped programs compile once each (R is an array leaf: changing it compiles
-nothing).
+nothing) and serve the flat-ground and command-line checks too; they are
+test_rut_float32.py's float64 quarter-car runs (same shapes). The half car, its convoy and
+the convoy of one share one metric selection (`CONVOY_METRICS`).
 """
 
 import json
@@ -23,10 +25,14 @@ from scipy.special import beta as beta_fn
 import jaxsus
 from jaxsus.cli import main
 
-N_STEPS = 200  # 0.2 s at 1 ms
+N_STEPS = 300  # 0.3 s at 1 ms
 R_DEMO = 3e4  # Pa s/m, the SCM demos' damping_R
 B_W, D_W, K_T = 0.30, 0.90, 230e3  # default tire: width, diameter (m), stiffness (N/m)
 N, K_C, K_PHI, K_0 = 0.7, 5.27e3, 1515.04e3, 4e8  # default soil (SI), unloading stiffness
+# the half car, its convoy and the convoy of one: one selection, so the flat-ground half car
+# is the rough-road half car's program
+CONVOY_METRICS = ("rms_body_acc", "rms_tire_defl", "mean_sink", "rms_dyn_sink",
+                  "vertical_hysteresis_power")
 
 
 @pytest.fixture(scope="module")
@@ -41,6 +47,11 @@ def roads():
 @pytest.fixture(scope="module")
 def damped_model():
     return jaxsus.Model(terrain=jaxsus.RutTerrain(jaxsus.RutSoil(damping=R_DEMO)))
+
+
+# `init_state` as one compiled program per model (called eagerly, each of its solves' loops
+# is a program of its own)
+_init_state = eqx.filter_jit(jaxsus.init_state)
 
 
 def _with_R(model, R):
@@ -98,7 +109,7 @@ def test_relaxation_time_constant_is_the_closed_form(damped_model):
     model = damped_model
     veh, terrain, contact = model.vehicle, model.terrain, model.contact_strategy
     rut, tire = terrain.rut, veh.tire
-    state = jaxsus.init_state(model, jnp.zeros(()))
+    state = _init_state(model, jnp.zeros(()))
     carry = state.contact
     z1 = float(carry.z_end)
     q_s = veh.static_tire_deflection + carry.z_end
@@ -149,7 +160,7 @@ def test_a_damped_wheel_on_flat_ground_stays_at_rest(damped_model, roads):
     the damped run's sinkage stays at the undamped static one."""
     flat = np.zeros_like(roads)
     m = _metrics(damped_model, flat)
-    z1 = float(jaxsus.init_state(damped_model, jnp.zeros(())).contact.z_end)
+    z1 = float(_init_state(damped_model, jnp.zeros(())).contact.z_end)
     np.testing.assert_allclose(m["mean_sink"], z1, rtol=1e-12)
     assert np.all(np.asarray(m["rms_dyn_sink"]) < 1e-12)
 
@@ -160,12 +171,13 @@ def test_a_damped_half_car_on_flat_ground_stays_at_rest():
     stepping): with damping on flat ground both wheels' sinkage stays there."""
     model = jaxsus.Model(vehicle=jaxsus.HalfCar(),
                          terrain=jaxsus.RutTerrain(jaxsus.RutSoil(damping=R_DEMO)))
-    flat = np.zeros((1, model.vehicle.delay_steps + 100))
-    m = _metrics(model, flat)
-    z_static = np.asarray(jaxsus.init_state(model, jnp.zeros(2)).contact.z_end)
+    # the convoy test's roads' shape and metrics: its half car's program
+    flat = np.zeros((2, model.vehicle.delay_steps + N_STEPS))
+    m = jaxsus.simulate(model, flat, metrics=CONVOY_METRICS, devices=None).metrics
+    z_static = np.asarray(_init_state(model, jnp.zeros(2)).contact.z_end)
     assert z_static[1] > 1.2 * z_static[0]  # the rear sinks deeper, in the front's rut
-    np.testing.assert_allclose(np.asarray(m["mean_sink"])[0], z_static, rtol=1e-12)
-    assert np.all(np.asarray(m["rms_dyn_sink"]) < 1e-12)
+    np.testing.assert_allclose(np.asarray(m.mean_sink), [z_static] * 2, rtol=1e-12)
+    assert np.all(np.asarray(m.rms_dyn_sink) < 1e-12)
 
 
 # -- 3. small R, and the derivative in R -------------------------------------------------------
@@ -191,7 +203,10 @@ def test_small_damping_approaches_the_undamped_model(damped_model, roads, undamp
 
 
 def test_the_derivative_in_R_is_the_finite_difference(damped_model, roads):
+    """On the roads' first 0.2 s, the size its tolerance was set for (over 0.3 s the
+    difference departs from the tangent by 1.1e-3)."""
     names = ("rms_tire_defl", "rms_body_acc")
+    roads = roads[:, :200]
 
     def f(R):
         m = jaxsus.simulate(_with_R(damped_model, R), roads, metrics=names,
@@ -211,7 +226,7 @@ def test_the_derivative_in_R_is_the_finite_difference(damped_model, roads):
 # -- 4. the command line ------------------------------------------------------------------------
 def test_montecarlo_soil_damping_is_simulate_on_the_damped_terrain(capsys, tmp_path):
     code = main(["montecarlo", "--classes", "C", "--speeds", "20", "--terrain", "rut",
-                 "--controllers", "passive", "--n-roads", "2", "--duration", "0.2",
+                 "--controllers", "passive", "--n-roads", "2", "--duration", "0.3",
                  "--seed", "3", "--soil-damping", str(R_DEMO), "--json", "--no-progress",
                  "--out", str(tmp_path)])
     out, err = capsys.readouterr()
@@ -254,7 +269,7 @@ def test_a_damped_convoy_is_the_damped_decoupled_half_car():
     roads = np.asarray(jaxsus.generate_roads(4, jaxsus.iso_road("C", 20.0), 2, N_STEPS + n_l,
                                              1e-3, dtype=np.float64))
     terrain = jaxsus.RutTerrain(jaxsus.RutSoil(damping=R_DEMO))
-    names = ("rms_body_acc", "rms_tire_defl", "mean_sink", "vertical_hysteresis_power")
+    names = CONVOY_METRICS
     half = jaxsus.simulate(jaxsus.Model(vehicle=car, terrain=terrain), roads, metrics=names,
                            devices=None).metrics
     cv = jaxsus.Convoy(jaxsus.Vehicle(), n=2, gap=car.wheelbase_eff)
@@ -265,8 +280,7 @@ def test_a_damped_convoy_is_the_damped_decoupled_half_car():
     one = jaxsus.simulate(jaxsus.Model(vehicle=jaxsus.Convoy(jaxsus.Vehicle(), n=1),
                                        terrain=terrain), roads[:, :N_STEPS], metrics=names,
                           devices=None).metrics
-    alone = jaxsus.simulate(jaxsus.Model(terrain=terrain), roads[:, :N_STEPS], metrics=names,
-                            devices=None).metrics
+    alone = _metrics(jaxsus.Model(terrain=terrain), roads[:, :N_STEPS])  # the damped program
     for k in names:
-        np.testing.assert_allclose(np.asarray(getattr(one, k))[:, 0], getattr(alone, k),
+        np.testing.assert_allclose(np.asarray(getattr(one, k))[:, 0], alone[k],
                                    rtol=1e-12, err_msg=k)
