@@ -3,7 +3,10 @@ against `simulate` on the same `RutTerrain` and roads, the memory switched off a
 memoryless soil, and the rut options refused without `--terrain rut`.
 
 Small: the rut step is ~100x slower than the memoryless one and each rut program takes
-seconds to compile, so every run here is 1-2 roads x 0.2 s of passive (or few) controllers.
+seconds to compile, so every run here is of passive (or few) controllers on the suite's
+standard 2 roads x 0.3 s, whose passive `simulate` on all devices is one program for the
+montecarlo, sweep and tune tests; the comparison keeps 1 road x 0.2 s, the shape of the
+CLI's comparison in test_architecture.py, whose rigid and soft runs are the same programs.
 """
 
 import json
@@ -15,7 +18,9 @@ from cli_check import assert_usage_error
 import jaxsus
 from jaxsus.cli import main
 
-N_STEPS = 200  # 0.2 s at 1 ms
+N_STEPS = 300  # 0.3 s at 1 ms
+DURATION = "0.3"  # s: N_STEPS at 1 ms, the CLI's --duration
+COMPARE_DURATION = 0.2  # s: test_architecture.py's comparison, 1 road
 K_0 = 4e7  # a softer unloading line than the default: the rut metrics differ from it
 
 
@@ -28,7 +33,7 @@ def test_montecarlo_rut_rows_are_simulate_on_the_rut_terrain(capsys, tmp_path):
     """The CLI's rut row (JSON) is the mean of `simulate` on RutTerrain(k_0, speed 20) over
     the same roads, the rut metrics included; the soft row has none of them."""
     code = main(["montecarlo", "--classes", "C", "--speeds", "20", "--terrain", "soft", "rut",
-                 "--controllers", "passive", "--n-roads", "2", "--duration", "0.2",
+                 "--controllers", "passive", "--n-roads", "2", "--duration", DURATION,
                  "--seed", "3", "--unloading-stiffness", str(K_0), "--json", "--no-progress",
                  "--out", str(tmp_path)])
     out, err = capsys.readouterr()
@@ -41,7 +46,8 @@ def test_montecarlo_rut_rows_are_simulate_on_the_rut_terrain(capsys, tmp_path):
     model = jaxsus.Model(terrain=terrain)
     names = jaxsus.metric_names_for(model.vehicle, terrain)
     assert tuple(rut["mean"]) == names and set(jaxsus.RUT_METRICS) <= set(names)
-    # on all devices: the program of the rut tune test's held-out passive run (same shapes)
+    # on all devices: the program of the sweep's runs and the rut tune test's held-out
+    # passive run (same shapes)
     m = jaxsus.simulate(model, _roads(3, 2)).metrics.as_dict()
     for k in names:
         assert rut["mean"][k] == pytest.approx(np.mean(m[k]), rel=1e-10, abs=1e-300), k
@@ -89,13 +95,14 @@ def test_compare_with_the_memory_off_is_the_memoryless_soil():
     from jaxsus.paper import compare_json, compare_table, run_compare
 
     off = jaxsus.RutTerrain(memory=False)
-    res = run_compare(n_roads=1, duration=0.2, seed=2, rut=off, controllers=("lqr", "passive"),
-                      progress=False)
+    res = run_compare(n_roads=1, duration=COMPARE_DURATION, seed=2, rut=off,
+                      controllers=("lqr", "passive"), progress=False)
     assert tuple(res["metrics"]) == ("rigid", "soft", "rut")
     assert all(tuple(by_c) == ("passive", "lqr") for by_c in res["metrics"].values())
     rut, soft = res["metrics"]["rut"]["passive"], res["metrics"]["soft"]["passive"]
     memoryless = jaxsus.simulate(jaxsus.Model(terrain=jaxsus.get_soil(), substeps=4),
-                                 _roads(2, 1), devices=None).metrics.as_dict()
+                                 _roads(2, 1, n_steps=round(COMPARE_DURATION / 1e-3)),
+                                 devices=None).metrics.as_dict()
     for k in ("rms_body_acc", "rms_susp_defl", "rms_tire_defl", "wk_rms_body_acc"):
         np.testing.assert_allclose(rut[k], memoryless[k], rtol=1e-12, err_msg=k)
         np.testing.assert_allclose(rut[k], soft[k], rtol=1e-3, err_msg=k)
@@ -108,26 +115,27 @@ def test_compare_with_the_memory_off_is_the_memoryless_soil():
     assert d["config"]["rut"]["grids"] == [{"speed_m_s": 20.0, "n_sub": 4,
                                             "cell_size_m": 0.005}]
     with pytest.raises(jaxsus.JaxsusError, match="must be the comparison's"):
-        run_compare(n_roads=1, duration=0.2, rut=jaxsus.RutTerrain(speed=10.0))
+        run_compare(n_roads=1, duration=COMPARE_DURATION, rut=jaxsus.RutTerrain(speed=10.0))
     for bad in (("lqr", "vic"), ("passive", "mpc")):
         with pytest.raises(jaxsus.JaxsusError, match=r"^controllers must be some of passive, "
                                                      r"lqr, vic with passive among them"):
-            run_compare(n_roads=1, duration=0.2, controllers=bad)
+            run_compare(n_roads=1, duration=COMPARE_DURATION, controllers=bad)
 
 
 def test_sweep_on_the_rut_soil_is_simulate_and_its_derivative_the_difference(capsys,
                                                                               tmp_path):
     """`jaxsus sweep --terrain rut`: each value's metrics (the rut soil's included) are
     `simulate` on the RutTerrain with that k_s, and the derivative is the central
-    difference of `simulate` there. `simulate` on all devices, as the sweep's passive run:
-    one compiled program serves both (the default controller is passive)."""
+    difference of `simulate` there, on both roads. `simulate` on all devices, as the sweep's
+    passive run: one compiled program serves both (the default controller is passive), and
+    the montecarlo test's check."""
     code = main(["sweep", "--terrain", "rut", "--controller", "passive", "--param",
-                 "vehicle.k_s", "--values", "15000", "25000", "--n-roads", "1", "--duration",
-                 "0.2", "--seed", "4", "--json", "--no-progress", "--out", str(tmp_path)])
+                 "vehicle.k_s", "--values", "15000", "25000", "--n-roads", "2", "--duration",
+                 DURATION, "--seed", "4", "--json", "--no-progress", "--out", str(tmp_path)])
     out, err = capsys.readouterr()
     assert code == 0, err
     d = json.loads(out)
-    roads = _roads(4, 1)
+    roads = _roads(4, 2)
 
     def run(k_s):
         model = jaxsus.Model(vehicle=jaxsus.Vehicle(k_s=k_s), terrain=jaxsus.RutTerrain())
@@ -137,9 +145,10 @@ def test_sweep_on_the_rut_soil_is_simulate_and_its_derivative_the_difference(cap
     h = 1.0  # N/m
     at, plus, minus = run(15000.0), run(15000.0 + h), run(15000.0 - h)
     for k in ("rms_body_acc", "rms_tire_defl", "mean_sink", "rut_depth", "compaction_power"):
-        assert d["metrics"][k][0][0] == pytest.approx(float(at[k][0]), rel=1e-10), k
-        fd = float(plus[k][0] - minus[k][0]) / (2 * h)
-        assert d["gradient"][k][0][0] == pytest.approx(fd, rel=1e-5), k
+        for r in range(2):
+            assert d["metrics"][k][0][r] == pytest.approx(float(at[k][r]), rel=1e-10), k
+            fd = float(plus[k][r] - minus[k][r]) / (2 * h)
+            assert d["gradient"][k][0][r] == pytest.approx(fd, rel=1e-5), k
 
 
 def test_tune_on_the_rut_soil_reports_simulate_on_the_rut_terrain(capsys, tmp_path):
@@ -150,8 +159,8 @@ def test_tune_on_the_rut_soil_reports_simulate_on_the_rut_terrain(capsys, tmp_pa
 
     out = tmp_path / "t"
     code = main(["tune", "--terrain", "rut", "--unloading-stiffness", str(K_0), "--n-roads",
-                 "2", "--duration", "0.2", "--steps", "1", "--n-heldout", "2",
-                 "--heldout-duration", "0.2", "--heldout-every", "0", "--seed", "4",
+                 "2", "--duration", DURATION, "--steps", "1", "--n-heldout", "2",
+                 "--heldout-duration", DURATION, "--heldout-every", "0", "--seed", "4",
                  "--out", str(out), "--no-progress"])
     text, err = capsys.readouterr()
     assert code == 0, err
