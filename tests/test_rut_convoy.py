@@ -7,8 +7,8 @@ memoryless model on each vehicle's delayed road, the CLI against the library; re
 
 Small: 2 roads x 0.3 s, passive, one metric selection per vehicle model, so each compiled
 program serves several tests: the CLI's runs (on all devices, `METRICS`, CLI_STEPS samples) are
-the same programs as the library's one vehicle, its two-vehicle convoy and the forward runs of
-the finite difference in k_0.
+the same programs as the library's one vehicle, its two-vehicle convoy (a wheelbase apart, as
+the one that is the decoupled half car) and the forward runs of the finite difference in k_0.
 """
 
 import json
@@ -29,7 +29,8 @@ METRICS = ("rms_body_acc", "rms_susp_defl", "rms_tire_defl", "mean_sink", "rms_d
            "vertical_hysteresis_power")
 HALF_METRICS = METRICS + ("rms_acc_cg", "rms_acc_pitch")
 N_L = jaxsus.HalfCar().delay_steps  # 169 at 20 m/s, 1 ms
-CLI_STEPS = N_STEPS + 50  # the samples of the CLI's road: a 1 m gap's 50 and N_STEPS
+GAP = jaxsus.HalfCar().wheelbase_eff  # 3.38 m: a convoy's vehicles N_L samples apart
+CLI_STEPS = N_STEPS + N_L  # the samples of the CLI's road: the GAP's N_L and N_STEPS
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
@@ -107,8 +108,9 @@ def test_a_quarter_car_convoy_is_the_decoupled_half_car(long_roads):
     roads = long_roads[:, :N_STEPS + N_L]
     half = _run(jaxsus.Model(vehicle=car, terrain=jaxsus.RutTerrain()), roads, HALF_METRICS)
     cv = jaxsus.Convoy(jaxsus.Vehicle(), n=2, gap=car.wheelbase_eff)
-    assert cv.delay_steps == N_L
-    convoy = _run(jaxsus.Model(vehicle=cv, terrain=jaxsus.RutTerrain()), roads)
+    assert cv.delay_steps == N_L and car.wheelbase_eff == GAP and roads.shape[1] == CLI_STEPS
+    # on all devices: the CLI test's program (results do not depend on it)
+    convoy = _run(jaxsus.Model(vehicle=cv, terrain=jaxsus.RutTerrain()), roads, devices="auto")
     for k in METRICS:
         np.testing.assert_allclose(getattr(convoy, k), getattr(half, k), rtol=1e-9, err_msg=k)
     # the follower meets the lead's rut: deeper, with less compaction work per metre
@@ -191,9 +193,9 @@ def test_the_cli_convoy_is_the_library(capsys, tmp_path, long_roads):
     np.save(road, long_roads[:, :CLI_STEPS])
     base = ["simulate", "--road", road, "--terrain", "rut", "--metrics", ",".join(METRICS),
             "--json", "--no-progress"]
-    d = _cli_json(capsys, base + ["--vehicles", "2", "--gap", "1"])
-    assert d["convoy"]["vehicles"] == 2 and d["convoy"]["delay_steps"] == 50
-    cv = jaxsus.Convoy(jaxsus.Vehicle(), n=2, gap=1.0)
+    d = _cli_json(capsys, base + ["--vehicles", "2", "--gap", repr(GAP)])
+    assert d["convoy"]["vehicles"] == 2 and d["convoy"]["delay_steps"] == N_L
+    cv = jaxsus.Convoy(jaxsus.Vehicle(), n=2, gap=GAP)
     lib = _run(jaxsus.Model(vehicle=cv, terrain=jaxsus.RutTerrain()), long_roads[:, :CLI_STEPS],
                devices="auto")
     for name in ("mean_sink", "compaction_resistance", "rms_body_acc"):
@@ -203,8 +205,8 @@ def test_the_cli_convoy_is_the_library(capsys, tmp_path, long_roads):
     # the per-vehicle columns of --out, as the JSON's
     out = tmp_path / "m.csv"
     capsys.readouterr()
-    assert main([str(a) for a in base[:-2]] + ["--no-progress", "--vehicles", "2", "--gap", "1",
-                                               "--out", str(out)]) == 0
+    assert main([str(a) for a in base[:-2]] + ["--no-progress", "--vehicles", "2", "--gap",
+                                               repr(GAP), "--out", str(out)]) == 0
     header = out.read_text().splitlines()[0].split(",")
     assert header[0] == "road" and len(header) == 1 + len(METRICS) * 2
     cols = np.loadtxt(out, delimiter=",", skiprows=1)
@@ -259,13 +261,14 @@ def test_the_derivative_in_k0_through_the_convoy_is_the_finite_difference(long_r
     """Forward mode through the convoy (the rut passed from the lead to the follower carries
     its tangent) against central differences of the forward run. A small step: the
     follower's response has kinks (a cell of the lead's rut whose past maximum the follower
-    just reaches or not), one within 1e-5 k_0 of the default here; at 1e-6 k_0 the
-    difference agrees to 1e-7. The forward runs on all devices: the CLI test's program."""
+    just reaches or not); at a 1 m gap one lay within 1e-5 k_0 of the default. At this gap
+    (GAP) the difference agrees to 2e-8 at 1e-6 k_0. The forward runs on all devices: the
+    CLI test's program."""
     import equinox as eqx
     import jax
     import jax.numpy as jnp
 
-    cv = jaxsus.Convoy(jaxsus.Vehicle(), n=2, gap=1.0)
+    cv = jaxsus.Convoy(jaxsus.Vehicle(), n=2, gap=GAP)
     model = jaxsus.Model(vehicle=cv, terrain=jaxsus.RutTerrain())
     roads = long_roads[:, :N_STEPS + cv.delay_steps]
     assert roads.shape[1] == CLI_STEPS
