@@ -15,6 +15,7 @@ batch of roads per vehicle, shared by the tests through module fixtures.
 import json
 import math
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -236,14 +237,16 @@ def test_the_contact_solve_rides_on_a_cell_ahead():
     zeta = np.zeros(rut.n_cells)
     z_lo = float(rut.lowest_contact(jnp.asarray(h), tire.diameter))
     assert z_lo == pytest.approx((4 * rut.cell_size) ** 2 / float(tire.diameter) - 0.03)
+    # one compiled solve for the four q (called eagerly, each call's loop compiles anew)
+    contact = jax.jit(lambda q: rut.contact(q, zeta, tire, heights=h))
     for q in (0.5 * z_lo, 0.0, 0.01):  # q <= 0: lift-off on the point road, not here
-        W, z = rut.contact(jnp.asarray(q), zeta, tire, heights=h)
+        W, z = contact(jnp.asarray(q))
         assert z_lo < float(z) < q
         assert float(W) > 0
         W_soil = rut.window_force(z, zeta, tire, heights=h)[0]
         assert float(W) == pytest.approx(float(tire.k_t) * (q - float(z)), rel=1e-12)
         assert float(W) == pytest.approx(float(W_soil), rel=1e-9)
-    W, z = rut.contact(jnp.asarray(z_lo - 1e-4), zeta, tire, heights=h)
+    W, z = contact(jnp.asarray(z_lo - 1e-4))
     assert float(W) == 0.0 and float(z) == 0.0
 
 
@@ -308,7 +311,8 @@ def test_a_previewing_controller_reads_its_own_window():
     assert lookahead_steps(jaxsus.Model(vehicle=car, terrain=terrain)) == car.delay_steps + n_a
     n = 3
     model = jaxsus.Model(terrain=terrain, controller=_probe(n, n))
-    road = np.asarray(jaxsus.generate_roads(5, jaxsus.iso_road("C", V), 1, 150, DT))[0]
+    # 150 samples of a batch of the quarter car's shape: its generator program
+    road = np.asarray(jaxsus.generate_roads(5, jaxsus.iso_road("C", V), 2, N_Q, DT))[0, :150]
     res = jaxsus.simulate(model, road, trajectory=True)
     k = np.arange(road.size)
     want = -(road[np.minimum(k + n, road.size - 1)] - road)
