@@ -44,7 +44,7 @@ def _iso_road(n_steps, seed=11):
 def test_default_model_has_the_ideal_actuator(soil):
     model = jaxsus.Model(terrain=soil, controller=jaxsus.VIC())
     assert model.actuator == jaxsus.Actuator() and model.actuator.is_ideal
-    roads = jaxsus.generate_roads(3, jaxsus.iso_road("C", 20.0), 2, 400, 1e-3)
+    roads = jaxsus.generate_roads(3, jaxsus.iso_road("C", 20.0), 2, 300, 1e-3)
     a = jaxsus.simulate(model, roads, trajectory=True)
     b = jaxsus.simulate(jaxsus.Model(terrain=soil, controller=jaxsus.VIC(),
                                      actuator=jaxsus.Actuator(None, None, None)),
@@ -62,15 +62,21 @@ def test_default_model_has_the_ideal_actuator(soil):
 
 def test_limits_that_never_act_change_nothing(soil):
     # No lag, limits far beyond any command: the limited command is the command itself,
-    # so every result is bitwise the ideal actuator's.
-    roads = jaxsus.generate_roads(4, jaxsus.iso_road("C", 20.0), 2, 400, 1e-3)
-    ideal = jaxsus.simulate(jaxsus.Model(terrain=soil, controller=jaxsus.LQR.design()), roads)
+    # so every result, trajectory included, is bitwise the ideal actuator's. (With the
+    # trajectory, `far` is the program of the unlagged limits test below: 2 x 300 too.)
+    roads = jaxsus.generate_roads(4, jaxsus.iso_road("C", 20.0), 2, 300, 1e-3)
+    ideal = jaxsus.simulate(jaxsus.Model(terrain=soil, controller=jaxsus.LQR.design()), roads,
+                            trajectory=True)
     far = jaxsus.simulate(jaxsus.Model(terrain=soil, controller=jaxsus.LQR.design(),
                                        actuator=jaxsus.Actuator(force_limit=1e12,
-                                                                power_limit=1e15)), roads)
+                                                                power_limit=1e15)), roads,
+                          trajectory=True)
     for k in jaxsus.METRIC_NAMES:
         np.testing.assert_array_equal(np.asarray(getattr(far.metrics, k)),
                                       np.asarray(getattr(ideal.metrics, k)), err_msg=k)
+    for k in far.trajectory._fields:
+        np.testing.assert_array_equal(np.asarray(getattr(far.trajectory, k)),
+                                      np.asarray(getattr(ideal.trajectory, k)), err_msg=k)
 
 
 # ------------------------------------------------------------------------------------
@@ -178,7 +184,7 @@ def test_lag_agrees_with_the_lag_as_an_ode_state(vehicle):
 @pytest.mark.parametrize("bandwidth", [None, 8.0])
 def test_limits_are_never_exceeded_at_a_period_start(soil, bandwidth):
     F_max, P_max, dt = 350.0, 45.0, 1e-3
-    roads = jaxsus.generate_roads(9, jaxsus.iso_road("C", 20.0), 2, 1000, dt)
+    roads = jaxsus.generate_roads(9, jaxsus.iso_road("C", 20.0), 2, 300, dt)
     act = jaxsus.Actuator(bandwidth_hz=bandwidth, force_limit=F_max, power_limit=P_max)
     res = jaxsus.simulate(jaxsus.Model(terrain=soil, controller=jaxsus.LQR.design(),
                                        actuator=act), roads, trajectory=True)
@@ -266,12 +272,14 @@ def test_gradients_match_central_differences_with_limits_active(soil, bandwidth)
         return jnp.stack([jnp.mean(getattr(m, k)) for k in jaxsus.METRIC_NAMES])
 
     theta = jnp.array([300.0, 50.0, 2500.0] + ([bandwidth] if bandwidth else []))
-    sat = jnp.mean(jaxsus.simulate(base, roads).metrics.saturation_fraction)
-    assert float(sat) > 0.3  # the limits act
+    f = jax.jit(metrics)
+    # the limits act: at theta (the base model's own values), from f's program (compiled
+    # for the differences anyway) instead of a program of its own
+    sat = f(theta)[jaxsus.METRIC_NAMES.index("saturation_fraction")]
+    assert float(sat) > 0.3
     J = np.asarray(jax.jit(jax.jacrev(metrics))(theta))
     assert np.all(np.isfinite(J))
     np.testing.assert_array_equal(J[jaxsus.METRIC_NAMES.index("saturation_fraction")], 0.0)
-    f = jax.jit(metrics)
     for i in range(theta.shape[0]):
         h = 1e-5 * float(theta[i])
         e = jnp.zeros_like(theta).at[i].set(h)
