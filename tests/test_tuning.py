@@ -57,8 +57,10 @@ def test_fixed_impedance_tunes_the_bases_with_every_gain_zero():
 
 @pytest.fixture(scope="module")
 def setup():
+    # 2 roads x 300 steps: the shape of the random search's and the held-out evaluations'
+    # roads below, so passive's and the VIC's programs are compiled once for all of them
     soil = jaxsus.get_soil()
-    roads = jaxsus.generate_roads(11, jaxsus.iso_road("C"), 2, 400, 1e-3)
+    roads = jaxsus.generate_roads(11, jaxsus.iso_road("C"), 2, 300, 1e-3)
     passive = jaxsus.simulate(jaxsus.Model(terrain=soil), roads).metrics
     return soil, roads, passive
 
@@ -258,7 +260,7 @@ def test_kill_and_resume_gives_the_uninterrupted_parameters(tmp_path):
     from jaxsus.tuning import tune
 
     model, road = _vic_model(), jaxsus.iso_road("C")
-    kw = dict(n_roads=2, n_steps=200, steps=5, lr=0.05, seed=4, progress=False)
+    kw = dict(n_roads=2, n_steps=300, steps=5, lr=0.05, seed=4, progress=False)
     whole = tune(model, road, **kw)
     # The uninterrupted run is the documented optimiser written out here with optax on
     # `simulate` and the loss of docs/model.md section 12 (measured: the same iterates to
@@ -282,13 +284,14 @@ def test_heldout_monitoring_matches_a_direct_evaluation():
     from jaxsus.tuning import heldout_roads, tune
 
     model, road = _vic_model(), jaxsus.iso_road("C")
-    # 2 held-out roads of 300 steps: the shapes of the random search's below, so the
-    # monitor's batched program and the direct evaluation's are compiled once for both
-    res = tune(model, road, n_roads=2, n_steps=200, steps=4, seed=1, heldout=(2, 300),
+    # training and held-out roads of 2 x 300 steps: the shapes of the random search's
+    # below, so the monitor's batched program and the direct evaluation's are compiled
+    # once for both
+    res = tune(model, road, n_roads=2, n_steps=300, steps=4, seed=1, heldout=(2, 300),
                heldout_every=2, progress=False)
     rows = [h for h in res.history if "heldout_loss" in h]
     assert [h["step"] for h in rows] == [1, 3]  # every 2 steps, the last included
-    assert [h["road_s"] for h in res.history] == pytest.approx([0.4, 0.8, 1.2, 1.6])
+    assert [h["road_s"] for h in res.history] == pytest.approx([0.6, 1.2, 1.8, 2.4])
     held = heldout_roads(1, road, 2, 300, 1e-3)  # the keys the CLI's final report uses
     direct = _heldout_terms(model, res.vic, held, Objective())
     assert rows[-1]["heldout_loss"] == pytest.approx(direct["loss"], rel=1e-12)
@@ -335,10 +338,11 @@ def test_cma_es_is_the_cma_package_on_the_simulated_loss():
     from jaxsus.tuning import cma_es, train_roads
 
     model, road = _vic_model(), jaxsus.iso_road("C")
-    kw = dict(n_roads=2, n_steps=200, generations=3, popsize=4, seed=5, progress=False)
+    # popsize 4 on 2 roads x 300 steps: the random search's batch above (one program)
+    kw = dict(n_roads=2, n_steps=300, generations=3, popsize=4, seed=5, progress=False)
     a, b = cma_es(model, road, **kw), cma_es(model, road, **kw)
     np.testing.assert_array_equal(a.u, b.u)
-    assert [h["road_s"] for h in a.history] == pytest.approx([1.6, 3.2, 4.8])
+    assert [h["road_s"] for h in a.history] == pytest.approx([2.4, 4.8, 7.2])
     # The reference: the cma package itself (seed + 1: cma reads seed 0 as "the clock"),
     # told each candidate's loss computed here by `simulate` on that generation's training
     # roads. CMA-ES ranks candidates, so equal losses to round-off give the same means.
@@ -348,7 +352,7 @@ def test_cma_es_is_the_cma_package_on_the_simulated_loss():
     lam = np.zeros(3)
     for g in range(3):
         U = np.asarray(es.ask())
-        roads = train_roads(5, g, road, 2, 200, 1e-3)
+        roads = train_roads(5, g, road, 2, 300, 1e-3)
         terms = [_heldout_terms(model, SPACE.to_vic(jnp.asarray(u), VIC), roads, Objective(),
                                 jnp.asarray(lam)) for u in U]
         losses = [t["loss"] for t in terms]
@@ -384,8 +388,9 @@ def test_cli_tune_writes_its_files_and_the_tuned_file_simulates(tmp_path, capsys
     from jaxsus.cli import main
 
     out = tmp_path / "t"
-    argv = ["tune", "--n-roads", "2", "--duration", "0.2", "--steps", "2", "--n-heldout", "2",
-            "--heldout-duration", "0.2", "--out", str(out), "--no-progress"]
+    # 2 roads x 0.3 s for training and held out: the library tests' shapes above
+    argv = ["tune", "--n-roads", "2", "--duration", "0.3", "--steps", "2", "--n-heldout", "2",
+            "--heldout-duration", "0.3", "--out", str(out), "--no-progress"]
     assert main(argv) == 0
     printed = capsys.readouterr().out
     for name in ("vic_tuned.json", "history.csv", "loss.png", "heldout.json", "checkpoint.npz"):
@@ -399,7 +404,7 @@ def test_cli_tune_writes_its_files_and_the_tuned_file_simulates(tmp_path, capsys
     # The printed tuned row is the file's controller simulated on the held-out roads.
     from jaxsus.tuning import heldout_roads
 
-    roads = heldout_roads(0, jaxsus.iso_road("C", 20.0), 2, 200, 1e-3)
+    roads = heldout_roads(0, jaxsus.iso_road("C", 20.0), 2, 300, 1e-3)
     m = jaxsus.simulate(jaxsus.Model(terrain=jaxsus.get_soil(), controller=tuned), roads)
     assert float(np.mean(m.metrics.rms_body_acc)) == pytest.approx(
         ctrl["vic_tuned"]["rms_body_acc"]["mean"], rel=1e-10)
@@ -451,15 +456,16 @@ def test_cli_tune_baseline_methods_write_the_same_files(tmp_path, capsys, method
     from jaxsus.cli import main
 
     out = tmp_path / method
-    # popsize 4 on 2 roads x 0.2 s: the library CMA-ES test's batch (one compiled program)
-    argv = ["tune", "--method", method, "--popsize", "4", "--n-roads", "2", "--duration", "0.2",
-            "--steps", "2", "--n-heldout", "2", "--heldout-duration", "0.2", "--heldout-every",
+    # popsize 4 on 2 roads x 0.3 s: the library CMA-ES and random search tests' batch (one
+    # compiled program)
+    argv = ["tune", "--method", method, "--popsize", "4", "--n-roads", "2", "--duration", "0.3",
+            "--steps", "2", "--n-heldout", "2", "--heldout-duration", "0.3", "--heldout-every",
             "1", "--out", str(out), "--no-progress"]
     assert main(argv) == 0
     assert "training road-seconds" in capsys.readouterr().out
     held = json.loads((out / "heldout.json").read_text())
     assert held["settings"]["method"] == method
-    assert held["settings"]["train_road_seconds"] == pytest.approx(2 * 4 * 2 * 0.2)
+    assert held["settings"]["train_road_seconds"] == pytest.approx(2 * 4 * 2 * 0.3)
     jaxsus.VIC.from_json(str(out / "vic_tuned.json"))
     header = (out / "history.csv").read_text().splitlines()[0]
     assert "road_s" in header and "heldout_loss" in header
@@ -515,8 +521,8 @@ def test_cli_tune_interrupted_then_resumed_is_the_uninterrupted_run(tmp_path, ca
     from jaxsus.cli import main
 
     monkeypatch.setattr(tuning, "tune", functools.partial(tuning.tune, checkpoint_every=1))
-    base = ["tune", "--n-roads", "2", "--duration", "0.2", "--steps", "3", "--n-heldout", "2",
-            "--heldout-duration", "0.2", "--no-progress"]  # the shapes of the CLI test above
+    base = ["tune", "--n-roads", "2", "--duration", "0.3", "--steps", "3", "--n-heldout", "2",
+            "--heldout-duration", "0.3", "--no-progress"]  # the shapes of the CLI test above
     whole, cut = tmp_path / "whole", tmp_path / "cut"
     assert main(base + ["--out", str(whole)]) == 0
     real, calls = optimise._update, []
