@@ -71,7 +71,9 @@ def test_a_linear_start_is_the_linear_law_smoothly_bounded(iso_c_roads):
     """From the LQR with a large force scale, the MLP is the LQR (tanh barely bends)."""
     lqr = jaxsus.LQR.design()
     m = jaxsus.MLP.from_linear(lqr.K, force_scale=1e7)
-    roads = 0.5 * iso_c_roads[:2, :1000]  # half the road: the wheel keeps contact
+    # half the road's height: the wheel keeps contact; 2 x 300, the shape of the CLI
+    # tests' held-out roads below (LQR's program compiled once for both)
+    roads = 0.5 * iso_c_roads[:2, :300]
     a = jaxsus.simulate(jaxsus.Model(terrain=jaxsus.Rigid(), controller=m), roads).metrics
     b = jaxsus.simulate(jaxsus.Model(terrain=jaxsus.Rigid(), controller=lqr), roads).metrics
     np.testing.assert_allclose(np.asarray(a.rms_body_acc), np.asarray(b.rms_body_acc),
@@ -181,8 +183,8 @@ def test_cli_tunes_an_mlp_and_simulate_reads_its_file(tmp_path, capsys):
     out = tmp_path / "mlp"
     argv = ["tune", "--controller", "mlp", "--preview-horizon", "0.02", "--mlp-width", "4",
             "--mlp-depth", "1", "--mlp-decimation", "5", "--terrain", "rigid", "--n-roads",
-            "2", "--duration", "0.2", "--steps", "2", "--n-heldout", "2",
-            "--heldout-duration", "0.2", "--heldout-every", "0", "--out", str(out),
+            "2", "--duration", "0.3", "--steps", "2", "--n-heldout", "2",
+            "--heldout-duration", "0.3", "--heldout-every", "0", "--out", str(out),
             "--no-progress"]
     assert main(argv) == 0
     printed = capsys.readouterr().out
@@ -201,12 +203,13 @@ def test_cli_tunes_an_mlp_and_simulate_reads_its_file(tmp_path, capsys):
     assert sc["constraints"]["road_holding"]["holds"] == \
         (tuned["rms_tire_defl"]["relative_to_passive"] <= 1.0)
     assert "constraint road_holding" in printed and "--mlp-params" in printed
-    # the file simulates through the CLI to the held-out row's numbers
-    roads = np.asarray(heldout_roads(0, jaxsus.iso_road("C", 20.0), 2, 200, DT))
+    # the file simulates through the CLI to the held-out row's numbers (every metric: the
+    # held-out report's program; --metrics is tested in tests/test_metric_selection.py)
+    roads = np.asarray(heldout_roads(0, jaxsus.iso_road("C", 20.0), 2, 300, DT))
     np.save(tmp_path / "held.npy", roads)
     assert main(["simulate", "--road", str(tmp_path / "held.npy"), "--controller", "mlp",
                  "--mlp-params", str(out / "mlp_tuned.json"), "--terrain", "rigid",
-                 "--json", "--metrics", "rms_body_acc"]) == 0
+                 "--json"]) == 0
     sim = json.loads(capsys.readouterr().out)
     assert np.mean(sim["rms_body_acc"]) == pytest.approx(tuned["rms_body_acc"]["mean"],
                                                          rel=1e-10)
@@ -216,8 +219,8 @@ def test_cli_tunes_an_mlp_and_simulate_reads_its_file(tmp_path, capsys):
 def test_cli_tunes_skyhook_by_every_method(tmp_path, capsys, method):
     out = tmp_path / method
     assert main(["tune", "--controller", "skyhook", "--method", method, "--popsize", "3",
-                 "--terrain", "rigid", "--n-roads", "2", "--duration", "0.2", "--steps", "2",
-                 "--n-heldout", "2", "--heldout-duration", "0.2", "--heldout-every", "0",
+                 "--terrain", "rigid", "--n-roads", "2", "--duration", "0.3", "--steps", "2",
+                 "--n-heldout", "2", "--heldout-duration", "0.3", "--heldout-every", "0",
                  "--out", str(out), "--no-progress"]) == 0
     printed = capsys.readouterr().out
     c = json.loads((out / "skyhook_tuned.json").read_text())["c_sky"]
