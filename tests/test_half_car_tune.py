@@ -48,10 +48,10 @@ def test_half_car_loss_is_heave_plus_pitch_with_per_corner_constraints(roads):
     assert space.corners == 2 and space.size == 16
     u = jnp.asarray(space.from_controller(model.controller))
     _, terms = _loss(u, (jnp.asarray(roads),), model, space, obj)
-    # independently: the two runs' metrics, and the loss written out in numpy
-    names = ("rms_acc_cg", "rms_acc_pitch", "rms_tire_defl", "peak_susp_defl")
-    m = _sim(model, roads, names)
-    p = _sim(Model(vehicle=HC, terrain=RIGID), roads, names)
+    # independently: the two runs' metrics (all of them: the programs of the CLI's held-out
+    # report below), and the loss written out in numpy
+    m = jaxsus.simulate(model, roads).metrics
+    p = jaxsus.simulate(Model(vehicle=HC, terrain=RIGID), roads).metrics
     rel = lambda k: np.asarray(getattr(m, k)) / np.asarray(getattr(p, k))  # noqa: E731
     want = np.mean(rel("rms_acc_cg")) + np.mean(rel("rms_acc_pitch"))
     assert float(terms["objective"]) == pytest.approx(want, rel=1e-10)
@@ -134,13 +134,16 @@ def test_sweep_half_car_mass_and_wheelbase_against_simulate(roads):
     r = roads[:1]
     model = Model(vehicle=HC, terrain=RIGID)
     res = sweep(model, r, "vehicle.M", [800.0, 900.0], devices=None)
-    names = ("rms_acc_cg", "rms_tire_defl")
-    f = lambda M: _sim(Model(vehicle=HalfCar(M=M), terrain=RIGID), r, names)  # noqa: E731
+    # the reference runs on both roads with every metric (passive's program of the tests
+    # above), its first road compared
+    f = lambda M: jaxsus.simulate(Model(vehicle=HalfCar(M=M), terrain=RIGID),  # noqa: E731
+                                  roads).metrics
     for i, M in enumerate((800.0, 900.0)):
         m = f(M)
         assert res.metrics["rms_acc_cg"][i, 0] == pytest.approx(float(m.rms_acc_cg[0]),
                                                                 rel=1e-12)
-        np.testing.assert_allclose(res.metrics["rms_tire_defl"][i], m.rms_tire_defl, rtol=1e-12)
+        np.testing.assert_allclose(res.metrics["rms_tire_defl"][i], m.rms_tire_defl[:1],
+                                   rtol=1e-12)
     h = 0.5
     fd = (float(f(800.0 + h).rms_acc_cg[0]) - float(f(800.0 - h).rms_acc_cg[0])) / (2 * h)
     assert res.gradient["rms_acc_cg"][0, 0] == pytest.approx(fd, rel=1e-5)
