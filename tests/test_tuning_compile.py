@@ -13,7 +13,7 @@ from jaxsus.tuning import Objective, batched_terms, random_search, tune
 # Lowering to MLIR happens on every miss of JAX's in-memory cache, whether or not the
 # persistent cache (tests/conftest.py) then supplies the executable: a compile count.
 _LOWER = "/jax/core/compile/jaxpr_to_mlir_module_duration"
-# Shapes no other test uses, so the first run here must compile.
+# Shapes no other test uses, so the first tune here must compile.
 N_ROADS, N_STEPS = 3, 123
 
 
@@ -51,8 +51,10 @@ def test_a_second_tune_compiles_nothing():
 
 def test_batched_terms_share_one_program():
     road = jaxsus.iso_road("C", 20.0)
-    roads = (jaxsus.generate_roads(3, road, N_ROADS, N_STEPS, 1e-3),)
-    kw = dict(n_roads=N_ROADS, n_steps=N_STEPS, evaluations=4, batch=2, progress=False)
+    # No first compile is asserted here, so the suite's standard 2 roads x 300 steps in
+    # batches of 4: tests/test_tuning.py's random search, whose program this may reuse
+    roads = (jaxsus.generate_roads(3, road, 2, 300, 1e-3),)
+    kw = dict(n_roads=2, n_steps=300, evaluations=8, batch=4, progress=False)
     random_search(_model(), road, seed=0, **kw)
     with _count_compiles() as second:
         random_search(_model(C_base=3000.0), road, seed=5, **kw)
@@ -60,7 +62,7 @@ def test_batched_terms_share_one_program():
         space = VICSpace.for_vic(jaxsus.VIC(), 420.0)
         # A new function from batched_terms is the same compiled program.
         f = batched_terms(space, Objective(), _model(K_base=5000.0))
-        f(np.zeros((2, space.size)), roads)
+        f(np.zeros((4, space.size)), roads)
     assert second == [], f"{len(second)} new compiles"
 
 
