@@ -210,7 +210,7 @@ def test_limits_are_never_exceeded_at_a_period_start(soil, bandwidth):
         assert np.all(np.asarray(res.metrics.mean_pos_power) <= P_max)
     else:  # F_a(t_{k+1}) follows the limited command of period k (the lag's solution).
         # The power limit acts on the command: the lagged force, meeting a new relative
-        # velocity, can deliver more than P_max at a period start (29 % more measured here).
+        # velocity, can deliver more than P_max at a period start (22 % more measured here).
         e = np.exp(-2 * np.pi * bandwidth * dt)
         np.testing.assert_allclose(tr.F[:, 1:], u_s[:, :-1] + (tr.F[:, :-1] - u_s[:, :-1]) * e,
                                    rtol=0, atol=1e-11 * F_max)
