@@ -26,7 +26,7 @@ from jaxsus._metrics import RANGE_METRICS
 import reference_model as ref
 
 SPEC_TOL = {"passive": 0.01, "lqr": 0.01, "skyhook": 0.01, "vic": 0.02}  # the required bar
-RK4_TOL = 2e-12  # same RK4: ~20x the worst measured (1.1e-13)
+RK4_TOL = 2e-12  # same RK4: 1.7x the worst with the suite's flags (1.2e-12), 18x before (1.1e-13)
 SOLVE_IVP_TOL = {"passive": 3e-6, "lqr": 6e-4, "vic": 2e-5, "skyhook": 5e-6}  # ~10x measured
 
 
