@@ -240,7 +240,6 @@ def test_contact_gradient_closed_form_and_finite_difference(vehicle, name):
     q0 = float(vehicle.static_tire_deflection + jaxsus.static_sinkage(vehicle, soil))
     theta = jnp.array([q0, 230e3, float(soil.n), float(soil.k_c), float(soil.k_phi)])
     g = np.asarray(_dW_jit(theta))
-    W_jit = _W_jit
     exact = _implicit_gradient(q0, vehicle.tire, *(float(x) for x in theta[2:]))
     for i, key in enumerate(("q", "k_t", "n", "k_c", "k_phi")):
         # The implicit derivative at the exact root: measured 1.1e-15 relative.
@@ -248,7 +247,7 @@ def test_contact_gradient_closed_form_and_finite_difference(vehicle, name):
         # Central differences, step 1e-5 relative: measured 8.9e-9 worst.
         h = 1e-5 * abs(float(theta[i]))
         e = jnp.zeros(5).at[i].set(h)
-        fd = (float(W_jit(theta + e)) - float(W_jit(theta - e))) / (2 * h)
+        fd = (float(_W_jit(theta + e)) - float(_W_jit(theta - e))) / (2 * h)
         assert g[i] == pytest.approx(fd, rel=2e-7, abs=0), key
 
 

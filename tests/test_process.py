@@ -45,29 +45,29 @@ def _run(code, **env):
 # One fresh process for both checks of a process where jaxsus was imported and nothing
 # configured (a subprocess is about 2 s of imports): the global state after `import jaxsus`,
 # then a float64 road simulated without float64.
-_UNCONFIGURED = ("import os, warnings, jax, jax.numpy as jnp, numpy as np\n"
-                 "before = (jax.config.jax_enable_x64, os.environ.get('XLA_FLAGS'))\n"
-                 "import jaxsus\n"
-                 "after = (jax.config.jax_enable_x64, os.environ.get('XLA_FLAGS'))\n"
-                 # a user's float32 work stays float32 (it became float64 when jaxsus turned
-                 # x64 on)
-                 "x = jnp.asarray(np.ones(3)) * 2.0\n"
-                 "print(before == after, after, x.dtype)\n"
-                 "roads = np.asarray(jaxsus.generate_roads(1, jaxsus.iso_road('C'), 2, 300, 1e-3),"
-                 " dtype=np.float64)\n"
-                 "with warnings.catch_warnings(record=True) as w:\n"
-                 "    warnings.simplefilter('always')\n"
-                 "    m = jaxsus.simulate(jaxsus.Model(), roads, devices=None).metrics\n"
-                 "print(m.rms_body_acc.dtype, sum('run in float32' in str(x.message) for x in w),"
-                 " all(x.filename == '<string>' for x in w if 'float32' in str(x.message)))")
+_UNCONFIGURED = """
+import json, os, warnings
+import jax, jax.numpy as jnp, numpy as np
+before = (jax.config.jax_enable_x64, os.environ.get('XLA_FLAGS'))
+import jaxsus
+after = (jax.config.jax_enable_x64, os.environ.get('XLA_FLAGS'))
+# a user's float32 work stays float32 (it became float64 when jaxsus turned x64 on)
+x = jnp.asarray(np.ones(3)) * 2.0
+state = f"{before == after} {after} {x.dtype}"
+roads = np.asarray(jaxsus.generate_roads(1, jaxsus.iso_road('C'), 2, 300, 1e-3),
+                   dtype=np.float64)
+with warnings.catch_warnings(record=True) as w:
+    warnings.simplefilter('always')
+    m = jaxsus.simulate(jaxsus.Model(), roads, devices=None).metrics
+said = [str(m.rms_body_acc.dtype), sum('run in float32' in str(x.message) for x in w),
+        all(x.filename == '<string>' for x in w if 'float32' in str(x.message))]
+print(json.dumps([state, " ".join(map(str, said))]))
+"""
 
 
 @pytest.fixture(scope="module")
 def unconfigured():
-    out = subprocess.run([sys.executable, "-c", _UNCONFIGURED],
-                         env={k: v for k, v in os.environ.items() if k != "XLA_FLAGS"},
-                         capture_output=True, text=True, timeout=600, check=True)
-    return out.stdout.strip().splitlines()[-2:]
+    return json.loads(_run(_UNCONFIGURED)[0])
 
 
 def test_importing_jaxsus_changes_no_global_state(unconfigured):

@@ -5,8 +5,8 @@ memoryless soil, and the rut options refused without `--terrain rut`.
 Small: the rut step is ~100x slower than the memoryless one and each rut program takes
 seconds to compile, so every run here is of passive (or few) controllers on the suite's
 standard 2 roads x 0.3 s, whose passive `simulate` on all devices is one program for the
-montecarlo, sweep and tune tests; the comparison keeps 1 road x 0.2 s, the shape of the
-CLI's comparison in test_architecture.py, whose rigid and soft runs are the same programs.
+montecarlo, sweep and tune tests; the comparison's rigid and soft runs are those of the
+comparison in test_architecture.py (the same shape).
 """
 
 import json
@@ -20,7 +20,6 @@ from jaxsus.cli import main
 
 N_STEPS = 300  # 0.3 s at 1 ms
 DURATION = "0.3"  # s: N_STEPS at 1 ms, the CLI's --duration
-COMPARE_DURATION = 0.2  # s: test_architecture.py's comparison, 1 road
 K_0 = 4e7  # a softer unloading line than the default: the rut metrics differ from it
 
 
@@ -95,13 +94,13 @@ def test_compare_with_the_memory_off_is_the_memoryless_soil():
     from jaxsus.paper import compare_json, compare_table, run_compare
 
     off = jaxsus.RutTerrain(memory=False)
-    res = run_compare(n_roads=1, duration=COMPARE_DURATION, seed=2, rut=off,
+    res = run_compare(n_roads=2, duration=float(DURATION), seed=2, rut=off,
                       controllers=("lqr", "passive"), progress=False)
     assert tuple(res["metrics"]) == ("rigid", "soft", "rut")
     assert all(tuple(by_c) == ("passive", "lqr") for by_c in res["metrics"].values())
     rut, soft = res["metrics"]["rut"]["passive"], res["metrics"]["soft"]["passive"]
     memoryless = jaxsus.simulate(jaxsus.Model(terrain=jaxsus.get_soil(), substeps=4),
-                                 _roads(2, 1, n_steps=round(COMPARE_DURATION / 1e-3)),
+                                 _roads(2, 2),
                                  devices=None).metrics.as_dict()
     for k in ("rms_body_acc", "rms_susp_defl", "rms_tire_defl", "wk_rms_body_acc"):
         np.testing.assert_allclose(rut[k], memoryless[k], rtol=1e-12, err_msg=k)
@@ -115,11 +114,11 @@ def test_compare_with_the_memory_off_is_the_memoryless_soil():
     assert d["config"]["rut"]["grids"] == [{"speed_m_s": 20.0, "n_sub": 4,
                                             "cell_size_m": 0.005}]
     with pytest.raises(jaxsus.JaxsusError, match="must be the comparison's"):
-        run_compare(n_roads=1, duration=COMPARE_DURATION, rut=jaxsus.RutTerrain(speed=10.0))
+        run_compare(n_roads=2, duration=float(DURATION), rut=jaxsus.RutTerrain(speed=10.0))
     for bad in (("lqr", "vic"), ("passive", "mpc")):
         with pytest.raises(jaxsus.JaxsusError, match=r"^controllers must be some of passive, "
                                                      r"lqr, vic with passive among them"):
-            run_compare(n_roads=1, duration=COMPARE_DURATION, controllers=bad)
+            run_compare(n_roads=2, duration=float(DURATION), controllers=bad)
 
 
 def test_sweep_on_the_rut_soil_is_simulate_and_its_derivative_the_difference(capsys,
