@@ -6,7 +6,8 @@ Each `NN_name.py` (a jupytext `py:percent` source) is read by jupytext and execu
 nbclient in a fresh kernel, working directory `notebooks/` (as Jupyter would). In full
 mode the executed notebook, outputs and figures included, is written to `NN_name.ipynb`.
 With `--smoke` the notebook runs with `SMOKE_TEST=1` (small sizes) and nothing is
-written. Any error in any cell fails the run (exit status 1).
+written. Any error in any cell fails the run (exit status 1); a kernel that dies is
+started again (three tries in all), and a third death fails the run.
 """
 
 from __future__ import annotations
@@ -28,6 +29,27 @@ def sources() -> list[pathlib.Path]:
     return sorted(HERE.glob("[0-9][0-9]_*.py"))
 
 
+def _execute(py: pathlib.Path, timeout: int):
+    """The notebook `py` executed in a fresh kernel. A kernel that dies (the process
+    aborted, as XLA's CPU runtime once did in a collective whose second thread never
+    arrived) is started again, up to twice; an error in a cell is not retried."""
+    attempts = 3
+    for attempt in range(1, attempts + 1):
+        nb = jupytext.read(py)
+        client = nbclient.NotebookClient(nb, timeout=timeout, kernel_name="python3",
+                                         record_timing=False,
+                                         resources={"metadata": {"path": str(py.parent)}})
+        try:
+            client.execute()
+            return nb
+        except nbclient.exceptions.DeadKernelError as exc:
+            if attempt == attempts:
+                raise
+            print(f"{py.name}: the kernel died ({exc}); running it again in a fresh "
+                  f"kernel ({attempt + 1} of {attempts})", file=sys.stderr, flush=True)
+    raise AssertionError("unreachable")
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("paths", nargs="*", type=pathlib.Path)
@@ -44,13 +66,9 @@ def main(argv=None) -> int:
     t_all = time.perf_counter()
     for py in args.paths or sources():
         py = py.resolve()
-        nb = jupytext.read(py)
         t0 = time.perf_counter()
-        client = nbclient.NotebookClient(nb, timeout=args.timeout, kernel_name="python3",
-                                         record_timing=False,
-                                         resources={"metadata": {"path": str(py.parent)}})
         try:
-            client.execute()
+            nb = _execute(py, args.timeout)
         except Exception as exc:  # a cell's error: report it, go on with the others
             failed.append(py.name)
             print(f"{py.name}: FAILED\n{exc}", file=sys.stderr)
