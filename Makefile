@@ -63,9 +63,10 @@ $(VENV_MIN)/.jaxsus-installed: pyproject.toml jaxsus/_version.py
 	touch $@
 
 # It takes about 2 minutes. The oldest jaxlib once hung here for good (every thread waiting,
-# no CPU: a thread-pool deadlock of its CPU runtime with two host devices, not seen with
-# current jax): a run with no end in 15 minutes is stopped and run once more, so that a hang
-# cannot stall CI. A failing test fails either way.
+# no CPU; most likely its CPU runtime's cap of 32 queued programs per device, past which
+# two-device programs deadlock: docs/performance.md, "Sharded runs"): a run with no end in 15
+# minutes is stopped and run once more, so that a hang cannot stall CI. A failing test
+# fails either way.
 MIN_TIMEOUT ?= 900
 MIN_PYTEST = timeout $(MIN_TIMEOUT) $(VENV_MIN)/bin/python -m pytest -n $(TEST_WORKERS) \
 	--dist loadfile -p no:cacheprovider -W ignore::DeprecationWarning $(MIN_TESTS)

@@ -19,6 +19,7 @@ end stops).
 from __future__ import annotations
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
@@ -175,16 +176,27 @@ class Metrics(eqx.Module):
 
     def relative_to(self, reference: "Metrics") -> "Metrics":
         """Ratios to a reference run on the same roads (e.g. passive), dimensionless; None
-        where either lacks the metric."""
-        return self._map(lambda a, b: a / b, reference)
+        where either lacks the metric. One compiled program for every metric."""
+        return _ratio(self, reference)
 
     def mean(self) -> "Metrics":
-        """Average over the road axis (the leading one: a half car's corners stay apart)."""
-        return self._map(lambda x: jnp.mean(x, axis=0) if jnp.ndim(x) > 1 else jnp.mean(x))
+        """Average over the road axis (the leading one: a half car's corners stay apart).
+        One compiled program for every metric."""
+        return _mean(self)
 
     def all_finite(self) -> Array:
         """True when every metric present is finite (for every road)."""
         return jnp.all(jnp.stack([jnp.all(jnp.isfinite(getattr(self, k))) for k in self.names]))
+
+
+# One compiled program per call, not one per metric. On CPU host devices each eager
+# operation on sharded metrics is a program over every device, and XLA's CPU runtime
+# deadlocks once more than 32 of them are queued unfinished (its per-device in-flight
+# cap; docs/performance.md, "Sharded runs"): a notebook's loop of `mean()` and
+# `relative_to()` over two results, at about 40 programs per round, hung that way.
+_ratio = jax.jit(lambda m, ref: m._map(lambda a, b: a / b, ref))
+_mean = jax.jit(lambda m: m._map(lambda x: jnp.mean(x, axis=0) if jnp.ndim(x) > 1
+                                 else jnp.mean(x)))
 
 
 class RutMetrics(Metrics):

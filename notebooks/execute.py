@@ -31,8 +31,8 @@ def sources() -> list[pathlib.Path]:
 
 def _execute(py: pathlib.Path, timeout: int):
     """The notebook `py` executed in a fresh kernel. A kernel that dies (the process
-    aborted, as XLA's CPU runtime once did in a collective whose second thread never
-    arrived) is started again, up to twice; an error in a cell is not retried."""
+    aborted, as XLA's CPU runtime did past its cap of queued programs: docs/performance.md,
+    "Sharded runs") is started again, up to twice; an error in a cell is not retried."""
     attempts = 3
     for attempt in range(1, attempts + 1):
         nb = jupytext.read(py)

@@ -73,6 +73,30 @@ def test_second_call_does_not_recompile(caplog, soil, devices):
                            .metrics) == 0
 
 
+def test_a_notebooks_loop_of_means_and_ratios_of_sharded_metrics_finishes():
+    """XLA's CPU runtime deadlocks once more than 32 programs over several devices are
+    queued unfinished (its per-device in-flight cap; docs/performance.md, "Sharded
+    runs"). The quickstart notebook's loop, `mean()` and `relative_to(...).mean()` of
+    sharded metrics with one value read per round, queued one program per metric (about
+    40 a round) and hung that way (measured: within the first rounds, every try). With
+    one program per call the rounds finish; the values are numpy's."""
+    mesh = jax.sharding.Mesh(np.array(jax.devices()), ("roads",))
+    sharded = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("roads"))
+    rng = np.random.default_rng(0)
+    vals = {k: rng.uniform(0.5, 2.0, 4) for k in jaxsus.METRIC_NAMES}
+    refs = {k: rng.uniform(0.5, 2.0, 4) for k in jaxsus.METRIC_NAMES}
+    m, ref = (jaxsus.Metrics.from_values({k: jax.device_put(v, sharded) for k, v in d.items()})
+              for d in (vals, refs))
+    assert len(m.rms_body_acc.sharding.device_set) == 2
+    for _ in range(40):
+        mean, rel = m.mean(), m.relative_to(ref).mean()
+        float(mean.rms_body_acc)
+    for k in jaxsus.METRIC_NAMES:
+        assert float(getattr(mean, k)) == pytest.approx(np.mean(vals[k]), rel=1e-15, abs=0)
+        assert float(getattr(rel, k)) == pytest.approx(np.mean(vals[k] / refs[k]), rel=1e-15,
+                                                       abs=0)
+
+
 def test_shard_roads_places_blocks_and_changes_no_result(soil):
     roads = np.asarray(jaxsus.generate_roads(3, jaxsus.iso_road("D", 15.0), 4, 500, 1e-3))
     model = jaxsus.Model(terrain=soil, controller=jaxsus.VIC())
