@@ -63,3 +63,21 @@ def test_montecarlo_scale_script_small(tmp_path):
     m = jaxsus.simulate(model, roads, devices=None).metrics
     assert R["mean_rms_body_acc"] == pytest.approx(float(np.mean(m.rms_body_acc)), rel=1e-9)
     assert "Monte Carlo (full) / simulate at the same batch" in md.read_text()
+
+
+def test_inflight_cap_script_small(tmp_path):
+    """benchmarks/xla_cpu_inflight.py at a queue far below XLA CPU's cap of 32: the pure-JAX
+    child finishes, and the JSON says so for the jaxlib it ran on."""
+    import jax
+    import jaxlib
+
+    r = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "xla_cpu_inflight.py"),
+                        "--ks", "4", "--rounds", "50", "--out", str(tmp_path)],
+                       capture_output=True, text=True, timeout=300, check=False)
+    assert r.returncode == 0, r.stderr[-3000:]
+    R = json.loads((tmp_path / f"xla_cpu_inflight_jaxlib-{jaxlib.__version__}.json")
+                   .read_text())
+    (run,) = R["runs"]
+    assert run["k"] == 4 and run["outcome"] == "finished", run
+    assert run["jax"] == jax.__version__ and R["jaxlib"] == jaxlib.__version__
+    assert R["devices"] == 2
