@@ -2,9 +2,11 @@
 
 One jacrev over every metric per parameter group; finite differences of the
 same forward function (one compile, then cached). Relative step 1e-5: at 1e-6 the
-differences' round-off dominates (1.3e-5 worst), at 1e-5 the worst disagreement
-measured is 9.4e-7 (vehicle and soil), 8.0e-8 (VIC), 8.3e-10 (through the LQR
-design); each test asserts ~20x its own.
+differences' round-off dominates (1.3e-5 worst). The tolerances were set at about 20x
+the worst disagreement measured on earlier roads (9.4e-7 vehicle and soil, 8.0e-8 VIC,
+8.3e-10 through the LQR design). On the 2 x 600 `short_roads` below, with the suite's
+compiler settings, the worst measured is 2.2e-6, 4.8e-7 and 3.2e-9: 9x, 4.1x and 6.2x
+under the tolerances (2e-5, 2e-6, 2e-8); at 300 steps the VIC's margin fell to 2.9x.
 """
 
 import equinox as eqx
