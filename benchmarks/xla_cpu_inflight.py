@@ -11,8 +11,8 @@ of k eager `jnp.mean` calls followed by one read of a value.
     python benchmarks/xla_cpu_inflight.py [--ks 30 34] [--rounds 3000] [--timeout 90]
 
 Prints one line per k (finished, aborted or hung) and writes
-benchmarks/out/xla_cpu_inflight_jaxlib-VERSION.json. Rerun it on a new jaxlib to see whether the cap
-still deadlocks (docs/performance.md, "Sharded runs").
+benchmarks/out/xla_cpu_inflight_jaxlib-VERSION.json. Rerun it on a new jaxlib to see
+whether the cap still deadlocks (docs/performance.md, "Sharded runs").
 """
 
 from __future__ import annotations
@@ -80,6 +80,7 @@ def main(argv=None) -> int:
     with open(path, "w") as fh:
         json.dump({"jaxlib": jaxlib.__version__, "rounds": a.rounds, "devices": a.devices,
                    "timeout_s": a.timeout, "runs": rows}, fh, indent=1)
+        fh.write("\n")
     print(f"wrote {path}")
     return 0
 

@@ -185,18 +185,22 @@ class Metrics(eqx.Module):
         return _mean(self)
 
     def all_finite(self) -> Array:
-        """True when every metric present is finite (for every road)."""
-        return jnp.all(jnp.stack([jnp.all(jnp.isfinite(getattr(self, k))) for k in self.names]))
+        """True when every metric present is finite (for every road). One compiled program
+        for every metric."""
+        return _all_finite(self)
 
 
-# One compiled program per call, not one per metric. On CPU host devices each eager
-# operation on sharded metrics is a program over every device, and XLA's CPU runtime
-# deadlocks once more than 32 of them are queued unfinished (its per-device in-flight
-# cap; docs/performance.md, "Sharded runs"): a notebook's loop of `mean()` and
-# `relative_to()` over two results, at about 40 programs per round, hung that way.
+# One compiled program per call, not one per metric (inside a caller's trace they are
+# inlined). On CPU host devices each eager operation on sharded metrics is a program over
+# every device, and XLA's CPU runtime deadlocks once more than 32 of them are queued
+# unfinished (its per-device in-flight cap; docs/performance.md, "Sharded runs"): a
+# notebook's loop of `mean()` and `relative_to()` over two results, at about 40 programs
+# per round, hung that way.
 _ratio = jax.jit(lambda m, ref: m._map(lambda a, b: a / b, ref))
 _mean = jax.jit(lambda m: m._map(lambda x: jnp.mean(x, axis=0) if jnp.ndim(x) > 1
                                  else jnp.mean(x)))
+_all_finite = jax.jit(lambda m: jnp.all(jnp.stack([jnp.all(jnp.isfinite(getattr(m, k)))
+                                                   for k in m.names])))
 
 
 class RutMetrics(Metrics):

@@ -284,9 +284,6 @@ NONFINITE_MESSAGE = ("jaxsus.simulate: non-finite metrics (the run diverged: che
                      "and ranges)")
 
 
-_all_finite = jax.jit(Metrics.all_finite)  # one dispatch, not one per metric
-
-
 def _check_finite(metrics):
     return eqx.error_if(metrics, ~metrics.all_finite(), NONFINITE_MESSAGE)
 
@@ -387,7 +384,7 @@ def simulate(model: Model, roads, *, metrics=None, trajectory: bool = False,
             # path, where a host callback raising on one device deadlocks the others.
             if mesh is None:
                 metrics = _check_finite(metrics)
-        elif not bool(_all_finite(metrics)):
+        elif not bool(metrics.all_finite()):  # one program for every metric
             raise JaxsusError(NONFINITE_MESSAGE)
     if range_warning and not is_traced(metrics):  # e.g. under grad some metrics are known
         ranged = {k: getattr(metrics, k) for k in RANGE_METRICS}

@@ -33,21 +33,21 @@ def _execute(py: pathlib.Path, timeout: int):
     """The notebook `py` executed in a fresh kernel. A kernel that dies (the process
     aborted, as XLA's CPU runtime did past its cap of queued programs: docs/performance.md,
     "Sharded runs") is started again, up to twice; an error in a cell is not retried."""
-    attempts = 3
-    for attempt in range(1, attempts + 1):
+    def run():
         nb = jupytext.read(py)
-        client = nbclient.NotebookClient(nb, timeout=timeout, kernel_name="python3",
-                                         record_timing=False,
-                                         resources={"metadata": {"path": str(py.parent)}})
+        nbclient.NotebookClient(nb, timeout=timeout, kernel_name="python3",
+                                record_timing=False,
+                                resources={"metadata": {"path": str(py.parent)}}).execute()
+        return nb
+
+    attempts = 3
+    for attempt in range(2, attempts + 1):
         try:
-            client.execute()
-            return nb
+            return run()
         except nbclient.exceptions.DeadKernelError as exc:
-            if attempt == attempts:
-                raise
             print(f"{py.name}: the kernel died ({exc}); running it again in a fresh "
-                  f"kernel ({attempt + 1} of {attempts})", file=sys.stderr, flush=True)
-    raise AssertionError("unreachable")
+                  f"kernel ({attempt} of {attempts})", file=sys.stderr, flush=True)
+    return run()  # the last try: a third death fails the notebook
 
 
 def main(argv=None) -> int:

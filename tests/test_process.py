@@ -35,6 +35,7 @@ probe = {"flags": os.environ.get("XLA_FLAGS", ""), "copies": hlo.count(" copy(")
          "metrics": {k: [float(x).hex() for x in getattr(m, k)] for k in m.names}}
 """
 
+
 def _run(code, **env):
     base = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
     out = subprocess.run([sys.executable, "-c", code], env={**base, **env}, capture_output=True,

@@ -79,7 +79,7 @@ def test_a_notebooks_loop_of_means_and_ratios_of_sharded_metrics_finishes():
     runs"). The quickstart notebook's loop, `mean()` and `relative_to(...).mean()` of
     sharded metrics with one value read per round, queued one program per metric (about
     40 a round) and hung that way (measured: within the first rounds, every try). With
-    one program per call the rounds finish; the values are numpy's."""
+    one program per call (`all_finite()` too) the rounds finish; the values are numpy's."""
     mesh = jax.sharding.Mesh(np.array(jax.devices()), ("roads",))
     sharded = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("roads"))
     rng = np.random.default_rng(0)
@@ -89,8 +89,9 @@ def test_a_notebooks_loop_of_means_and_ratios_of_sharded_metrics_finishes():
               for d in (vals, refs))
     assert len(m.rms_body_acc.sharding.device_set) == 2
     for _ in range(40):
-        mean, rel = m.mean(), m.relative_to(ref).mean()
+        mean, rel, finite = m.mean(), m.relative_to(ref).mean(), m.all_finite()
         float(mean.rms_body_acc)
+    assert bool(finite)
     for k in jaxsus.METRIC_NAMES:
         assert float(getattr(mean, k)) == pytest.approx(np.mean(vals[k]), rel=1e-15, abs=0)
         assert float(getattr(rel, k)) == pytest.approx(np.mean(vals[k] / refs[k]), rel=1e-15,
