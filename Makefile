@@ -22,12 +22,14 @@ lint: $(STAMP)
 
 # Lint first: a lint error fails the run before the (minutes-long) suite starts. Then one
 # pytest-xdist worker per core (TEST_WORKERS), each test file whole on one worker (its
-# module fixtures computed once); the 20 slowest tests are listed at the end
-# (docs/testing.md).
+# module fixtures computed once), in tests/conftest.py's order, the slowest files first
+# (xdist would otherwise reorder the files by their number of tests); the 20 slowest
+# tests are listed at the end (docs/testing.md).
 # A run whose only failures are crashed workers (tests/conftest.py writes their tests to
 # tests/.crashed) runs those tests once more in one fresh process, after showing each
 # worker's fatal-error traceback; a test that fails, or crashes again, fails the target.
 TEST_WORKERS ?= 2
+XDIST = -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder
 define RERUN_CRASHED
 { test -s tests/.crashed || exit 1; \
   echo "== a pytest worker crashed; no test failed. Its traceback:"; cat tests/.crash/*.log; \
@@ -37,13 +39,13 @@ endef
 
 test: lint
 	rm -f tests/.crashed
-	$(PY) -m pytest -n $(TEST_WORKERS) --dist loadfile -m "not scripts" || $(call RERUN_CRASHED,$(PY))
+	$(PY) -m pytest $(XDIST) -m "not scripts" || $(call RERUN_CRASHED,$(PY))
 
 # The experiment and benchmark scripts end to end at tiny sizes (their --quick and
 # --cpu-smoke modes), as the notebooks are smoke-run: CI runs both.
 scripts-smoke: $(STAMP)
 	rm -f tests/.crashed
-	$(PY) -m pytest -n $(TEST_WORKERS) --dist loadfile -m scripts || $(call RERUN_CRASHED,$(PY))
+	$(PY) -m pytest $(XDIST) -m scripts || $(call RERUN_CRASHED,$(PY))
 
 # The oldest versions pyproject.toml accepts (jax 0.6.1 is the first with
 # jax.shard_map(check_vma=); equinox 0.12.2 the first that imports with it), in their
@@ -68,8 +70,8 @@ $(VENV_MIN)/.jaxsus-installed: pyproject.toml jaxsus/_version.py
 # minutes is stopped and run once more, so that a hang cannot stall CI. A failing test
 # fails either way.
 MIN_TIMEOUT ?= 900
-MIN_PYTEST = timeout $(MIN_TIMEOUT) $(VENV_MIN)/bin/python -m pytest -n $(TEST_WORKERS) \
-	--dist loadfile -p no:cacheprovider -W ignore::DeprecationWarning $(MIN_TESTS)
+MIN_PYTEST = timeout $(MIN_TIMEOUT) $(VENV_MIN)/bin/python -m pytest $(XDIST) \
+	-p no:cacheprovider -W ignore::DeprecationWarning $(MIN_TESTS)
 
 test-min: $(VENV_MIN)/.jaxsus-installed
 	$(VENV_MIN)/bin/python -m pip list 2>/dev/null | grep -E "^(jax|jaxlib|equinox|numpy) "

@@ -164,20 +164,23 @@ if _COMPILE_LOG:
                 fh.write(f"{item.nodeid}\t{n}\t{comp:.3f}\t{trace:.3f}\n")
 
 
-# The slowest files first (measured, cold: `--durations`, two runs averaged), so that the
-# two xdist workers (`--dist loadfile`: a file whole on one worker) do not end with one long
-# file running alone: longest-first keeps the workers' loads within about one short file of
-# each other.
+# The slowest files first (measured: each file's time in one cold run of the suite on two
+# workers, 2026-12-25), so that the two xdist workers (`--dist loadfile`: a file whole on
+# one worker) do not end with one long file running alone: longest-first keeps the
+# workers' loads within about one short file of each other. `make test` passes
+# `--no-loadscope-reorder`: without it pytest-xdist (3.5+) hands out the files by their
+# number of tests instead, and this order is lost.
 # Within a file the order is unchanged; the other files keep their collection order.
 SLOW_FILES_FIRST = (
-    "test_rut_cli.py", "test_tuning.py", "test_process.py", "test_rut_convoy.py",
-    "test_actuator.py", "test_tune_step.py", "test_gradients.py", "test_half_car_tune.py",
-    "test_rut_frf_half.py", "test_rut_enveloping.py", "test_dynamics.py",
-    "test_sharding.py", "test_cli.py", "test_native_contact.py", "test_metric_selection.py",
-    "test_rut_damping.py", "test_rut_step.py", "test_native_build.py", "test_sweep.py",
-    "test_montecarlo.py", "test_identify.py", "test_multihost.py", "test_rut_float32.py",
-    "test_half_car.py", "test_paper.py", "test_preview.py", "test_tune_any.py",
-    "test_comfort.py", "test_frf.py", "test_range.py",
+    "test_rut_cli.py", "test_rut_convoy.py", "test_process.py", "test_tune_step.py",
+    "test_tuning.py", "test_gradients.py", "test_actuator.py", "test_rut_enveloping.py",
+    "test_half_car_tune.py", "test_rut_damping.py", "test_rut_frf_half.py",
+    "test_sharding.py", "test_dynamics.py", "test_metric_selection.py", "test_paper.py",
+    "test_native_build.py", "test_native_contact.py", "test_cli.py", "test_tune_any.py",
+    "test_montecarlo.py", "test_rut_step.py", "test_sweep.py", "test_preview.py",
+    "test_half_car.py", "test_identify.py", "test_rut_float32.py", "test_comfort.py",
+    "test_range.py", "test_multihost.py", "test_components.py", "test_packaging.py",
+    "test_frf.py", "test_modal_vic.py",
 )
 
 

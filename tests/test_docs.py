@@ -49,3 +49,19 @@ def test_every_include_names_a_generated_file():
     for p in DOCS.glob("*.md"):
         for path in re.findall(r"^<!-- include: (\S+) -->$", p.read_text(), re.M):
             assert (ROOT / path).exists(), (p.name, path)
+
+
+def test_the_suites_slowest_first_order_names_real_files_and_make_keeps_it():
+    """tests/conftest.py's slowest-first order names test files that exist, once each, and
+    every pytest-xdist run of the Makefile keeps that order (without
+    `--no-loadscope-reorder`, xdist hands out the files by their number of tests)."""
+    from conftest import SLOW_FILES_FIRST
+
+    assert len(set(SLOW_FILES_FIRST)) == len(SLOW_FILES_FIRST)
+    missing = [n for n in SLOW_FILES_FIRST if not (ROOT / "tests" / n).is_file()]
+    assert not missing
+    make = (ROOT / "Makefile").read_text()
+    assert re.search(r"^XDIST = .*--dist loadfile --no-loadscope-reorder$", make, re.M)
+    # test, scripts-smoke and test-min: their parallel runs all take XDIST (the rerun of
+    # a crashed worker's tests is one process, not xdist)
+    assert make.count("--dist") == 1 and make.count("-m pytest $(XDIST)") == 3
