@@ -43,12 +43,15 @@ def cast_model(model: Model, dtype) -> Model:
     """Every parameter leaf as an array of the run's dtype.
 
     Plain Python numbers (e.g. put in by `eqx.tree_at`) would otherwise be
-    static to `filter_jit`, recompiling for every new value.
+    static to `filter_jit`, recompiling for every new value. Unsigned 32-bit integer
+    leaves are seeds (`Preview.noise_seed`), not parameters, and stay as they are.
     """
 
     def needs_cast(x):
         if isinstance(x, (bool, np.bool_)):
             return False
+        if isinstance(x, (np.ndarray, np.generic, jax.Array)) and x.dtype == np.uint32:
+            return False  # a seed: in float32 distinct seeds above 2^24 would collide
         if isinstance(x, jax.Array) and x.dtype == dtype and not x.weak_type:
             return False  # already right
         return isinstance(x, (float, int, np.number)) or eqx.is_inexact_array(x) or (

@@ -1,3 +1,4 @@
+import logging
 import os
 import pathlib
 
@@ -61,6 +62,18 @@ def vehicle():
 @pytest.fixture(scope="session")
 def soil():
     return jaxsus.get_soil("sandy_loam_15")
+
+
+@pytest.fixture
+def count_compiles(caplog):
+    """`count_compiles(fn)`: how many programs JAX compiles while `fn()` runs (its result
+    waited for), from JAX's compile log."""
+    def count(fn):
+        caplog.clear()
+        with jax.log_compiles(True), caplog.at_level(logging.WARNING):
+            jax.block_until_ready(fn())
+        return sum("Compiling" in r.getMessage() for r in caplog.records)
+    return count
 
 
 @pytest.fixture(scope="session")

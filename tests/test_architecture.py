@@ -3,7 +3,6 @@ warnings that point at the caller, the in-graph Riccati check, contact strategie
 entry point, compare's memory and peak statistic, and output folders."""
 
 import json
-import logging
 import warnings
 
 import jax
@@ -16,23 +15,17 @@ import jaxsus
 from jaxsus.cli import main
 
 
-def _count_compiles(caplog, fn):
-    caplog.clear()
-    with jax.log_compiles(True), caplog.at_level(logging.WARNING):
-        jax.block_until_ready(fn())
-    return sum("Compiling" in r.getMessage() for r in caplog.records)
 
-
-def test_generate_roads_compiles_once_per_shape(caplog):
+def test_generate_roads_compiles_once_per_shape(count_compiles):
     # A shape no other test uses, so the first call must compile here.
-    first = _count_compiles(caplog, lambda: jaxsus.generate_roads(
+    first = count_compiles(lambda: jaxsus.generate_roads(
         0, jaxsus.iso_road("C", 20.0), 3, 211, 1e-3))
     assert first > 0
     # New seeds, a new class, speed, f_min and dt with the same shapes: nothing compiles.
     for seed, cls, v, dt in ((1, "C", 20.0, 1e-3), (2, "E", 7.5, 2e-3),
                              (jax.random.PRNGKey(9), "A", 30.0, 5e-4)):
         road = jaxsus.iso_road(cls, v, f_min=0.02)
-        assert _count_compiles(caplog, lambda s=seed, r=road, h=dt: jaxsus.generate_roads(
+        assert count_compiles(lambda s=seed, r=road, h=dt: jaxsus.generate_roads(
             s, r, 3, 211, h)) == 0
 
 

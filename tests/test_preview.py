@@ -179,6 +179,35 @@ def test_sensor_noise_is_white_with_its_own_seed(iso_c_roads):
     assert abs(np.corrcoef(a, b)[0, 1]) < 0.1
 
 
+def test_the_noise_is_one_draw_per_seed_for_every_road_and_a_new_seed_compiles_nothing(
+        iso_c_roads, count_compiles):
+    """The noise depends on the seed and the period only (the documented common random
+    numbers): the two roads of one call get the same draw. The seed is an array leaf: a
+    new seed gives a new draw from the program already compiled. Seeds that are not
+    integers in [0, 2^32) are refused."""
+    roads = np.asarray(iso_c_roads[:2, :300])
+
+    def noise(seed):
+        c = jaxsus.Preview(K=np.zeros(4), K_preview=[1.0], dt=DT, sigma_p=2e-3,
+                           noise_seed=seed)
+        u = np.asarray(jaxsus.simulate(jaxsus.Model(controller=c), roads,
+                                       trajectory=True).trajectory.u)
+        k = np.arange(roads.shape[1])
+        return -u - (roads[:, np.minimum(k + 1, roads.shape[1] - 1)] - roads)
+
+    a = noise(3)
+    assert np.all(a != 0)
+    np.testing.assert_allclose(a[1], a[0], rtol=0, atol=1e-15)  # the same draw on both
+    n = count_compiles(lambda: noise(4))
+    b = noise(2 ** 32 - 1)
+    assert n == 0
+    assert abs(np.corrcoef(a[0], b[0])[0, 1]) < 0.2  # 300 draws: sd of the estimate 0.06
+    for bad in (-1, 2 ** 32, 1.5, True, [1, 2]):
+        with pytest.raises(jaxsus.JaxsusError, match=r"noise_seed must be an integer in "
+                                                     r"\[0, 2\*\*32\)"):
+            jaxsus.Preview(K=np.zeros(4), K_preview=[1.0], dt=DT, noise_seed=bad)
+
+
 def test_parameter_file_round_trip_and_bad_files(tmp_path):
     d = jaxsus.preview_lqr(None, *W_LQ, horizon=0.01, dt=DT)
     p = tmp_path / "p.json"

@@ -1,6 +1,5 @@
 """The road batch sharded over devices gives the unsharded results; no recompiles."""
 
-import logging
 
 import equinox as eqx
 import jax
@@ -51,35 +50,34 @@ def test_diverged_sharded_run_raises():
         jaxsus.simulate(model, roads, devices="auto")
 
 
-def _count_compiles(caplog, fn):
-    caplog.clear()
-    with jax.log_compiles(True), caplog.at_level(logging.WARNING):
-        jax.block_until_ready(fn())
-    return sum("Compiling" in r.getMessage() for r in caplog.records)
-
 
 @pytest.mark.parametrize("devices", ["auto", None])
-def test_second_call_does_not_recompile(caplog, soil, devices):
+def test_second_call_does_not_recompile(count_compiles, soil, devices):
     road = jaxsus.iso_road("C")
     model = jaxsus.Model(terrain=soil, controller=jaxsus.VIC())
     # A shape no other test uses, so the first call must compile here.
     first = jaxsus.generate_roads(0, road, 4, 317, 1e-3)
     other = jaxsus.generate_roads(1, road, 4, 317, 1e-3)
-    assert _count_compiles(caplog, lambda: jaxsus.simulate(model, first, devices=devices)
+    assert count_compiles(lambda: jaxsus.simulate(model, first, devices=devices)
                            .metrics) > 0
     # New roads of the same shape and new gain values: same compiled program.
     model2 = eqx.tree_at(lambda m: (m.controller.C_base, m.vehicle.k_s), model, (3000.0, 35e3))
-    assert _count_compiles(caplog, lambda: jaxsus.simulate(model2, other, devices=devices)
+    assert count_compiles(lambda: jaxsus.simulate(model2, other, devices=devices)
                            .metrics) == 0
 
 
-def test_a_notebooks_loop_of_means_and_ratios_of_sharded_metrics_finishes():
+def test_loops_of_means_ratios_and_loss_terms_of_sharded_metrics_finish():
     """XLA's CPU runtime deadlocks once more than 32 programs over several devices are
     queued unfinished (its per-device in-flight cap; docs/performance.md, "Sharded
     runs"). The quickstart notebook's loop, `mean()` and `relative_to(...).mean()` of
     sharded metrics with one value read per round, queued one program per metric (about
-    40 a round) and hung that way (measured: within the first rounds, every try). With
-    one program per call (`all_finite()` too) the rounds finish; the values are numpy's."""
+    40 a round) and hung that way (measured: within the first rounds, every try). A
+    tuning loss's `terms` called on sharded metrics (a test of the loss, an experiment's
+    summary) queued about 60 and aborted a suite worker once. With one program per call
+    (`all_finite()` and both losses' `terms` too) the rounds finish; the values are
+    numpy's."""
+    from jaxsus.tuning import LQObjective, Objective
+
     mesh = jax.sharding.Mesh(np.array(jax.devices()), ("roads",))
     sharded = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("roads"))
     rng = np.random.default_rng(0)
@@ -88,10 +86,17 @@ def test_a_notebooks_loop_of_means_and_ratios_of_sharded_metrics_finishes():
     m, ref = (jaxsus.Metrics.from_values({k: jax.device_put(v, sharded) for k, v in d.items()})
               for d in (vals, refs))
     assert len(m.rms_body_acc.sharding.device_set) == 2
+    obj, lq = Objective(), LQObjective()
     for _ in range(40):
         mean, rel, finite = m.mean(), m.relative_to(ref).mean(), m.all_finite()
+        terms, lq_terms = obj.terms(m, ref), lq.terms(m)
         float(mean.rms_body_acc)
     assert bool(finite)
+    assert float(terms["rel_rms_tire_defl"]) == pytest.approx(
+        np.mean(vals["rms_tire_defl"] / refs["rms_tire_defl"]), rel=1e-15, abs=0)
+    assert float(terms["max_peak_susp_defl_m"]) == np.max(vals["peak_susp_defl"])
+    assert float(lq_terms["lq_acc"]) == pytest.approx(
+        lq.q1 * np.mean(vals["rms_body_acc"] ** 2), rel=1e-15, abs=0)
     for k in jaxsus.METRIC_NAMES:
         assert float(getattr(mean, k)) == pytest.approx(np.mean(vals[k]), rel=1e-15, abs=0)
         assert float(getattr(rel, k)) == pytest.approx(np.mean(vals[k] / refs[k]), rel=1e-15,

@@ -53,6 +53,17 @@ def horizon_steps(horizon: float, dt: float, *, name: str = "horizon") -> int:
     return int(n)
 
 
+def _noise_seed(v):
+    """`Preview.noise_seed` as a uint32 scalar; a concrete value must be an integer in
+    [0, 2^32) (a float or a negative seed would be cast without a word)."""
+    if is_concrete(v):
+        a = np.asarray(v)
+        if (a.shape != () or not np.issubdtype(a.dtype, np.integer)
+                or not 0 <= int(a) < 2 ** 32):
+            raise JaxsusError(f"Preview.noise_seed must be an integer in [0, 2**32), got {v!r}")
+    return jnp.asarray(v, dtype=jnp.uint32)
+
+
 class Preview(AbstractController):
     """The linear preview law (module docstring); memory: the period index (for the noise).
 
@@ -66,7 +77,11 @@ class Preview(AbstractController):
     `wheelbase_preview`).
     - `dt`: the control period the gains were made for, s (the model's must match).
     - `sigma_p`: preview sensor noise, m (white, independent per sample and period; 0: none).
-    - `noise_seed`: the seed of the noise's own PRNG key (an int).
+    - `noise_seed`: the seed of the noise's own PRNG key, an integer in [0, 2^32) (an array
+      leaf: another seed compiles nothing new). The draw depends on the seed and the period
+      only, so every road of one `simulate` call sees the same noise sequence (common
+      random numbers); roads that need independent noise need their own seeds, one call
+      each (or `jax.vmap` over controllers and roads).
     """
 
     K: Float[Array, "4"] = eqx.field(converter=jnp.asarray)
@@ -74,7 +89,7 @@ class Preview(AbstractController):
     dt: float = eqx.field(static=True, default=1e-3)
     # static: without noise (the default) the step draws no random numbers at all
     sigma_p: float = eqx.field(static=True, default=0.0, converter=float)
-    noise_seed: int = eqx.field(static=True, default=0)
+    noise_seed: Array = eqx.field(converter=_noise_seed, default=0)
 
     def __check_init__(self):
         if is_concrete(self.K) and np.shape(self.K) not in ((4,), (4, 2)):

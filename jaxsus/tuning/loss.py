@@ -46,6 +46,7 @@ import equinox as eqx
 import jax.numpy as jnp
 
 from .._metrics import Metrics
+from .._sharding import is_traced
 from .._validate import JaxsusError
 
 POWER_REF_W = 100.0  # W: scale of the power term (passive uses none)
@@ -143,7 +144,10 @@ class Objective(eqx.Module):
         `metric_names()`; `rel_wk_rms_body_acc` only where both have the Wk metric).
         `multipliers`: lambda, shape (3,) in `CONSTRAINTS` order (default 0: the fixed
         penalty). `g_*` are the constraint values (with the margin), `penalty_*` their
-        augmented-Lagrangian terms."""
+        augmented-Lagrangian terms. Called outside a trace it is one compiled program
+        (`_compiled_terms`)."""
+        if not is_traced(metrics, passive, multipliers):
+            return _compiled_terms(self, metrics, passive, multipliers)
         rel = lambda k: jnp.mean(getattr(metrics, k) / getattr(passive, k))
 
         def se(x):  # standard error of the mean over the roads (0 for a single road)
@@ -275,6 +279,16 @@ class Objective(eqx.Module):
                 for c, on in zip(CONSTRAINTS, self.active()) if on}
 
 
+@eqx.filter_jit
+def _compiled_terms(objective, metrics, passive, multipliers):
+    """`objective.terms(...)` as one program. Eager, each of its few dozen jnp operations on
+    metrics sharded over several CPU devices is a program of its own over all of them, and
+    more than 32 of those queued between two reads can deadlock XLA's CPU runtime
+    (docs/performance.md, "Sharded runs"); inside the tuning step's trace the terms are
+    traced in place."""
+    return objective.terms(metrics, passive, multipliers)
+
+
 class LQObjective(eqx.Module):
     """The LQ cost as a tuning loss (docs/model.md section 4.5): the mean over roads of
     q1 ms(a_s) + q2 ms(z_s - z_u) + q3 ms(tire deflection), ms the mean square over the
@@ -302,7 +316,10 @@ class LQObjective(eqx.Module):
                 "mean_abs_power"), ()
 
     def terms(self, metrics: Metrics, passive=None, multipliers=None) -> dict:
-        """The loss and its three parts (no constraints: `multipliers` is ignored)."""
+        """The loss and its three parts (no constraints: `multipliers` is ignored). Called
+        outside a trace it is one compiled program (`_compiled_terms`)."""
+        if not is_traced(metrics):
+            return _compiled_terms(self, metrics, None, None)
         ms = lambda k: jnp.mean(getattr(metrics, k) ** 2)  # noqa: E731
         parts = {"lq_acc": self.q1 * ms("rms_body_acc"),
                  "lq_defl": self.q2 * ms("rms_susp_defl"),
