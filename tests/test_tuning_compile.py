@@ -2,6 +2,7 @@
 rates or step counts reuses the compiled programs (as optax's tests assert for updates)."""
 
 import contextlib
+import logging
 
 import jax
 import numpy as np
@@ -47,6 +48,37 @@ def test_a_second_tune_compiles_nothing():
     assert second == [], f"{len(second)} new compiles on the second run"
     assert len(b.history) == 3 and not np.array_equal(a.u, b.u)
     assert b.history[0]["lr"] == pytest.approx(0.02)
+
+
+def test_the_tuned_law_simulates_on_the_hand_made_laws_program(caplog):
+    """`tune`'s law is built from host values: a VIC made by hand and the tuned one (same
+    structure, new values) run one compiled simulation. Built from the tuner's parameters
+    (replicated on the devices' mesh) it compiled a simulation of its own, keyed on where
+    its arrays lay. (Casting the laws' leaves to the run's dtype is a tiny program of its
+    own for each set of leaves that need it: not counted.)"""
+    road = jaxsus.iso_road("C", 20.0)
+    res = tune(_model(), road, steps=1, lr=0.05, seed=1, n_roads=N_ROADS, n_steps=N_STEPS,
+               progress=False)
+    roads = jaxsus.generate_roads(4, road, 2, N_STEPS + 1, 1e-3)  # a shape of its own
+
+    def simulations(ctrl):
+        caplog.clear()
+        with jax.log_compiles(True), caplog.at_level(logging.WARNING):
+            m = jaxsus.simulate(jaxsus.Model(terrain=jaxsus.get_soil(), controller=ctrl),
+                                roads).metrics
+            jax.block_until_ready(m.rms_body_acc)
+        names = [r.getMessage().split()[1] for r in caplog.records
+                 if r.getMessage().startswith("Compiling ")]
+        return m, [n for n in names if "_run_sharded" in n or "_simulate" in n]
+
+    assert simulations(jaxsus.VIC(C_base=1500.0))[1]  # the first: compiled here
+    tuned, compiled = simulations(res.vic)
+    assert compiled == [], f"the tuned law compiled {compiled}"
+    # the same law as its parameter file's (the numbers a user gets)
+    again = jaxsus.VIC.from_dict(res.vic.to_dict())
+    assert again.C_base != jaxsus.VIC().C_base  # the step moved it
+    np.testing.assert_array_equal(np.asarray(tuned.rms_body_acc),
+                                  np.asarray(simulations(again)[0].rms_body_acc))
 
 
 def test_batched_terms_share_one_program():

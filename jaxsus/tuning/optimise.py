@@ -434,7 +434,11 @@ def tune(model: Model, road: Road | tuple[Road, ...], *, space: VICSpace | None 
                 break
     finally:
         bar.close()
-    return finish(TuneResult(vic=space.to_controller(u, model.controller), u=np.asarray(u),
+    # the tuned law from host values: from `u` itself (replicated on the mesh) its arrays
+    # would be keyed apart from a hand-made law's, and every simulation of it would compile
+    # a program of its own (the held-out report's, the user's)
+    u = np.asarray(u)
+    return finish(TuneResult(vic=space.to_controller(jnp.asarray(u), model.controller), u=u,
                              history=history, multipliers=np.asarray(lam)), held, objective)
 
 
