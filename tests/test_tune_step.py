@@ -1,6 +1,7 @@
 """The tuning loss's faster forms (passive and the controller in one batch; no remat on
-small batches) against the two-scan loss with remat segments they replace
-(`jaxsus.tuning.optimise._loss` with `fused=False, remat=100`, the reference)."""
+small batches; scenarios of one shape in one batch) against the two-scan loss with remat
+segments they replace (`jaxsus.tuning.optimise._loss` with `fused=False, remat=100`, the
+reference) and against each scenario's loss alone."""
 
 import equinox as eqx
 import jax
@@ -34,14 +35,22 @@ REFERENCE = {"fused": False, "remat": 100}  # the two-scan loss with remat, as b
 _ref_cache = {}
 
 
-def _value_and_grad(setup, objective, kw):
-    """One program: the loss, its terms and its gradient at the setup's vector."""
-    model, space, road_sets, u = setup
-    road_sets = road_sets if objective is OBJECTIVES[1] else road_sets[:1]
+_jitted = {}
+
+
+def _value_and_grad(setup, objective, kw, road_sets=None):
+    """One program per objective and form: the loss, its terms and its gradient at the
+    setup's vector on `road_sets` (default: the objective's scenarios)."""
+    model, space, all_sets, u = setup
+    if road_sets is None:
+        road_sets = all_sets if objective is OBJECTIVES[1] else all_sets[:1]
     lam = jnp.asarray([0.3, 2.0, 0.1])[:len(CONSTRAINTS)]
-    return jax.jit(jax.value_and_grad(
-        lambda u: optimise._loss(u, road_sets, model, space, objective, lam, **kw),
-        has_aux=True))(u)
+    key = (OBJECTIVES.index(objective), tuple(sorted(kw.items())))
+    if key not in _jitted:
+        _jitted[key] = jax.jit(jax.value_and_grad(
+            lambda u, sets: optimise._loss(u, sets, model, space, objective, lam, **kw),
+            has_aux=True))
+    return _jitted[key](u, road_sets)
 
 
 @pytest.mark.parametrize("which, kw", [
@@ -62,6 +71,45 @@ def test_loss_and_gradient_equal_the_two_scan_loss(setup, which, kw):
     assert np.all(np.isfinite(np.asarray(g_ref))) and np.any(np.asarray(g_ref) != 0)
     np.testing.assert_allclose(np.asarray(g), np.asarray(g_ref), rtol=1e-12,
                                atol=1e-12 * float(jnp.max(jnp.abs(g_ref))))
+
+
+def _scans(jaxpr) -> int:
+    """How many `scan`s a jaxpr holds (through jit, custom rules, loops and conds)."""
+    def subs(v):
+        if isinstance(v, jax.extend.core.ClosedJaxpr):
+            yield v.jaxpr
+        elif isinstance(v, jax.extend.core.Jaxpr):
+            yield v
+        elif isinstance(v, (tuple, list)):
+            for x in v:
+                yield from subs(x)
+
+    return sum((eqn.primitive.name == "scan")
+               + sum(_scans(j) for v in eqn.params.values() for j in subs(v))
+               for eqn in jaxpr.eqns)
+
+
+def test_scenarios_of_one_shape_are_one_batch(setup):
+    """Two scenarios of one shape run as one batch: the loss's program holds as many scans
+    as one scenario's (a loop over the scenarios held a set per scenario), and its terms
+    and gradient are the mean of each scenario's own, computed alone (to rounding: the
+    gradient sums the roads' contributions in another order)."""
+    model, space, road_sets, u = setup
+    objective = OBJECTIVES[1]
+    lam = jnp.zeros(len(CONSTRAINTS))
+    scans = [_scans(jax.make_jaxpr(lambda u, sets=sets: optimise._loss(
+        u, sets, model, space, objective, lam))(u).jaxpr) for sets in (road_sets[:1], road_sets)]
+    assert scans[0] >= 1 and scans[1] == scans[0], scans
+    (v, t), g = _value_and_grad(setup, objective, {})
+    alone = [_value_and_grad(setup, objective, {}, (r,)) for r in road_sets]
+    assert float(v) == pytest.approx(np.mean([float(a[0][0]) for a in alone]), rel=1e-12)
+    for k in t:
+        np.testing.assert_allclose(np.asarray(t[k]), np.mean([np.asarray(a[0][1][k])
+                                                              for a in alone], axis=0),
+                                   rtol=1e-12, atol=1e-15, err_msg=k)
+    g_mean = np.mean([np.asarray(a[1]) for a in alone], axis=0)
+    np.testing.assert_allclose(np.asarray(g), g_mean, rtol=1e-11,
+                               atol=1e-12 * float(np.max(np.abs(g_mean))))
 
 
 def test_remat_by_batch_size():

@@ -149,27 +149,36 @@ def _loss(u, road_sets, model: Model, space: VICSpace, objective: Objective, lam
     the constraints' multipliers `lam` (default 0). `fused`: passive and the controller in
     one batch (`fused_metrics`) instead of two scans (None: for a `small_batch`). `remat`:
     the controller run's remat segment (`remat_segment_for`; "auto" by the batch's size).
-    All forms agree to rounding (tests/test_tune_step.py)."""
+    Scenarios of one shape run as one batch (one scan, not one per scenario), each one's
+    terms taken over its own roads; both decisions above are by one scenario's size. All
+    forms agree to rounding (tests/test_tune_step.py)."""
     ctrl_names, passive_names = objective.metric_names()  # only what the loss reads
 
-    def one(roads):
-        segment = remat_segment_for(roads, remat)
-        fuse = small_batch(roads) if fused is None else fused
+    def run(roads, per_scenario):
+        segment = remat_segment_for(per_scenario, remat)
+        fuse = small_batch(per_scenario) if fused is None else fused
         vic_model = eqx.tree_at(lambda m: m.controller, model,
                                 space.to_controller(u, model.controller))
         if fuse and passive_names:
-            metrics, passive = fused_metrics(vic_model, roads, ctrl_names, passive_names,
-                                             segment)
-            return objective.terms(metrics, passive, lam)
+            return fused_metrics(vic_model, roads, ctrl_names, passive_names, segment)
         passive = None if not passive_names else jax.lax.stop_gradient(simulate(eqx.tree_at(
             lambda m: m.controller, model, Passive()), roads, metrics=passive_names,
             throw=False).metrics)
         metrics = simulate(vic_model, roads, metrics=ctrl_names, remat_segment=segment,
                            throw=False).metrics
-        return objective.terms(metrics, passive, lam)
+        return metrics, passive
 
+    if len(road_sets) > 1 and len({tuple(np.shape(r)) for r in road_sets}) == 1:
+        # one batch: a scan compiled and run once, where a loop over the scenarios would
+        # put one scan per scenario in the program (its compile time grows with them)
+        n = np.shape(road_sets[0])[0]
+        both = run(jnp.concatenate(road_sets), road_sets[0])
+        parts = [jax.tree.map(lambda a, i=i: a[i * n:(i + 1) * n], both)
+                 for i in range(len(road_sets))]
+    else:
+        parts = [run(r, r) for r in road_sets]
     # Several scenarios train one robust gain set: every term averaged over them.
-    terms = [one(r) for r in road_sets]
+    terms = [objective.terms(m, p, lam) for m, p in parts]
     terms = {k: sum(t[k] for t in terms) / len(terms) for k in terms[0]}
     return terms["loss"], terms
 
@@ -326,7 +335,8 @@ def tune(model: Model, road: Road | tuple[Road, ...], *, space: VICSpace | None 
     """Tune `model.controller` (a `VIC`) on roads of `road` by Adam on its unconstrained vector.
 
     `road` may be a tuple of `Road`s (several classes or speeds): one gain set is trained
-    on all of them, the loss averaged over the scenarios.
+    on all of them, the loss averaged over the scenarios (scenarios of one shape run as
+    one batch).
 
     `model.vehicle` may be a `HalfCar`: the controller is then a VIC (each corner its own
     gains, or with `default_space(model, shared=True)` one set for both), a per-corner
