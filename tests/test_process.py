@@ -29,8 +29,9 @@ added = jaxsus.configure(host_devices=None, xla_options=os.environ.get("ADD") ==
 roads = jaxsus.generate_roads(3, jaxsus.iso_road("D", 15.0), 2, 300, 1e-3)
 model = jaxsus.Model(terrain=jaxsus.get_soil("sandy_loam_15"), controller=jaxsus.VIC())
 m = jaxsus.simulate(model, roads, devices=None).metrics
-hlo = jax.jit(lambda mm, r: S._scan_batch(mm, r, False, None)).lower(
-    S.cast_model(model, roads.dtype), roads).compile().as_text()
+# the program simulate ran (lowered again, its compiled form comes from jax's cache)
+hlo = S._simulate.lower(S.cast_model(model, roads.dtype), roads, False, None,
+                        None).lowered.compile().as_text()
 probe = {"flags": os.environ.get("XLA_FLAGS", ""), "copies": hlo.count(" copy("),
          "metrics": {k: [float(x).hex() for x in getattr(m, k)] for k in m.names}}
 """
@@ -43,9 +44,9 @@ def _run(code, **env):
     return out.stdout.strip().splitlines()[-1], out.stderr
 
 
-# One fresh process for both checks of a process where jaxsus was imported and nothing
+# One fresh process for the checks of a process where jaxsus was imported and nothing
 # configured (a subprocess is about 2 s of imports): the global state after `import jaxsus`,
-# then a float64 road simulated without float64.
+# then a float64 road simulated without float64, then a CLI command.
 _UNCONFIGURED = """
 import json, os, warnings
 import jax, jax.numpy as jnp, numpy as np
@@ -62,7 +63,12 @@ with warnings.catch_warnings(record=True) as w:
     m = jaxsus.simulate(jaxsus.Model(), roads, devices=None).metrics
 said = [str(m.rms_body_acc.dtype), sum('run in float32' in str(x.message) for x in w),
         all(x.filename == '<string>' for x in w if 'float32' in str(x.message))]
-print(json.dumps([state, " ".join(map(str, said))]))
+# then the CLI, in this process where nothing turned float64 on (and the backend has
+# started: it adds no XLA flag)
+from jaxsus.cli import main
+main(['soils'])
+cli = f"{jax.config.jax_enable_x64} {os.environ.get('XLA_FLAGS', 'unset')}"
+print(json.dumps([state, " ".join(map(str, said)), cli]))
 """
 
 
@@ -100,10 +106,9 @@ def test_nothing_is_added_once_the_backend_has_started():
     assert line == "unset [] True True"
 
 
-def test_the_cli_runs_in_float64():
-    line, _ = _run("import jax; from jaxsus.cli import main; main(['soils']); "
-                   "print(jax.config.jax_enable_x64)")
-    assert line == "True"
+def test_the_cli_runs_in_float64(unconfigured):
+    assert unconfigured[0].startswith("True (False, None)")  # float64 was off
+    assert unconfigured[2] == "True unset"
 
 
 def test_without_float64_a_float64_road_runs_in_float32_and_says_so(unconfigured):
