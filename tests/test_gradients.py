@@ -14,6 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from jaxpr_check import scan_depth
 
 import jaxsus
 from jaxsus._metrics import RANGE_METRICS
@@ -257,24 +258,6 @@ def test_gradient_recomputes_the_command_rather_than_storing_it():
     assert not [why for why in stored if any(c in why for c in command)], stored
 
 
-def _scan_depth(jaxpr) -> int:
-    """The deepest nesting of `scan`s in a jaxpr (through jit, custom rules, loops, conds)."""
-    def subs(v):
-        if isinstance(v, jax.extend.core.ClosedJaxpr):
-            yield v.jaxpr
-        elif isinstance(v, jax.extend.core.Jaxpr):
-            yield v
-        elif isinstance(v, (tuple, list)):
-            for x in v:
-                yield from subs(x)
-
-    best = 0
-    for eqn in jaxpr.eqns:
-        inner = max((_scan_depth(j) for v in eqn.params.values() for j in subs(v)), default=0)
-        best = max(best, inner + (eqn.primitive.name == "scan"))
-    return best
-
-
 def test_derivatives_of_the_blocked_forward_go_through_one_plain_scan(iso_c_roads):
     """Without remat the forward reads the road in blocks (a scan of scans), but its
     derivatives (jvp, and so grad) run one plain scan: blocks would copy every stored
@@ -288,8 +271,8 @@ def test_derivatives_of_the_blocked_forward_go_through_one_plain_scan(iso_c_road
         return jaxsus.simulate(m, roads, trajectory=True, **kw)
 
     c0, t0 = jnp.float64(2500.0), jnp.float64(1.0)
-    assert _scan_depth(jax.make_jaxpr(run)(c0).jaxpr) == 2
-    assert _scan_depth(jax.make_jaxpr(lambda c, t: jax.jvp(run, (c,), (t,)))(c0, t0).jaxpr) == 1
+    assert scan_depth(jax.make_jaxpr(run)(c0).jaxpr) == 2
+    assert scan_depth(jax.make_jaxpr(lambda c, t: jax.jvp(run, (c,), (t,)))(c0, t0).jaxpr) == 1
 
     ref = run(c0)
     out, tan = jax.jit(lambda c, t: jax.jvp(run, (c,), (t,)))(c0, t0)

@@ -8,6 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from jaxpr_check import scan_count
 
 import jaxsus
 from jaxsus.tuning import CONSTRAINTS, Objective, VICSpace, optimise
@@ -73,22 +74,6 @@ def test_loss_and_gradient_equal_the_two_scan_loss(setup, which, kw):
                                atol=1e-12 * float(jnp.max(jnp.abs(g_ref))))
 
 
-def _scans(jaxpr) -> int:
-    """How many `scan`s a jaxpr holds (through jit, custom rules, loops and conds)."""
-    def subs(v):
-        if isinstance(v, jax.extend.core.ClosedJaxpr):
-            yield v.jaxpr
-        elif isinstance(v, jax.extend.core.Jaxpr):
-            yield v
-        elif isinstance(v, (tuple, list)):
-            for x in v:
-                yield from subs(x)
-
-    return sum((eqn.primitive.name == "scan")
-               + sum(_scans(j) for v in eqn.params.values() for j in subs(v))
-               for eqn in jaxpr.eqns)
-
-
 def test_scenarios_of_one_shape_are_one_batch(setup):
     """Two scenarios of one shape run as one batch: the loss's program holds as many scans
     as one scenario's (a loop over the scenarios held a set per scenario), and its terms
@@ -97,7 +82,7 @@ def test_scenarios_of_one_shape_are_one_batch(setup):
     model, space, road_sets, u = setup
     objective = OBJECTIVES[1]
     lam = jnp.zeros(len(CONSTRAINTS))
-    scans = [_scans(jax.make_jaxpr(lambda u, sets=sets: optimise._loss(
+    scans = [scan_count(jax.make_jaxpr(lambda u, sets=sets: optimise._loss(
         u, sets, model, space, objective, lam))(u).jaxpr) for sets in (road_sets[:1], road_sets)]
     assert scans[0] >= 1 and scans[1] == scans[0], scans
     (v, t), g = _value_and_grad(setup, objective, {})
