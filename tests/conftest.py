@@ -65,15 +65,23 @@ def soil():
 
 
 @pytest.fixture
-def count_compiles(caplog):
-    """`count_compiles(fn)`: how many programs JAX compiles while `fn()` runs (its result
-    waited for), from JAX's compile log."""
-    def count(fn):
+def compiled_programs(caplog):
+    """`compiled_programs(fn)`: the names of the programs JAX compiles while `fn()` runs
+    (its result waited for), e.g. "jit(_simulate)", from JAX's compile log (logged also
+    where the persistent cache then supplies the executable)."""
+    def names(fn):
         caplog.clear()
         with jax.log_compiles(True), caplog.at_level(logging.WARNING):
             jax.block_until_ready(fn())
-        return sum("Compiling" in r.getMessage() for r in caplog.records)
-    return count
+        return [r.getMessage().split()[1] for r in caplog.records
+                if "Compiling" in r.getMessage()]
+    return names
+
+
+@pytest.fixture
+def count_compiles(compiled_programs):
+    """`count_compiles(fn)`: how many programs JAX compiles while `fn()` runs."""
+    return lambda fn: len(compiled_programs(fn))
 
 
 @pytest.fixture(scope="session")

@@ -15,7 +15,6 @@ import jaxsus
 from jaxsus.cli import main
 
 
-
 def test_generate_roads_compiles_once_per_shape(count_compiles):
     # A shape no other test uses, so the first call must compile here.
     first = count_compiles(lambda: jaxsus.generate_roads(

@@ -1,9 +1,7 @@
 """Long runs in batches: same metrics as one call, one compilation, checkpoint and resume."""
 
 import io
-import logging
 
-import jax
 import numpy as np
 import pytest
 
@@ -39,12 +37,10 @@ def test_batches_equal_one_call(model, roads, batch_size):
     _assert_same(got, whole)
 
 
-def test_one_compilation_for_all_batches(caplog, model, roads):
+def test_one_compilation_for_all_batches(count_compiles, model, roads):
     jaxsus.simulate_batches(model, roads[:3], batch_size=3, progress=False)  # warm: shape (3, 300)
-    caplog.clear()
-    with jax.log_compiles(True), caplog.at_level(logging.WARNING):
-        jaxsus.simulate_batches(model, roads, batch_size=3, progress=False)  # 3 + 3 + 1 (padded)
-    assert sum("Compiling" in r.getMessage() for r in caplog.records) == 0
+    assert count_compiles(lambda: jaxsus.simulate_batches(  # 3 + 3 + 1 (padded)
+        model, roads, batch_size=3, progress=False)) == 0
 
 
 def test_interrupted_run_resumes_from_checkpoint(model, roads, tmp_path, monkeypatch):

@@ -1,6 +1,5 @@
 """The road batch sharded over devices gives the unsharded results; no recompiles."""
 
-
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -48,7 +47,6 @@ def test_diverged_sharded_run_raises():
     roads = jaxsus.generate_roads(0, jaxsus.iso_road("C"), 2, 20000, 1e-3)
     with pytest.raises(jaxsus.JaxsusError, match="non-finite metrics"):
         jaxsus.simulate(model, roads, devices="auto")
-
 
 
 @pytest.mark.parametrize("devices", ["auto", None])

@@ -33,15 +33,13 @@ OBJECTIVES = (
     Objective(w_acc=1.0, w_defl=0.3, w_tire=0.3, w_power=0.5, w_wk=0.5, rattle=0.012,
               power_budget=20.0))  # every term, the Wk filter and active constraints
 REFERENCE = {"fused": False, "remat": 100}  # the two-scan loss with remat, as before issue 29
-_ref_cache = {}
-
-
-_jitted = {}
+_jitted, _results = {}, {}
 
 
 def _value_and_grad(setup, objective, kw, road_sets=None):
-    """One program per objective and form: the loss, its terms and its gradient at the
-    setup's vector on `road_sets` (default: the objective's scenarios)."""
+    """The loss, its terms and its gradient at the setup's vector on `road_sets` (default:
+    the objective's scenarios): one program per objective and form, each result computed
+    once (the module's tests share them)."""
     model, space, all_sets, u = setup
     if road_sets is None:
         road_sets = all_sets if objective is OBJECTIVES[1] else all_sets[:1]
@@ -51,7 +49,10 @@ def _value_and_grad(setup, objective, kw, road_sets=None):
         _jitted[key] = jax.jit(jax.value_and_grad(
             lambda u, sets: optimise._loss(u, sets, model, space, objective, lam, **kw),
             has_aux=True))
-    return _jitted[key](u, road_sets)
+    run = (key, tuple(id(r) for r in road_sets))  # the fixture's arrays: alive all module
+    if run not in _results:
+        _results[run] = _jitted[key](u, road_sets)
+    return _results[run]
 
 
 @pytest.mark.parametrize("which, kw", [
@@ -60,9 +61,7 @@ def _value_and_grad(setup, objective, kw, road_sets=None):
     (1, {})])
 def test_loss_and_gradient_equal_the_two_scan_loss(setup, which, kw):
     objective = OBJECTIVES[which]
-    if which not in _ref_cache:
-        _ref_cache[which] = _value_and_grad(setup, objective, REFERENCE)
-    (v_ref, t_ref), g_ref = _ref_cache[which]
+    (v_ref, t_ref), g_ref = _value_and_grad(setup, objective, REFERENCE)
     (v, t), g = _value_and_grad(setup, objective, kw)
     assert float(v) == pytest.approx(float(v_ref), rel=1e-12, abs=0)
     assert set(t) == set(t_ref)

@@ -2,7 +2,6 @@
 rates or step counts reuses the compiled programs (as optax's tests assert for updates)."""
 
 import contextlib
-import logging
 
 import jax
 import numpy as np
@@ -50,7 +49,7 @@ def test_a_second_tune_compiles_nothing():
     assert b.history[0]["lr"] == pytest.approx(0.02)
 
 
-def test_the_tuned_law_simulates_on_the_hand_made_laws_program(caplog):
+def test_the_tuned_law_simulates_on_the_hand_made_laws_program(compiled_programs):
     """`tune`'s law is built from host values: a VIC made by hand and the tuned one (same
     structure, new values) run one compiled simulation. Built from the tuner's parameters
     (replicated on the devices' mesh) it compiled a simulation of its own, keyed on where
@@ -62,14 +61,14 @@ def test_the_tuned_law_simulates_on_the_hand_made_laws_program(caplog):
     roads = jaxsus.generate_roads(4, road, 2, N_STEPS + 1, 1e-3)  # a shape of its own
 
     def simulations(ctrl):
-        caplog.clear()
-        with jax.log_compiles(True), caplog.at_level(logging.WARNING):
-            m = jaxsus.simulate(jaxsus.Model(terrain=jaxsus.get_soil(), controller=ctrl),
-                                roads).metrics
-            jax.block_until_ready(m.rms_body_acc)
-        names = [r.getMessage().split()[1] for r in caplog.records
-                 if r.getMessage().startswith("Compiling ")]
-        return m, [n for n in names if "_run_sharded" in n or "_simulate" in n]
+        model, out = jaxsus.Model(terrain=jaxsus.get_soil(), controller=ctrl), {}
+
+        def run():
+            out["metrics"] = jaxsus.simulate(model, roads).metrics
+            return out["metrics"]
+
+        names = compiled_programs(run)
+        return out["metrics"], [n for n in names if "_run_sharded" in n or "_simulate" in n]
 
     assert simulations(jaxsus.VIC(C_base=1500.0))[1]  # the first: compiled here
     tuned, compiled = simulations(res.vic)
